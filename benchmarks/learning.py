@@ -1,0 +1,67 @@
+"""rLfD's Table 4.5 on our env: the prior alone, translation residual, full-pose residual; N seeds each,
+every seed in one vmap. Writes each run's outputs under --out, and table.json / table.md beside them.
+
+    python benchmarks/learning.py --seeds 5 --num-envs 2048 --num-timesteps 5000000 --out runs/table45
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import sys
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+import numpy as np
+import tyro
+
+import train
+from rlfd.config import TrainConfig, validate
+
+# rLfD Table 4.5, peg column (real robot), for reference.
+PAPER = {"none": 0.526, "translation": 0.942, "full_pose": 0.979}
+
+
+@dataclasses.dataclass(frozen=True)
+class Args:
+    env: str = "peg_insertion"
+    seeds: int = 5
+    num_envs: int = 256
+    num_timesteps: int = 700_000
+    num_evals: int = 7
+    eval_episodes: int = 128
+    corrections: tuple[str, ...] = ("translation", "full_pose")
+    out: str = "runs/table45"
+
+
+def main(args: Args) -> None:
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    rows = []
+    base_rates = None
+    for corrections in args.corrections:
+        config = TrainConfig(env=args.env, corrections=corrections, seeds=args.seeds, num_envs=args.num_envs,
+                             num_timesteps=args.num_timesteps, num_evals=args.num_evals,
+                             eval_episodes=args.eval_episodes, out=str(out / corrections))
+        validate(config)
+        r = train.run(config)
+        base_rates = r["base_success_rate"]
+        rows.append({"corrections": corrections, "policy": "PPO", "success_mean": r["success_rate_mean"],
+                     "success_std": r["success_rate_std"], "per_seed": r["success_rate"],
+                     "wall_time_s": r["wall_time_s"], "compile_time_s": r["compile_time_s"],
+                     "env_steps_per_seed": r["env_steps"], "env_steps_per_s": r["env_steps_per_s"],
+                     "device": r["device"], "paper_peg": PAPER[corrections]})
+    rows.insert(0, {"corrections": "none", "policy": "DMP alone", "success_mean": float(np.mean(base_rates)),
+                    "success_std": float(np.std(base_rates)), "per_seed": base_rates, "paper_peg": PAPER["none"]})
+    (out / "table.json").write_text(json.dumps(rows, indent=2))
+    lines = ["| corrections | policy | success (mean ± std over seeds) | rLfD real robot, peg |", "|---|---|---|---|"]
+    for row in rows:
+        lines.append(f"| {row['corrections']} | {row['policy']} | {100 * row['success_mean']:.1f}% ± "
+                     f"{100 * row['success_std']:.1f} | {100 * row['paper_peg']:.1f}% |")
+    (out / "table.md").write_text("\n".join(lines) + "\n")
+    print("\n".join(lines))
+
+
+if __name__ == "__main__":
+    main(tyro.cli(Args))

@@ -1,0 +1,53 @@
+"""The task registry: `envs.make(name, **overrides)`, `envs.names()`."""
+
+from __future__ import annotations
+
+from typing import Any, Callable
+
+from envs.base import MjxEnv, State, replace_config
+
+_REGISTRY: dict[str, tuple[Callable[..., MjxEnv], Callable[[], Any], Callable[..., Any]]] = {}
+
+
+def register(name: str, env_class: Callable[..., MjxEnv], default_config: Callable[[], Any],
+             expert: Callable[..., Any]) -> None:
+    """Adds a task, also one defined outside this package."""
+    _REGISTRY[name] = (env_class, default_config, expert)
+
+
+def names() -> list[str]:
+    """Registered task names, computed when asked so late registrations show."""
+    return sorted(_REGISTRY)
+
+
+def _lookup(name: str):
+    if name not in _REGISTRY:
+        raise ValueError(f"unknown env {name!r}; valid: {', '.join(names())}")
+    return _REGISTRY[name]
+
+
+def default_config(name: str) -> Any:
+    return _lookup(name)[1]()
+
+
+def make(name: str, **overrides: Any) -> MjxEnv:
+    """The task `name` with its default config, fields replaced by `overrides`."""
+    env_class, config_fn, _ = _lookup(name)
+    return env_class(replace_config(config_fn(), overrides))
+
+
+def make_expert(name: str, env: MjxEnv) -> Any:
+    """The scripted demonstrator of task `name`, timed to `env`'s control period."""
+    return _lookup(name)[2](control_dt=env.dt)
+
+
+def _register_builtin() -> None:
+    from envs import peg_insertion
+
+    register("peg_insertion", peg_insertion.PegInsertion, peg_insertion.default_config,
+             peg_insertion.PegInsertionExpert)
+
+
+_register_builtin()
+
+__all__ = ["MjxEnv", "State", "make", "make_expert", "names", "register", "default_config"]

@@ -1,0 +1,70 @@
+"""Training-time wrappers: episode limit with truncation, and auto-reset to a *fresh* random episode.
+
+Brax's AutoResetWrapper restarts every env from its first state forever, so a batch of N envs only
+ever sees N hole poses; here a finished env draws a new episode from its own key.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+
+from envs.base import State
+
+
+def _select(pred: jax.Array, on_true: Any, on_false: Any) -> Any:
+    return jax.tree.map(lambda a, b: jnp.where(pred, a, b), on_true, on_false)
+
+
+@dataclasses.dataclass(frozen=True)
+class AutoResetEnv:
+    """Ends an episode after `episode_length` steps (truncation) or on the env's own `done`,
+    and resets it in place. `info` gains `steps`, `truncation`, `episode_end`, `episode_success`."""
+
+    env: Any
+    episode_length: int
+
+    @property
+    def action_size(self) -> int:
+        return self.env.action_size
+
+    def reset(self, rng: jax.Array) -> State:
+        state = self.env.reset(rng)
+        zero = jnp.zeros(())
+        info = {**state.info, "steps": zero, "truncation": zero, "episode_end": zero, "episode_success": zero}
+        return state.replace(info=info)
+
+    def step(self, state: State, action: jax.Array) -> State:
+        nstate = self.env.step(state, action)
+        steps = state.info["steps"] + 1
+        timeout = steps >= self.episode_length
+        done = jnp.maximum(nstate.done, timeout.astype(jnp.float32))
+        truncation = timeout * (1 - nstate.done)
+        rng, key = jax.random.split(nstate.info["rng"])
+        fresh = self.reset(key)
+        info = _select(done > 0, fresh.info, {**nstate.info, "steps": steps})
+        info = {**info, "rng": rng, "truncation": truncation, "episode_end": done,
+                "episode_success": done * nstate.metrics["success"]}
+        # Reward, done and metrics describe the transition just taken; obs and data the next episode's start.
+        return nstate.replace(data=_select(done > 0, fresh.data, nstate.data),
+                              obs=jnp.where(done > 0, fresh.obs, nstate.obs), done=done, info=info)
+
+
+@dataclasses.dataclass(frozen=True)
+class VmapEnv:
+    """A batch of envs: `reset` takes a batch of keys."""
+
+    env: Any
+
+    @property
+    def action_size(self) -> int:
+        return self.env.action_size
+
+    def reset(self, rng: jax.Array) -> State:
+        return jax.vmap(self.env.reset)(rng)
+
+    def step(self, state: State, action: jax.Array) -> State:
+        return jax.vmap(self.env.step)(state, action)

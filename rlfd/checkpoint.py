@@ -1,0 +1,53 @@
+"""Orbax checkpoints of the whole TrainState between compiled chunks (atomic: orbax writes to a
+temporary directory and renames it when complete)."""
+
+from __future__ import annotations
+
+import pathlib
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import orbax.checkpoint as ocp
+
+
+def _nonempty_leaves(tree: Any) -> dict[str, Any]:
+    """Orbax refuses zero-size arrays (MJX data has some, e.g. `act` without actuators): save the
+    others by their index in the flattened tree, and rebuild the empty ones from the template."""
+    return {str(i): leaf for i, leaf in enumerate(jax.tree.leaves(tree)) if leaf.size > 0}
+
+
+class Checkpointer:
+    """Keeps the last `max_to_keep` chunks of a run under `directory`."""
+
+    def __init__(self, directory: str | pathlib.Path, max_to_keep: int = 2):
+        self.directory = pathlib.Path(directory).absolute()
+        self._manager = ocp.CheckpointManager(
+            self.directory, options=ocp.CheckpointManagerOptions(max_to_keep=max_to_keep, create=True))
+
+    def save(self, step: int, state: Any, metadata: dict | None = None) -> None:
+        args = {"state": ocp.args.StandardSave(_nonempty_leaves(state))}
+        if metadata is not None:
+            args["metadata"] = ocp.args.JsonSave(metadata)
+        self._manager.save(step, args=ocp.args.Composite(**args))
+        self._manager.wait_until_finished()
+
+    def latest_step(self) -> int | None:
+        return self._manager.latest_step()
+
+    def restore(self, like: Any, step: int | None = None) -> tuple[Any, dict | None]:
+        """The state saved at `step` (default: latest), shaped like `like` (an abstract or real state)."""
+        step = self.latest_step() if step is None else step
+        if step is None:
+            raise FileNotFoundError(f"no checkpoint in {self.directory}")
+        abstract = jax.tree.map(ocp.utils.to_shape_dtype_struct, _nonempty_leaves(like))
+        restored = self._manager.restore(step, args=ocp.args.Composite(
+            state=ocp.args.StandardRestore(abstract), metadata=ocp.args.JsonRestore()))
+        leaves, treedef = jax.tree.flatten(like)
+        saved = restored["state"]
+        leaves = [saved[str(i)] if str(i) in saved else jnp.zeros(leaf.shape, leaf.dtype)
+                  for i, leaf in enumerate(leaves)]
+        return jax.tree.unflatten(treedef, leaves), restored["metadata"]
+
+    def close(self) -> None:
+        self._manager.close()

@@ -1,0 +1,172 @@
+"""PPO from Brax's parts (networks, loss, GAE, observation normaliser, unroll), as pure functions.
+
+`PPO(config, env)` gives `init(key) -> TrainState`, `train_chunk(state) -> (state, metrics)` (a
+`lax.scan` over updates followed by a deterministic evaluation) and `train(key)`, the whole run as
+one pure function: `jax.jit(jax.vmap(ppo.train))(keys)` trains a seed sweep in a single compile.
+Brax's own `ppo.train` driver cannot run on jax >= 0.10 (it calls the removed
+`jax.device_put_replicated`), so the loop is ours.
+"""
+
+from __future__ import annotations
+
+import functools
+from typing import Any
+
+import flax.struct
+import jax
+import jax.numpy as jnp
+import optax
+from brax.training import acting
+from brax.training.acme import running_statistics
+from brax.training.agents.ppo import losses as ppo_losses
+from brax.training.agents.ppo import networks as ppo_networks
+
+from envs.wrappers import AutoResetEnv, VmapEnv
+from rlfd.config import TrainConfig
+
+
+@flax.struct.dataclass
+class TrainState:
+    params: ppo_losses.PPONetworkParams
+    opt_state: Any
+    normalizer: running_statistics.RunningStatisticsState
+    env_state: Any
+    key: jax.Array
+    eval_key: jax.Array  # fixed: every evaluation of a seed sees the same episodes
+    env_steps: jax.Array
+
+
+def _zeros_init():
+    return jax.nn.initializers.zeros
+
+
+class PPO:
+    """Residual PPO on `env` (a ResidualEnv): the policy outputs the residual only."""
+
+    def __init__(self, config: TrainConfig, env: Any):
+        self.config = c = config
+        self.env = env
+        self.train_env = VmapEnv(AutoResetEnv(env, c.episode_length))
+        self.networks = ppo_networks.make_ppo_networks(
+            env.observation_size,
+            env.action_size,
+            preprocess_observations_fn=running_statistics.normalize,
+            policy_hidden_layer_sizes=c.policy_hidden,
+            value_hidden_layer_sizes=c.value_hidden,
+            distribution_type="normal",  # bounded by the composition's clip, not a tanh
+            noise_std_type="log",
+            init_noise_std=c.init_noise_std,
+            mean_kernel_init_fn=_zeros_init,  # zero residual at init: the stack reproduces the prior
+        )
+        self.make_policy = ppo_networks.make_inference_fn(self.networks)
+        self.optimizer = optax.chain(optax.clip_by_global_norm(c.max_grad_norm), optax.adam(c.learning_rate))
+        self._loss = functools.partial(
+            ppo_losses.compute_ppo_loss,
+            ppo_network=self.networks,
+            entropy_cost=c.entropy_cost,
+            discounting=c.discounting,
+            reward_scaling=c.reward_scaling,
+            gae_lambda=c.gae_lambda,
+            clipping_epsilon=c.clipping_epsilon,
+            normalize_advantage=True,
+        )
+
+    # ------------------------------------------------------------------ init
+    def init(self, key: jax.Array) -> TrainState:
+        c = self.config
+        k_policy, k_value, k_env, k_eval, key = jax.random.split(key, 5)
+        params = ppo_losses.PPONetworkParams(
+            policy=self.networks.policy_network.init(k_policy),
+            value=self.networks.value_network.init(k_value),
+        )
+        normalizer = running_statistics.init_state(jax.ShapeDtypeStruct((self.env.observation_size,), jnp.float32))
+        env_state = self.train_env.reset(jax.random.split(k_env, c.num_envs))
+        return TrainState(params=params, opt_state=self.optimizer.init(params), normalizer=normalizer,
+                          env_state=env_state, key=key, eval_key=k_eval, env_steps=jnp.zeros((), jnp.int32))
+
+    # ------------------------------------------------------------------ one update
+    def update(self, state: TrainState) -> tuple[TrainState, dict[str, jax.Array]]:
+        c = self.config
+        key, k_unroll, k_sgd = jax.random.split(state.key, 3)
+        policy = self.make_policy((state.normalizer, state.params.policy))
+        env_state, data = acting.generate_unroll(
+            self.train_env, state.env_state, policy, k_unroll, c.unroll_length,
+            extra_fields=("truncation", "episode_end", "episode_success"))
+        # [T, B] -> [B, T]: minibatches take whole envs, the loss puts time first again.
+        data = jax.tree.map(lambda x: jnp.swapaxes(x, 0, 1), data)
+        normalizer = running_statistics.update(state.normalizer, data.observation)
+
+        def minibatch_step(carry, minibatch):
+            params, opt_state, k = carry
+            k, k_loss = jax.random.split(k)
+            (_, metrics), grads = jax.value_and_grad(self._loss, has_aux=True)(
+                params, normalizer, minibatch, k_loss)
+            updates, opt_state = self.optimizer.update(grads, opt_state, params)
+            return (optax.apply_updates(params, updates), opt_state, k), metrics
+
+        def epoch(carry, _):
+            params, opt_state, k = carry
+            k, k_perm = jax.random.split(k)
+            perm = jax.random.permutation(k_perm, c.num_envs)
+            minibatches = jax.tree.map(
+                lambda x: x[perm].reshape((c.num_minibatches, -1) + x.shape[1:]), data)
+            (params, opt_state, k), metrics = jax.lax.scan(minibatch_step, (params, opt_state, k), minibatches)
+            return (params, opt_state, k), metrics
+
+        (params, opt_state, _), loss_metrics = jax.lax.scan(
+            epoch, (state.params, state.opt_state, k_sgd), None, length=c.num_updates_per_batch)
+
+        extras = data.extras["state_extras"]
+        metrics = {k: jnp.mean(v) for k, v in loss_metrics.items()}
+        metrics.update(
+            episodes=jnp.sum(extras["episode_end"]),
+            episode_successes=jnp.sum(extras["episode_success"]),
+            reward=jnp.mean(data.reward),
+        )
+        new_state = state.replace(params=params, opt_state=opt_state, normalizer=normalizer, env_state=env_state,
+                                  key=key, env_steps=state.env_steps + c.env_steps_per_update)
+        return new_state, metrics
+
+    # ------------------------------------------------------------------ evaluation
+    def evaluate(self, state: TrainState, zero_residual: bool = False) -> dict[str, jax.Array]:
+        """Deterministic policy (or the prior alone) on the seed's fixed evaluation episodes."""
+        c = self.config
+        policy = self.make_policy((state.normalizer, state.params.policy), deterministic=True)
+
+        def episode(key):
+            s = self.env.reset(key)
+
+            def body(s, _):
+                action, _ = policy(s.obs, key)
+                action = jnp.where(zero_residual, jnp.zeros_like(action), action)
+                s = self.env.step(s, action)
+                return s, (s.reward, s.metrics)
+
+            s, (reward, metrics) = jax.lax.scan(body, s, None, length=c.episode_length)
+            # Success is judged at the episode's end; other metrics are averaged over it.
+            out = {f"mean_{k}": v.mean() for k, v in metrics.items() if k not in ("success", "nan_resets")}
+            out.update(success=s.metrics["success"], **{"return": reward.sum()})
+            if "nan_resets" in metrics:
+                out["nan_resets"] = metrics["nan_resets"].sum()
+            return out
+
+        out = jax.vmap(episode)(jax.random.split(state.eval_key, c.eval_episodes))
+        return {k: jnp.sum(v) if k == "nan_resets" else jnp.mean(v) for k, v in out.items()}
+
+    # ------------------------------------------------------------------ chunks and the whole run
+    def train_chunk(self, state: TrainState) -> tuple[TrainState, dict[str, jax.Array]]:
+        """`updates_per_eval` updates, then an evaluation: the unit between checkpoints."""
+        state, metrics = jax.lax.scan(lambda s, _: self.update(s), state, None,
+                                      length=self.config.updates_per_eval)
+        episodes = metrics.pop("episodes").sum()
+        successes = metrics.pop("episode_successes").sum()
+        out = {k: v.mean() for k, v in metrics.items()}
+        out["train_success"] = successes / jnp.maximum(episodes, 1.0)
+        out.update({f"eval_{k}": v for k, v in self.evaluate(state).items()})
+        out["env_steps"] = state.env_steps
+        return state, out
+
+    def train(self, key: jax.Array) -> tuple[TrainState, dict[str, jax.Array]]:
+        """The whole run, pure in `key`: metrics have a leading axis of num_evals."""
+        state = self.init(key)
+        return jax.lax.scan(lambda s, _: self.train_chunk(s), state, None, length=self.config.num_evals)

@@ -1,0 +1,153 @@
+"""The peg task: protocol, physics sanity, the hidden hole, the expert, the fault guard, the prior."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import envs
+from envs.peg_insertion import GOAL_HEIGHT
+from rlfd import priors
+from rlfd.residual import ResidualEnv
+
+
+@pytest.fixture(scope="module")
+def env():
+    return envs.make("peg_insertion")
+
+
+@pytest.fixture(scope="module")
+def expert(env):
+    return envs.make_expert("peg_insertion", env)
+
+
+def _rollout(env, policy, keys, n_steps):
+    """Batched episodes: policy(state, t, key) -> action. Returns final states and per-step metrics."""
+
+    def episode(key):
+        state = env.reset(key)
+
+        def body(s, t):
+            s = env.step(s, policy(s, t, jax.random.fold_in(key, t)))
+            return s, (s.metrics["success"], s.metrics["nan_resets"], jnp.all(jnp.isfinite(s.obs)))
+
+        return jax.lax.scan(body, state, jnp.arange(n_steps))
+
+    return jax.jit(jax.vmap(episode))(keys)
+
+
+def test_registry_lists_and_rejects_names():
+    assert "peg_insertion" in envs.names()
+    with pytest.raises(ValueError, match="unknown env 'peg'.*valid: .*peg_insertion"):
+        envs.make("peg")
+    with pytest.raises(ValueError, match="unknown config field.*'stifness'.*valid"):
+        envs.make("peg_insertion", stifness=1.0)
+
+
+def test_reset_and_step_shapes_and_hidden_hole(env):
+    state = jax.jit(env.reset)(jax.random.PRNGKey(0))
+    assert state.obs.shape == (env.observation_size,) and state.obs.dtype == jnp.float32
+    assert env.action_size == 7
+    for k in ["success", "distance", "contact_force", "nan_resets"]:
+        assert k in state.metrics
+    states = jax.vmap(env.reset)(jax.random.split(jax.random.PRNGKey(1), 512))
+    error = np.linalg.norm(np.asarray(states.info["goal_estimate_pos"] - states.info["goal_pos"]), axis=-1)
+    c = env.config
+    # The estimate is off by up to its bound, and (almost surely) never exact.
+    assert error.max() <= c.estimate_xy_error + 1e-6 and error.min() > 0
+    assert error.max() > 0.8 * c.estimate_xy_error  # errors well beyond the 0.5 mm clearance occur
+    np.testing.assert_allclose(states.info["goal_pos"][:, 2], GOAL_HEIGHT, atol=1e-7)
+
+
+def test_random_actions_stay_finite(env):
+    def random_target(s, t, key):
+        k1, k2 = jax.random.split(key)
+        pos = s.info["goal_estimate_pos"] + jax.random.uniform(k1, (3,), minval=-0.03, maxval=0.05)
+        rot = jax.random.normal(k2, (3,)) * 0.3
+        import jaxlie
+        return jnp.concatenate([pos, jaxlie.SO3.exp(rot).wxyz])
+
+    final, (success, nan, finite) = _rollout(env, random_target, jax.random.split(jax.random.PRNGKey(2), 32), 30)
+    assert bool(jnp.all(finite))
+    assert float(nan.sum()) == 0
+    assert bool(jnp.all(jnp.isfinite(final.data.qpos)))
+
+
+def test_expert_solves_the_task(env, expert):
+    keys = jax.random.split(jax.random.PRNGKey(3), 32)
+
+    def episode(key):
+        k1, k2 = jax.random.split(key)
+        s = env.reset(k1)
+
+        def body(carry, _):
+            s, es = carry
+            es, a = expert.act(es, s)
+            return (env.step(s, a), es), None
+
+        (s, _), _ = jax.lax.scan(body, (s, expert.init(k2)), None, length=60)
+        return s.metrics["success"], s.metrics["contact_force"]
+
+    success, force = jax.jit(jax.vmap(episode))(keys)
+    assert float(success.mean()) >= 0.95
+    assert float(force.mean()) > 0.1  # seated: the peg presses on the bottom of the hole
+
+
+def test_contacts_are_stiff_enough_to_block_a_misaligned_peg(env):
+    """A peg pushed down 3 mm off the hole's axis must rest on the rim, not sink in."""
+    import jaxlie
+
+    state = env.reset(jax.random.PRNGKey(4))
+    hole = state.data.mocap_pos[0]
+    yaw_quat = state.data.mocap_quat[0]
+    offset = jaxlie.SO3(yaw_quat).apply(jnp.array([0.003, 0.0, 0.0]))
+    start = hole + offset + jnp.array([0.0, 0.0, 0.04])
+    state = state.replace(data=state.data.replace(qpos=jnp.concatenate([start, state.info["goal_quat"]])))
+    target = jnp.concatenate([hole + offset + jnp.array([0.0, 0.0, GOAL_HEIGHT - 0.002]), state.info["goal_quat"]])
+    step = jax.jit(env.step)
+    for _ in range(30):
+        state = step(state, target)
+    # Centre of the peg's bottom face; it sits a little low because the peg tilts on the rim's edge.
+    peg_bottom = float(state.data.qpos[2]) - 0.03
+    assert peg_bottom > -0.001, f"peg sank {peg_bottom * 1e3:.2f} mm past the rim"
+    assert float(state.metrics["success"]) == 0
+    assert float(state.metrics["contact_force"]) > 1.0  # it presses on the rim and the wrench shows it
+
+
+def test_physics_fault_resets_only_that_env(env):
+    from envs.wrappers import AutoResetEnv, VmapEnv
+
+    batch = VmapEnv(AutoResetEnv(env, episode_length=50))
+    states = batch.reset(jax.random.split(jax.random.PRNGKey(5), 4))
+    bad_qvel = states.data.qvel.at[1, 0].set(jnp.nan)  # env 1 blows up during this step
+    states = states.replace(data=states.data.replace(qvel=bad_qvel))
+    action = jnp.concatenate([states.info["start_pos"], states.info["start_quat"]], axis=-1)
+    out = jax.jit(batch.step)(states, action)
+    np.testing.assert_array_equal(out.done, [0, 1, 0, 0])
+    np.testing.assert_array_equal(out.metrics["nan_resets"], [0, 1, 0, 0])
+    assert bool(jnp.all(jnp.isfinite(out.obs))) and bool(jnp.all(jnp.isfinite(out.reward)))
+    # Env 1 starts a fresh episode; the others carry on untouched by its fault.
+    assert bool(jnp.all(jnp.isfinite(out.data.qpos))) and bool(jnp.all(jnp.isfinite(out.data.qvel)))
+    np.testing.assert_array_equal(out.info["steps"], [1, 0, 1, 1])
+    clean = jax.jit(batch.step)(states.replace(data=states.data.replace(qvel=jnp.zeros_like(bad_qvel))), action)
+    np.testing.assert_array_equal(out.data.qpos[jnp.array([0, 2, 3])], clean.data.qpos[jnp.array([0, 2, 3])])
+
+
+def test_dmp_prior_alone_often_fails_and_zero_residual_is_the_prior(env, expert):
+    prior, demo = priors.fit_dmp_prior(env, expert, jax.random.PRNGKey(12345), demo_duration=2.2)
+    assert demo["success"] == 1.0
+    residual_env = ResidualEnv(env, prior, "full_pose")
+    keys = jax.random.split(jax.random.PRNGKey(6), 64)
+
+    def episode(key):
+        s = residual_env.reset(key)
+        s, pos = jax.lax.scan(lambda s, _: (residual_env.step(s, jnp.zeros(6)), s.data.qpos[:3]), s, None, 60)
+        return s.metrics["success"], s.info["base_pos"] - s.info["goal_estimate_pos"]
+
+    success, base_end = jax.jit(jax.vmap(episode))(keys)
+    # The DMP converges laterally on the *estimated* goal (and presses a little below the seat, as the
+    # demonstration, which stopped on the hole's bottom, taught it) ...
+    assert float(jnp.abs(base_end[:, :2]).max()) < 5e-4
+    assert float(jnp.abs(base_end[:, 2]).max()) < 4e-3
+    # ... which is off by more than the clearance often enough that it fails a good share of episodes.
+    assert 0.2 <= float(success.mean()) <= 0.6

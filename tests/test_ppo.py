@@ -1,0 +1,89 @@
+"""The PPO loop: it learns, it is a pure function of its key, seeds vmap, the untrained residual is zero."""
+
+import dataclasses
+
+import flax.struct
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from envs.base import State
+from rlfd.config import TrainConfig
+from rlfd.ppo import PPO
+
+
+@dataclasses.dataclass(frozen=True)
+class PointReach:
+    """A tiny task with real dynamics and nothing to simulate: steer a 2-D point to a goal it observes.
+    Small enough that PPO must learn it in seconds; success is ending within 0.1 of the goal."""
+
+    observation_size: int = 4
+    action_size: int = 2
+
+    def reset(self, rng):
+        rng, k1, k2 = jax.random.split(rng, 3)
+        pos = jax.random.uniform(k1, (2,), minval=-0.5, maxval=0.5)
+        goal = jax.random.uniform(k2, (2,), minval=-0.5, maxval=0.5)
+        return self._state(pos, goal, rng, jnp.zeros(()))
+
+    def step(self, state, action):
+        pos = state.data["pos"] + 0.1 * jnp.clip(action, -1, 1)
+        new = self._state(pos, state.data["goal"], state.info["rng"], state.reward)
+        return new.replace(info=state.info)  # wrappers keep their entries in info
+
+    def _state(self, pos, goal, rng, _):
+        distance = jnp.linalg.norm(pos - goal)
+        success = (distance < 0.1).astype(jnp.float32)
+        return State(data={"pos": pos, "goal": goal}, obs=jnp.concatenate([pos, goal - pos]),
+                     reward=-distance, done=jnp.zeros(()), metrics={"success": success, "distance": distance},
+                     info={"rng": rng})
+
+
+def _config(**kw):
+    base = dict(num_envs=64, num_timesteps=64 * 10 * 4 * 12, episode_length=20, unroll_length=10, num_evals=4,
+                num_minibatches=4, num_updates_per_batch=4, eval_episodes=64, learning_rate=1e-3,
+                policy_hidden=(32, 32), value_hidden=(32, 32), discounting=0.9, init_noise_std=0.5)
+    base.update(kw)
+    return TrainConfig(**base)
+
+
+def test_ppo_learns_a_tiny_task():
+    ppo = PPO(_config(), PointReach())
+    state = ppo.init(jax.random.PRNGKey(0))
+    before = jax.jit(ppo.evaluate)(state)
+    _, metrics = jax.jit(ppo.train)(jax.random.PRNGKey(0))
+    after = jax.tree.map(lambda x: x[-1], metrics)
+    # The zero-initialised policy does not move; a trained one reaches most goals.
+    assert float(before["success"]) < 0.1
+    assert float(after["eval_success"]) > 0.7, metrics["eval_success"]
+    assert float(after["eval_return"]) > float(before["return"]) + 3.0
+    assert bool(jnp.all(metrics["env_steps"][1:] > metrics["env_steps"][:-1]))
+
+
+def test_untrained_residual_is_exactly_zero():
+    ppo = PPO(_config(), PointReach())
+    state = ppo.init(jax.random.PRNGKey(1))
+    policy = ppo.make_policy((state.normalizer, state.params.policy), deterministic=True)
+    obs = jax.random.normal(jax.random.PRNGKey(2), (16, 4)) * 10
+    action, _ = policy(obs, jax.random.PRNGKey(3))
+    np.testing.assert_array_equal(action, 0.0)
+    a = jax.jit(ppo.evaluate)(state)
+    b = jax.jit(lambda s: ppo.evaluate(s, zero_residual=True))(state)
+    for k in a:
+        np.testing.assert_array_equal(a[k], b[k])
+
+
+def test_train_is_pure_and_vmaps_over_seeds():
+    ppo = PPO(_config(num_evals=2, num_timesteps=64 * 10 * 2 * 2), PointReach())
+    train = jax.jit(ppo.train)
+    keys = jnp.stack([jax.random.PRNGKey(0), jax.random.PRNGKey(1)])
+    _, m0 = train(keys[0])
+    _, m0_again = train(keys[0])
+    _, m1 = train(keys[1])
+    _, mv = jax.jit(jax.vmap(ppo.train))(keys)
+    for k in m0:
+        np.testing.assert_array_equal(m0[k], m0_again[k])  # same key, same numbers
+        np.testing.assert_allclose(mv[k][0], m0[k], rtol=1e-4, atol=1e-5)
+        np.testing.assert_allclose(mv[k][1], m1[k], rtol=1e-4, atol=1e-5)
+    assert not np.allclose(m0["total_loss"], m1["total_loss"])  # seeds differ

@@ -1,0 +1,69 @@
+"""train.py end to end on the real peg task with a tiny budget, its determinism, and its user errors."""
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+import train
+
+ROOT = Path(__file__).resolve().parents[1]
+TINY = ["--num-envs", "16", "--num-minibatches", "4", "--unroll-length", "10", "--episode-length", "20",
+        "--num-timesteps", "320", "--num-evals", "2", "--eval-episodes", "8", "--demo-duration", "2.2"]
+
+
+@pytest.fixture(scope="module")
+def tiny_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("run")
+    assert train.main(TINY + ["--out", str(out), "--seeds", "2"]) == 0
+    return out
+
+
+def test_writes_valid_results(tiny_run):
+    r = json.loads((tiny_run / "results.json").read_text())
+    for key in ["env", "config", "seeds", "success_rate", "success_rate_mean", "success_rate_std",
+                "base_success_rate", "env_steps", "wall_time_s", "compile_time_s", "env_steps_per_s", "device"]:
+        assert key in r, key
+    assert r["env"] == "peg_insertion" and r["seeds"] == [0, 1]
+    assert len(r["success_rate"]) == 2 and len(r["base_success_rate"]) == 2
+    assert all(0.0 <= x <= 1.0 for x in r["success_rate"] + r["base_success_rate"])
+    assert r["env_steps"] == 320 and r["env_steps_per_s"] > 0 and r["compile_time_s"] > 0
+    assert r["config"]["num_envs"] == 16
+    rows = [json.loads(line) for line in (tiny_run / "metrics.jsonl").read_text().splitlines()]
+    assert len(rows) == 4 and {row["seed"] for row in rows} == {0, 1}
+    assert (tiny_run / "learning_curve.png").stat().st_size > 10_000
+    assert any((tiny_run / "checkpoints").iterdir())
+
+
+def test_same_seed_same_numbers(tiny_run, tmp_path):
+    assert train.main(TINY + ["--out", str(tmp_path), "--seeds", "1"]) == 0
+    again = [json.loads(line) for line in (tmp_path / "metrics.jsonl").read_text().splitlines()]
+    first = [json.loads(line) for line in (tiny_run / "metrics.jsonl").read_text().splitlines()]
+    first = [row for row in first if row["seed"] == 0]
+    for a, b in zip(first, again):
+        for key in ["total_loss", "policy_loss", "v_loss", "eval_success", "eval_return", "reward"]:
+            assert a[key] == b[key], key  # seed 0 inside a 2-seed vmap equals seed 0 alone
+
+
+@pytest.mark.parametrize("args, message", [
+    (["--env", "pegg"], "--env 'pegg' is not a task; valid: peg_insertion"),
+    (["--base", "msvf"], "--base 'msvf' is not a base policy; valid: none, dmp"),
+    (["--corrections", "rotation"], "--corrections 'rotation' is not valid; valid: translation, full_pose"),
+    (["--num-envs", "100", "--num-minibatches", "8"], "--num-envs 100 must be divisible by --num-minibatches 8"),
+    (["--num-envs", "0"], "--num-envs 0 must be a positive integer"),
+    (["--learning-rate", "-1"], "--learning-rate -1.0 must be in (0.0, 1.0]"),
+    (["--num-timesteps", "10"], "--num-timesteps 10 is below one update per evaluation"),
+])
+def test_bad_flags_exit_2_with_one_line(args, message, capsys):
+    assert train.main(args) == 2
+    err = capsys.readouterr().err.strip()
+    assert message in err and len(err.splitlines()) == 1
+
+
+def test_bad_flag_from_the_shell_exits_2_before_compiling():
+    p = subprocess.run([sys.executable, "train.py", "--env", "nope"], cwd=ROOT, capture_output=True, text=True,
+                       timeout=120)
+    assert p.returncode == 2
+    assert "error: --env 'nope' is not a task" in p.stderr and "Traceback" not in p.stderr
