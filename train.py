@@ -15,8 +15,25 @@ import numpy as np
 import tyro
 
 
-def run(config, progress: bool = True) -> dict:
-    """Trains `config` and writes its outputs; returns the results dict (also results.json)."""
+def over_seeds(fn, n_seeds: int):
+    """`jax.vmap(fn)` over a leading seed axis. One seed runs unbatched with the axis added back: a vmap
+    over a size-1 axis doubled the step time of MJX on CPU (measured 6.1 s vs 3.2 s per update)."""
+    import jax
+    import jax.numpy as jnp
+
+    if n_seeds > 1:
+        return jax.vmap(fn)
+
+    def single(x):
+        out = fn(jax.tree.map(lambda a: a[0], x))
+        return jax.tree.map(lambda a: jnp.asarray(a)[None], out)
+
+    return single
+
+
+def run(config, progress: bool = True, resume: bool = False) -> dict:
+    """Trains `config` and writes its outputs; returns the results dict (also results.json).
+    With `resume`, continues from the newest readable checkpoint in `config.out`."""
     import jax
     import jax.numpy as jnp
     from tqdm import tqdm
@@ -30,7 +47,6 @@ def run(config, progress: bool = True) -> dict:
     out = pathlib.Path(config.out)
     out.mkdir(parents=True, exist_ok=True)
     metrics_path = out / "metrics.jsonl"
-    metrics_path.unlink(missing_ok=True)
 
     env, prior_record = build_env(config)
     ppo = PPO(config, env)
@@ -38,17 +54,24 @@ def run(config, progress: bool = True) -> dict:
     keys = jnp.stack([jax.random.PRNGKey(s) for s in seeds])
 
     t_compile = time.time()
-    state = jax.jit(jax.vmap(ppo.init))(keys)
-    chunk = jax.jit(jax.vmap(ppo.train_chunk)).lower(state).compile()
-    evaluate_prior = jax.jit(jax.vmap(lambda s: ppo.evaluate(s, zero_residual=True))).lower(state).compile()
+    state = jax.jit(over_seeds(ppo.init, len(seeds)))(keys)
+    chunk = jax.jit(over_seeds(ppo.train_chunk, len(seeds))).lower(state).compile()
+    evaluate_prior = jax.jit(over_seeds(lambda s: ppo.evaluate(s, zero_residual=True), len(seeds))).lower(
+        state).compile()
     compile_time = time.time() - t_compile
 
     base = jax.device_get(evaluate_prior(state))
     checkpointer = Checkpointer(out / "checkpoints")
     rows: list[dict] = []
+    start = 0
+    if resume:
+        state, _, start = checkpointer.restore_latest_good(state)
+        rows = [r for r in results_lib.read_jsonl(metrics_path) if r["chunk"] < start]
+    metrics_path.write_text("")
+    results_lib.append_jsonl(metrics_path, rows)
     train_time = 0.0
-    bar = tqdm(range(config.num_evals), desc=f"{config.env} {config.base}+{config.corrections}",
-               unit="chunk", disable=not progress, dynamic_ncols=True)
+    bar = tqdm(range(start, config.num_evals), desc=f"{config.env} {config.base}+{config.corrections}",
+               unit="chunk", disable=not progress, dynamic_ncols=True, initial=start, total=config.num_evals)
     for i in bar:
         t0 = time.time()
         state, metrics = chunk(state)
@@ -66,15 +89,18 @@ def run(config, progress: bool = True) -> dict:
         results_lib.append_jsonl(metrics_path, chunk_rows)
         rows += chunk_rows
         checkpointer.save(i + 1, state, {"config": dataclasses.asdict(config), "chunk": i})
-        steps_done = (i + 1) * config.updates_per_eval * config.env_steps_per_update * len(seeds)
+        steps_done = (i + 1 - start) * config.updates_per_eval * config.env_steps_per_update * len(seeds)
         bar.set_postfix(success=f"{np.mean(metrics['eval_success']):.2f}",
                         train=f"{np.mean(metrics['train_success']):.2f}",
                         steps_s=f"{steps_done / train_time:,.0f}")
     bar.close()
     checkpointer.close()
+    if start == config.num_evals:  # resumed a finished run: report its last evaluation
+        metrics = {k: np.array([r[k] for r in rows if r["chunk"] == start - 1]) for k in ("eval_success",)}
 
     success = [float(x) for x in metrics["eval_success"]]
     env_steps = config.total_env_steps
+    trained = (config.num_evals - start) * config.updates_per_eval * config.env_steps_per_update  # this process
     device = jax.devices()[0]
     results = {
         "env": config.env,
@@ -91,8 +117,9 @@ def run(config, progress: bool = True) -> dict:
         "wall_time_s": round(time.time() - t_start, 2),
         "compile_time_s": round(compile_time, 2),
         "train_time_s": round(train_time, 2),
-        "env_steps_per_s": round(env_steps * len(seeds) / train_time, 1),
-        "physics_steps_per_s": round(env_steps * len(seeds) * env.env.n_substeps / train_time, 1),
+        "resumed_from_chunk": start if resume else None,
+        "env_steps_per_s": round(trained * len(seeds) / max(train_time, 1e-9), 1),
+        "physics_steps_per_s": round(trained * len(seeds) * env.env.n_substeps / max(train_time, 1e-9), 1),
         "device": f"{device.platform}:{device.device_kind}",
         "jax_version": jax.__version__,
     }
@@ -102,16 +129,46 @@ def run(config, progress: bool = True) -> dict:
     return results
 
 
+def resumed_config(directory: str):
+    """The config a run in `directory` was started with (stored in its checkpoints)."""
+    from rlfd.checkpoint import Checkpointer
+    from rlfd.config import ConfigError, TrainConfig
+
+    ckpt = pathlib.Path(directory) / "checkpoints"
+    if not ckpt.is_dir() or not any(p.name.isdigit() for p in ckpt.iterdir()):
+        raise ConfigError(f"--resume {directory}: no checkpoints/ with a saved chunk in it; "
+                          f"start a run with --out {directory} first")
+    checkpointer = Checkpointer(ckpt)
+    for step in reversed(checkpointer.all_steps()):
+        try:
+            meta = checkpointer._manager.restore(step, args=__import__("orbax.checkpoint").checkpoint.args.Composite(
+                metadata=__import__("orbax.checkpoint").checkpoint.args.JsonRestore()))["metadata"]
+            break
+        except Exception:
+            continue
+    else:
+        raise ConfigError(f"--resume {directory}: no readable checkpoint metadata")
+    fields = {f.name for f in dataclasses.fields(TrainConfig)}
+    values = {k: tuple(v) if isinstance(v, list) else v for k, v in meta["config"].items() if k in fields}
+    return dataclasses.replace(TrainConfig(**values), out=str(directory), resume="")
+
+
 def main(argv: list[str] | None = None) -> int:
     from rlfd.config import ConfigError, TrainConfig, validate
 
     config = tyro.cli(TrainConfig, args=argv)
+    resume = bool(config.resume)
     try:
+        if resume:
+            config = resumed_config(config.resume)
+        elif (pathlib.Path(config.out) / "checkpoints").is_dir():
+            raise ConfigError(f"--out {config.out} already holds a run; continue it with --resume {config.out} "
+                              f"or choose another --out (nothing is overwritten)")
         validate(config)
     except ConfigError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
-    r = run(config)
+    r = run(config, resume=resume)
     print(f"success {r['success_rate_mean']:.3f} +- {r['success_rate_std']:.3f} over {len(r['seeds'])} seed(s) "
           f"(prior alone {np.mean(r['base_success_rate']):.3f}); {r['env_steps_per_s']:,.0f} env steps/s, "
           f"compile {r['compile_time_s']:.0f} s, wall {r['wall_time_s']:.0f} s on {r['device']}; "

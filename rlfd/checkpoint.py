@@ -4,6 +4,7 @@ temporary directory and renames it when complete)."""
 from __future__ import annotations
 
 import pathlib
+import sys
 from typing import Any
 
 import jax
@@ -48,6 +49,24 @@ class Checkpointer:
         leaves = [saved[str(i)] if str(i) in saved else jnp.zeros(leaf.shape, leaf.dtype)
                   for i, leaf in enumerate(leaves)]
         return jax.tree.unflatten(treedef, leaves), restored["metadata"]
+
+    def all_steps(self) -> list[int]:
+        return sorted(self._manager.all_steps())
+
+    def restore_latest_good(self, like: Any) -> tuple[Any, dict, int]:
+        """The newest checkpoint that restores; a corrupt or partial one is reported and skipped."""
+        steps = self.all_steps()
+        if not steps:
+            raise FileNotFoundError(f"no checkpoint in {self.directory}")
+        for step in reversed(steps):
+            try:
+                state, metadata = self.restore(like, step)
+                return state, metadata, step
+            except Exception as e:  # orbax raises many types for a damaged directory
+                print(f"warning: checkpoint {step} in {self.directory} is unreadable "
+                      f"({type(e).__name__}: {str(e).splitlines()[0][:200]}); trying the previous one",
+                      file=sys.stderr)
+        raise FileNotFoundError(f"no readable checkpoint in {self.directory} (tried steps {steps})")
 
     def close(self) -> None:
         self._manager.close()

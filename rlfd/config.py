@@ -23,7 +23,7 @@ class TrainConfig:
     """Residual corrections: translation, or full_pose (translation + rotation, Q_f = Q_d o Q_b)."""
     num_envs: int = 256
     """Parallel training envs per seed."""
-    num_timesteps: int = 700_000
+    num_timesteps: int = 640_000
     """Training env steps per seed."""
     episode_length: int = 50
     """Control steps per episode."""
@@ -31,19 +31,21 @@ class TrainConfig:
     """Seeds trained at once in one vmap (seed, seed+1, ...)."""
     seed: int = 0
     """First seed."""
-    eval_episodes: int = 128
+    eval_episodes: int = 100
     """Deterministic evaluation episodes per seed, the same episodes for the prior and the residual."""
-    num_evals: int = 7
+    num_evals: int = 5
     """Evaluations (and checkpoints, and progress-bar updates) over training."""
     out: str = "runs/latest"
     """Output directory: results.json, metrics.jsonl, learning_curve.png, checkpoints/."""
+    resume: str = ""
+    """Continue the run in this directory from its newest readable checkpoint, with its saved config."""
     dense_reward: bool = False
     """Add a distance term to the sparse success indicator."""
     # PPO (Brax's names).
     unroll_length: int = 20
     num_minibatches: int = 8
     num_updates_per_batch: int = 4
-    learning_rate: float = 3e-4
+    learning_rate: float = 5e-4
     entropy_cost: float = 1e-3
     discounting: float = 0.97
     gae_lambda: float = 0.95

@@ -50,7 +50,9 @@ class PPO:
         self.networks = ppo_networks.make_ppo_networks(
             env.observation_size,
             env.action_size,
-            preprocess_observations_fn=running_statistics.normalize,
+            # Clipped: some observations (the contact wrench, tilt) are exactly zero in the first batches, so
+            # their running std starts at the floor and would blow the first contacts up to ~1e5.
+            preprocess_observations_fn=functools.partial(running_statistics.normalize, max_abs_value=10.0),
             policy_hidden_layer_sizes=c.policy_hidden,
             value_hidden_layer_sizes=c.value_hidden,
             distribution_type="normal",  # bounded by the composition's clip, not a tanh
@@ -81,8 +83,22 @@ class PPO:
         )
         normalizer = running_statistics.init_state(jax.ShapeDtypeStruct((self.env.observation_size,), jnp.float32))
         env_state = self.train_env.reset(jax.random.split(k_env, c.num_envs))
+        env_state, normalizer = self._warm_up_normalizer(env_state, normalizer)
         return TrainState(params=params, opt_state=self.optimizer.init(params), normalizer=normalizer,
                           env_state=env_state, key=key, eval_key=k_eval, env_steps=jnp.zeros((), jnp.int32))
+
+    def _warm_up_normalizer(self, env_state, normalizer):
+        """One episode of the prior alone (zero residual) per env, to seed the observation statistics.
+        Without it, signals that are exactly zero before the first contact (wrench, tilt) start with a
+        std at the floor and the first contacts normalise to ~1e5. Not counted as training steps."""
+        zeros = jnp.zeros((self.config.num_envs, self.env.action_size))
+
+        def body(s, _):
+            s = self.train_env.step(s, zeros)
+            return s, s.obs
+
+        env_state, obs = jax.lax.scan(body, env_state, None, length=self.config.episode_length)
+        return env_state, running_statistics.update(normalizer, obs)
 
     # ------------------------------------------------------------------ one update
     def update(self, state: TrainState) -> tuple[TrainState, dict[str, jax.Array]]:

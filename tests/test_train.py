@@ -38,13 +38,14 @@ def test_writes_valid_results(tiny_run):
 
 
 def test_same_seed_same_numbers(tiny_run, tmp_path):
-    assert train.main(TINY + ["--out", str(tmp_path), "--seeds", "1"]) == 0
-    again = [json.loads(line) for line in (tmp_path / "metrics.jsonl").read_text().splitlines()]
+    out = tmp_path / "again"
+    assert train.main(TINY + ["--out", str(out), "--seeds", "2"]) == 0
+    again = [json.loads(line) for line in (out / "metrics.jsonl").read_text().splitlines()]
     first = [json.loads(line) for line in (tiny_run / "metrics.jsonl").read_text().splitlines()]
-    first = [row for row in first if row["seed"] == 0]
+    assert len(first) == len(again) == 4
     for a, b in zip(first, again):
-        for key in ["total_loss", "policy_loss", "v_loss", "eval_success", "eval_return", "reward"]:
-            assert a[key] == b[key], key  # seed 0 inside a 2-seed vmap equals seed 0 alone
+        assert {k: v for k, v in a.items() if k != "wall_time_s"} == {k: v for k, v in b.items() if k != "wall_time_s"}
+    assert first[0]["total_loss"] != first[1]["total_loss"]  # the two seeds are different runs
 
 
 @pytest.mark.parametrize("args, message", [
@@ -67,3 +68,39 @@ def test_bad_flag_from_the_shell_exits_2_before_compiling():
                        timeout=120)
     assert p.returncode == 2
     assert "error: --env 'nope' is not a task" in p.stderr and "Traceback" not in p.stderr
+
+
+def _rows(path):
+    return [json.loads(line) for line in (path / "metrics.jsonl").read_text().splitlines()]
+
+
+def test_resume_after_losing_the_last_checkpoint_gives_the_same_numbers(tiny_run, tmp_path, capsys):
+    """A run that died after chunk 1 (its chunk-2 checkpoint never written) resumes to the same end,
+    and a damaged newest checkpoint is reported and skipped."""
+    import shutil
+
+    run = tmp_path / "run"
+    shutil.copytree(tiny_run, run)
+    shutil.rmtree(run / "checkpoints" / "2")  # as if killed during chunk 2
+    (run / "results.json").unlink()
+    assert train.main(["--resume", str(run)]) == 0
+    assert len(_rows(run)) == len(_rows(tiny_run)) == 4
+    assert _rows(run) == [{**r, "wall_time_s": a["wall_time_s"]} for r, a in zip(_rows(tiny_run), _rows(run))]
+    done = json.loads((run / "results.json").read_text())
+    assert done["success_rate"] == json.loads((tiny_run / "results.json").read_text())["success_rate"]
+    assert done["resumed_from_chunk"] == 1
+
+    # Now damage the newest checkpoint: resume must fall back to the one before, and say so.
+    for f in (run / "checkpoints" / "2").rglob("*"):
+        if f.is_file():
+            f.write_bytes(b"garbage")
+    capsys.readouterr()
+    assert train.main(["--resume", str(run)]) == 0
+    err = capsys.readouterr().err
+    assert "checkpoint 2" in err and "unreadable" in err
+    assert json.loads((run / "results.json").read_text())["success_rate"] == done["success_rate"]
+
+
+def test_refuses_to_overwrite_a_run(tiny_run, capsys):
+    assert train.main(TINY + ["--out", str(tiny_run)]) == 2
+    assert "already holds a run; continue it with --resume" in capsys.readouterr().err

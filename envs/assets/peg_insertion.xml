@@ -30,7 +30,7 @@
   <worldbody>
     <light pos="0 -0.3 0.6" dir="0 0.4 -1"/>
     <!-- Visual floor only: it collides with nothing. -->
-    <geom name="floor" type="plane" size="0.3 0.3 0.01" pos="0 0 -0.03" material="grid"/>
+    <geom name="floor" type="plane" size="0.3 0.3 0.01" pos="0 0 -0.0255" material="grid"/>
     <!-- Hole: 21 mm square opening (peg 20 mm: 0.5 mm clearance per side),
          25 mm deep, rim at z = 0 of the hole frame. -->
     <body name="hole" mocap="true" pos="0 0 0">
@@ -38,7 +38,9 @@
       <geom name="wall_nx" type="box" size="0.01475 0.04 0.0125" pos="-0.02525 0 -0.0125" material="plate"/>
       <geom name="wall_py" type="box" size="0.0105 0.01475 0.0125" pos="0 0.02525 -0.0125" material="plate"/>
       <geom name="wall_ny" type="box" size="0.0105 0.01475 0.0125" pos="0 -0.02525 -0.0125" material="plate"/>
-      <geom name="bottom" type="box" size="0.04 0.04 0.0025" pos="0 0 -0.0275" material="plate"/>
+      <!-- The bottom is a plane (plane-box collision is cheaper than box-box); the walls keep
+           the peg off it everywhere but inside the hole. -->
+      <geom name="bottom" type="plane" size="0.04 0.04 0.01" pos="0 0 -0.025" material="plate"/>
     </body>
     <!-- Peg: 20 x 20 x 60 mm. Mass and inertia are those of peg plus wrist,
          what the impedance controller moves. -->
