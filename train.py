@@ -138,16 +138,10 @@ def resumed_config(directory: str):
     if not ckpt.is_dir() or not any(p.name.isdigit() for p in ckpt.iterdir()):
         raise ConfigError(f"--resume {directory}: no checkpoints/ with a saved chunk in it; "
                           f"start a run with --out {directory} first")
-    checkpointer = Checkpointer(ckpt)
-    for step in reversed(checkpointer.all_steps()):
-        try:
-            meta = checkpointer._manager.restore(step, args=__import__("orbax.checkpoint").checkpoint.args.Composite(
-                metadata=__import__("orbax.checkpoint").checkpoint.args.JsonRestore()))["metadata"]
-            break
-        except Exception:
-            continue
-    else:
-        raise ConfigError(f"--resume {directory}: no readable checkpoint metadata")
+    try:
+        meta = Checkpointer(ckpt).latest_metadata()
+    except FileNotFoundError as e:
+        raise ConfigError(f"--resume {directory}: {e}") from None
     fields = {f.name for f in dataclasses.fields(TrainConfig)}
     values = {k: tuple(v) if isinstance(v, list) else v for k, v in meta["config"].items() if k in fields}
     return dataclasses.replace(TrainConfig(**values), out=str(directory), resume="")

@@ -50,6 +50,16 @@ class Checkpointer:
                   for i, leaf in enumerate(leaves)]
         return jax.tree.unflatten(treedef, leaves), restored["metadata"]
 
+    def latest_metadata(self) -> dict:
+        """The JSON metadata (config, chunk) of the newest checkpoint whose metadata reads."""
+        for step in reversed(self.all_steps()):
+            try:
+                return self._manager.restore(step, args=ocp.args.Composite(metadata=ocp.args.JsonRestore()))[
+                    "metadata"]
+            except Exception:  # a damaged checkpoint: the one before may be whole
+                continue
+        raise FileNotFoundError(f"no readable checkpoint metadata in {self.directory}")
+
     def all_steps(self) -> list[int]:
         return sorted(self._manager.all_steps())
 

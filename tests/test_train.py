@@ -56,6 +56,7 @@ def test_same_seed_same_numbers(tiny_run, tmp_path):
     (["--num-envs", "0"], "--num-envs 0 must be a positive integer"),
     (["--learning-rate", "-1"], "--learning-rate -1.0 must be in (0.0, 1.0]"),
     (["--num-timesteps", "10"], "--num-timesteps 10 is below one update per evaluation"),
+    (["--resume", "/nonexistent/run"], "--resume /nonexistent/run: no checkpoints/ with a saved chunk in it"),
 ])
 def test_bad_flags_exit_2_with_one_line(args, message, capsys):
     assert train.main(args) == 2
