@@ -1,4 +1,7 @@
-"""Train a residual policy on a behavioural prior: `python train.py --help`.
+"""Train a residual policy on a behavioural prior, and evaluate one.
+
+    python train.py --help                      # train (the default command)
+    python train.py eval --checkpoint DIR       # evaluate an exported policy, optionally render a video
 
 Every seed trains inside one `jax.vmap`, compiled once; the host only loops over chunks
 (an evaluation and a checkpoint each) to draw the progress bar and write the outputs.
@@ -6,13 +9,25 @@ Every seed trains inside one `jax.vmap`, compiled once; the host only loops over
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
+import io
+import os
 import pathlib
 import sys
 import time
 
+# Offscreen rendering needs a headless GL backend, fixed when mujoco is first imported.
+os.environ.setdefault("MUJOCO_GL", "egl")
+
 import numpy as np
 import tyro
+
+TRAIN_DESCRIPTION = ("Train a residual policy by PPO on top of a behavioural prior, in one compiled loop. "
+                     "Evaluate or film a trained policy with `train.py eval --checkpoint DIR` "
+                     "(see `train.py eval --help`).")
+EXIT_USER_ERROR = 2
+EXIT_NAN = 3
 
 
 def over_seeds(fn, n_seeds: int):
@@ -40,7 +55,9 @@ def run(config, progress: bool = True, resume: bool = False) -> dict:
 
     from rlfd import results as results_lib
     from rlfd.checkpoint import Checkpointer
-    from rlfd.experiment import build_env
+    from rlfd.demos import save_demo
+    from rlfd.experiment import build
+    from rlfd.policy import export_policy
     from rlfd.ppo import PPO
 
     t_start = time.time()
@@ -48,7 +65,10 @@ def run(config, progress: bool = True, resume: bool = False) -> dict:
     out.mkdir(parents=True, exist_ok=True)
     metrics_path = out / "metrics.jsonl"
 
-    env, prior_record = build_env(config)
+    experiment = build(config)
+    env, prior_record = experiment.env, experiment.prior_record
+    if experiment.demo is not None:
+        save_demo(out / "demo.npz", experiment.demo)
     ppo = PPO(config, env)
     seeds = [config.seed + i for i in range(config.seeds)]
     keys = jnp.stack([jax.random.PRNGKey(s) for s in seeds])
@@ -69,6 +89,7 @@ def run(config, progress: bool = True, resume: bool = False) -> dict:
         rows = [r for r in results_lib.read_jsonl(metrics_path) if r["chunk"] < start]
     metrics_path.write_text("")
     results_lib.append_jsonl(metrics_path, rows)
+    writers = _tensorboard_writers(out, seeds) if config.tensorboard else None
     train_time = 0.0
     bar = tqdm(range(start, config.num_evals), desc=f"{config.env} {config.base}+{config.corrections}",
                unit="chunk", disable=not progress, dynamic_ncols=True, initial=start, total=config.num_evals)
@@ -77,16 +98,27 @@ def run(config, progress: bool = True, resume: bool = False) -> dict:
         state, metrics = chunk(state)
         metrics = jax.device_get(metrics)
         train_time += time.time() - t0
-        if not np.all(np.isfinite(metrics["total_loss"])):
-            bad = [s for s, v in zip(seeds, metrics["total_loss"]) if not np.isfinite(v)]
-            raise FloatingPointError(f"loss became NaN/Inf in chunk {i} (seeds {bad}); "
-                                     f"last good checkpoint kept in {checkpointer.directory}")
+        first_bad = np.asarray(metrics.pop("first_nonfinite_update"))
+        if np.any(first_bad >= 0) or not np.all(np.isfinite(metrics["total_loss"])):
+            bar.close()
+            checkpointer.close()
+            bad = [s for s, u in zip(seeds, first_bad) if u >= 0]
+            # 1-based over the run; a loss that is non-finite only in the chunk's mean counts as its first update
+            update = i * config.updates_per_eval + (int(first_bad[first_bad >= 0].min()) if bad else 0) + 1
+            kept = checkpointer.latest_step()
+            raise FloatingPointError(
+                f"the PPO loss became NaN/Inf at update {update} of {config.num_evals * config.updates_per_eval} "
+                f"(chunk {i}, seeds {bad}); training stopped, nothing of that chunk was saved; "
+                + (f"the last good checkpoint (chunk {kept}) is kept in {checkpointer.directory}" if kept
+                   else "no checkpoint had been written yet"))
         wall = time.time() - t_start
         chunk_rows = [{"seed": s, "chunk": i, "wall_time_s": round(wall, 3),
                        **{k: float(np.asarray(v)[j]) for k, v in metrics.items()}} for j, s in enumerate(seeds)]
         for r in chunk_rows:
             r["env_steps"] = int(r["env_steps"])
         results_lib.append_jsonl(metrics_path, chunk_rows)
+        if writers is not None:
+            results_lib.log_tensorboard(writers, chunk_rows)
         rows += chunk_rows
         checkpointer.save(i + 1, state, {"config": dataclasses.asdict(config), "chunk": i})
         steps_done = (i + 1 - start) * config.updates_per_eval * config.env_steps_per_update * len(seeds)
@@ -95,6 +127,9 @@ def run(config, progress: bool = True, resume: bool = False) -> dict:
                         steps_s=f"{steps_done / train_time:,.0f}")
     bar.close()
     checkpointer.close()
+    if writers is not None:
+        for w in writers.values():
+            w.close()
     if start == config.num_evals:  # resumed a finished run: report its last evaluation
         metrics = {k: np.array([r[k] for r in rows if r["chunk"] == start - 1]) for k in ("eval_success",)}
 
@@ -123,10 +158,25 @@ def run(config, progress: bool = True, resume: bool = False) -> dict:
         "device": f"{device.platform}:{device.device_kind}",
         "jax_version": jax.__version__,
     }
+    # The exported policy is the best seed's (ties: the first), loadable without any training state.
+    best = int(np.argmax(success))
+    pick = lambda tree: jax.tree.map(lambda x: x[best], tree)  # noqa: E731
+    export_policy(out / "policy", config, pick(state.normalizer), pick(state.params.policy), env.observation_size,
+                  env.action_size, experiment.demo,
+                  {"seed": seeds[best], "success_rate": success[best], "eval_episodes": config.eval_episodes,
+                   "env_steps": env_steps, "prior": prior_record})
+    results["policy"] = {"directory": str(out / "policy"), "seed": seeds[best]}
     results_lib.write_json_atomic(out / "results.json", results)
     results_lib.plot_learning_curves(rows, results["base_success_rate"], out / "learning_curve.png",
-                                     f"{config.env}: {config.base} + {config.corrections} residual")
+                                     f"{config.env}: {config.base} + {config.corrections} residual",
+                                     base_return=[float(x) for x in base["return"]])
     return results
+
+
+def _tensorboard_writers(out: pathlib.Path, seeds: list[int]) -> dict:
+    from tensorboardX import SummaryWriter
+
+    return {s: SummaryWriter(str(out / "tensorboard" / f"seed_{s}")) for s in seeds}
 
 
 def resumed_config(directory: str):
@@ -147,22 +197,129 @@ def resumed_config(directory: str):
     return dataclasses.replace(TrainConfig(**values), out=str(directory), resume="")
 
 
-def main(argv: list[str] | None = None) -> int:
-    from rlfd.config import ConfigError, TrainConfig, validate
+def parse(config_class, argv: list[str] | None, prog: str, description: str | None = None):
+    """tyro's parse, with its boxed error turned into one `error:` line (exit 2); --help prints as usual."""
+    import difflib
 
-    config = tyro.cli(TrainConfig, args=argv)
-    resume = bool(config.resume)
+    from rlfd.config import ConfigError
+
+    err = io.StringIO()
     try:
+        with contextlib.redirect_stderr(err):
+            return tyro.cli(config_class, args=argv, prog=prog, description=description)
+    except SystemExit as e:
+        if e.code in (0, None):
+            sys.stderr.write(err.getvalue())
+            raise
+        # The box's text up to its first divider, on one line.
+        body = []
+        for line in err.getvalue().splitlines()[1:]:
+            text = line.strip().strip("│").strip()
+            if text.startswith("─") or line.strip().startswith("╰"):
+                break
+            body.append(text)
+        message = " ".join(" ".join(body).split())
+        flags = ["--" + f.name.replace("_", "-") for f in dataclasses.fields(config_class)]
+        unknown = [a.split("=")[0] for a in (argv or []) if a.startswith("--") and a.split("=")[0] not in flags]
+        close = sorted({m for a in unknown for m in difflib.get_close_matches(a, flags, n=2)})
+        if "Unrecognized options" in message and close:
+            message += f"; did you mean {' or '.join(close)}?"
+        raise ConfigError(message + f" (see {prog} --help)") from None
+
+
+def evaluate_policy(config) -> dict:
+    """`train.py eval`: the exported policy and its prior alone on the same fresh episodes, and a video."""
+    import jax
+    import jax.numpy as jnp
+
+    from rlfd import evaluation, results as results_lib
+    from rlfd.policy import load_policy
+
+    t_start = time.time()
+    policy = load_policy(config.checkpoint)
+    env = policy.make_env()
+    length = policy.config.episode_length
+    if config.video:  # fail before evaluating if offscreen rendering is unavailable
+        from rlfd.render import make_renderer
+
+        make_renderer(env.env.mj_model, config.width, config.height).close()
+    keys = jax.random.split(jax.random.PRNGKey(config.seed), config.episodes)
+    run_eval = jax.jit(lambda keys, zero: evaluation.evaluate(env, policy.act, keys, length, zero),
+                       static_argnums=1)
+    residual = jax.device_get(run_eval(keys, False))
+    prior = jax.device_get(run_eval(keys, True))
+    out = {"policy": str(policy.directory), "env": policy.config.env, "episodes": config.episodes,
+           "seed": config.seed, "success_rate": float(residual["success"]),
+           "base_success_rate": float(prior["success"]),
+           "metrics": {k: float(v) for k, v in residual.items()},
+           "base_metrics": {k: float(v) for k, v in prior.items()}}
+    if config.video:
+        from rlfd.render import render_frames, write_video
+
+        def keep(s):
+            return {"qpos": s.data.qpos, "mocap_pos": s.data.mocap_pos, "mocap_quat": s.data.mocap_quat,
+                    "estimate": s.info["goal_estimate_pos"], "target": s.info["base_pos"],
+                    "success": s.metrics["success"]}
+
+        def episode(key):  # the reset state, then every control step
+            _, (_, _, kept) = evaluation.rollout(env, policy.act, key, length, keep=keep)
+            return jax.tree.map(lambda a, b: jnp.concatenate([a[None], b]), keep(env.reset(key)), kept)
+
+        n = min(config.video_episodes, config.episodes)
+        frames = jax.device_get(jax.jit(jax.vmap(episode))(keys[:n]))
+        hold = int(round(0.5 / env.dt))  # half a second on each episode's last frame
+        frames = {k: np.concatenate([np.concatenate([v[e], np.repeat(v[e][-1:], hold, 0)]) for e in range(n)])
+                  for k, v in frames.items()}
+        images = render_frames(env.env.mj_model, frames, config.width, config.height)
+        write_video(config.video, images, fps=1.0 / env.dt)
+        import imageio.v2 as imageio
+
+        still = pathlib.Path(config.video).with_suffix(".png")
+        imageio.imwrite(still, images[len(images) // (2 * n)])  # mid-first-episode frame, for reports
+        out["video"] = {"path": str(config.video), "frames": int(len(images)), "fps": 1.0 / env.dt,
+                        "episodes": n, "still": str(still)}
+    out["wall_time_s"] = round(time.time() - t_start, 2)
+    path = pathlib.Path(config.out) if config.out else policy.directory / "eval.json"
+    results_lib.write_json_atomic(path, out)
+    out["json"] = str(path)
+    return out
+
+
+def main(argv: list[str] | None = None) -> int:
+    from envs.base import AssetError
+    from rlfd.config import ConfigError, EvalConfig, TrainConfig, validate, validate_eval
+
+    argv = sys.argv[1:] if argv is None else list(argv)
+    try:
+        if argv[:1] == ["eval"]:
+            from rlfd.render import RenderError
+
+            config = parse(EvalConfig, argv[1:], "train.py eval")
+            validate_eval(config)
+            try:
+                r = evaluate_policy(config)
+            except RenderError as e:
+                raise ConfigError(str(e)) from None
+            video = f"; video {r['video']['path']} ({r['video']['frames']} frames)" if "video" in r else ""
+            print(f"{r['env']}: success {r['success_rate']:.3f} (prior alone {r['base_success_rate']:.3f}) over "
+                  f"{r['episodes']} episodes{video}; written to {r['json']}")
+            return 0
+        config = parse(TrainConfig, argv, "train.py", TRAIN_DESCRIPTION)
+        resume = bool(config.resume)
         if resume:
             config = resumed_config(config.resume)
         elif (pathlib.Path(config.out) / "checkpoints").is_dir():
             raise ConfigError(f"--out {config.out} already holds a run; continue it with --resume {config.out} "
                               f"or choose another --out (nothing is overwritten)")
         validate(config)
-    except ConfigError as e:
+    except (ConfigError, AssetError) as e:
         print(f"error: {e}", file=sys.stderr)
-        return 2
-    r = run(config, resume=resume)
+        return EXIT_USER_ERROR
+    try:
+        r = run(config, resume=resume)
+    except FloatingPointError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return EXIT_NAN
     print(f"success {r['success_rate_mean']:.3f} +- {r['success_rate_std']:.3f} over {len(r['seeds'])} seed(s) "
           f"(prior alone {np.mean(r['base_success_rate']):.3f}); {r['env_steps_per_s']:,.0f} env steps/s, "
           f"compile {r['compile_time_s']:.0f} s, wall {r['wall_time_s']:.0f} s on {r['device']}; "

@@ -29,10 +29,27 @@ class Args:
     seeds: int = 5
     num_envs: int = 256
     num_timesteps: int = 700_000
+    num_minibatches: int = 8
     num_evals: int = 7
     eval_episodes: int = 128
     corrections: tuple[str, ...] = ("translation", "full_pose")
     out: str = "runs/table45"
+
+
+def write_table(out: Path, rows: list[dict], base_rates) -> str:
+    """table.json and table.md from the rows so far (written after every row: a cut-off sweep keeps them)."""
+    rows = [{"corrections": "none", "policy": "DMP alone", "success_mean": float(np.mean(base_rates)),
+             "success_std": float(np.std(base_rates)), "per_seed": base_rates, "paper_peg": PAPER["none"]}] + rows
+    (out / "table.json").write_text(json.dumps(rows, indent=2))
+    lines = ["| corrections | policy | success (mean ± std over seeds) | per seed | rLfD real robot, peg |",
+             "|---|---|---|---|---|"]
+    for row in rows:
+        per_seed = ", ".join(f"{100 * x:.1f}" for x in row["per_seed"])
+        lines.append(f"| {row['corrections']} | {row['policy']} | {100 * row['success_mean']:.1f}% ± "
+                     f"{100 * row['success_std']:.1f} | {per_seed} | {100 * row['paper_peg']:.1f}% |")
+    text = "\n".join(lines) + "\n"
+    (out / "table.md").write_text(text)
+    return text
 
 
 def main(args: Args) -> None:
@@ -42,7 +59,8 @@ def main(args: Args) -> None:
     base_rates = None
     for corrections in args.corrections:
         config = TrainConfig(env=args.env, corrections=corrections, seeds=args.seeds, num_envs=args.num_envs,
-                             num_timesteps=args.num_timesteps, num_evals=args.num_evals,
+                             num_timesteps=args.num_timesteps, num_minibatches=args.num_minibatches,
+                             num_evals=args.num_evals,
                              eval_episodes=args.eval_episodes, out=str(out / corrections))
         validate(config)
         r = train.run(config)
@@ -52,15 +70,7 @@ def main(args: Args) -> None:
                      "wall_time_s": r["wall_time_s"], "compile_time_s": r["compile_time_s"],
                      "env_steps_per_seed": r["env_steps"], "env_steps_per_s": r["env_steps_per_s"],
                      "device": r["device"], "paper_peg": PAPER[corrections]})
-    rows.insert(0, {"corrections": "none", "policy": "DMP alone", "success_mean": float(np.mean(base_rates)),
-                    "success_std": float(np.std(base_rates)), "per_seed": base_rates, "paper_peg": PAPER["none"]})
-    (out / "table.json").write_text(json.dumps(rows, indent=2))
-    lines = ["| corrections | policy | success (mean ± std over seeds) | rLfD real robot, peg |", "|---|---|---|---|"]
-    for row in rows:
-        lines.append(f"| {row['corrections']} | {row['policy']} | {100 * row['success_mean']:.1f}% ± "
-                     f"{100 * row['success_std']:.1f} | {100 * row['paper_peg']:.1f}% |")
-    (out / "table.md").write_text("\n".join(lines) + "\n")
-    print("\n".join(lines))
+        print(write_table(out, rows, base_rates), flush=True)
 
 
 if __name__ == "__main__":

@@ -41,6 +41,11 @@ class TrainConfig:
     """Continue the run in this directory from its newest readable checkpoint, with its saved config."""
     dense_reward: bool = False
     """Add a distance term to the sparse success indicator."""
+    demo: str = ""
+    """Fit the DMP to this demonstration (.npz with times (T,), positions (T,3), quaternions (T,4) wxyz)
+    instead of recording one from the scripted expert. Every run saves the demo it used as demo.npz."""
+    tensorboard: bool = False
+    """Also log the metrics to OUT/tensorboard/ (one run per seed) for TensorBoard."""
     # PPO (Brax's names).
     unroll_length: int = 20
     num_minibatches: int = 8
@@ -109,6 +114,10 @@ def validate(c: TrainConfig) -> None:
         v = getattr(c, name)
         if not (lo < v <= hi):
             raise ConfigError(f"--{name.replace('_', '-')} {v} must be in ({lo}, {hi}]")
+    for f in dataclasses.fields(c):
+        v = getattr(c, f.name)
+        if isinstance(v, float) and not math.isfinite(v):
+            raise ConfigError(f"--{f.name.replace('_', '-')} {v} must be a finite number")
     for name in ["entropy_cost", "max_grad_norm", "reward_scaling"]:
         if getattr(c, name) < 0:
             raise ConfigError(f"--{name.replace('_', '-')} {getattr(c, name)} must be >= 0")
@@ -116,3 +125,45 @@ def validate(c: TrainConfig) -> None:
         raise ConfigError(f"layer sizes must be positive: policy {c.policy_hidden}, value {c.value_hidden}")
     if c.base == "dmp" and not (0.1 <= c.demo_duration):
         raise ConfigError(f"--demo-duration {c.demo_duration} must be at least 0.1 s")
+    if c.demo:
+        if c.base != "dmp":
+            raise ConfigError(f"--demo {c.demo} is only used by --base dmp, not --base {c.base}")
+        from rlfd.demos import load_demo  # raises DemoError (a ConfigError) naming the file and the problem
+
+        load_demo(c.demo)
+
+
+@dataclasses.dataclass(frozen=True)
+class EvalConfig:
+    """Evaluate a trained policy: `python train.py eval --checkpoint DIR`."""
+
+    checkpoint: str
+    """A run directory (its policy/ is used) or an exported policy directory."""
+    episodes: int = 100
+    """Deterministic evaluation episodes (fresh ones, not the training evaluation's)."""
+    seed: int = 1000
+    """Seed of the evaluation episodes."""
+    video: str = ""
+    """Write a rollout video here (.mp4 or .gif), rendered offscreen with mujoco.Renderer."""
+    video_episodes: int = 4
+    """Episodes shown one after another in the video."""
+    width: int = 480
+    """Video width, pixels."""
+    height: int = 360
+    """Video height, pixels."""
+    out: str = ""
+    """Write the evaluation as JSON here (default: eval.json in the policy directory)."""
+
+
+def validate_eval(c: EvalConfig) -> None:
+    import pathlib
+
+    for name in ["episodes", "video_episodes", "width", "height"]:
+        if getattr(c, name) < 1:
+            raise ConfigError(f"--{name.replace('_', '-')} {getattr(c, name)} must be a positive integer")
+    if c.seed < 0:
+        raise ConfigError(f"--seed {c.seed} must be >= 0")
+    if c.video and pathlib.Path(c.video).suffix.lower() not in (".mp4", ".gif"):
+        raise ConfigError(f"--video {c.video}: the file must end in .mp4 or .gif")
+    if c.width > 4096 or c.height > 4096:
+        raise ConfigError(f"--width {c.width} / --height {c.height}: at most 4096 pixels")

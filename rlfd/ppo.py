@@ -22,6 +22,7 @@ from brax.training.agents.ppo import losses as ppo_losses
 from brax.training.agents.ppo import networks as ppo_networks
 
 from envs.wrappers import AutoResetEnv, VmapEnv
+from rlfd import evaluation
 from rlfd.config import TrainConfig
 
 
@@ -40,6 +41,23 @@ def _zeros_init():
     return jax.nn.initializers.zeros
 
 
+def make_networks(config: TrainConfig, observation_size: int, action_size: int) -> ppo_networks.PPONetworks:
+    """Brax's PPO policy and value networks for the residual (also rebuilt by rlfd.policy.load_policy)."""
+    return ppo_networks.make_ppo_networks(
+        observation_size,
+        action_size,
+        # Clipped: some observations (the contact wrench, tilt) are exactly zero in the first batches, so
+        # their running std starts at the floor and would blow the first contacts up to ~1e5.
+        preprocess_observations_fn=functools.partial(running_statistics.normalize, max_abs_value=10.0),
+        policy_hidden_layer_sizes=config.policy_hidden,
+        value_hidden_layer_sizes=config.value_hidden,
+        distribution_type="normal",  # bounded by the composition's clip, not a tanh
+        noise_std_type="log",
+        init_noise_std=config.init_noise_std,
+        mean_kernel_init_fn=_zeros_init,  # zero residual at init: the stack reproduces the prior
+    )
+
+
 class PPO:
     """Residual PPO on `env` (a ResidualEnv): the policy outputs the residual only."""
 
@@ -47,19 +65,7 @@ class PPO:
         self.config = c = config
         self.env = env
         self.train_env = VmapEnv(AutoResetEnv(env, c.episode_length))
-        self.networks = ppo_networks.make_ppo_networks(
-            env.observation_size,
-            env.action_size,
-            # Clipped: some observations (the contact wrench, tilt) are exactly zero in the first batches, so
-            # their running std starts at the floor and would blow the first contacts up to ~1e5.
-            preprocess_observations_fn=functools.partial(running_statistics.normalize, max_abs_value=10.0),
-            policy_hidden_layer_sizes=c.policy_hidden,
-            value_hidden_layer_sizes=c.value_hidden,
-            distribution_type="normal",  # bounded by the composition's clip, not a tanh
-            noise_std_type="log",
-            init_noise_std=c.init_noise_std,
-            mean_kernel_init_fn=_zeros_init,  # zero residual at init: the stack reproduces the prior
-        )
+        self.networks = make_networks(c, env.observation_size, env.action_size)
         self.make_policy = ppo_networks.make_inference_fn(self.networks)
         self.optimizer = optax.chain(optax.clip_by_global_norm(c.max_grad_norm), optax.adam(c.learning_rate))
         self._loss = functools.partial(
@@ -148,38 +154,25 @@ class PPO:
         """Deterministic policy (or the prior alone) on the seed's fixed evaluation episodes."""
         c = self.config
         policy = self.make_policy((state.normalizer, state.params.policy), deterministic=True)
-
-        def episode(key):
-            s = self.env.reset(key)
-
-            def body(s, _):
-                action, _ = policy(s.obs, key)
-                action = jnp.where(zero_residual, jnp.zeros_like(action), action)
-                s = self.env.step(s, action)
-                return s, (s.reward, s.metrics)
-
-            s, (reward, metrics) = jax.lax.scan(body, s, None, length=c.episode_length)
-            # Success is judged at the episode's end; other metrics are averaged over it.
-            out = {f"mean_{k}": v.mean() for k, v in metrics.items() if k not in ("success", "nan_resets")}
-            out.update(success=s.metrics["success"], **{"return": reward.sum()})
-            if "nan_resets" in metrics:
-                out["nan_resets"] = metrics["nan_resets"].sum()
-            return out
-
-        out = jax.vmap(episode)(jax.random.split(state.eval_key, c.eval_episodes))
-        return {k: jnp.sum(v) if k == "nan_resets" else jnp.mean(v) for k, v in out.items()}
+        act = lambda obs: policy(obs, state.eval_key)[0]  # noqa: E731 (deterministic: the key is unused)
+        keys = jax.random.split(state.eval_key, c.eval_episodes)
+        return evaluation.evaluate(self.env, act, keys, c.episode_length, zero_residual)
 
     # ------------------------------------------------------------------ chunks and the whole run
     def train_chunk(self, state: TrainState) -> tuple[TrainState, dict[str, jax.Array]]:
         """`updates_per_eval` updates, then an evaluation: the unit between checkpoints."""
         state, metrics = jax.lax.scan(lambda s, _: self.update(s), state, None,
                                       length=self.config.updates_per_eval)
+        # Which update of the chunk first had a non-finite loss (-1: none), for the host to name it.
+        bad = ~jnp.isfinite(metrics["total_loss"])
+        first_bad = jnp.where(jnp.any(bad), jnp.argmax(bad), -1)
         episodes = metrics.pop("episodes").sum()
         successes = metrics.pop("episode_successes").sum()
         out = {k: v.mean() for k, v in metrics.items()}
         out["train_success"] = successes / jnp.maximum(episodes, 1.0)
         out.update({f"eval_{k}": v for k, v in self.evaluate(state).items()})
         out["env_steps"] = state.env_steps
+        out["first_nonfinite_update"] = first_bad
         return state, out
 
     def train(self, key: jax.Array) -> tuple[TrainState, dict[str, jax.Array]]:

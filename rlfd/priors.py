@@ -106,12 +106,17 @@ def record_demo(env, expert, rng: jax.Array, n_steps: int) -> dict[str, np.ndarr
             "success": float(success)}
 
 
+def dmp_prior_from_demo(demo: dict, control_dt: float, n_basis: int = 10) -> DMPPrior:
+    """The DMP prior fit to a demonstration (`times`, `positions`, `quaternions`); deterministic."""
+    fitted = dmp_lib.fit(demo["times"], demo["positions"], demo["quaternions"], n_basis=n_basis)
+    fitted = jax.tree.map(lambda x: jnp.asarray(x, jnp.float32), fitted)
+    return DMPPrior(fitted, control_dt=control_dt)
+
+
 def fit_dmp_prior(env, expert, rng: jax.Array, demo_duration: float, n_basis: int = 10) -> tuple[DMPPrior, dict]:
     """Records one expert demonstration and fits the DMP prior to it."""
     n_steps = int(round(demo_duration / env.dt))
     demo = record_demo(env, expert, rng, n_steps)
     if demo["success"] < 1:
         raise RuntimeError("the expert demonstration failed; cannot fit a DMP prior to it")
-    fitted = dmp_lib.fit(demo["times"], demo["positions"], demo["quaternions"], n_basis=n_basis)
-    fitted = jax.tree.map(lambda x: jnp.asarray(x, jnp.float32), fitted)
-    return DMPPrior(fitted, control_dt=env.dt), demo
+    return dmp_prior_from_demo(demo, env.dt, n_basis), demo

@@ -17,6 +17,7 @@ def write_json_atomic(path: pathlib.Path, obj: Any) -> None:
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.")
     with os.fdopen(fd, "w") as f:
         json.dump(obj, f, indent=2)
+    os.chmod(tmp, 0o644)  # mkstemp makes it private; results are for everyone to read
     os.replace(tmp, path)
 
 
@@ -31,8 +32,22 @@ def read_jsonl(path: pathlib.Path) -> list[dict]:
         return [json.loads(line) for line in f if line.strip()]
 
 
-def plot_learning_curves(rows: list[dict], base_success: list[float], path: pathlib.Path, title: str) -> None:
-    """Evaluation success (mean and min-max band over seeds) against env steps and wall time."""
+def log_tensorboard(writers: dict, rows: list[dict]) -> None:
+    """One scalar per metric and seed, against env steps (TensorBoard's x axis)."""
+    skip = {"seed", "chunk", "env_steps"}
+    for row in rows:
+        writer = writers[row["seed"]]
+        for k, v in row.items():
+            if k not in skip:
+                group = "eval" if k.startswith("eval_") else "train" if k.startswith("train_") else "ppo"
+                writer.add_scalar(f"{group}/{k}", v, global_step=row["env_steps"])
+        writer.flush()
+
+
+def plot_learning_curves(rows: list[dict], base_success: list[float], path: pathlib.Path, title: str,
+                         base_return: list[float] | None = None) -> None:
+    """Success rate (top) and evaluation return (bottom) against env steps (left) and wall time
+    including compile (right): mean over seeds, band min-max, the prior alone dashed."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -43,22 +58,33 @@ def plot_learning_curves(rows: list[dict], base_success: list[float], path: path
     n = min(len(v) for v in by_seed.values())
     steps = np.array([r["env_steps"] for r in by_seed[seeds[0]][:n]])
     wall = np.array([r["wall_time_s"] for r in by_seed[seeds[0]][:n]])
-    fig, axes = plt.subplots(1, 2, figsize=(11, 4), sharey=True)
-    for key, label, color in [("eval_success", "residual (deterministic eval)", "C0"),
-                              ("train_success", "training episodes (stochastic)", "C1")]:
+    fig, axes = plt.subplots(2, 2, figsize=(11, 7), sharex="col")
+    panels = [(0, "eval_success", "residual (deterministic eval)", "C0"),
+              (0, "train_success", "training episodes (stochastic)", "C1"),
+              (1, "eval_return", "residual (deterministic eval)", "C0")]
+    for row_i, key, label, color in panels:
+        if key not in rows[0]:
+            continue
         values = np.array([[r[key] for r in by_seed[s][:n]] for s in seeds])
         mean = values.mean(0)
-        for ax, x in zip(axes, [steps, wall]):
+        for ax, x in zip(axes[row_i], [steps, wall]):
             ax.plot(x, mean, color=color, label=label, marker="o", ms=3)
             if len(seeds) > 1:
                 ax.fill_between(x, values.min(0), values.max(0), color=color, alpha=0.2)
-    for ax, xlabel in zip(axes, ["env steps (per seed)", "wall time incl. compile (s)"]):
+    for ax in axes[0]:
         ax.axhline(float(np.mean(base_success)), color="k", ls="--", label="prior alone")
-        ax.set_xlabel(xlabel)
         ax.set_ylim(-0.02, 1.02)
+    if base_return is not None:
+        for ax in axes[1]:
+            ax.axhline(float(np.mean(base_return)), color="k", ls="--", label="prior alone")
+    for ax in axes.ravel():
         ax.grid(alpha=0.3)
-    axes[0].set_ylabel("success rate")
-    axes[0].legend(loc="lower right", fontsize=8)
+    axes[1, 0].set_xlabel("env steps (per seed)")
+    axes[1, 1].set_xlabel("wall time incl. compile (s)")
+    axes[0, 0].set_ylabel("success rate")
+    axes[1, 0].set_ylabel("evaluation return")
+    axes[0, 0].legend(loc="lower right", fontsize=8)
+    axes[1, 0].legend(loc="lower right", fontsize=8)
     fig.suptitle(f"{title} ({len(seeds)} seed{'s' if len(seeds) > 1 else ''}; band: min-max)")
     fig.tight_layout()
     fig.savefig(path, dpi=120)

@@ -1,5 +1,34 @@
 import os
 import sys
+import tempfile
 
 # Tests import the project from the checkout (envs/ and rlfd/ live at the top level).
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+
+# Offscreen rendering (train.py eval --video) needs a headless GL backend, fixed when mujoco is imported.
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+# Many tests (and the train.py processes they start) compile the same tiny training program: JAX's
+# persistent cache, fresh for each session, compiles it once. Set before jax is imported.
+os.environ.setdefault("JAX_COMPILATION_CACHE_DIR", tempfile.mkdtemp(prefix="rlfd-test-jax-cache-"))
+
+import pytest  # noqa: E402
+
+# A real peg-insertion run with a budget of seconds: 2 seeds x 3 chunks.
+TINY = ["--num-envs", "16", "--num-minibatches", "4", "--unroll-length", "10", "--episode-length", "20",
+        "--num-timesteps", "480", "--num-evals", "3", "--eval-episodes", "8", "--demo-duration", "2.2"]
+
+
+@pytest.fixture(scope="session")
+def tiny_args():
+    return list(TINY)
+
+
+@pytest.fixture(scope="session")
+def tiny_run(tmp_path_factory):
+    """The finished tiny run (with TensorBoard logs) that several test files inspect; do not modify it."""
+    import train
+
+    out = tmp_path_factory.mktemp("run")
+    assert train.main(TINY + ["--out", str(out), "--seeds", "2", "--tensorboard"]) == 0
+    return out

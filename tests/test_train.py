@@ -8,17 +8,9 @@ from pathlib import Path
 import pytest
 
 import train
+from conftest import TINY
 
 ROOT = Path(__file__).resolve().parents[1]
-TINY = ["--num-envs", "16", "--num-minibatches", "4", "--unroll-length", "10", "--episode-length", "20",
-        "--num-timesteps", "320", "--num-evals", "2", "--eval-episodes", "8", "--demo-duration", "2.2"]
-
-
-@pytest.fixture(scope="module")
-def tiny_run(tmp_path_factory):
-    out = tmp_path_factory.mktemp("run")
-    assert train.main(TINY + ["--out", str(out), "--seeds", "2"]) == 0
-    return out
 
 
 def test_writes_valid_results(tiny_run):
@@ -29,10 +21,10 @@ def test_writes_valid_results(tiny_run):
     assert r["env"] == "peg_insertion" and r["seeds"] == [0, 1]
     assert len(r["success_rate"]) == 2 and len(r["base_success_rate"]) == 2
     assert all(0.0 <= x <= 1.0 for x in r["success_rate"] + r["base_success_rate"])
-    assert r["env_steps"] == 320 and r["env_steps_per_s"] > 0 and r["compile_time_s"] > 0
+    assert r["env_steps"] == 480 and r["env_steps_per_s"] > 0 and r["compile_time_s"] > 0
     assert r["config"]["num_envs"] == 16
     rows = [json.loads(line) for line in (tiny_run / "metrics.jsonl").read_text().splitlines()]
-    assert len(rows) == 4 and {row["seed"] for row in rows} == {0, 1}
+    assert len(rows) == 6 and {row["seed"] for row in rows} == {0, 1}
     assert (tiny_run / "learning_curve.png").stat().st_size > 10_000
     assert any((tiny_run / "checkpoints").iterdir())
 
@@ -42,14 +34,14 @@ def test_same_seed_same_numbers(tiny_run, tmp_path):
     assert train.main(TINY + ["--out", str(out), "--seeds", "2"]) == 0
     again = [json.loads(line) for line in (out / "metrics.jsonl").read_text().splitlines()]
     first = [json.loads(line) for line in (tiny_run / "metrics.jsonl").read_text().splitlines()]
-    assert len(first) == len(again) == 4
+    assert len(first) == len(again) == 6
     for a, b in zip(first, again):
         assert {k: v for k, v in a.items() if k != "wall_time_s"} == {k: v for k, v in b.items() if k != "wall_time_s"}
     assert first[0]["total_loss"] != first[1]["total_loss"]  # the two seeds are different runs
 
 
 @pytest.mark.parametrize("args, message", [
-    (["--env", "pegg"], "--env 'pegg' is not a task; valid: peg_insertion"),
+    (["--env", "pegg"], "--env 'pegg' is not a task; valid: "),
     (["--base", "msvf"], "--base 'msvf' is not a base policy; valid: none, dmp"),
     (["--corrections", "rotation"], "--corrections 'rotation' is not valid; valid: translation, full_pose"),
     (["--num-envs", "100", "--num-minibatches", "8"], "--num-envs 100 must be divisible by --num-minibatches 8"),
@@ -57,6 +49,16 @@ def test_same_seed_same_numbers(tiny_run, tmp_path):
     (["--learning-rate", "-1"], "--learning-rate -1.0 must be in (0.0, 1.0]"),
     (["--num-timesteps", "10"], "--num-timesteps 10 is below one update per evaluation"),
     (["--resume", "/nonexistent/run"], "--resume /nonexistent/run: no checkpoints/ with a saved chunk in it"),
+    (["--reward-scaling", "nan"], "--reward-scaling nan must be a finite number"),
+    (["--num-envs", "abc"], "Error parsing --num-envs: invalid literal for int() with base 10: 'abc'"),
+    (["--num-evals"], "Missing value for argument '--num-evals'"),
+    (["--fooo", "3"], "Unrecognized options: --fooo"),
+    (["--demo", "/nonexistent/demo.npz"], "demo file /nonexistent/demo.npz does not exist"),
+    (["--base", "none", "--demo", "d.npz"], "--demo d.npz is only used by --base dmp"),
+    (["eval"], "Missing from train.py eval: --checkpoint STR"),
+    (["eval", "--checkpoint", "/nonexistent/run"], "--checkpoint /nonexistent/run does not exist"),
+    (["eval", "--checkpoint", ".", "--video", "out.avi"], "--video out.avi: the file must end in .mp4 or .gif"),
+    (["eval", "--checkpoint", ".", "--episodes", "0"], "--episodes 0 must be a positive integer"),
 ])
 def test_bad_flags_exit_2_with_one_line(args, message, capsys):
     assert train.main(args) == 2
@@ -76,29 +78,29 @@ def _rows(path):
 
 
 def test_resume_after_losing_the_last_checkpoint_gives_the_same_numbers(tiny_run, tmp_path, capsys):
-    """A run that died after chunk 1 (its chunk-2 checkpoint never written) resumes to the same end,
+    """A run that died after chunk 2 (its chunk-3 checkpoint never written) resumes to the same end,
     and a damaged newest checkpoint is reported and skipped."""
     import shutil
 
     run = tmp_path / "run"
     shutil.copytree(tiny_run, run)
-    shutil.rmtree(run / "checkpoints" / "2")  # as if killed during chunk 2
+    shutil.rmtree(run / "checkpoints" / "3")  # as if killed during chunk 3
     (run / "results.json").unlink()
     assert train.main(["--resume", str(run)]) == 0
-    assert len(_rows(run)) == len(_rows(tiny_run)) == 4
+    assert len(_rows(run)) == len(_rows(tiny_run)) == 6
     assert _rows(run) == [{**r, "wall_time_s": a["wall_time_s"]} for r, a in zip(_rows(tiny_run), _rows(run))]
     done = json.loads((run / "results.json").read_text())
     assert done["success_rate"] == json.loads((tiny_run / "results.json").read_text())["success_rate"]
-    assert done["resumed_from_chunk"] == 1
+    assert done["resumed_from_chunk"] == 2
 
     # Now damage the newest checkpoint: resume must fall back to the one before, and say so.
-    for f in (run / "checkpoints" / "2").rglob("*"):
+    for f in (run / "checkpoints" / "3").rglob("*"):
         if f.is_file():
             f.write_bytes(b"garbage")
     capsys.readouterr()
     assert train.main(["--resume", str(run)]) == 0
     err = capsys.readouterr().err
-    assert "checkpoint 2" in err and "unreadable" in err
+    assert "checkpoint 3" in err and "unreadable" in err
     assert json.loads((run / "results.json").read_text())["success_rate"] == done["success_rate"]
 
 

@@ -1,0 +1,134 @@
+"""Exported policies: the residual's parameters, its observation normaliser, the config and the
+demonstration its prior was fit to. They load without any training state (optimiser, env batch, keys).
+
+    import jax
+    from rlfd.policy import load_policy
+
+    policy = load_policy("runs/latest")        # a run directory, or its policy/ directory
+    env = policy.make_env()                    # the task + prior it was trained on (prior refit from demo.npz)
+    state = env.reset(jax.random.PRNGKey(0))
+    for _ in range(policy.config.episode_length):
+        state = env.step(state, policy.act(state.obs))   # act: jitted, deterministic, batched or not
+
+`act(obs)` returns the residual action in [-1, 1]^k before the composition's clip; the env adds it to the
+prior's target (`p_f = p_b + dp`, `Q_f = exp(rho) o Q_b`).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import pathlib
+import shutil
+from typing import Any, Callable
+
+import flax.serialization
+import jax
+import jax.numpy as jnp
+import numpy as np
+from brax.training.acme import running_statistics
+from brax.training.agents.ppo import networks as ppo_networks
+
+from rlfd.config import ConfigError, TrainConfig
+from rlfd.demos import save_demo
+
+FORMAT_VERSION = 1
+
+
+class PolicyError(ConfigError):
+    """A policy directory is missing, incomplete or from an unknown format."""
+
+
+@dataclasses.dataclass(frozen=True)
+class LoadedPolicy:
+    config: TrainConfig
+    act: Callable[[jax.Array], jax.Array]
+    metadata: dict[str, Any]
+    directory: pathlib.Path
+
+    def make_env(self):
+        """The residual env (task + prior) this policy was trained on."""
+        from rlfd.experiment import build
+
+        return build(self.config).env
+
+
+def export_policy(directory: str | pathlib.Path, config: TrainConfig, normalizer: Any, policy_params: Any,
+                  observation_size: int, action_size: int, demo: dict | None, info: dict) -> pathlib.Path:
+    """Writes `directory` whole or not at all (built beside it, then swapped in)."""
+    directory = pathlib.Path(directory)
+    tmp = directory.with_name(f".{directory.name}.tmp")
+    shutil.rmtree(tmp, ignore_errors=True)
+    tmp.mkdir(parents=True)
+    params = jax.device_get({"normalizer": flax.serialization.to_state_dict(normalizer), "policy": policy_params})
+    (tmp / "params.msgpack").write_bytes(flax.serialization.msgpack_serialize(params))
+    if demo is not None:
+        save_demo(tmp / "demo.npz", demo)
+    meta = {"format_version": FORMAT_VERSION, "config": dataclasses.asdict(config),
+            "observation_size": int(observation_size), "action_size": int(action_size), **info}
+    (tmp / "policy.json").write_text(json.dumps(meta, indent=2))
+    old = directory.with_name(f".{directory.name}.old")
+    if directory.exists():
+        directory.rename(old)
+    tmp.rename(directory)
+    shutil.rmtree(old, ignore_errors=True)
+    return directory
+
+
+def _policy_dir(path: str | pathlib.Path) -> pathlib.Path:
+    path = pathlib.Path(path)
+    if (path / "policy.json").is_file():
+        return path
+    if (path / "policy" / "policy.json").is_file():
+        return path / "policy"
+    if not path.exists():
+        raise PolicyError(f"--checkpoint {path} does not exist")
+    raise PolicyError(f"--checkpoint {path} holds no exported policy (policy.json or policy/policy.json); "
+                      f"a run writes one when it finishes: give its --out directory")
+
+
+def load_policy(path: str | pathlib.Path) -> LoadedPolicy:
+    """The policy exported in `path` (a run directory or a policy directory), with a jitted `act(obs)`."""
+    from rlfd.ppo import make_networks
+
+    directory = _policy_dir(path)
+    try:
+        meta = json.loads((directory / "policy.json").read_text())
+    except json.JSONDecodeError as e:
+        raise PolicyError(f"{directory / 'policy.json'} is not valid JSON ({e})") from None
+    if meta.get("format_version") != FORMAT_VERSION:
+        raise PolicyError(f"{directory}: policy format {meta.get('format_version')!r}, this code reads "
+                          f"{FORMAT_VERSION}")
+    fields = {f.name for f in dataclasses.fields(TrainConfig)}
+    values = {k: tuple(v) if isinstance(v, list) else v for k, v in meta["config"].items() if k in fields}
+    config = TrainConfig(**values)
+    if config.base == "dmp":
+        if not (directory / "demo.npz").is_file():
+            raise PolicyError(f"{directory} lacks demo.npz, the demonstration its DMP prior is fit to")
+        config = dataclasses.replace(config, demo=str(directory / "demo.npz"))
+    config = dataclasses.replace(config, resume="", out=str(directory))
+
+    networks = make_networks(config, meta["observation_size"], meta["action_size"])
+    template = {
+        "normalizer": flax.serialization.to_state_dict(running_statistics.init_state(
+            jax.ShapeDtypeStruct((meta["observation_size"],), jnp.float32))),
+        "policy": networks.policy_network.init(jax.random.PRNGKey(0)),
+    }
+    try:
+        raw = flax.serialization.msgpack_restore((directory / "params.msgpack").read_bytes())
+        params = flax.serialization.from_state_dict(template, raw)
+    except (OSError, ValueError, KeyError, TypeError) as e:
+        raise PolicyError(f"{directory / 'params.msgpack'} is unreadable or does not match policy.json "
+                          f"({type(e).__name__}: {str(e)[:200]})") from None
+    shapes_ok = jax.tree.map(lambda a, b: np.shape(a) == np.shape(b), params, template)
+    if not all(jax.tree.leaves(shapes_ok)):
+        raise PolicyError(f"{directory / 'params.msgpack'}: parameter shapes do not match policy.json's sizes")
+    normalizer = flax.serialization.from_state_dict(
+        running_statistics.init_state(jax.ShapeDtypeStruct((meta["observation_size"],), jnp.float32)),
+        params["normalizer"])
+    normalizer = jax.tree.map(jnp.asarray, normalizer)
+    policy_params = jax.tree.map(jnp.asarray, params["policy"])
+    inference = ppo_networks.make_inference_fn(networks)((normalizer, policy_params), deterministic=True)
+    key = jax.random.PRNGKey(0)  # unused by the deterministic policy
+    act = jax.jit(lambda obs: inference(obs, key)[0])
+    return LoadedPolicy(config=config, act=act, metadata=meta, directory=directory)

@@ -1,0 +1,128 @@
+"""The user's side of a finished run: the exported policy, `train.py eval` with a video, TensorBoard
+logs, and the errors a user meets (bad demo files, missing GL libraries, malformed assets)."""
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import train
+from envs.base import AssetError, load_model
+from rlfd.checkpoint import Checkpointer
+from rlfd.demos import DemoError, load_demo
+from rlfd.policy import PolicyError, load_policy
+from rlfd.ppo import PPO
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def test_exported_policy_acts_exactly_as_the_trained_state(tiny_run):
+    results = json.loads((tiny_run / "results.json").read_text())
+    policy = load_policy(tiny_run)
+    assert policy.metadata["seed"] == results["policy"]["seed"]
+    env = policy.make_env()
+    ppo = PPO(policy.config, env)
+    like = jax.eval_shape(jax.vmap(ppo.init), jnp.stack([jax.random.PRNGKey(s) for s in results["seeds"]]))
+    state, _ = Checkpointer(tiny_run / "checkpoints").restore(like)
+    best = results["seeds"].index(policy.metadata["seed"])
+    trained = ppo.make_policy((jax.tree.map(lambda x: x[best], state.normalizer),
+                               jax.tree.map(lambda x: x[best], state.params.policy)), deterministic=True)
+    obs = jax.vmap(env.reset)(jax.random.split(jax.random.PRNGKey(7), 5)).obs
+    expected, _ = trained(obs, jax.random.PRNGKey(0))
+    np.testing.assert_array_equal(np.asarray(policy.act(obs)), np.asarray(expected))
+    assert np.any(np.asarray(expected) != 0)  # trained: not the zero residual of initialisation
+
+
+def test_eval_command_evaluates_and_writes_a_video(tiny_run, tmp_path, capsys):
+    import imageio.v3 as iio
+
+    video, out = tmp_path / "rollout.mp4", tmp_path / "eval.json"
+    args = ["eval", "--checkpoint", str(tiny_run), "--episodes", "8", "--video", str(video),
+            "--video-episodes", "2", "--width", "160", "--height", "120", "--out", str(out)]
+    assert train.main(args) == 0
+    assert "success" in capsys.readouterr().out
+    r = json.loads(out.read_text())
+    assert r["episodes"] == 8 and 0 <= r["success_rate"] <= 1 and 0 <= r["base_success_rate"] <= 1
+    frames = iio.imread(video)
+    hold = round(0.5 / 0.05)
+    assert frames.shape == (2 * (20 + 1 + hold), 120, 160, 3) == (r["video"]["frames"], 120, 160, 3)
+    assert np.abs(frames[0].astype(int) - frames[15].astype(int)).mean() > 1.0  # the peg moves
+    assert (tmp_path / "rollout.png").stat().st_size > 1000
+
+
+def test_tensorboard_logs_every_chunk_of_every_seed(tiny_run):
+    for seed in (0, 1):
+        files = list((tiny_run / "tensorboard" / f"seed_{seed}").glob("events.out.tfevents.*"))
+        assert len(files) == 1
+        data = files[0].read_bytes()
+        assert data.count(b"eval/eval_success") == 3 and data.count(b"ppo/total_loss") == 3
+
+
+def test_missing_gl_library_names_the_debian_package(tiny_run):
+    """OSMesa is not installed on the test machine; if it is, this test checks nothing and is skipped."""
+    try:
+        import ctypes.util
+
+        if ctypes.util.find_library("OSMesa"):
+            pytest.skip("libOSMesa is installed here")
+    except Exception:
+        pass
+    p = subprocess.run([sys.executable, "train.py", "eval", "--checkpoint", str(tiny_run), "--video",
+                        "/tmp/never.mp4"], cwd=ROOT, capture_output=True, text=True, timeout=300,
+                       env={**os.environ, "MUJOCO_GL": "osmesa"})
+    assert p.returncode == 2, p.stderr[-2000:]
+    last = p.stderr.strip().splitlines()[-1]
+    assert last.startswith("error: offscreen rendering with MUJOCO_GL=osmesa failed") and "libosmesa6" in last
+    assert "Traceback" not in p.stderr
+
+
+def _write_demo(path, **overrides):
+    t = np.linspace(0, 2, 41)
+    demo = {"times": t, "positions": np.stack([t, t, t], 1) * 0.01,
+            "quaternions": np.tile([1.0, 0, 0, 0], (41, 1))}
+    demo.update(overrides)
+    np.savez(path, **{k: v for k, v in demo.items() if v is not None})
+    return path
+
+
+def test_demo_files_are_checked_and_named(tmp_path):
+    good = load_demo(_write_demo(tmp_path / "good.npz"))
+    assert good["positions"].shape == (41, 3)
+    cases = [
+        (dict(quaternions=None), "lacks ['quaternions']"),
+        (dict(positions=np.zeros((41, 2))), "need times (T,), positions (T, 3), quaternions (T, 4)"),
+        (dict(times=np.r_[np.linspace(0, 2, 40), [1.0]]), "times must increase strictly (row 40)"),
+        (dict(quaternions=np.tile([2.0, 0, 0, 0], (41, 1))), "quaternions must be unit"),
+        (dict(positions=np.full((41, 3), np.nan)), "positions holds NaN or Inf"),
+    ]
+    for i, (override, message) in enumerate(cases):
+        path = _write_demo(tmp_path / f"bad{i}.npz", **override)
+        with pytest.raises(DemoError, match=None) as e:
+            load_demo(path)
+        assert message in str(e.value) and str(path) in str(e.value)
+    garbage = tmp_path / "garbage.npz"
+    garbage.write_bytes(b"not a zip")
+    with pytest.raises(DemoError, match="is not a readable .npz"):
+        load_demo(garbage)
+
+
+def test_malformed_asset_names_the_file(tmp_path):
+    bad = tmp_path / "broken.xml"
+    bad.write_text("<mujoco><worldbody><geom type='box'/></worldbody>")  # unclosed
+    with pytest.raises(AssetError, match=f"malformed XML asset {bad}"):
+        load_model(bad)
+    with pytest.raises(AssetError, match="XML asset not found"):
+        load_model(tmp_path / "missing.xml")
+
+
+def test_policy_directory_errors(tmp_path):
+    with pytest.raises(PolicyError, match="does not exist"):
+        load_policy(tmp_path / "nope")
+    with pytest.raises(PolicyError, match="holds no exported policy"):
+        load_policy(tmp_path)
