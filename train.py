@@ -17,9 +17,6 @@ import pathlib
 import sys
 import time
 
-# Offscreen rendering needs a headless GL backend, fixed when mujoco is first imported.
-os.environ.setdefault("MUJOCO_GL", "egl")
-
 import numpy as np
 import tyro
 
@@ -286,10 +283,19 @@ def evaluate_policy(config) -> dict:
 
 
 def main(argv: list[str] | None = None) -> int:
-    from envs.base import AssetError
+    argv = sys.argv[1:] if argv is None else list(argv)
+    if argv[:1] == ["eval"] and any(a.split("=")[0] == "--video" for a in argv):
+        # Before anything imports mujoco: its GL backend is fixed then, and a missing library fails the import.
+        from rlfd.render import RenderError, import_mujoco_for_rendering
+
+        try:
+            import_mujoco_for_rendering()
+        except RenderError as e:
+            print(f"error: {e}", file=sys.stderr)
+            return EXIT_USER_ERROR
+
     from rlfd.config import ConfigError, EvalConfig, TrainConfig, validate, validate_eval
 
-    argv = sys.argv[1:] if argv is None else list(argv)
     try:
         if argv[:1] == ["eval"]:
             from rlfd.render import RenderError
@@ -312,11 +318,16 @@ def main(argv: list[str] | None = None) -> int:
             raise ConfigError(f"--out {config.out} already holds a run; continue it with --resume {config.out} "
                               f"or choose another --out (nothing is overwritten)")
         validate(config)
-    except (ConfigError, AssetError) as e:
+    except ConfigError as e:
         print(f"error: {e}", file=sys.stderr)
         return EXIT_USER_ERROR
+    from envs.base import AssetError
+
     try:
         r = run(config, resume=resume)
+    except AssetError as e:  # a task's XML asset is missing or malformed: the message names the file
+        print(f"error: {e}", file=sys.stderr)
+        return EXIT_USER_ERROR
     except FloatingPointError as e:
         print(f"error: {e}", file=sys.stderr)
         return EXIT_NAN

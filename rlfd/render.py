@@ -1,7 +1,8 @@
 """Offscreen videos of rollouts with `mujoco.Renderer` (EGL by default, OSMesa with MUJOCO_GL=osmesa).
 
-The GL backend is chosen when mujoco is first imported: train.py sets MUJOCO_GL=egl before that
-unless you set it yourself.
+The GL backend is chosen when mujoco is first imported (MUJOCO_GL), and an unusable backend makes that
+import fail: `import_mujoco_for_rendering` picks EGL unless MUJOCO_GL is set and names what to install.
+Training never needs GL.
 """
 
 from __future__ import annotations
@@ -18,6 +19,22 @@ _PACKAGES = {"egl": "libegl1 libgl1-mesa-dri", "osmesa": "libosmesa6", "glfw": "
 
 class RenderError(RuntimeError):
     """Offscreen rendering is unavailable; the message names what to install."""
+
+
+def import_mujoco_for_rendering():
+    """Imports mujoco with a headless GL backend (EGL unless MUJOCO_GL says otherwise)."""
+    import sys
+
+    if "mujoco" not in sys.modules:
+        os.environ.setdefault("MUJOCO_GL", "egl")
+    backend = os.environ.get("MUJOCO_GL", "glfw").lower() or "glfw"
+    try:
+        import mujoco
+    except Exception as e:  # mujoco loads the backend's library on import
+        raise RenderError(f"importing mujoco with MUJOCO_GL={backend} failed ({type(e).__name__}: "
+                          f"{str(e).splitlines()[0][:120]}); on Debian/Ubuntu: apt-get install "
+                          f"{_PACKAGES.get(backend, _PACKAGES['egl'])}, or set MUJOCO_GL=egl / osmesa") from None
+    return mujoco
 
 
 def make_renderer(mj_model, width: int, height: int):

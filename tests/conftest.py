@@ -5,8 +5,12 @@ import tempfile
 # Tests import the project from the checkout (envs/ and rlfd/ live at the top level).
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
-# Offscreen rendering (train.py eval --video) needs a headless GL backend, fixed when mujoco is imported.
-os.environ.setdefault("MUJOCO_GL", "egl")
+# Offscreen rendering (train.py eval --video) needs a headless GL backend, fixed when mujoco is imported;
+# where libEGL is missing, mujoco would fail to import with it, so the render tests then report that.
+import ctypes.util  # noqa: E402
+
+if ctypes.util.find_library("EGL"):
+    os.environ.setdefault("MUJOCO_GL", "egl")
 
 # Many tests (and the train.py processes they start) compile the same tiny training program: JAX's
 # persistent cache, fresh for each session, compiles it once. Set before jax is imported.

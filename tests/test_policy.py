@@ -78,7 +78,7 @@ def test_missing_gl_library_names_the_debian_package(tiny_run):
                        env={**os.environ, "MUJOCO_GL": "osmesa"})
     assert p.returncode == 2, p.stderr[-2000:]
     last = p.stderr.strip().splitlines()[-1]
-    assert last.startswith("error: offscreen rendering with MUJOCO_GL=osmesa failed") and "libosmesa6" in last
+    assert last.startswith("error: ") and "MUJOCO_GL=osmesa failed" in last and "libosmesa6" in last
     assert "Traceback" not in p.stderr
 
 
