@@ -30,6 +30,11 @@ def default_config(name: str) -> Any:
     return _lookup(name)[1]()
 
 
+def action_kind(name: str) -> str:
+    """What task `name`'s `step` takes (MjxEnv.action_kind), known without building it."""
+    return _lookup(name)[0].action_kind
+
+
 def make(name: str, **overrides: Any) -> MjxEnv:
     """The task `name` with its default config, fields replaced by `overrides`."""
     env_class, config_fn, _ = _lookup(name)
@@ -47,7 +52,15 @@ def _register_builtin() -> None:
     register("peg_insertion", peg_insertion.PegInsertion, peg_insertion.default_config,
              peg_insertion.PegInsertionExpert)
 
+    from envs import box_insertion_2d, cube_insertion_3d, lrot
+
+    register("box_insertion_2d", box_insertion_2d.BoxInsertion2D, box_insertion_2d.default_config,
+             box_insertion_2d.BoxInsertion2DExpert)
+    register("cube_insertion_3d", cube_insertion_3d.CubeInsertion3D, cube_insertion_3d.default_config,
+             cube_insertion_3d.CubeInsertion3DExpert)
+    register("lrot", lrot.LRot, lrot.default_config, lrot.LRotExpert)
+
 
 _register_builtin()
 
-__all__ = ["MjxEnv", "State", "make", "make_expert", "names", "register", "default_config"]
+__all__ = ["MjxEnv", "State", "action_kind", "make", "make_expert", "names", "register", "default_config"]

@@ -50,6 +50,10 @@ def load_model(path: pathlib.Path) -> mujoco.MjModel:
 class MjxEnv(abc.ABC):
     """Base class: a task owns an MjModel, its MJX copy and a control period of `n_substeps` physics steps."""
 
+    # What `step` takes: "target_pose" ([pos, quat wxyz] for an impedance controller: DMP priors and
+    # pose residuals compose onto it) or "cartesian_velocity" ([v, w]: linear / MSVF base policies).
+    action_kind: str = "target_pose"
+
     def __init__(self, mj_model: mujoco.MjModel, n_substeps: int):
         self.mj_model = mj_model
         self.mjx_model = mjx.put_model(mj_model)

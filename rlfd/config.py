@@ -90,6 +90,11 @@ def validate(c: TrainConfig) -> None:
     """Raises ConfigError for the first bad value; runs before anything is compiled."""
     if c.env not in envs.names():
         raise ConfigError(f"--env {c.env!r} is not a task; valid: {', '.join(envs.names())}")
+    if envs.action_kind(c.env) != "target_pose":
+        pose_tasks = [n for n in envs.names() if envs.action_kind(n) == "target_pose"]
+        raise ConfigError(f"--env {c.env} takes {envs.action_kind(c.env)} actions, which the DMP prior and pose "
+                          f"residual do not drive yet (its linear / MSVF base policies are still to come); "
+                          f"tasks train.py runs: {', '.join(pose_tasks)}")
     if c.base not in BASES:
         raise ConfigError(f"--base {c.base!r} is not a base policy; valid: {', '.join(BASES)}")
     if c.corrections not in CORRECTIONS:

@@ -42,6 +42,7 @@ def test_same_seed_same_numbers(tiny_run, tmp_path):
 
 @pytest.mark.parametrize("args, message", [
     (["--env", "pegg"], "--env 'pegg' is not a task; valid: "),
+    (["--env", "lrot"], "--env lrot takes cartesian_velocity actions, which the DMP prior and pose residual"),
     (["--base", "msvf"], "--base 'msvf' is not a base policy; valid: none, dmp"),
     (["--corrections", "rotation"], "--corrections 'rotation' is not valid; valid: translation, full_pose"),
     (["--num-envs", "100", "--num-minibatches", "8"], "--num-envs 100 must be divisible by --num-minibatches 8"),
