@@ -83,8 +83,7 @@ def run(config, progress: bool = True, resume: bool = False) -> dict:
     if resume:
         state, _, start = checkpointer.restore_latest_good(state)
         rows = [r for r in results_lib.read_jsonl(metrics_path) if r["chunk"] < start]
-    metrics_path.write_text("")
-    results_lib.append_jsonl(metrics_path, rows)
+    results_lib.write_jsonl_atomic(metrics_path, rows)  # the rows of the chunks kept, never half of them
     writers = _tensorboard_writers(out, seeds) if config.tensorboard else None
     train_time = 0.0
     bar = tqdm(range(start, config.num_evals), desc=f"{config.env} {config.base}+{config.corrections}",

@@ -21,6 +21,15 @@ def write_json_atomic(path: pathlib.Path, obj: Any) -> None:
     os.replace(tmp, path)
 
 
+def write_jsonl_atomic(path: pathlib.Path, rows: list[dict]) -> None:
+    path = pathlib.Path(path)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.")
+    with os.fdopen(fd, "w") as f:
+        f.writelines(json.dumps(row) + "\n" for row in rows)
+    os.chmod(tmp, 0o644)
+    os.replace(tmp, path)
+
+
 def append_jsonl(path: pathlib.Path, rows: list[dict]) -> None:
     with open(path, "a") as f:
         for row in rows:
@@ -28,8 +37,17 @@ def append_jsonl(path: pathlib.Path, rows: list[dict]) -> None:
 
 
 def read_jsonl(path: pathlib.Path) -> list[dict]:
+    """The rows of a jsonl file; a last line cut short (the process was killed mid-write) is dropped."""
     with open(path) as f:
-        return [json.loads(line) for line in f if line.strip()]
+        lines = [line for line in f.read().split("\n") if line.strip()]
+    rows = []
+    for i, line in enumerate(lines):
+        try:
+            rows.append(json.loads(line))
+        except json.JSONDecodeError:
+            if i < len(lines) - 1:
+                raise ValueError(f"{path}: line {i + 1} is not JSON: {line[:80]!r}") from None
+    return rows
 
 
 def log_tensorboard(writers: dict, rows: list[dict]) -> None:

@@ -71,3 +71,18 @@ def test_nan_loss_stops_naming_the_update_and_keeps_the_last_good_checkpoint(tin
     rows = [json.loads(line) for line in (out / "metrics.jsonl").read_text().splitlines()]
     assert [r["chunk"] for r in rows] == [0]  # nothing of the bad chunk was logged
     assert not (out / "results.json").exists()
+
+
+def test_metrics_log_cut_mid_line_by_a_kill_still_reads(tmp_path):
+    from rlfd.results import append_jsonl, read_jsonl
+
+    path = tmp_path / "metrics.jsonl"
+    append_jsonl(path, [{"chunk": 0, "x": 1.5}, {"chunk": 1, "x": 2.5}])
+    with open(path, "a") as f:
+        f.write('{"chunk": 2, "x": 3')  # killed during the write
+    assert read_jsonl(path) == [{"chunk": 0, "x": 1.5}, {"chunk": 1, "x": 2.5}]
+    path.write_text('{"chunk": 0}\nnot json\n{"chunk": 2}\n')  # damage in the middle is not a kill: say so
+    import pytest
+
+    with pytest.raises(ValueError, match="line 2 is not JSON"):
+        read_jsonl(path)
