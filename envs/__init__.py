@@ -52,6 +52,13 @@ def _register_builtin() -> None:
     register("peg_insertion", peg_insertion.PegInsertion, peg_insertion.default_config,
              peg_insertion.PegInsertionExpert)
 
+    from envs import gear_insertion, rj45_insertion
+
+    register("gear_insertion", gear_insertion.GearInsertion, gear_insertion.default_config,
+             gear_insertion.GearInsertionExpert)
+    register("rj45_insertion", rj45_insertion.RJ45Insertion, rj45_insertion.default_config,
+             rj45_insertion.RJ45InsertionExpert)
+
     from envs import box_insertion_2d, cube_insertion_3d, lrot
 
     register("box_insertion_2d", box_insertion_2d.BoxInsertion2D, box_insertion_2d.default_config,

@@ -1,0 +1,284 @@
+"""What every insertion task shares: a part under task-space impedance control, a receptacle whose pose
+is randomised and seen only through a camera-like noisy estimate, and a scripted waypoint expert.
+
+Peg, gear and RJ-45 insertion differ only in geometry (their XML), yaw symmetry, success tolerance and
+expert timing; a task is a small subclass of `InsertionEnv` with its own config defaults and expert.
+
+Conventions, shared by every task:
+- The action is the impedance controller's target pose `[position (3), quaternion wxyz (4)]`, world frame.
+- The part is the model's first body with a free joint (qpos[:7], qvel[:6]); the receptacle is a mocap
+  body (its pose is per-env data). "Hole" in config names is the receptacle's frame: z up, its reference
+  plane (rim, shaft end) at z = 0.
+- Observations are in the frame of the *estimated* receptacle; the true pose only enters the reward.
+- `info` holds start_pos/quat, goal_pos/quat (true inserted pose), goal_estimate_pos/quat (what a prior
+  aims at), frame_quat (the estimated frame) and wrench (mean contact wrench on the part).
+- Metrics: success, distance, contact_force, nan_resets.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import ClassVar
+
+import jax
+import jax.numpy as jnp
+import jaxlie
+import mujoco
+from mujoco import mjx
+
+from envs.base import ASSETS, AssetError, MjxEnv, State, load_model, physics_fault
+
+GRAVITY = 9.81
+
+
+@dataclasses.dataclass(frozen=True)
+class InsertionConfig:
+    """Everything a run may change about an insertion task (tasks subclass it to change defaults)."""
+
+    n_substeps: int = 20  # 20 x 2.5 ms physics = 20 Hz control
+    # Impedance controller (part + wrist mass 1 kg, inertia 0.004 kg m^2).
+    stiffness_pos: float = 400.0  # N/m
+    stiffness_rot: float = 2.0  # N m/rad
+    damping_ratio: float = 1.0
+    max_force: float = 30.0  # N, clip of the commanded force
+    # Randomisation per episode (hole frame: z up, rim at z = 0).
+    hole_xy_range: float = 0.005  # +- m
+    hole_yaw_range: float = math.pi / 4  # +- rad
+    start_xy_range: float = 0.02  # +- m, part start around the hole
+    start_height: tuple[float, float] = (0.07, 0.11)  # m, part origin above the rim
+    start_yaw_range: float = 0.15  # +- rad, part start yaw about the hole's
+    # The camera-like estimate of the hole: off by up to these, never exact.
+    estimate_xy_error: float = 0.0025  # m, radius
+    estimate_yaw_error: float = math.radians(3.0)  # +- rad
+    # The goal a prior is given lies this far below the estimated inserted pose: a target at the seat
+    # pushes with no force, so tasks that must be pressed home aim lower (press force ~ stiffness_pos x this).
+    press_depth: float = 0.0  # m
+    # Success and reward.
+    success_tolerance: float = 0.005  # kappa, m: L2 distance to the inserted pose
+    dense_reward: bool = False
+    distance_reward_scale: float = 0.1  # per cm of distance, dense only
+    force_scale: float = 10.0  # N, divides the force/torque observation
+
+
+def canonical(quat: jax.Array) -> jax.Array:
+    """Quaternion with w >= 0 (q and -q are the same rotation)."""
+    return jnp.where(quat[..., :1] < 0, -quat, quat)
+
+
+def nearest_symmetric_yaw(yaw: jax.Array, reference: jax.Array, symmetry: int) -> jax.Array:
+    """The yaw + k * 360/symmetry degrees closest to `reference`: the receptacle looks the same under those turns."""
+    period = 2 * math.pi / symmetry
+    return yaw + period * jnp.round((reference - yaw) / period)
+
+
+class InsertionEnv(MjxEnv):
+    """MJX insertion under impedance control. `step` takes an absolute target pose for the controller.
+
+    Subclasses set the class attributes below and pass their config to `__init__`.
+    """
+
+    xml: ClassVar[str]  # asset file name in envs/assets
+    part: ClassVar[str]  # the free body the controller drives
+    goal_height: ClassVar[float]  # m, part origin above the hole frame when inserted
+    yaw_symmetry: ClassVar[int]  # n: the receptacle admits the part every 360/n degrees about z
+    torque_lever: ClassVar[float] = 0.02  # m: torque observation scaled as force_scale at this lever
+
+    def __init__(self, config: InsertionConfig):
+        self.config = config
+        mj_model = load_model(ASSETS / self.xml)
+        c = self.config
+        part = mj_model.body(self.part).id
+        if mj_model.nq != 7 or mj_model.jnt_type[0] != mujoco.mjtJoint.mjJNT_FREE or mj_model.jnt_bodyid[0] != part:
+            raise AssetError(f"{self.xml}: the part {self.part!r} must be the only jointed body, on a free joint")
+        # Damping of the impedance controller goes into the joint so the integrator treats it implicitly.
+        mass = float(mj_model.body_mass[part])
+        inertia = float(mj_model.body_inertia[part].max())
+        mj_model.dof_damping[:3] = 2 * c.damping_ratio * math.sqrt(c.stiffness_pos * mass)
+        mj_model.dof_damping[3:6] = 2 * c.damping_ratio * math.sqrt(c.stiffness_rot * inertia)
+        self._mass = mass
+        super().__init__(mj_model, c.n_substeps)
+        self._part_body = mj_model.body(self.part).id
+
+    @property
+    def action_size(self) -> int:
+        return 7
+
+    # ---------------------------------------------------------------- reset
+    def reset(self, rng: jax.Array) -> State:
+        c = self.config
+        rng, *k = jax.random.split(rng, 9)
+        hole_xy = jax.random.uniform(k[0], (2,), minval=-c.hole_xy_range, maxval=c.hole_xy_range)
+        hole_pos = jnp.concatenate([hole_xy, jnp.zeros(1)])
+        hole_yaw = jax.random.uniform(k[1], (), minval=-c.hole_yaw_range, maxval=c.hole_yaw_range)
+        hole_rot = jaxlie.SO3.from_z_radians(hole_yaw)
+
+        # Estimate error: radius uniform in [0, max], direction uniform.
+        err_r = c.estimate_xy_error * jax.random.uniform(k[2], ())
+        err_a = jax.random.uniform(k[3], (), maxval=2 * math.pi)
+        est_pos = hole_pos + jnp.array([err_r * jnp.cos(err_a), err_r * jnp.sin(err_a), 0.0])
+        est_yaw = hole_yaw + jax.random.uniform(k[4], (), minval=-c.estimate_yaw_error, maxval=c.estimate_yaw_error)
+
+        start_xy = jax.random.uniform(k[5], (2,), minval=-c.start_xy_range, maxval=c.start_xy_range)
+        start_z = jax.random.uniform(k[6], (), minval=c.start_height[0], maxval=c.start_height[1])
+        start_pos = hole_pos + hole_rot.apply(jnp.concatenate([start_xy, jnp.zeros(1)])) + jnp.array([0, 0, start_z])
+        start_yaw = hole_yaw + jax.random.uniform(k[7], (), minval=-c.start_yaw_range, maxval=c.start_yaw_range)
+        start_quat = jaxlie.SO3.from_z_radians(start_yaw).wxyz
+
+        up = jnp.array([0.0, 0.0, self.goal_height])
+        up_estimate = jnp.array([0.0, 0.0, self.goal_height - c.press_depth])  # == up when nothing is pressed
+        goal_quat = jaxlie.SO3.from_z_radians(nearest_symmetric_yaw(hole_yaw, start_yaw, self.yaw_symmetry)).wxyz
+        goal_est_quat = jaxlie.SO3.from_z_radians(nearest_symmetric_yaw(est_yaw, start_yaw, self.yaw_symmetry)).wxyz
+
+        data = self._data0.replace(
+            qpos=jnp.concatenate([start_pos, start_quat]),
+            qvel=jnp.zeros(6),
+            mocap_pos=hole_pos[None],
+            mocap_quat=hole_rot.wxyz[None],
+        )
+        info = {
+            "rng": rng,
+            "start_pos": start_pos,
+            "start_quat": start_quat,
+            "goal_pos": hole_pos + up,  # true inserted pose: hidden from the policy
+            "goal_quat": goal_quat,
+            "goal_estimate_pos": est_pos + up_estimate,  # what a prior aims at
+            "goal_estimate_quat": goal_est_quat,
+            "frame_quat": jaxlie.SO3.from_z_radians(est_yaw).wxyz,  # the estimated hole frame
+            "wrench": jnp.zeros(6),
+        }
+        distance = jnp.linalg.norm(start_pos - info["goal_pos"])
+        metrics = {
+            "success": jnp.zeros(()),
+            "distance": distance,
+            "contact_force": jnp.zeros(()),
+            "nan_resets": jnp.zeros(()),
+        }
+        return State(data, self._obs(data, info), jnp.zeros(()), jnp.zeros(()), metrics, info)
+
+    # ---------------------------------------------------------------- step
+    def step(self, state: State, action: jax.Array) -> State:
+        target_pos = action[:3]
+        target_rot = jaxlie.SO3(action[3:7] / jnp.linalg.norm(action[3:7]))
+
+        def substep(data, _):
+            data = data.replace(xfrc_applied=data.xfrc_applied.at[self._part_body].set(
+                self._impedance_wrench(data, target_pos, target_rot)))
+            data = mjx.step(self.mjx_model, data)
+            return data, data.qfrc_constraint[:6]
+
+        data, qfrc = jax.lax.scan(substep, state.data, None, length=self.n_substeps)
+
+        # A faulty env keeps its last good state and ends its episode; the batch is never poisoned.
+        fault = physics_fault(data)
+        data = jax.tree.map(lambda old, new: jnp.where(fault, old, new), state.data, data)
+        qfrc = jnp.where(fault, 0.0, qfrc)
+
+        # Force/torque-like signal: mean constraint wrench on the part over the control period, world frame
+        # (the free joint's rotational dofs are in the body frame, hence the rotation).
+        part_rot = jaxlie.SO3(data.qpos[3:7])
+        mean_qfrc = qfrc.mean(axis=0)
+        wrench = jnp.concatenate([mean_qfrc[:3], part_rot.apply(mean_qfrc[3:6])])
+        info = {**state.info, "wrench": wrench}
+
+        distance = jnp.linalg.norm(data.qpos[:3] - info["goal_pos"])
+        success = self.success(data, info, distance)
+        terms = self.reward_terms(distance, success)
+        reward = sum(terms.values())
+        metrics = {
+            "success": success,
+            "distance": distance,
+            "contact_force": jnp.linalg.norm(wrench[:3]),
+            "nan_resets": fault.astype(jnp.float32),
+        }
+        obs = jnp.where(fault, jnp.nan_to_num(self._obs(data, info), nan=0.0, posinf=0.0, neginf=0.0),
+                        self._obs(data, info))
+        return state.replace(data=data, obs=obs, reward=jnp.where(fault, 0.0, reward),
+                             done=fault.astype(jnp.float32), metrics=metrics, info=info)
+
+    def success(self, data: mjx.Data, info: dict, distance: jax.Array) -> jax.Array:
+        """The rLfD success indicator 1[L2 <= kappa] on the part's position (float32)."""
+        return (distance <= self.config.success_tolerance).astype(jnp.float32)
+
+    def reward_terms(self, distance: jax.Array, success: jax.Array) -> dict[str, jax.Array]:
+        """Named, scaled reward terms: the rLfD indicator 1[L2 <= kappa], plus a distance term when dense."""
+        c = self.config
+        terms = {"success": success}
+        if c.dense_reward:
+            terms["distance"] = -c.distance_reward_scale * distance / 0.01
+        return terms
+
+    # ---------------------------------------------------------------- helpers
+    def _impedance_wrench(self, data: mjx.Data, target_pos: jax.Array, target_rot: jaxlie.SO3) -> jax.Array:
+        """Cartesian spring toward the target plus gravity compensation; damping lives in dof_damping."""
+        c = self.config
+        force = c.stiffness_pos * (target_pos - data.qpos[:3]) + jnp.array([0.0, 0.0, self._mass * GRAVITY])
+        norm = jnp.linalg.norm(force)
+        force = force * jnp.minimum(1.0, c.max_force / jnp.maximum(norm, 1e-9))
+        rot_error = (target_rot @ jaxlie.SO3(data.qpos[3:7]).inverse()).log()  # world-frame rotation vector
+        return jnp.concatenate([force, c.stiffness_rot * rot_error])
+
+    def _obs(self, data: mjx.Data, info: dict) -> jax.Array:
+        """Part pose, velocity and contact wrench in the estimated hole frame, plus the estimate itself
+        (its yaw as cos/sin of yaw_symmetry x yaw: the same for every admissible yaw)."""
+        c = self.config
+        frame = jaxlie.SO3(info["frame_quat"]).inverse()
+        part_rot = jaxlie.SO3(data.qpos[3:7])
+        position = frame.apply(data.qpos[:3] - info["goal_estimate_pos"])
+        orientation = canonical((frame @ part_rot).wxyz)
+        velocity = frame.apply(data.qvel[:3])
+        angular_velocity = frame.apply(part_rot.apply(data.qvel[3:6]))
+        force = frame.apply(info["wrench"][:3]) / c.force_scale
+        torque = frame.apply(info["wrench"][3:]) / (c.force_scale * self.torque_lever)
+        est_yaw = 2 * jnp.arctan2(info["frame_quat"][3], info["frame_quat"][0])
+        n = self.yaw_symmetry
+        estimate = jnp.concatenate([info["goal_estimate_pos"], jnp.array([jnp.cos(n * est_yaw), jnp.sin(n * est_yaw)])])
+        return jnp.concatenate([position, orientation, velocity, angular_velocity, force, torque, estimate])
+
+
+# -------------------------------------------------------------------- expert
+@dataclasses.dataclass(frozen=True)
+class WaypointExpert:
+    """Scripted demonstrator that knows the true pose: above the receptacle, then down, with smooth imperfections.
+
+    Minimum-jerk segments start -> lift position (above the goal) -> `press_depth` below the seated pose;
+    the approach carries a random lateral wobble that vanishes at the lift position, and segment durations
+    are random. Tasks subclass it to change the defaults (it is built as `Expert(control_dt=env.dt)`).
+    """
+
+    control_dt: float
+    lift_height: float = 0.045  # m above the inserted pose
+    approach_time: tuple[float, float] = (0.8, 1.1)  # s
+    descent_time: tuple[float, float] = (0.6, 0.8)  # s
+    wobble: float = 0.004  # m, peak lateral deviation on the approach
+    press_depth: float = 0.002  # m, target below the seated pose: a firm seat
+
+    def init(self, rng: jax.Array) -> jax.Array:
+        k = jax.random.split(rng, 4)
+        t1 = jax.random.uniform(k[0], (), minval=self.approach_time[0], maxval=self.approach_time[1])
+        t2 = jax.random.uniform(k[1], (), minval=self.descent_time[0], maxval=self.descent_time[1])
+        wobble = jax.random.uniform(k[2], (2,), minval=-self.wobble, maxval=self.wobble)
+        return jnp.concatenate([jnp.stack([t1, t2]), wobble, jnp.zeros(1)])  # last: elapsed time
+
+    def act(self, expert_state: jax.Array, state: State) -> tuple[jax.Array, jax.Array]:
+        """(new expert state, target pose action) for the next control period."""
+        t1, t2, wx, wy, elapsed = expert_state
+        t = elapsed + self.control_dt
+        info = state.info
+        start_pos, start_rot = info["start_pos"], jaxlie.SO3(info["start_quat"])
+        goal_rot = jaxlie.SO3(info["goal_quat"])
+        lift = info["goal_pos"] + jnp.array([0.0, 0.0, self.lift_height])
+        seat = info["goal_pos"] - jnp.array([0.0, 0.0, self.press_depth])
+
+        def min_jerk(u):
+            u = jnp.clip(u, 0.0, 1.0)
+            return u**3 * (10 - 15 * u + 6 * u**2)
+
+        u1 = jnp.clip(t / t1, 0.0, 1.0)
+        s1, s2 = min_jerk(u1), min_jerk((t - t1) / t2)
+        wobble = jnp.array([wx, wy, 0.0]) * jnp.sin(math.pi * u1)
+        approach = start_pos + s1 * (lift - start_pos) + wobble
+        position = jnp.where(t <= t1, approach, lift + s2 * (seat - lift))
+        rotation = start_rot @ jaxlie.SO3.exp(s1 * (start_rot.inverse() @ goal_rot).log())
+        new_state = expert_state.at[4].set(t)
+        return new_state, jnp.concatenate([position, rotation.wxyz])
