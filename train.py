@@ -26,14 +26,15 @@ EXIT_USER_ERROR = 2
 EXIT_NAN = 3
 
 
-def over_seeds(fn, n_seeds: int):
+def over_seeds(fn, n_seeds: int, spmd_axis_name: str | None = None):
     """`jax.vmap(fn)` over a leading seed axis. One seed runs unbatched with the axis added back: a vmap
-    over a size-1 axis doubled the step time of MJX on CPU (measured 6.1 s vs 3.2 s per update)."""
+    over a size-1 axis doubled the step time of MJX on CPU (measured 6.1 s vs 3.2 s per update).
+    `spmd_axis_name`: the mesh axis the seed axis is split over (sharding constraints inside `fn` keep it)."""
     import jax
     import jax.numpy as jnp
 
     if n_seeds > 1:
-        return jax.vmap(fn)
+        return jax.vmap(fn, spmd_axis_name=spmd_axis_name)
 
     def single(x):
         out = fn(jax.tree.map(lambda a: a[0], x))
@@ -46,35 +47,52 @@ def run(config, progress: bool = True, resume: bool = False) -> dict:
     """Trains `config` and writes its outputs; returns the results dict (also results.json).
     With `resume`, continues from the newest readable checkpoint in `config.out`."""
     import jax
-    import jax.numpy as jnp
     from tqdm import tqdm
 
     from rlfd import results as results_lib
+    from rlfd import sharding
     from rlfd.checkpoint import Checkpointer
     from rlfd.demos import save_demo
     from rlfd.experiment import build
     from rlfd.policy import export_policy
     from rlfd.ppo import PPO
 
+    from rlfd.config import resolve
+
+    config = resolve(config)  # the task's own horizon and demo count filled in: what is logged
     t_start = time.time()
     out = pathlib.Path(config.out)
     out.mkdir(parents=True, exist_ok=True)
     metrics_path = out / "metrics.jsonl"
+    writes = sharding.is_main_process()  # of several processes, only process 0 writes outputs
 
     experiment = build(config)
     env, prior_record = experiment.env, experiment.prior_record
-    if experiment.demo is not None:
+    if experiment.demo is not None and writes:
         save_demo(out / "demo.npz", experiment.demo)
-    ppo = PPO(config, env)
     seeds = [config.seed + i for i in range(config.seeds)]
-    keys = jnp.stack([jax.random.PRNGKey(s) for s in seeds])
+    # The state lives on a ('seed', 'env') mesh of the run's devices (rlfd/sharding.py): env states split
+    # over both axes, the rest over seeds; metrics come back replicated so every process can read them.
+    mesh = sharding.make_mesh(sharding.num_devices(config), len(seeds))
+    ppo = PPO(config, env, mesh, experiment.initial_policy)
+    keys = sharding.put(np.stack([np.asarray(jax.random.PRNGKey(s)) for s in seeds]), sharding.seed_sharding(mesh))
+    n = len(seeds)
+    state_shape = jax.eval_shape(over_seeds(ppo.init, n), keys)
+    state_sharding = sharding.train_state_shardings(state_shape, mesh)
+    replicated = sharding.replicated(mesh)
+    axis = sharding.SEED_AXIS
 
     t_compile = time.time()
-    state = jax.jit(over_seeds(ppo.init, len(seeds)))(keys)
-    chunk = jax.jit(over_seeds(ppo.train_chunk, len(seeds))).lower(state).compile()
-    evaluate_prior = jax.jit(over_seeds(lambda s: ppo.evaluate(s, zero_residual=True), len(seeds))).lower(
-        state).compile()
+    init = jax.jit(over_seeds(ppo.init, n, axis), out_shardings=state_sharding).lower(keys).compile()
+    chunk = jax.jit(over_seeds(ppo.train_chunk, n, axis), in_shardings=(state_sharding,),
+                    out_shardings=(state_sharding, replicated)).lower(state_shape).compile()
+    # The baseline row: the base policy alone (zero residual); for refined RL the cloned MLP before PPO.
+    refined = config.strategy == "refined"
+    evaluate_prior = jax.jit(over_seeds(lambda s: ppo.evaluate(s, zero_residual=not refined), n, axis),
+                             in_shardings=(state_sharding,), out_shardings=replicated).lower(state_shape).compile()
     compile_time = time.time() - t_compile
+    sharding.barrier("compiled")  # several processes: all compiled before the first collective
+    state = init(keys)
 
     base = jax.device_get(evaluate_prior(state))
     checkpointer = Checkpointer(out / "checkpoints")
@@ -83,11 +101,13 @@ def run(config, progress: bool = True, resume: bool = False) -> dict:
     if resume:
         state, _, start = checkpointer.restore_latest_good(state)
         rows = [r for r in results_lib.read_jsonl(metrics_path) if r["chunk"] < start]
-    results_lib.write_jsonl_atomic(metrics_path, rows)  # the rows of the chunks kept, never half of them
-    writers = _tensorboard_writers(out, seeds) if config.tensorboard else None
+    if writes:
+        results_lib.write_jsonl_atomic(metrics_path, rows)  # the rows of the chunks kept, never half of them
+    writers = _tensorboard_writers(out, seeds) if config.tensorboard and writes else None
     train_time = 0.0
-    bar = tqdm(range(start, config.num_evals), desc=f"{config.env} {config.base}+{config.corrections}",
-               unit="chunk", disable=not progress, dynamic_ncols=True, initial=start, total=config.num_evals)
+    bar = tqdm(range(start, config.num_evals), desc=f"{config.env} {run_label(config)}",
+               unit="chunk", disable=not (progress and writes), dynamic_ncols=True, initial=start,
+               total=config.num_evals)
     for i in bar:
         t0 = time.time()
         state, metrics = chunk(state)
@@ -111,7 +131,8 @@ def run(config, progress: bool = True, resume: bool = False) -> dict:
                        **{k: float(np.asarray(v)[j]) for k, v in metrics.items()}} for j, s in enumerate(seeds)]
         for r in chunk_rows:
             r["env_steps"] = int(r["env_steps"])
-        results_lib.append_jsonl(metrics_path, chunk_rows)
+        if writes:
+            results_lib.append_jsonl(metrics_path, chunk_rows)
         if writers is not None:
             results_lib.log_tensorboard(writers, chunk_rows)
         rows += chunk_rows
@@ -149,23 +170,45 @@ def run(config, progress: bool = True, resume: bool = False) -> dict:
         "train_time_s": round(train_time, 2),
         "resumed_from_chunk": start if resume else None,
         "env_steps_per_s": round(trained * len(seeds) / max(train_time, 1e-9), 1),
-        "physics_steps_per_s": round(trained * len(seeds) * env.env.n_substeps / max(train_time, 1e-9), 1),
+        "physics_steps_per_s": round(trained * len(seeds) * getattr(env, "env", env).n_substeps
+                                     / max(train_time, 1e-9), 1),
         "device": f"{device.platform}:{device.device_kind}",
+        "devices": mesh.size,
+        "mesh": dict(mesh.shape),
+        "processes": jax.process_count(),
         "jax_version": jax.__version__,
     }
     # The exported policy is the best seed's (ties: the first), loadable without any training state.
     best = int(np.argmax(success))
-    pick = lambda tree: jax.tree.map(lambda x: x[best], tree)  # noqa: E731
-    export_policy(out / "policy", config, pick(state.normalizer), pick(state.params.policy), env.observation_size,
+    pick = jax.jit(lambda tree: jax.tree.map(lambda x: x[best], tree), out_shardings=replicated)
+    normalizer, policy_params = jax.device_get(pick((state.normalizer, state.params.policy)))
+    results["policy"] = {"directory": str(out / "policy"), "seed": seeds[best]}
+    if not writes:
+        return results
+    export_policy(out / "policy", config, normalizer, policy_params, env.observation_size,
                   env.action_size, experiment.demo,
                   {"seed": seeds[best], "success_rate": success[best], "eval_episodes": config.eval_episodes,
                    "env_steps": env_steps, "prior": prior_record})
-    results["policy"] = {"directory": str(out / "policy"), "seed": seeds[best]}
     results_lib.write_json_atomic(out / "results.json", results)
     results_lib.plot_learning_curves(rows, results["base_success_rate"], out / "learning_curve.png",
-                                     f"{config.env}: {config.base} + {config.corrections} residual",
-                                     base_return=[float(x) for x in base["return"]])
+                                     f"{config.env}: {run_label(config)}",
+                                     base_return=[float(x) for x in base["return"]],
+                                     policy_label="residual" if experiment.has_base else "policy",
+                                     base_label=("cloned MLP before PPO" if refined else "prior alone")
+                                     if experiment.has_base or refined else "zero action")
     return results
+
+
+def run_label(config) -> str:
+    """How the run's policy is made, for titles: base + corrections (pose tasks) or base + strategy."""
+    import envs
+
+    kind = envs.action_kind(config.env)
+    if kind == "target_pose":
+        return f"{config.base} + {config.corrections} residual"
+    if kind == "cartesian_velocity":
+        return "refined BC MLP" if config.strategy == "refined" else f"{config.base} + {config.strategy} residual"
+    return "policy alone (no base)"
 
 
 def _tensorboard_writers(out: pathlib.Path, seeds: list[int]) -> dict:
@@ -237,7 +280,7 @@ def evaluate_policy(config) -> dict:
     if config.video:  # fail before evaluating if offscreen rendering is unavailable
         from rlfd.render import make_renderer
 
-        make_renderer(env.env.mj_model, config.width, config.height).close()
+        make_renderer(getattr(env, "env", env).mj_model, config.width, config.height).close()
     keys = jax.random.split(jax.random.PRNGKey(config.seed), config.episodes)
     run_eval = jax.jit(lambda keys, zero: evaluation.evaluate(env, policy.act, keys, length, zero),
                        static_argnums=1)
@@ -252,8 +295,11 @@ def evaluate_policy(config) -> dict:
         from rlfd.render import render_frames, write_video
 
         def keep(s):
+            # Markers: the estimated goal and the base's target (pose tasks); the goal itself otherwise.
+            goal = s.info.get("goal_pos", jnp.zeros(3))
+            goal = jnp.zeros(3).at[: goal.shape[-1]].set(goal)
             return {"qpos": s.data.qpos, "mocap_pos": s.data.mocap_pos, "mocap_quat": s.data.mocap_quat,
-                    "estimate": s.info["goal_estimate_pos"], "target": s.info["base_pos"],
+                    "estimate": s.info.get("goal_estimate_pos", goal), "target": s.info.get("base_pos", goal),
                     "success": s.metrics["success"]}
 
         def episode(key):  # the reset state, then every control step
@@ -265,7 +311,7 @@ def evaluate_policy(config) -> dict:
         hold = int(round(0.5 / env.dt))  # half a second on each episode's last frame
         frames = {k: np.concatenate([np.concatenate([v[e], np.repeat(v[e][-1:], hold, 0)]) for e in range(n)])
                   for k, v in frames.items()}
-        images = render_frames(env.env.mj_model, frames, config.width, config.height)
+        images = render_frames(getattr(env, "env", env).mj_model, frames, config.width, config.height)
         write_video(config.video, images, fps=1.0 / env.dt)
         import imageio.v2 as imageio
 
@@ -310,12 +356,19 @@ def main(argv: list[str] | None = None) -> int:
             return 0
         config = parse(TrainConfig, argv, "train.py", TRAIN_DESCRIPTION)
         resume = bool(config.resume)
-        if resume:
-            config = resumed_config(config.resume)
+        if resume:  # the saved config, on the devices and processes of this launch
+            launch = {k: getattr(config, k) for k in ("devices", "coordinator", "num_processes", "process_id")}
+            config = dataclasses.replace(resumed_config(config.resume), **launch)
         elif (pathlib.Path(config.out) / "checkpoints").is_dir():
             raise ConfigError(f"--out {config.out} already holds a run; continue it with --resume {config.out} "
                               f"or choose another --out (nothing is overwritten)")
         validate(config)
+        import jax
+
+        from rlfd import sharding
+
+        sharding.initialize_distributed(config)  # before anything touches a device
+        sharding.validate_devices(config, jax.device_count(), jax.process_count())
     except ConfigError as e:
         print(f"error: {e}", file=sys.stderr)
         return EXIT_USER_ERROR
@@ -324,6 +377,9 @@ def main(argv: list[str] | None = None) -> int:
     try:
         r = run(config, resume=resume)
     except AssetError as e:  # a task's XML asset is missing or malformed: the message names the file
+        print(f"error: {e}", file=sys.stderr)
+        return EXIT_USER_ERROR
+    except ConfigError as e:  # found when the task is built (a value its constructor refuses)
         print(f"error: {e}", file=sys.stderr)
         return EXIT_USER_ERROR
     except FloatingPointError as e:

@@ -19,13 +19,18 @@ import tyro
 import train
 from rlfd.config import TrainConfig, validate
 
-# rLfD Table 4.5, peg column (real robot), for reference.
-PAPER = {"none": 0.526, "translation": 0.942, "full_pose": 0.979}
+# rLfD Table 4.5 (real robot), the same task's column, for reference.
+PAPER = {
+    "peg_insertion": {"none": 0.526, "translation": 0.942, "full_pose": 0.979},
+    "gear_insertion": {"none": 0.415, "translation": 0.500, "full_pose": 0.922},
+    "rj45_insertion": {"none": 0.0, "translation": 0.572, "full_pose": 0.706},
+}
 
 
 @dataclasses.dataclass(frozen=True)
 class Args:
     env: str = "peg_insertion"
+    """One of the rLfD insertion tasks: peg_insertion, gear_insertion, rj45_insertion."""
     seeds: int = 5
     num_envs: int = 256
     num_timesteps: int = 700_000
@@ -36,17 +41,17 @@ class Args:
     out: str = "runs/table45"
 
 
-def write_table(out: Path, rows: list[dict], base_rates) -> str:
+def write_table(out: Path, rows: list[dict], base_rates, env: str = "peg_insertion") -> str:
     """table.json and table.md from the rows so far (written after every row: a cut-off sweep keeps them)."""
     rows = [{"corrections": "none", "policy": "DMP alone", "success_mean": float(np.mean(base_rates)),
-             "success_std": float(np.std(base_rates)), "per_seed": base_rates, "paper_peg": PAPER["none"]}] + rows
+             "success_std": float(np.std(base_rates)), "per_seed": base_rates, "paper": PAPER[env]["none"]}] + rows
     (out / "table.json").write_text(json.dumps(rows, indent=2))
-    lines = ["| corrections | policy | success (mean ± std over seeds) | per seed | rLfD real robot, peg |",
+    lines = [f"| corrections | policy | success (mean ± std over seeds) | per seed | rLfD real robot, {env} |",
              "|---|---|---|---|---|"]
     for row in rows:
         per_seed = ", ".join(f"{100 * x:.1f}" for x in row["per_seed"])
         lines.append(f"| {row['corrections']} | {row['policy']} | {100 * row['success_mean']:.1f}% ± "
-                     f"{100 * row['success_std']:.1f} | {per_seed} | {100 * row['paper_peg']:.1f}% |")
+                     f"{100 * row['success_std']:.1f} | {per_seed} | {100 * row['paper']:.1f}% |")
     text = "\n".join(lines) + "\n"
     (out / "table.md").write_text(text)
     return text
@@ -69,8 +74,8 @@ def main(args: Args) -> None:
                      "success_std": r["success_rate_std"], "per_seed": r["success_rate"],
                      "wall_time_s": r["wall_time_s"], "compile_time_s": r["compile_time_s"],
                      "env_steps_per_seed": r["env_steps"], "env_steps_per_s": r["env_steps_per_s"],
-                     "device": r["device"], "paper_peg": PAPER[corrections]})
-        print(write_table(out, rows, base_rates), flush=True)
+                     "device": r["device"], "paper": PAPER[args.env][corrections]})
+        print(write_table(out, rows, base_rates, args.env), flush=True)
 
 
 if __name__ == "__main__":

@@ -1,18 +1,21 @@
-"""Success of the scripted expert, a random policy and the DMP prior alone, per task: a table of how hard
-each registered pose-action task is before any learning.
+"""Per task: success of the scripted expert, a random policy and the DMP base alone, beside residual PPO
+(from training runs' results.json) and the seeds' own numbers: how hard each registered task is before
+and after learning, in one table.
 
-    python -u benchmarks/task_suite.py --envs peg_insertion gear_insertion rj45_insertion \
-        --episodes 1000 --out table.json
+    python -u benchmarks/task_suite.py --episodes 1000 --out table.json \
+        --ppo-results runs/gear/results.json runs/rj45/results.json
 
-Every task with the 7-D target-pose action (`[pos(3), quat wxyz(4)]`, `envs.action_kind` "target_pose")
-and the residual info keys works; others are listed as skipped. Success is judged at the end of each
-`--episode-length` episode, as training's evaluations do:
+Success is judged at the end of each episode of the task's horizon (`--episode-length` 0; 50 steps for
+the insertion family), as training's evaluations do:
 - expert: the task's scripted demonstrator (`envs.make_expert`), which knows the true pose;
-- random: a fresh random target every control step, position uniform in [-3, +5] cm per axis about
-  the estimated goal, orientation a random rotation (normal, 0.3 rad per axis) about the world frame;
-- dmp_only: the run's prior alone, built as `train.py` builds it (`rlfd.experiment.build_env`: a DMP
-  fit to one expert demonstration, aimed at the noisy estimate) under a zero residual, rolled out by
-  `rlfd.evaluation.rollout` as train.py's `base_success_rate` is.
+- random: pose tasks: a fresh random target every control step, position uniform in [-3, +5] cm per axis
+  about the estimated goal, orientation a random rotation (normal, 0.3 rad per axis); velocity tasks: a
+  velocity uniform within the action limits; friction_finger: a uniform action (one-hot when discrete);
+- dmp_only: the base built as `train.py --base dmp` builds it (`rlfd.experiment.build`: a DMP fit to one
+  expert demonstration) under a zero residual, rolled out by `rlfd.evaluation.rollout`; friction_finger
+  has no DMP base (n/a).
+- residual PPO: mean +- std over the seeds of the runs given with --ppo-results (their own evaluation
+  episodes, deterministic policy).
 """
 
 from __future__ import annotations
@@ -33,27 +36,31 @@ import tyro
 
 import envs
 from rlfd import evaluation
-from rlfd.config import TrainConfig
+from rlfd.config import BASES, TrainConfig, resolve
 from rlfd.experiment import build_env
 
 POSE_INFO_KEYS = ("start_pos", "start_quat", "goal_pos", "goal_quat", "goal_estimate_pos", "goal_estimate_quat",
                   "frame_quat")
+# The seeds' success for the same task, where they report one (rLfD Table 4.5, full-pose PPO/PPO; real robot).
+SEED_RESULTS = {"peg_insertion": "97.9% (rLfD)", "gear_insertion": "92.2% (rLfD)", "rj45_insertion": "70.6% (rLfD)"}
 
 
 @dataclasses.dataclass(frozen=True)
 class Args:
-    envs: tuple[str, ...] = ("peg_insertion", "gear_insertion", "rj45_insertion")
-    """Registered tasks to measure (envs.names())."""
+    envs: tuple[str, ...] = ()
+    """Registered tasks to measure (default: all of envs.names())."""
     episodes: int = 1000
     """Episodes per task and policy."""
-    episode_length: int = TrainConfig.episode_length
-    """Control steps per episode."""
+    episode_length: int = 0
+    """Control steps per episode (0: each task's own horizon, as train.py)."""
     batch: int = 500
     """Episodes per compiled call (the last call is padded)."""
     seed: int = 0
     """Episode keys; the DMP's demonstration always comes from train.py's fixed key."""
     out: str = "table.json"
-    """Where the table goes (JSON); it is also printed."""
+    """Where the table goes (JSON, and the same name .md); it is also printed."""
+    ppo_results: tuple[str, ...] = ()
+    """results.json files of residual PPO runs (train.py or benchmarks/learning.py) for the PPO column."""
 
 
 def _batched(fn, keys: jax.Array, batch: int) -> dict[str, np.ndarray]:
@@ -67,9 +74,8 @@ def _batched(fn, keys: jax.Array, batch: int) -> dict[str, np.ndarray]:
 
 def skip_reason(name: str) -> str | None:
     """Why a task cannot be measured here (None: it can)."""
-    kind = envs.action_kind(name)
-    if kind != "target_pose":
-        return f"{kind} actions, not the 7-D target pose"
+    if envs.action_kind(name) != "target_pose":
+        return None
     env = envs.make(name)
     if env.action_size != 7:
         return f"action size {env.action_size}, not the 7-D target pose"
@@ -78,9 +84,23 @@ def skip_reason(name: str) -> str | None:
     return f"info lacks {missing}" if missing else None
 
 
-def measure_expert_and_random(name: str, keys: jax.Array, args: Args) -> dict[str, float]:
+def random_action(env, kind: str, state, key: jax.Array) -> jax.Array:
+    """A random action of the task's kind (see the module docstring)."""
+    if kind == "target_pose":
+        ka, kb = jax.random.split(key)
+        pos = state.info["goal_estimate_pos"] + jax.random.uniform(ka, (3,), minval=-0.03, maxval=0.05)
+        return jnp.concatenate([pos, jaxlie.SO3.exp(0.3 * jax.random.normal(kb, (3,))).wxyz])
+    if kind == "cartesian_velocity":
+        return jax.random.uniform(key, (6,), minval=-env.action_limit, maxval=env.action_limit)
+    if getattr(env.config, "discrete", False):
+        return jax.nn.one_hot(jax.random.randint(key, (), 0, env.action_size), env.action_size)
+    return jax.random.uniform(key, (env.action_size,), minval=-1.0, maxval=1.0)
+
+
+def measure_expert_and_random(name: str, keys: jax.Array, length: int, args: Args) -> dict[str, float]:
     env = envs.make(name)
     expert = envs.make_expert(name, env)
+    kind = envs.action_kind(name)
 
     def episodes(keys):
         def episode(key):
@@ -93,14 +113,10 @@ def measure_expert_and_random(name: str, keys: jax.Array, args: Args) -> dict[st
                 return (env.step(s, action), es), None
 
             def random_body(s, t):
-                ka, kb = jax.random.split(jax.random.fold_in(k_random, t))
-                pos = s.info["goal_estimate_pos"] + jax.random.uniform(ka, (3,), minval=-0.03, maxval=0.05)
-                quat = jaxlie.SO3.exp(0.3 * jax.random.normal(kb, (3,))).wxyz
-                return env.step(s, jnp.concatenate([pos, quat])), None
+                return env.step(s, random_action(env, kind, s, jax.random.fold_in(k_random, t))), None
 
-            (s_expert, _), _ = jax.lax.scan(expert_body, (s0, expert.init(k_expert)), None,
-                                            length=args.episode_length)
-            s_random, _ = jax.lax.scan(random_body, s0, jnp.arange(args.episode_length))
+            (s_expert, _), _ = jax.lax.scan(expert_body, (s0, expert.init(k_expert)), None, length=length)
+            s_random, _ = jax.lax.scan(random_body, s0, jnp.arange(length))
             return {"expert": s_expert.metrics["success"], "random": s_random.metrics["success"],
                     "expert_distance": s_expert.metrics["distance"]}
 
@@ -111,13 +127,15 @@ def measure_expert_and_random(name: str, keys: jax.Array, args: Args) -> dict[st
             "expert_final_distance_mm": float(1e3 * np.median(out["expert_distance"]))}
 
 
-def measure_dmp_only(name: str, keys: jax.Array, args: Args) -> dict[str, float]:
-    residual_env, record = build_env(TrainConfig(env=name, base="dmp", episode_length=args.episode_length))
+def measure_dmp_only(name: str, keys: jax.Array, length: int, args: Args) -> dict[str, float]:
+    if "dmp" not in BASES.get(envs.action_kind(name), ()):
+        return {"dmp_only": None}
+    residual_env, record = build_env(TrainConfig(env=name, base="dmp", episode_length=length))
     zeros = jnp.zeros(residual_env.action_size)
 
     def episodes(keys):
         def episode(key):
-            s, (_, metrics, _) = evaluation.rollout(residual_env, lambda obs: zeros, key, args.episode_length,
+            s, (_, metrics, _) = evaluation.rollout(residual_env, lambda obs: zeros, key, length,
                                                     zero_residual=True)
             return {"success": s.metrics["success"], "nan_resets": metrics["nan_resets"].sum()}
 
@@ -128,35 +146,63 @@ def measure_dmp_only(name: str, keys: jax.Array, args: Args) -> dict[str, float]
             "demo_steps": record.get("demo_steps")}
 
 
+def ppo_rows(paths: tuple[str, ...]) -> dict[str, dict]:
+    """The PPO column from training runs' results.json, by task."""
+    rows = {}
+    for path in paths:
+        r = json.loads(Path(path).read_text())
+        rows[r["env"]] = {"ppo_mean": r["success_rate_mean"], "ppo_std": r["success_rate_std"],
+                          "ppo_seeds": len(r["seeds"]), "ppo_env_steps": r["env_steps"], "ppo_device": r["device"],
+                          "ppo_run": str(path), "ppo_policy": r.get("prior", {}).get("base", "")}
+    return rows
+
+
+def _percent(x) -> str:
+    return "n/a" if x is None else f"{100 * x:.1f}%"
+
+
+def markdown(table: dict) -> str:
+    lines = ["| env | steps | expert | random | DMP only | residual PPO (mean ± std, seeds) | the seed's |",
+             "|---|---|---|---|---|---|---|"]
+    for name, row in table["envs"].items():
+        ppo = (f"{100 * row['ppo_mean']:.1f}% ± {100 * row['ppo_std']:.1f} ({row['ppo_seeds']})"
+               if "ppo_mean" in row else "not run")
+        lines.append(f"| {name} | {row['episode_length']} | {_percent(row['expert'])} | {_percent(row['random'])} | "
+                     f"{_percent(row['dmp_only'])} | {ppo} | {SEED_RESULTS.get(name, '—')} |")
+    return (f"{table['episodes']} episodes per cell, success at the episode's end; device {table['device']}\n\n"
+            + "\n".join(lines) + "\n")
+
+
 def main(args: Args) -> dict:
-    unknown = [n for n in args.envs if n not in envs.names()]
+    names = list(args.envs) or envs.names()
+    unknown = [n for n in names if n not in envs.names()]
     if unknown:
         raise SystemExit(f"error: unknown env(s) {unknown}; valid: {', '.join(envs.names())}")
     keys = jax.random.split(jax.random.PRNGKey(args.seed), args.episodes)
-    table = {"episodes": args.episodes, "episode_length": args.episode_length, "seed": args.seed,
-             "device": str(jax.devices()[0]), "envs": {}, "skipped": {}}
-    for name in args.envs:
+    table = {"episodes": args.episodes, "seed": args.seed, "device": str(jax.devices()[0]), "envs": {},
+             "skipped": {}}
+    ppo = ppo_rows(args.ppo_results)
+    for name in names:
         reason = skip_reason(name)
         if reason:
             table["skipped"][name] = reason
             print(f"{name}: skipped ({reason})", flush=True)
             continue
+        length = args.episode_length or resolve(TrainConfig(env=name)).episode_length
         t = time.time()
-        row = measure_expert_and_random(name, keys, args)
-        row.update(measure_dmp_only(name, keys, args))
+        row = {"episode_length": length, **measure_expert_and_random(name, keys, length, args)}
+        row.update(measure_dmp_only(name, keys, length, args))
+        row.update(ppo.get(name, {}))
         row["wall_s"] = round(time.time() - t, 1)
         table["envs"][name] = row
-        print(f"{name}: expert {row['expert']:.3f}  random {row['random']:.3f}  dmp_only {row['dmp_only']:.3f}"
-              f"  ({row['wall_s']:.0f} s)", flush=True)
-
-    lines = [f"\n{args.episodes} episodes of {args.episode_length} steps per cell, success at the episode's end",
-             "| env | expert | random | DMP only |", "|---|---|---|---|"]
-    for name, row in table["envs"].items():
-        cells = [f"{100 * row[k]:.1f}%" for k in ("expert", "random", "dmp_only")]
-        lines.append(f"| {name} | " + " | ".join(cells) + " |")
-    print("\n".join(lines))
-    Path(args.out).write_text(json.dumps(table, indent=2) + "\n")
-    print(f"wrote {args.out}")
+        print(f"{name}: expert {_percent(row['expert'])}  random {_percent(row['random'])}  "
+              f"dmp_only {_percent(row['dmp_only'])}  ({row['wall_s']:.0f} s)", flush=True)
+    text = markdown(table)
+    print(text)
+    out = Path(args.out)
+    out.write_text(json.dumps(table, indent=2) + "\n")
+    out.with_suffix(".md").write_text(text)
+    print(f"wrote {out} and {out.with_suffix('.md')}")
     return table
 
 

@@ -20,7 +20,7 @@ import tyro
 
 from envs.base import mjx
 from envs.wrappers import AutoResetEnv, VmapEnv
-from rlfd.config import TrainConfig
+from rlfd.config import TrainConfig, resolve
 from rlfd.experiment import build_env
 from rlfd.ppo import PPO
 
@@ -28,6 +28,8 @@ from rlfd.ppo import PPO
 @dataclasses.dataclass(frozen=True)
 class Args:
     env: str = "peg_insertion"
+    base: str = ""
+    """Base policy ("": the task's default; linear is the cheapest for the velocity tasks)."""
     num_envs: tuple[int, ...] = (256, 1024)
     control_steps: int = 20
     """Control steps per timed call (each is n_substeps physics steps)."""
@@ -51,9 +53,9 @@ def _time(f, *args, repeats: int) -> tuple[float, float]:
 
 
 def measure(args: Args, num_envs: int) -> dict:
-    config = TrainConfig(env=args.env, num_envs=num_envs, unroll_length=args.control_steps)
+    config = resolve(TrainConfig(env=args.env, base=args.base, num_envs=num_envs, unroll_length=args.control_steps))
     env, _ = build_env(config)
-    raw = env.env
+    raw = getattr(env, "env", env)
     n_sub = raw.n_substeps
     states = jax.jit(jax.vmap(env.reset))(jax.random.split(jax.random.PRNGKey(0), num_envs))
     row = {"num_envs": num_envs, "n_substeps": n_sub}

@@ -67,6 +67,11 @@ def _register_builtin() -> None:
              cube_insertion_3d.CubeInsertion3DExpert)
     register("lrot", lrot.LRot, lrot.default_config, lrot.LRotExpert)
 
+    from envs import friction_finger
+
+    register("friction_finger", friction_finger.FrictionFinger, friction_finger.default_config,
+             friction_finger.FrictionFingerExpert)
+
 
 _register_builtin()
 

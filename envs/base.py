@@ -56,9 +56,12 @@ class MjxEnv(abc.ABC):
 
     def __init__(self, mj_model: mujoco.MjModel, n_substeps: int):
         self.mj_model = mj_model
-        self.mjx_model = mjx.put_model(mj_model)
+        # On a device of this process: MJX's default, jax.devices()[0], is process 0's in a multi-process run.
+        # One process keeps MJX's default (uncommitted) placement, which pmap-based code (Brax's driver) needs.
+        device = jax.local_devices()[0] if jax.process_count() > 1 else None
+        self.mjx_model = mjx.put_model(mj_model, device=device)
         self.n_substeps = int(n_substeps)
-        self._data0 = mjx.make_data(self.mjx_model)
+        self._data0 = mjx.make_data(self.mjx_model, device=device)
 
     @property
     def dt(self) -> float:

@@ -18,6 +18,7 @@ Conventions, shared by every task:
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 from typing import ClassVar
 
@@ -59,6 +60,9 @@ class InsertionConfig:
     dense_reward: bool = False
     distance_reward_scale: float = 0.1  # per cm of distance, dense only
     force_scale: float = 10.0  # N, divides the force/torque observation
+    # Physics backend: "mjx" (default), or "c": MuJoCo's C engine on all CPU cores through a host
+    # callback (envs/c_physics.py; CPU only, ~10x MJX's speed there; float64 inside each physics step).
+    physics: str = "mjx"
 
 
 def canonical(quat: jax.Array) -> jax.Array:
@@ -99,6 +103,18 @@ class InsertionEnv(MjxEnv):
         self._mass = mass
         super().__init__(mj_model, c.n_substeps)
         self._part_body = mj_model.body(self.part).id
+        self._physics_step = functools.partial(mjx.step, self.mjx_model)
+        if c.physics == "c":
+            self._physics_step = self._make_c_physics().step
+        elif c.physics != "mjx":
+            raise ValueError(f"physics {c.physics!r}: valid are 'mjx', 'c'")
+
+    def _make_c_physics(self):
+        from envs.c_physics import CPhysics, with_part_contact_sensor
+
+        c_model = with_part_contact_sensor(ASSETS / self.xml, self.part)
+        c_model.dof_damping[:] = self.mj_model.dof_damping  # the controller's damping, set above
+        return CPhysics(c_model)
 
     @property
     def action_size(self) -> int:
@@ -164,7 +180,7 @@ class InsertionEnv(MjxEnv):
         def substep(data, _):
             data = data.replace(xfrc_applied=data.xfrc_applied.at[self._part_body].set(
                 self._impedance_wrench(data, target_pos, target_rot)))
-            data = mjx.step(self.mjx_model, data)
+            data = self._physics_step(data)
             return data, data.qfrc_constraint[:6]
 
         data, qfrc = jax.lax.scan(substep, state.data, None, length=self.n_substeps)

@@ -116,6 +116,10 @@ class LRot(VelocityTask):
     def _world_pose(self, qpos):
         return qpos[:3], jaxlie.SO3(qpos[3:7] / jnp.linalg.norm(qpos[3:7]))
 
+    def goal_rotation(self, rotation: jax.Array) -> jax.Array:
+        """The final pose's rotation (the foot along +x): one goal, no symmetry."""
+        return jnp.eye(3, dtype=rotation.dtype)
+
     def _world_velocity(self, qpos, qvel):
         _, rot = self._world_pose(qpos)
         return qvel[:3], rot.apply(qvel[3:6])

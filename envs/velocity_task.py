@@ -146,6 +146,10 @@ class VelocityTask(MjxEnv):
     def _world_velocity(self, qpos: jax.Array, qvel: jax.Array) -> tuple[jax.Array, jax.Array]:
         raise NotImplementedError
 
+    def goal_rotation(self, rotation: jax.Array) -> jax.Array:
+        """The goal rotation (hole frame) for a body at hole-frame `rotation`: what base policies aim at."""
+        raise NotImplementedError
+
     def clip_action(self, action: jax.Array) -> jax.Array:
         """Per-axis clip to the velocity limits (m/s, rad/s)."""
         return jnp.clip(action, -self.action_limit, self.action_limit)
@@ -187,6 +191,10 @@ class SymmetricInsertion(VelocityTask):
     """Insertion into a hole whose goal rotation is the nearest of a set of symmetries (2-D and 3-D)."""
 
     symmetries: np.ndarray
+
+    def goal_rotation(self, rotation: jax.Array) -> jax.Array:
+        """The symmetry nearest to `rotation`: the box looks the same in every one."""
+        return nearest_symmetry(rotation, self._symmetries)
 
     def reward_terms(self, p_h: jax.Array, r_h: jax.Array, qvel: jax.Array) -> tuple[dict, dict]:
         """Named, scaled seed-002 terms for a hole-frame pose, and the errors they come from.

@@ -9,6 +9,7 @@ from typing import Any
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 import orbax.checkpoint as ocp
 
 
@@ -16,6 +17,15 @@ def _nonempty_leaves(tree: Any) -> dict[str, Any]:
     """Orbax refuses zero-size arrays (MJX data has some, e.g. `act` without actuators): save the
     others by their index in the flattened tree, and rebuild the empty ones from the template."""
     return {str(i): leaf for i, leaf in enumerate(jax.tree.leaves(tree)) if leaf.size > 0}
+
+
+def _zeros_like(leaf: Any) -> jax.Array:
+    """An empty leaf rebuilt with the template's sharding (a compiled chunk takes only its own shardings);
+    built per process from its own shards, as a state spread over several processes needs."""
+    sharding = getattr(leaf, "sharding", None)
+    if sharding is None:
+        return jnp.zeros(leaf.shape, leaf.dtype)
+    return jax.make_array_from_callback(leaf.shape, sharding, lambda index: np.zeros(leaf.shape, leaf.dtype)[index])
 
 
 class Checkpointer:
@@ -46,8 +56,7 @@ class Checkpointer:
             state=ocp.args.StandardRestore(abstract), metadata=ocp.args.JsonRestore()))
         leaves, treedef = jax.tree.flatten(like)
         saved = restored["state"]
-        leaves = [saved[str(i)] if str(i) in saved else jnp.zeros(leaf.shape, leaf.dtype)
-                  for i, leaf in enumerate(leaves)]
+        leaves = [saved[str(i)] if str(i) in saved else _zeros_like(leaf) for i, leaf in enumerate(leaves)]
         return jax.tree.unflatten(treedef, leaves), restored["metadata"]
 
     def latest_metadata(self) -> dict:

@@ -7,8 +7,14 @@ import math
 
 import envs
 
-BASES = ("none", "dmp")
+# Base policies per kind of task action (envs.action_kind): the pose tasks' priors make a target pose,
+# the velocity tasks' a hole-frame velocity; "joint_delta" tasks (friction_finger) have none.
+BASES = {"target_pose": ("none", "dmp"), "cartesian_velocity": ("none", "linear", "dmp", "msvf", "mlp"),
+         "joint_delta": ("none",)}
+DEFAULT_BASE = {"target_pose": "dmp", "cartesian_velocity": "msvf", "joint_delta": "none"}
+STRATEGIES = ("additive", "combined", "refined")
 CORRECTIONS = ("translation", "full_pose")
+DEFAULT_EPISODE_LENGTH = 50  # tasks without a horizon of their own (the rLfD insertion family)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -17,20 +23,34 @@ class TrainConfig:
 
     env: str = "peg_insertion"
     """Task name (envs.names())."""
-    base: str = "dmp"
-    """Base policy: none (the target holds the start pose) or dmp (fit to one expert demo)."""
+    base: str = ""
+    """Base policy ("": the task's default, dmp / msvf / none by kind). Pose tasks: none (the target holds the start pose) or dmp (fit to one expert demo).
+    Velocity tasks (box_insertion_2d, cube_insertion_3d, lrot): none, linear (clipped error to the goal),
+    dmp, msvf (stable vector field on SE(3), fit to expert demos), mlp (behaviour-cloned, for refined)."""
+    strategy: str = "additive"
+    """How the residual meets the base: additive a = a_b(s) + pi(s); combined a = a_b(s) + pi([s, a_b(s)])
+    (velocity tasks); refined: PPO fine-tunes the behaviour-cloned MLP itself (--base mlp)."""
     corrections: str = "full_pose"
     """Residual corrections: translation, or full_pose (translation + rotation, Q_f = Q_d o Q_b)."""
     num_envs: int = 256
     """Parallel training envs per seed."""
     num_timesteps: int = 640_000
     """Training env steps per seed."""
-    episode_length: int = 50
-    """Control steps per episode."""
+    episode_length: int = 0
+    """Control steps per episode (0: the task's own horizon, 50 for the insertion family)."""
     seeds: int = 1
     """Seeds trained at once in one vmap (seed, seed+1, ...)."""
     seed: int = 0
     """First seed."""
+    devices: int = 0
+    """Devices to train on (0: all, every process's): each seed's env batch is split over them, or the
+    seeds are (rlfd/sharding.py gives the rule)."""
+    coordinator: str = ""
+    """Several processes (hosts): HOST:PORT of process 0, for jax.distributed.initialize."""
+    num_processes: int = 1
+    """Processes in the run (one per host); each is started with the same flags and its own --process-id."""
+    process_id: int = 0
+    """This process's index, 0 to --num-processes - 1; process 0 writes the outputs."""
     eval_episodes: int = 100
     """Deterministic evaluation episodes per seed, the same episodes for the prior and the residual."""
     num_evals: int = 5
@@ -66,7 +86,25 @@ class TrainConfig:
     max_rotation: float = 0.1
     """Largest rotation correction per axis, rad."""
     demo_duration: float = 2.2
-    """Seconds of the expert demonstration the DMP is fit to (its tau)."""
+    """Seconds of the expert demonstration the DMP is fit to (its tau); velocity tasks: the whole episode."""
+    # Velocity tasks.
+    residual_scale: float = 1.0
+    """Largest residual velocity as a fraction of the task's action limits (additive / combined)."""
+    linear_gain: float = 2.0
+    """Linear base: velocity = clip(gain x error to the goal), 1/s, for position and rotation."""
+    num_demos: int = 0
+    """Expert demonstrations behaviour cloning fits the msvf / mlp base to (0: the seed's 10 / 10 / 15)."""
+    bc_epochs: int = 60
+    """Behaviour-cloning epochs (msvf / mlp base)."""
+    bc_hidden: tuple[int, ...] = (512, 512)
+    """Hidden layers of the behaviour-cloned MLP that --strategy refined fine-tunes (also its PPO policy)."""
+    env_config: tuple[str, ...] = ()
+    """Overrides of the task's default_config(), as NAME=VALUE (e.g. discrete=True goal=pose)."""
+
+    @property
+    def policy_layers(self) -> tuple[int, ...]:
+        """The policy network's hidden layers: refined RL fine-tunes the behaviour-cloned MLP's."""
+        return self.bc_hidden if self.strategy == "refined" else self.policy_hidden
 
     @property
     def env_steps_per_update(self) -> int:
@@ -86,26 +124,106 @@ class ConfigError(ValueError):
     """A user error in the config: one line naming the bad value and what is valid."""
 
 
+def _parse_value(text: str, like):
+    """`text` as the type of the default `like` (bool, int, float, str, or a tuple of those)."""
+    if isinstance(like, bool):
+        if text.lower() not in ("true", "false", "1", "0"):
+            raise ValueError("expected True or False")
+        return text.lower() in ("true", "1")
+    if isinstance(like, tuple):
+        items = [t for t in text.strip("()[] ").split(",") if t.strip()]
+        return tuple(_parse_value(t.strip(), like[0] if like else 0.0) for t in items)
+    if like is None:
+        return None if text.lower() == "none" else _parse_value(text, 0.0)
+    return type(like)(text)
+
+
+def env_overrides(c: TrainConfig) -> dict:
+    """--env-config NAME=VALUE pairs as typed overrides of the task's default_config()."""
+    defaults = envs.default_config(c.env)
+    fields = {f.name: getattr(defaults, f.name) for f in dataclasses.fields(defaults)}
+    out = {}
+    for item in c.env_config:
+        name, sep, text = item.partition("=")
+        if not sep:
+            raise ConfigError(f"--env-config {item!r}: write NAME=VALUE, e.g. {next(iter(fields))}={fields[next(iter(fields))]}")
+        if name not in fields:
+            raise ConfigError(f"--env-config {name}: {c.env} has no such setting; valid: {', '.join(sorted(fields))}")
+        if name == "dense_reward":
+            raise ConfigError("--env-config dense_reward: use the --dense-reward flag")
+        try:
+            out[name] = _parse_value(text, fields[name])
+        except (ValueError, TypeError) as e:
+            raise ConfigError(f"--env-config {name}={text}: not a valid {type(fields[name]).__name__} "
+                              f"(default {fields[name]!r}; {e})") from None
+    return out
+
+
+def discrete_actions(c: TrainConfig) -> bool:
+    """Whether the task takes one-hot discrete actions (friction_finger's `discrete`): a categorical head."""
+    defaults = envs.default_config(c.env)
+    return bool(env_overrides(c).get("discrete", getattr(defaults, "discrete", False)))
+
+
+def resolve(c: TrainConfig) -> TrainConfig:
+    """The config with its "task's own" defaults filled in (base "", episode_length 0, num_demos 0): what is
+    logged."""
+    if not c.base:
+        c = dataclasses.replace(c, base=DEFAULT_BASE.get(envs.action_kind(c.env), "none"))
+    if c.episode_length == 0:
+        horizon = getattr(envs.default_config(c.env), "horizon", DEFAULT_EPISODE_LENGTH)
+        c = dataclasses.replace(c, episode_length=int(env_overrides(c).get("horizon", horizon)))
+    if c.num_demos == 0 and c.base in ("msvf", "mlp"):
+        c = dataclasses.replace(c, num_demos={"lrot": 15}.get(c.env, 10))
+    return c
+
+
 def validate(c: TrainConfig) -> None:
     """Raises ConfigError for the first bad value; runs before anything is compiled."""
     if c.env not in envs.names():
         raise ConfigError(f"--env {c.env!r} is not a task; valid: {', '.join(envs.names())}")
-    if envs.action_kind(c.env) != "target_pose":
-        pose_tasks = [n for n in envs.names() if envs.action_kind(n) == "target_pose"]
-        raise ConfigError(f"--env {c.env} takes {envs.action_kind(c.env)} actions, which the DMP prior and pose "
-                          f"residual do not drive yet (its linear / MSVF base policies are still to come); "
-                          f"tasks train.py runs: {', '.join(pose_tasks)}")
-    if c.base not in BASES:
-        raise ConfigError(f"--base {c.base!r} is not a base policy; valid: {', '.join(BASES)}")
+    kind = envs.action_kind(c.env)
+    bases = BASES.get(kind, ("none",))
+    c = dataclasses.replace(c, base=c.base or DEFAULT_BASE.get(kind, "none"))
+    if c.base not in bases:
+        raise ConfigError(f"--base {c.base!r} is not a base policy for {c.env} ({kind} actions); valid: "
+                          f"{', '.join(bases)}")
+    if c.strategy not in STRATEGIES:
+        raise ConfigError(f"--strategy {c.strategy!r} is not valid; valid: {', '.join(STRATEGIES)}")
+    if (c.strategy == "refined") != (c.base == "mlp"):
+        raise ConfigError(f"--strategy {c.strategy} with --base {c.base}: refined RL fine-tunes the behaviour-cloned "
+                          f"MLP, so use --strategy refined together with --base mlp (and only then)")
+    if c.strategy == "combined" and kind != "cartesian_velocity":
+        raise ConfigError(f"--strategy combined needs a velocity task (box_insertion_2d, cube_insertion_3d, lrot); "
+                          f"{c.env} composes poses additively: use --strategy additive")
+    env_overrides(c)  # raises naming a bad NAME=VALUE
+    if c.dense_reward and not hasattr(envs.default_config(c.env), "dense_reward"):
+        raise ConfigError(f"--dense-reward: {c.env} has one reward, already dense (seed 002's terms); drop the flag")
     if c.corrections not in CORRECTIONS:
         raise ConfigError(f"--corrections {c.corrections!r} is not valid; valid: {', '.join(CORRECTIONS)}")
-    positive = ["num_envs", "num_timesteps", "episode_length", "seeds", "eval_episodes", "num_evals",
+    positive = ["num_envs", "num_timesteps", "seeds", "eval_episodes", "num_evals",
                 "unroll_length", "num_minibatches", "num_updates_per_batch"]
     for name in positive:
         if getattr(c, name) < 1:
             raise ConfigError(f"--{name.replace('_', '-')} {getattr(c, name)} must be a positive integer")
     if c.seed < 0:
         raise ConfigError(f"--seed {c.seed} must be >= 0")
+    if c.episode_length < 0:
+        raise ConfigError(f"--episode-length {c.episode_length} must be >= 0 (0: the task's own horizon)")
+    if c.num_demos < 0 or c.bc_epochs < 1:
+        raise ConfigError(f"--num-demos {c.num_demos} must be >= 0 and --bc-epochs {c.bc_epochs} >= 1")
+    if not (0.0 < c.residual_scale <= 2.0) or not (0.0 < c.linear_gain <= 100.0):
+        raise ConfigError(f"--residual-scale {c.residual_scale} must be in (0, 2] and --linear-gain {c.linear_gain} "
+                          f"in (0, 100]")
+    if c.devices < 0:
+        raise ConfigError(f"--devices {c.devices} must be >= 0 (0: all devices)")
+    if c.num_processes < 1 or not (0 <= c.process_id < c.num_processes):
+        raise ConfigError(f"--process-id {c.process_id} / --num-processes {c.num_processes}: need "
+                          f"--num-processes >= 1 and 0 <= --process-id < --num-processes")
+    host, _, port = c.coordinator.rpartition(":")
+    if c.num_processes > 1 and not (host and port.isdigit()):
+        raise ConfigError(f"--coordinator {c.coordinator!r}: with --num-processes {c.num_processes} give process "
+                          f"0's address as HOST:PORT, e.g. 10.0.0.1:1234")
     if c.num_envs % c.num_minibatches:
         divisors = [d for d in range(1, c.num_envs + 1) if c.num_envs % d == 0]
         raise ConfigError(f"--num-envs {c.num_envs} must be divisible by --num-minibatches {c.num_minibatches} "
@@ -126,7 +244,7 @@ def validate(c: TrainConfig) -> None:
     for name in ["entropy_cost", "max_grad_norm", "reward_scaling"]:
         if getattr(c, name) < 0:
             raise ConfigError(f"--{name.replace('_', '-')} {getattr(c, name)} must be >= 0")
-    if any(h < 1 for h in c.policy_hidden + c.value_hidden):
+    if any(h < 1 for h in c.policy_hidden + c.value_hidden + c.bc_hidden):
         raise ConfigError(f"layer sizes must be positive: policy {c.policy_hidden}, value {c.value_hidden}")
     if c.base == "dmp" and not (0.1 <= c.demo_duration):
         raise ConfigError(f"--demo-duration {c.demo_duration} must be at least 0.1 s")

@@ -36,6 +36,10 @@ def evaluate(env: Any, act: ActFn, keys: jax.Array, episode_length: int,
         s, (reward, metrics, _) = rollout(env, act, key, episode_length, zero_residual)
         out = {f"mean_{k}": v.mean() for k, v in metrics.items() if k not in ("success", "nan_resets")}
         out.update(success=s.metrics["success"], **{"return": reward.sum()})
+        # Control steps until the goal was first reached (the episode's length if never): seed 002's
+        # "steps to goal".
+        reached = metrics["success"] > 0
+        out["steps_to_goal"] = jnp.where(jnp.any(reached), jnp.argmax(reached) + 1, episode_length).astype(jnp.float32)
         if "nan_resets" in metrics:
             out["nan_resets"] = metrics["nan_resets"].sum()
         return out

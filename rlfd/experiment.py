@@ -1,30 +1,67 @@
-"""Builds what a run trains on from its config: task -> prior (fit to a demonstration) -> residual env."""
+"""Builds what a run trains on from its config: task -> base policy (fit to demonstrations) -> the env PPO sees.
+
+By the kind of action the task takes (envs.action_kind):
+- target_pose (peg, gear, RJ-45): a DMP prior fit to one expert demo, the pose residual (rlfd/residual.py);
+- cartesian_velocity (2-D box, 3-D cube, LRot): a velocity base (rlfd/velocity_bases.py) under a strategy
+  (rlfd/strategies.py); msvf and mlp bases are behaviour-cloned from expert demos (rlfd/bc.py);
+- joint_delta (friction_finger): the task itself, the policy acts directly.
+"""
 
 from __future__ import annotations
 
 import dataclasses
+from typing import Any
 
 import jax
 import numpy as np
 
 import envs
 from rlfd import priors
-from rlfd.config import TrainConfig
+from envs.base import AssetError
+from rlfd.config import ConfigError, TrainConfig, env_overrides, resolve
 from rlfd.demos import load_demo
 from rlfd.residual import ResidualEnv
+from rlfd.strategies import VelocityResidualEnv
 
-DEMO_KEY = 12345  # every seed's residual sits on the same prior, from the same demonstration
+DEMO_KEY = 12345  # every seed's residual sits on the same base, from the same demonstrations
 
 
 @dataclasses.dataclass(frozen=True)
 class Experiment:
-    env: ResidualEnv
-    prior_record: dict  # how the prior was made (goes into results.json)
-    demo: dict[str, np.ndarray] | None  # the demonstration the DMP was fit to (None without a DMP)
+    env: Any  # what PPO trains on: ResidualEnv, VelocityResidualEnv or the task itself
+    prior_record: dict  # how the base was made (goes into results.json)
+    demo: dict[str, np.ndarray] | None  # the pose demonstration a DMP was fit to (None without a DMP)
+    # Refined RL: (normaliser state, policy params) of the behaviour-cloned MLP PPO starts from.
+    initial_policy: tuple[Any, Any] | None = None
+    has_base: bool = True  # False: no base to evaluate alone (the "prior alone" row is skipped)
+
+
+def make_task(config: TrainConfig):
+    """The task with the run's overrides (--env-config, and --dense-reward where the task has it)."""
+    overrides = env_overrides(config)
+    defaults = envs.default_config(config.env)
+    if hasattr(defaults, "dense_reward"):
+        overrides["dense_reward"] = config.dense_reward
+    try:
+        return envs.make(config.env, **overrides)
+    except AssetError:
+        raise
+    except ValueError as e:  # a task refusing an --env-config value: the user's error, in one line
+        raise ConfigError(f"--env-config: {e}") from None
 
 
 def build(config: TrainConfig) -> Experiment:
-    env = envs.make(config.env, dense_reward=config.dense_reward)
+    config = resolve(config)
+    env = make_task(config)
+    kind = envs.action_kind(config.env)
+    if kind == "target_pose":
+        return _build_pose(config, env)
+    if kind == "cartesian_velocity":
+        return _build_velocity(config, env)
+    return Experiment(env, {"base": "none", "strategy": "direct"}, None, has_base=False)
+
+
+def _build_pose(config: TrainConfig, env) -> Experiment:
     demo = None
     if config.base == "dmp":
         if config.demo:
@@ -44,7 +81,63 @@ def build(config: TrainConfig) -> Experiment:
     return Experiment(residual_env, record, demo)
 
 
-def build_env(config: TrainConfig) -> tuple[ResidualEnv, dict]:
-    """The residual env of a run and a record of how its prior was made."""
+def _build_velocity(config: TrainConfig, env) -> Experiment:
+    from rlfd import velocity_bases
+
+    limit, goal_rotation = env.action_limit, env.goal_rotation
+    record: dict[str, Any] = {"base": config.base, "strategy": config.strategy}
+    demo, base, initial_policy = None, None, None
+    if config.base == "linear":
+        base = velocity_bases.LinearBase(limit, goal_rotation, config.linear_gain)
+        record["gain"] = config.linear_gain
+    elif config.base == "dmp":
+        if config.demo:
+            demo, source = load_demo(config.demo), str(config.demo)
+        else:
+            expert = envs.make_expert(config.env, env)
+            demo = velocity_bases.record_hole_frame_demo(env, expert, jax.random.PRNGKey(DEMO_KEY),
+                                                         config.episode_length)
+            if demo["success"] < 1:
+                raise RuntimeError(f"the {config.env} expert demonstration failed; cannot fit a DMP to it")
+            source = f"scripted expert, key {DEMO_KEY}"
+        fitted = priors.dmp_prior_from_demo(demo, env.dt).dmp
+        base = velocity_bases.DMPVelocityBase(fitted, limit, goal_rotation, env.dt)
+        record.update(demo=source, demo_steps=int(len(demo["times"])),
+                      demo_duration_s=float(demo["times"][-1] - demo["times"][0]))
+    elif config.base in ("msvf", "mlp"):
+        from rlfd import bc, msvf
+
+        expert = envs.make_expert(config.env, env)
+        demos = bc.collect_demonstrations(env, expert, jax.random.PRNGKey(DEMO_KEY), config.num_demos,
+                                          config.episode_length)
+        record.update(num_demos=config.num_demos, demo_successes=int(demos["success"].sum()),
+                      bc_epochs=config.bc_epochs)
+        k_fit = jax.random.PRNGKey(DEMO_KEY + 1)
+        if config.base == "msvf":
+            policy, report = bc.fit_msvf(env, demos, k_fit, epochs=config.bc_epochs,
+                                         action_limit=np.asarray(limit))
+            # The same field as jacfwd + solve (tests/test_msvf.py), 4.6x cheaper per step on CPU: one
+            # forward-mode pass through the closed-form inverse, no 6x6 Jacobian to build and solve.
+            policy = policy.replace(pullback="inverse_jvp")
+            base = velocity_bases.MSVFBase(policy, limit, goal_rotation, msvf.msvf_velocity)
+        else:
+            # The refined policy sees what PPO's policy sees: the task's observation and the clock.
+            clock = 1.0 - np.minimum(np.arange(demos["obs"].shape[1]) / config.episode_length, 1.0)
+            clock = np.broadcast_to(clock[None, :, None], demos["obs"].shape[:2] + (1,))
+            demos = {**demos, "obs": np.concatenate([demos["obs"], clock], axis=-1).astype(np.float32)}
+            from rlfd.ppo import make_networks
+
+            networks = make_networks(config, demos["obs"].shape[-1], 6)
+            normalizer, params, report = bc.fit_mlp(env, demos, k_fit, epochs=config.bc_epochs,
+                                                    hidden=config.bc_hidden, networks=networks,
+                                                    action_limit=np.asarray(limit))
+            initial_policy = (normalizer, params)
+        record["bc"] = {k: v for k, v in report.items() if not isinstance(v, (list, dict)) or k.endswith("loss")}
+    strategy_env = VelocityResidualEnv(env, base, config.strategy, config.residual_scale, config.episode_length)
+    return Experiment(strategy_env, record, demo, initial_policy=initial_policy, has_base=base is not None)
+
+
+def build_env(config: TrainConfig) -> tuple[Any, dict]:
+    """The env a run trains on and a record of how its base was made."""
     experiment = build(config)
     return experiment.env, experiment.prior_record

@@ -29,7 +29,7 @@ import numpy as np
 from brax.training.acme import running_statistics
 from brax.training.agents.ppo import networks as ppo_networks
 
-from rlfd.config import ConfigError, TrainConfig
+from rlfd.config import ConfigError, TrainConfig, discrete_actions
 from rlfd.demos import save_demo
 
 FORMAT_VERSION = 1
@@ -108,7 +108,7 @@ def load_policy(path: str | pathlib.Path) -> LoadedPolicy:
         config = dataclasses.replace(config, demo=str(directory / "demo.npz"))
     config = dataclasses.replace(config, resume="", out=str(directory))
 
-    networks = make_networks(config, meta["observation_size"], meta["action_size"])
+    networks = make_networks(config, meta["observation_size"], meta["action_size"], discrete_actions(config))
     template = {
         "normalizer": flax.serialization.to_state_dict(running_statistics.init_state(
             jax.ShapeDtypeStruct((meta["observation_size"],), jnp.float32))),

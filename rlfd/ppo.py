@@ -12,18 +12,21 @@ from __future__ import annotations
 import functools
 from typing import Any
 
+import flax.linen
 import flax.struct
 import jax
 import jax.numpy as jnp
 import optax
 from brax.training import acting
+from brax.training import networks as brax_networks
 from brax.training.acme import running_statistics
 from brax.training.agents.ppo import losses as ppo_losses
 from brax.training.agents.ppo import networks as ppo_networks
 
 from envs.wrappers import AutoResetEnv, VmapEnv
-from rlfd import evaluation
-from rlfd.config import TrainConfig
+from rlfd import evaluation, sharding
+from rlfd.distributions import CategoricalDistribution
+from rlfd.config import TrainConfig, discrete_actions
 
 
 @flax.struct.dataclass
@@ -41,15 +44,44 @@ def _zeros_init():
     return jax.nn.initializers.zeros
 
 
-def make_networks(config: TrainConfig, observation_size: int, action_size: int) -> ppo_networks.PPONetworks:
-    """Brax's PPO policy and value networks for the residual (also rebuilt by rlfd.policy.load_policy)."""
+def make_networks(config: TrainConfig, observation_size: int, action_size: int,
+                  discrete: bool = False) -> ppo_networks.PPONetworks:
+    """Brax's PPO policy and value networks for the residual (also rebuilt by rlfd.policy.load_policy).
+
+    `discrete`: a categorical policy over `action_size` one-hot actions (rlfd.distributions) whose MLP
+    outputs the logits, with Brax's default kernel init (not zeros) and the logits layer scaled by 0.01,
+    so the first policy is near uniform.
+    """
+    # Clipped: some observations (the contact wrench, tilt) are exactly zero in the first batches, so
+    # their running std starts at the floor and would blow the first contacts up to ~1e5.
+    preprocess = functools.partial(running_statistics.normalize, max_abs_value=10.0)
+    if discrete:
+        categorical = CategoricalDistribution(action_size)
+        logits_net = brax_networks.make_policy_network(
+            categorical.param_size, observation_size, preprocess_observations_fn=preprocess,
+            hidden_layer_sizes=config.policy_layers, activation=flax.linen.swish)
+        last = f"hidden_{len(config.policy_layers)}"
+
+        def init_policy(key):
+            # Default (lecun) init, the logits layer scaled down: a near-uniform first policy that still
+            # depends on the observation (a zero layer would not).
+            params = logits_net.init(key)
+            layer = params["params"][last]
+            scaled = {**layer, "kernel": layer["kernel"] * 0.01}
+            return {**params, "params": {**params["params"], last: scaled}}
+
+        return ppo_networks.PPONetworks(
+            policy_network=brax_networks.FeedForwardNetwork(init=init_policy, apply=logits_net.apply),
+            value_network=brax_networks.make_value_network(
+                observation_size, preprocess_observations_fn=preprocess,
+                hidden_layer_sizes=config.value_hidden, activation=flax.linen.swish),
+            parametric_action_distribution=categorical,
+        )
     return ppo_networks.make_ppo_networks(
         observation_size,
         action_size,
-        # Clipped: some observations (the contact wrench, tilt) are exactly zero in the first batches, so
-        # their running std starts at the floor and would blow the first contacts up to ~1e5.
-        preprocess_observations_fn=functools.partial(running_statistics.normalize, max_abs_value=10.0),
-        policy_hidden_layer_sizes=config.policy_hidden,
+        preprocess_observations_fn=preprocess,
+        policy_hidden_layer_sizes=config.policy_layers,
         value_hidden_layer_sizes=config.value_hidden,
         distribution_type="normal",  # bounded by the composition's clip, not a tanh
         noise_std_type="log",
@@ -59,13 +91,18 @@ def make_networks(config: TrainConfig, observation_size: int, action_size: int) 
 
 
 class PPO:
-    """Residual PPO on `env` (a ResidualEnv): the policy outputs the residual only."""
+    """Residual PPO on `env` (a ResidualEnv): the policy outputs the residual only. With a `mesh`
+    (rlfd.sharding), each seed's env batch stays split over the mesh's env axis inside the update."""
 
-    def __init__(self, config: TrainConfig, env: Any):
+    def __init__(self, config: TrainConfig, env: Any, mesh: jax.sharding.Mesh | None = None,
+                 initial_policy: tuple[Any, Any] | None = None):
         self.config = c = config
         self.env = env
+        self.mesh = mesh
+        # Refined RL: (normaliser state, policy params) of the behaviour-cloned MLP to start from.
+        self.initial_policy = initial_policy
         self.train_env = VmapEnv(AutoResetEnv(env, c.episode_length))
-        self.networks = make_networks(c, env.observation_size, env.action_size)
+        self.networks = make_networks(c, env.observation_size, env.action_size, discrete_actions(c))
         self.make_policy = ppo_networks.make_inference_fn(self.networks)
         self.optimizer = optax.chain(optax.clip_by_global_norm(c.max_grad_norm), optax.adam(c.learning_rate))
         self._loss = functools.partial(
@@ -89,7 +126,11 @@ class PPO:
         )
         normalizer = running_statistics.init_state(jax.ShapeDtypeStruct((self.env.observation_size,), jnp.float32))
         env_state = self.train_env.reset(jax.random.split(k_env, c.num_envs))
-        env_state, normalizer = self._warm_up_normalizer(env_state, normalizer)
+        if self.initial_policy is None:
+            env_state, normalizer = self._warm_up_normalizer(env_state, normalizer)
+        else:  # the cloned MLP's own input statistics: it stays the policy it was fit to be
+            normalizer, policy_params = self.initial_policy
+            params = params.replace(policy=policy_params)
         return TrainState(params=params, opt_state=self.optimizer.init(params), normalizer=normalizer,
                           env_state=env_state, key=key, eval_key=k_eval, env_steps=jnp.zeros((), jnp.int32))
 
@@ -104,6 +145,10 @@ class PPO:
             return s, s.obs
 
         env_state, obs = jax.lax.scan(body, env_state, None, length=self.config.episode_length)
+        # Sharding: these first statistics, from mean 0, sum b * (b - mean), which for near-constant
+        # signals (the quaternion's w ~ 1) is mostly rounding; summed over split envs their std changed
+        # by O(1) with the device count. Gathered (once per run), every device count starts the same.
+        obs = sharding.gather_envs(obs, self.mesh)
         return env_state, running_statistics.update(normalizer, obs)
 
     # ------------------------------------------------------------------ one update
@@ -116,6 +161,10 @@ class PPO:
             extra_fields=("truncation", "episode_end", "episode_success"))
         # [T, B] -> [B, T]: minibatches take whole envs, the loss puts time first again.
         data = jax.tree.map(lambda x: jnp.swapaxes(x, 0, 1), data)
+        # Sharding (nothing on one device): the rollout stays split over the env devices, so XLA gathers
+        # no whole batch onto one device; the normaliser and gradient means become cross-device sums.
+        data = sharding.constrain_envs(data, self.mesh)
+        env_state = sharding.constrain_envs(env_state, self.mesh)
         normalizer = running_statistics.update(state.normalizer, data.observation)
 
         def minibatch_step(carry, minibatch):
@@ -132,6 +181,8 @@ class PPO:
             perm = jax.random.permutation(k_perm, c.num_envs)
             minibatches = jax.tree.map(
                 lambda x: x[perm].reshape((c.num_minibatches, -1) + x.shape[1:]), data)
+            # Each minibatch [minibatch, envs, ...] split over the env devices too (validated to divide).
+            minibatches = sharding.constrain_envs(minibatches, self.mesh, axis=1)
             (params, opt_state, k), metrics = jax.lax.scan(minibatch_step, (params, opt_state, k), minibatches)
             return (params, opt_state, k), metrics
 
@@ -156,6 +207,8 @@ class PPO:
         policy = self.make_policy((state.normalizer, state.params.policy), deterministic=True)
         act = lambda obs: policy(obs, state.eval_key)[0]  # noqa: E731 (deterministic: the key is unused)
         keys = jax.random.split(state.eval_key, c.eval_episodes)
+        if sharding.env_axis_divides(self.mesh, c.eval_episodes):  # else every env device runs them all
+            keys = sharding.constrain_envs(keys, self.mesh)
         return evaluation.evaluate(self.env, act, keys, c.episode_length, zero_residual)
 
     # ------------------------------------------------------------------ chunks and the whole run

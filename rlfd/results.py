@@ -63,10 +63,12 @@ def log_tensorboard(writers: dict, rows: list[dict]) -> None:
 
 
 def plot_learning_curves(rows: list[dict], base_success: list[float], path: pathlib.Path, title: str,
-                         base_return: list[float] | None = None) -> None:
+                         base_return: list[float] | None = None, policy_label: str = "residual",
+                         base_label: str = "prior alone") -> None:
     """Success rate (top) and evaluation return (bottom) against env steps (left) and wall time
     including compile (right): mean over seeds, band min-max, the prior alone dashed."""
     import matplotlib
+    import matplotlib.ticker
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
@@ -77,9 +79,9 @@ def plot_learning_curves(rows: list[dict], base_success: list[float], path: path
     steps = np.array([r["env_steps"] for r in by_seed[seeds[0]][:n]])
     wall = np.array([r["wall_time_s"] for r in by_seed[seeds[0]][:n]])
     fig, axes = plt.subplots(2, 2, figsize=(11, 7), sharex="col")
-    panels = [(0, "eval_success", "residual (deterministic eval)", "C0"),
+    panels = [(0, "eval_success", f"{policy_label} (deterministic eval)", "C0"),
               (0, "train_success", "training episodes (stochastic)", "C1"),
-              (1, "eval_return", "residual (deterministic eval)", "C0")]
+              (1, "eval_return", f"{policy_label} (deterministic eval)", "C0")]
     for row_i, key, label, color in panels:
         if key not in rows[0]:
             continue
@@ -90,13 +92,14 @@ def plot_learning_curves(rows: list[dict], base_success: list[float], path: path
             if len(seeds) > 1:
                 ax.fill_between(x, values.min(0), values.max(0), color=color, alpha=0.2)
     for ax in axes[0]:
-        ax.axhline(float(np.mean(base_success)), color="k", ls="--", label="prior alone")
+        ax.axhline(float(np.mean(base_success)), color="k", ls="--", label=base_label)
         ax.set_ylim(-0.02, 1.02)
     if base_return is not None:
         for ax in axes[1]:
-            ax.axhline(float(np.mean(base_return)), color="k", ls="--", label="prior alone")
+            ax.axhline(float(np.mean(base_return)), color="k", ls="--", label=base_label)
     for ax in axes.ravel():
         ax.grid(alpha=0.3)
+    axes[1, 0].xaxis.set_major_formatter(matplotlib.ticker.EngFormatter())  # 200k, 5M: no overlapping digits
     axes[1, 0].set_xlabel("env steps (per seed)")
     axes[1, 1].set_xlabel("wall time incl. compile (s)")
     axes[0, 0].set_ylabel("success rate")

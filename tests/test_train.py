@@ -42,8 +42,14 @@ def test_same_seed_same_numbers(tiny_run, tmp_path):
 
 @pytest.mark.parametrize("args, message", [
     (["--env", "pegg"], "--env 'pegg' is not a task; valid: "),
-    (["--env", "lrot"], "--env lrot takes cartesian_velocity actions, which the DMP prior and pose residual"),
-    (["--base", "msvf"], "--base 'msvf' is not a base policy; valid: none, dmp"),
+    (["--env", "lrot", "--base", "mlp"], "use --strategy refined together with --base mlp"),
+    (["--env", "lrot", "--base", "pid"], "--base 'pid' is not a base policy for lrot (cartesian_velocity actions); "
+                                         "valid: none, linear, dmp, msvf, mlp"),
+    (["--base", "msvf"], "--base 'msvf' is not a base policy for peg_insertion (target_pose actions); valid: none, dmp"),
+    (["--env", "lrot", "--strategy", "stacked"], "--strategy 'stacked' is not valid; valid: additive, combined, refined"),
+    (["--env", "lrot", "--env-config", "horizon"], "--env-config 'horizon': write NAME=VALUE"),
+    (["--env-config", "physics=gpu", "--out", "/tmp/rlfd-test-bad-physics"], "--env-config: physics 'gpu': valid are"),
+    (["--env", "lrot", "--dense-reward"], "--dense-reward: lrot has one reward, already dense"),
     (["--corrections", "rotation"], "--corrections 'rotation' is not valid; valid: translation, full_pose"),
     (["--num-envs", "100", "--num-minibatches", "8"], "--num-envs 100 must be divisible by --num-minibatches 8"),
     (["--num-envs", "0"], "--num-envs 0 must be a positive integer"),

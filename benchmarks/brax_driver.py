@@ -1,0 +1,287 @@
+"""Peer: Brax's own PPO driver (`brax.training.agents.ppo.train`) against our compiled loop, on the same
+residual peg env, budget, network and PPO settings, in one process.
+
+    python benchmarks/brax_driver.py --part single --out DIR    # one seed each: env steps/s, success, compile
+    python benchmarks/brax_driver.py --part sweep --out DIR     # 8 seeds: our jit(vmap) vs 8 sequential Brax runs
+
+What is compared:
+- env steps/s: ours = steps of chunks 2.. / their wall time (each chunk ends in an evaluation); Brax's =
+  its own `training/sps` (evaluations excluded), median over epochs after the first;
+- success after the same env steps: both final policies evaluated by rlfd.evaluation on the same fresh
+  deterministic episodes (Brax's own eval sums per-step metrics, not success at the episode's end);
+- compile: ours = lower().compile() of init + chunk; Brax compiles inside its first epoch, so its compile
+  is estimated as first epoch minus a later epoch; time to first eval (compile included) is exact for both;
+- sweep: wall time for `sweep_seeds` seeds, ours one vmapped program, Brax one run after another. JAX's
+  persistent compilation cache is on for the whole process, so Brax's runs after the first load their
+  compiled epoch from it: the comparison is Brax's best case.
+
+Brax differs in two ways that are its design, not this adapter's: its AutoResetWrapper replays each env's
+first episode forever (ours draws a fresh one), and it has no normaliser warm-up.
+Compatibility: brax 0.14.2 calls `jax.device_put_replicated`, removed in jax 0.10; `install_jax_shims`
+adds it back in this process only (never in the library).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import statistics
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+import common  # noqa: E402
+
+import jax  # noqa: E402
+import jax.numpy as jnp  # noqa: E402
+import numpy as np  # noqa: E402
+import tyro  # noqa: E402
+from brax.envs import base as brax_base  # noqa: E402
+from brax.training.agents.ppo import networks as ppo_networks  # noqa: E402
+
+from envs.base import State  # noqa: E402
+from rlfd import evaluation  # noqa: E402
+from rlfd.config import TrainConfig  # noqa: E402
+from rlfd.ppo import PPO, make_networks  # noqa: E402
+from train import over_seeds  # noqa: E402
+
+EVAL_KEY = 10_000  # the fresh episodes both final policies are judged on
+
+
+@dataclasses.dataclass(frozen=True)
+class Args:
+    part: str = "single"
+    """single (one seed each), sweep (8 seeds), or all."""
+    num_envs: int = 256
+    num_timesteps: int = 640_000
+    num_evals: int = 5
+    eval_episodes: int = 128
+    num_minibatches: int = 8
+    unroll_length: int = 20
+    episode_length: int = 50
+    sweep_seeds: int = 8
+    sweep_timesteps: int = 0
+    """Env steps per seed in the sweep (0: num_timesteps)."""
+    physics: str = "mjx"
+    """The task's physics backend for both drivers ("c": MuJoCo C through a host callback, CPU only)."""
+    out: str = "benchmarks/results/cpu"
+
+
+def install_jax_shims() -> None:
+    """What brax 0.14.2's driver needs from jax that jax >= 0.10 removed (this process only)."""
+    if not hasattr(jax, "device_put_replicated"):
+        def device_put_replicated(x, devices):
+            # One copy per device on a leading axis, placed by an identity pmap so it carries the sharding
+            # pmap's own outputs have: a plain stacked array made Brax's epoch compile twice (measured).
+            stacked = jax.tree.map(lambda a: jnp.stack([jnp.asarray(a)] * len(devices)), x)
+            # Under Brax's own pmap axis name: arrays from two pmaps with different axis names do not mix.
+            from brax.training.agents.ppo import train as brax_ppo_train
+
+            return jax.pmap(lambda t: t, axis_name=brax_ppo_train._PMAP_AXIS_NAME, devices=devices)(stacked)
+
+        jax.device_put_replicated = device_put_replicated
+
+
+def use_persistent_compilation_cache() -> None:
+    """Brax's best case for the sweep: its runs after the first load their compiled programs from JAX's
+    persistent cache (programs with host callbacks, i.e. physics "c", are never cached)."""
+    if not jax.config.jax_compilation_cache_dir:
+        jax.config.update("jax_compilation_cache_dir", tempfile.mkdtemp(prefix="brax-driver-jax-cache-"))
+
+
+class BraxEnv(brax_base.Env):
+    """Our ResidualEnv as a Brax env. Our per-episode state (the prior's state, the hole and its estimate)
+    lives in `info`, which Brax's AutoResetWrapper does not restore; here it rides in `pipeline_state`
+    with the physics data, so Brax's reset restores a whole episode start."""
+
+    def __init__(self, env):
+        self.env = env
+
+    def reset(self, rng: jax.Array) -> brax_base.State:
+        s = self.env.reset(rng)
+        return brax_base.State(pipeline_state=(s.data, s.info), obs=s.obs, reward=s.reward, done=s.done,
+                               metrics=s.metrics, info={})
+
+    def step(self, state: brax_base.State, action: jax.Array) -> brax_base.State:
+        data, info = state.pipeline_state
+        s = self.env.step(State(data, state.obs, state.reward, state.done, state.metrics, info), action)
+        return state.replace(pipeline_state=(s.data, s.info), obs=s.obs, reward=s.reward, done=s.done,
+                             metrics={**state.metrics, **s.metrics})
+
+    @property
+    def observation_size(self) -> int:
+        return self.env.observation_size
+
+    @property
+    def action_size(self) -> int:
+        return self.env.action_size
+
+    @property
+    def backend(self) -> str:
+        return "mjx"
+
+
+def train_config(args: Args, num_timesteps: int, seeds: int = 1) -> TrainConfig:
+    return common.train_config(num_envs=args.num_envs, num_timesteps=num_timesteps, num_evals=args.num_evals,
+                       eval_episodes=args.eval_episodes, num_minibatches=args.num_minibatches,
+                       unroll_length=args.unroll_length, episode_length=args.episode_length, seeds=seeds)
+
+
+def final_success(env, config: TrainConfig, normalizer, policy_params, networks) -> float:
+    """Deterministic success of a trained policy on the shared fresh episodes."""
+    policy = ppo_networks.make_inference_fn(networks)((normalizer, policy_params), deterministic=True)
+    act = lambda obs: policy(obs, jax.random.PRNGKey(0))[0]  # noqa: E731
+    keys = jax.random.split(jax.random.PRNGKey(EVAL_KEY), config.eval_episodes)
+    run = jax.jit(lambda k: evaluation.evaluate(env, act, k, config.episode_length)["success"])
+    return float(run(keys))
+
+
+# ---------------------------------------------------------------------------- ours
+def run_ours(config: TrainConfig, env) -> dict:
+    t0 = time.perf_counter()
+    ppo = PPO(config, env)
+    keys = jnp.stack([jax.random.PRNGKey(s) for s in range(config.seeds)])
+    state = jax.jit(over_seeds(ppo.init, config.seeds))(keys)
+    chunk = jax.jit(over_seeds(ppo.train_chunk, config.seeds)).lower(state).compile()
+    compile_s = time.perf_counter() - t0
+    chunk_s, evals = [], []
+    for _ in range(config.num_evals):
+        t = time.perf_counter()
+        state, metrics = chunk(state)
+        evals.append(float(np.mean(jax.device_get(metrics["eval_success"]))))
+        chunk_s.append(time.perf_counter() - t)
+    wall = time.perf_counter() - t0
+    steps_per_chunk = config.updates_per_eval * config.env_steps_per_update * config.seeds
+    steady = steps_per_chunk * (len(chunk_s) - 1) / sum(chunk_s[1:]) if len(chunk_s) > 1 else None
+    pick = lambda tree, i: jax.tree.map(lambda x: x[i], tree)  # noqa: E731
+    success = [final_success(env, config, pick(state.normalizer, i), pick(state.params.policy, i), ppo.networks)
+               for i in range(config.seeds)]
+    return {"env_steps": config.total_env_steps, "seeds": config.seeds, "compile_s": compile_s,
+            "time_to_first_eval_s": compile_s + chunk_s[0], "wall_s": wall, "chunk_s": chunk_s,
+            "env_steps_per_s": steady, "train_eval_success": evals, "final_success": success}
+
+
+# ---------------------------------------------------------------------------- Brax
+def run_brax(config: TrainConfig, env, seed: int) -> dict:
+    from brax.training.agents.ppo import train as brax_ppo
+
+    c = config
+    networks = []
+
+    def network_factory(observation_size, action_size, preprocess_observations_fn):
+        # Our networks exactly (clipped normaliser included), whatever preprocessing Brax passes.
+        size = observation_size[0] if isinstance(observation_size, tuple) else observation_size
+        networks.append(make_networks(c, size, action_size))
+        return networks[-1]
+
+    progress = []
+    t0 = time.perf_counter()
+    _, params, _ = brax_ppo.train(
+        environment=BraxEnv(env), num_timesteps=c.total_env_steps, episode_length=c.episode_length,
+        num_envs=c.num_envs, batch_size=c.num_envs // c.num_minibatches, num_minibatches=c.num_minibatches,
+        unroll_length=c.unroll_length, num_updates_per_batch=c.num_updates_per_batch,
+        learning_rate=c.learning_rate, entropy_cost=c.entropy_cost, discounting=c.discounting,
+        gae_lambda=c.gae_lambda, clipping_epsilon=c.clipping_epsilon, max_grad_norm=c.max_grad_norm,
+        reward_scaling=c.reward_scaling, normalize_observations=True, network_factory=network_factory,
+        seed=seed, num_evals=c.num_evals + 1, num_eval_envs=c.eval_episodes, deterministic_eval=True,
+        progress_fn=lambda step, m: progress.append((time.perf_counter() - t0, int(step), dict(m))))
+    wall = time.perf_counter() - t0
+    times = [p[0] for p in progress]
+    epochs = [float(p[2]["training/sps"]) for p in progress[1:] if "training/sps" in p[2]]
+    epoch_s = np.diff([0.0] + [float(p[2].get("training/walltime", 0.0)) for p in progress[1:]])
+    compile_estimate = float(epoch_s[0] - statistics.median(epoch_s[1:])) if len(epoch_s) > 1 else None
+    return {"env_steps": progress[-1][1], "compile_estimate_s": compile_estimate,
+            "time_to_initial_eval_s": times[0], "time_to_first_eval_s": times[1] if len(times) > 1 else None,
+            "wall_s": wall, "epoch_s": epoch_s.tolist(), "sps_per_epoch": epochs,
+            "env_steps_per_s": statistics.median(epochs[1:]) if len(epochs) > 1 else (epochs or [None])[0],
+            "final_success": [final_success(env, c, params[0], params[1], networks[-1])]}
+
+
+# ---------------------------------------------------------------------------- parts
+def part_single(args: Args) -> dict:
+    config = train_config(args, args.num_timesteps)
+    env = common.residual_env(config, args.physics)
+    ours = run_ours(config, env)
+    brax = run_brax(config, env, seed=0)
+    return {"ours": ours, "brax": brax, "targets": {
+        "env_steps_per_s_ratio (>= 0.95)": ours["env_steps_per_s"] / brax["env_steps_per_s"],
+        "success_ours_minus_brax (>= 0)": ours["final_success"][0] - brax["final_success"][0],
+        "compile_ratio (<= 0.5)": (ours["compile_s"] / brax["compile_estimate_s"]
+                                   if brax["compile_estimate_s"] else None),
+        "time_to_first_eval_ratio": ours["time_to_first_eval_s"] / brax["time_to_first_eval_s"]}}
+
+
+def part_sweep(args: Args) -> dict:
+    steps = args.sweep_timesteps or args.num_timesteps
+    config = train_config(args, steps, seeds=args.sweep_seeds)
+    env = common.residual_env(config, args.physics)
+    ours = run_ours(config, env)
+    single = dataclasses.replace(config, seeds=1)
+    t0 = time.perf_counter()
+    brax_runs = [run_brax(single, env, seed=s) for s in range(args.sweep_seeds)]
+    brax_wall = time.perf_counter() - t0
+    return {"ours": ours, "brax_runs": brax_runs, "brax_wall_s": brax_wall,
+            "targets": {"sweep_speedup (>= 3)": brax_wall / ours["wall_s"]}}
+
+
+def plot(record: dict, path: Path) -> None:
+    plt = common.pyplot()
+    panels = [k for k in ("single", "sweep") if k in record]
+    fig, axes = plt.subplots(1, len(panels) * 2, figsize=(5 * len(panels) * 2, 4))
+    axes = np.atleast_1d(axes)
+    i = 0
+    if "single" in record:
+        s = record["single"]
+        ax = axes[i]
+        ax.bar(["ours", "Brax"], [s["ours"]["env_steps_per_s"], s["brax"]["env_steps_per_s"]], color=["C0", "C1"])
+        ax.set_ylabel("env steps / s (steady)")
+        ax.set_title("one seed")
+        ax = axes[i + 1]
+        x = np.arange(3)
+        ax.bar(x - 0.2, [s["ours"]["compile_s"], s["ours"]["time_to_first_eval_s"], s["ours"]["wall_s"]], 0.4,
+               label="ours")
+        ax.bar(x + 0.2, [s["brax"]["compile_estimate_s"] or 0, s["brax"]["time_to_first_eval_s"] or 0,
+                         s["brax"]["wall_s"]], 0.4, label="Brax")
+        ax.set_xticks(x, ["compile", "to first eval", "whole run"])
+        ax.set_ylabel("s")
+        ax.set_title(f"success ours {s['ours']['final_success'][0]:.2f}, Brax {s['brax']['final_success'][0]:.2f}")
+        ax.legend()
+        i += 2
+    if "sweep" in record:
+        s = record["sweep"]
+        ax = axes[i]
+        ax.bar(["ours (vmap)", "Brax (sequential)"], [s["ours"]["wall_s"], s["brax_wall_s"]], color=["C0", "C1"])
+        ax.set_ylabel("s")
+        ax.set_title(f"{s['ours']['seeds']} seeds, wall time")
+        ax = axes[i + 1]
+        ax.boxplot([s["ours"]["final_success"], [r["final_success"][0] for r in s["brax_runs"]]],
+                   tick_labels=["ours", "Brax"])
+        ax.set_ylabel("final success")
+    fig.suptitle(f"{record['machine']['device']}: our loop vs Brax's ppo.train, {record['args']['num_envs']} envs")
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def main(args: Args) -> None:
+    install_jax_shims()
+    use_persistent_compilation_cache()
+    record: dict = {"args": dataclasses.asdict(args), "machine": common.machine()}
+    if args.part in ("single", "all"):
+        record["single"] = part_single(args)
+        print(record["single"]["targets"], flush=True)
+    if args.part in ("sweep", "all"):
+        record["sweep"] = part_sweep(args)
+        print(record["sweep"]["targets"], flush=True)
+    record["machine_after"] = common.machine()
+    record["peak_memory_bytes"] = common.peak_memory_bytes()
+    out = Path(args.out)
+    name = f"brax_driver_{args.part}"
+    common.write_json(out, name, record)
+    plot(record, out / f"{name}.png")
+    print(f"wrote {out / name}.json and .png")
+
+
+if __name__ == "__main__":
+    main(tyro.cli(Args))

@@ -1,0 +1,107 @@
+"""What the benchmarks share: timing (interleaved, so load drifts hit every variant alike), the run's
+environment record (device, versions, machine load), peak device memory, and JSON/PNG output."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import pathlib
+import statistics
+import sys
+import time
+from typing import Any, Callable
+
+ROOT = pathlib.Path(__file__).resolve().parents[1]
+if str(ROOT) not in sys.path:
+    sys.path.insert(0, str(ROOT))
+
+import jax  # noqa: E402
+
+
+def machine() -> dict:
+    """Device, versions and how loaded the host was (1-min load average over its core count)."""
+    device = jax.devices()[0]
+    import mujoco
+
+    return {"device": f"{device.platform}:{device.device_kind}", "device_count": jax.device_count(),
+            "jax_version": jax.__version__, "mujoco_version": mujoco.__version__, "cpu_count": os.cpu_count(),
+            "load_average_1min": round(os.getloadavg()[0], 2),
+            "time_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())}
+
+
+def peak_memory_bytes() -> int | None:
+    """Peak bytes in use on the first device since start (None on CPU, which reports no stats)."""
+    stats = jax.devices()[0].memory_stats()
+    return int(stats["peak_bytes_in_use"]) if stats and "peak_bytes_in_use" in stats else None
+
+
+def block(x: Any) -> Any:
+    return jax.block_until_ready(x)
+
+
+def time_call(f: Callable[[], Any]) -> float:
+    t = time.perf_counter()
+    block(f())
+    return time.perf_counter() - t
+
+
+def interleaved(variants: dict[str, Callable[[], Any]], rounds: int) -> dict[str, dict]:
+    """Calls each variant once to compile and warm, then `rounds` times in turn (A, B, A, B, ...).
+    Returns per variant the first call's seconds (compile + run), every timed call and their median."""
+    first = {name: time_call(f) for name, f in variants.items()}
+    times: dict[str, list[float]] = {name: [] for name in variants}
+    for _ in range(rounds):
+        for name, f in variants.items():
+            times[name].append(time_call(f))
+    return {name: {"first_call_s": first[name], "times_s": times[name], "median_s": statistics.median(times[name])}
+            for name in variants}
+
+
+def write_json(out: pathlib.Path, name: str, record: dict) -> pathlib.Path:
+    out.mkdir(parents=True, exist_ok=True)
+    path = out / f"{name}.json"
+    path.write_text(json.dumps(record, indent=2, default=_jsonable))
+    return path
+
+
+def _jsonable(x: Any) -> Any:
+    if dataclasses.is_dataclass(x):
+        return dataclasses.asdict(x)
+    if hasattr(x, "tolist"):
+        return x.tolist()
+    return str(x)
+
+
+def pyplot():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def train_config(**fields):
+    """TrainConfig(**fields) with the task's own defaults filled in (rlfd.config.resolve where it exists:
+    episode_length 0 means the task's horizon), as train.py runs it."""
+    import math
+
+    from rlfd import config as config_lib
+
+    if "num_envs" in fields and "num_minibatches" not in fields:  # tiny batches: minibatches that divide them
+        fields["num_minibatches"] = math.gcd(config_lib.TrainConfig.num_minibatches, fields["num_envs"])
+    return config_lib.resolve(config_lib.TrainConfig(**fields))
+
+
+def residual_env(config, physics: str = "mjx"):
+    """The run's residual env (rlfd.experiment.build), its task on the given physics backend.
+    The prior is fit once on the MJX task either way, so both backends drive the same prior."""
+    import envs
+    from rlfd.experiment import build
+
+    experiment = build(config)
+    if physics == "mjx":
+        return experiment.env
+    task = envs.make(config.env, dense_reward=config.dense_reward, physics=physics)
+    return dataclasses.replace(experiment.env, env=task)

@@ -1,0 +1,184 @@
+"""Compile time of the training program and of its pieces: what dominates it.
+
+    python benchmarks/compile_time.py --out DIR                       # peg, ~6 min on a 2-core CPU
+    python benchmarks/compile_time.py --envs peg_insertion gear_insertion rj45_insertion --out DIR
+
+Each piece is traced (`lower`) and compiled (`compile`) separately, with JAX's persistent cache off:
+- mjx_step: one batched `mjx.step` (the physics every other piece contains);
+- env_step: one training env step (n_substeps physics steps in a scan, prior, residual, auto-reset);
+- unroll: `unroll_length` env steps with the policy (acting.generate_unroll);
+- update: one PPO update (unroll + normaliser + GAE + SGD epochs);
+- evaluate: the deterministic evaluation (eval_episodes x episode_length);
+- init, train_chunk, evaluate_prior: the three programs train.py compiles, with their total.
+train_chunk holds the physics twice (its unroll and its evaluation); evaluate_prior is a third copy of
+the evaluation, compiled on its own; `physics="c"` rows show the same programs without MJX inside.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import sys
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+import common  # noqa: E402
+
+import jax  # noqa: E402
+import jax.numpy as jnp  # noqa: E402
+import tyro  # noqa: E402
+from brax.training import acting  # noqa: E402
+
+from envs.base import mjx  # noqa: E402
+from rlfd.ppo import PPO  # noqa: E402
+from train import over_seeds  # noqa: E402
+
+jax.config.update("jax_enable_compilation_cache", False)  # measure compiles, not cache loads
+
+
+@dataclasses.dataclass(frozen=True)
+class Args:
+    envs: tuple[str, ...] = ("peg_insertion",)
+    physics: tuple[str, ...] = ("mjx",)
+    """Backends to compile for ("c": MuJoCo C through a host callback, envs/c_physics.py)."""
+    seeds: int = 1
+    num_envs: int = 256
+    pieces: bool = True
+    """Also the pieces (mjx_step ... evaluate), not only train.py's three programs."""
+    xla_flags: bool = False
+    """Also compile one PPO update under each of XLA_FLAG_VARIANTS (a subprocess each): compile s, run s,
+    and whether the updated parameters are bitwise those of the default flags."""
+    update_only: bool = False
+    """Internal: compile and run one update, print JSON (the XLA-flag subprocesses)."""
+    out: str = "benchmarks/results/cpu"
+
+
+XLA_FLAG_VARIANTS = {
+    "default": "",
+    "llvm_no_expensive_passes": "--xla_llvm_disable_expensive_passes=true",
+    "backend_opt_level_1": "--xla_backend_optimization_level=1",
+}
+
+
+def lower_compile(fn, *args) -> dict:
+    t = time.perf_counter()
+    lowered = jax.jit(fn).lower(*args)
+    t_lower = time.perf_counter() - t
+    lowered.compile()
+    return {"lower_s": t_lower, "compile_s": time.perf_counter() - t - t_lower, "total_s": time.perf_counter() - t}
+
+
+def measure(args: Args, env_name: str, physics: str) -> dict:
+    config = common.train_config(env=env_name, num_envs=args.num_envs, seeds=args.seeds)
+    env = common.residual_env(config, physics)
+    ppo = PPO(config, env)
+    keys = jnp.stack([jax.random.PRNGKey(s) for s in range(args.seeds)])
+    state = jax.jit(over_seeds(ppo.init, args.seeds))(keys)
+    one = jax.tree.map(lambda x: x[0], state)  # one seed's state, for the pieces
+    row: dict = {"env": env_name, "physics": physics, "seeds": args.seeds, "num_envs": args.num_envs, "pieces": {}}
+    if args.pieces:
+        pieces = row["pieces"]
+        if physics == "mjx":
+            pieces["mjx_step"] = lower_compile(jax.vmap(mjx.step, in_axes=(None, 0)), env.env.mjx_model,
+                                               one.env_state.data)
+        zeros = jnp.zeros((args.num_envs, env.action_size))
+        pieces["env_step"] = lower_compile(lambda s: ppo.train_env.step(s, zeros), one.env_state)
+        policy = lambda s: ppo.make_policy((s.normalizer, s.params.policy))  # noqa: E731
+        pieces["unroll"] = lower_compile(
+            lambda s: acting.generate_unroll(ppo.train_env, s.env_state, policy(s), s.key, config.unroll_length,
+                                             extra_fields=("truncation", "episode_end", "episode_success")), one)
+        pieces["update"] = lower_compile(ppo.update, one)
+        pieces["evaluate"] = lower_compile(ppo.evaluate, one)
+    programs = {"init": lower_compile(over_seeds(ppo.init, args.seeds), keys),
+                "train_chunk": lower_compile(over_seeds(ppo.train_chunk, args.seeds), state),
+                "evaluate_prior": lower_compile(over_seeds(lambda s: ppo.evaluate(s, zero_residual=True),
+                                                           args.seeds), state)}
+    row["train_py_programs"] = programs
+    row["train_py_compile_s"] = sum(p["total_s"] for p in programs.values())
+    return row
+
+
+def update_only(args: Args) -> dict:
+    """Compile + one run of one PPO update; a digest of the resulting parameters (bitwise comparison)."""
+    import hashlib
+
+    import numpy as np
+
+    config = common.train_config(env=args.envs[0], num_envs=args.num_envs)
+    env = common.residual_env(config, args.physics[0])
+    ppo = PPO(config, env)
+    state = jax.jit(ppo.init)(jax.random.PRNGKey(0))
+    t = time.perf_counter()
+    compiled = jax.jit(ppo.update).lower(state).compile()
+    timing = {"total_s": time.perf_counter() - t}
+    run_s = common.time_call(lambda: compiled(state))
+    run_s = min(run_s, common.time_call(lambda: compiled(state)))
+    leaves = jax.tree.leaves(jax.device_get(compiled(state)[0].params))
+    digest = hashlib.sha256(b"".join(np.asarray(x).tobytes() for x in leaves)).hexdigest()[:16]
+    return {**timing, "run_s": run_s, "params_digest": digest}
+
+
+def xla_flag_variants(args: Args) -> dict:
+    import os
+    import subprocess
+
+    out = {}
+    for name, flags in XLA_FLAG_VARIANTS.items():
+        cmd = [sys.executable, __file__, "--update-only", "--envs", args.envs[0], "--physics", args.physics[0],
+               "--num-envs", str(args.num_envs)]
+        p = subprocess.run(cmd, env={**os.environ, "XLA_FLAGS": flags}, capture_output=True, text=True)
+        out[name] = (json.loads(p.stdout.strip().splitlines()[-1]) if p.returncode == 0
+                     else {"failed": p.stderr.strip().splitlines()[-1][:300]})
+        out[name]["flags"] = flags
+        out[name]["load_average_1min"] = common.machine()["load_average_1min"]
+        print(name, json.dumps(out[name]), flush=True)
+    digest = out["default"].get("params_digest")
+    for r in out.values():
+        r["bitwise_same_as_default"] = r.get("params_digest") == digest
+    return out
+
+
+def plot(record: dict, path: Path) -> None:
+    plt = common.pyplot()
+    rows = record["rows"]
+    fig, axes = plt.subplots(1, len(rows), figsize=(6 * len(rows), 4.5), squeeze=False)
+    for ax, row in zip(axes[0], rows):
+        items = {**{f"piece: {k}": v for k, v in row["pieces"].items()},
+                 **{f"train.py: {k}": v for k, v in row["train_py_programs"].items()}}
+        names = list(items)
+        lower = [items[n]["lower_s"] for n in names]
+        comp = [items[n]["compile_s"] for n in names]
+        ax.barh(names, lower, label="trace + lower")
+        ax.barh(names, comp, left=lower, label="XLA compile")
+        ax.invert_yaxis()
+        ax.set_xlabel("s")
+        ax.set_title(f"{row['env']} ({row['physics']}): train.py compiles {row['train_py_compile_s']:.0f} s")
+        ax.legend()
+    fig.suptitle(f"compile time on {record['machine']['device']} (load {record['machine']['load_average_1min']})")
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def main(args: Args) -> None:
+    if args.update_only:
+        print(json.dumps(update_only(args)))
+        return
+    record: dict = {"args": dataclasses.asdict(args), "machine": common.machine(), "rows": []}
+    for env_name in args.envs:
+        for physics in args.physics:
+            row = measure(args, env_name, physics)
+            record["rows"].append(row)
+            print(json.dumps(row), flush=True)
+    if args.xla_flags:
+        record["xla_flags"] = xla_flag_variants(args)
+    record["machine_after"] = common.machine()
+    out = Path(args.out)
+    common.write_json(out, "compile_time", record)
+    plot(record, out / "compile_time.png")
+    print(f"wrote {out / 'compile_time.json'} and .png")
+
+
+if __name__ == "__main__":
+    main(tyro.cli(Args))

@@ -1,0 +1,127 @@
+"""Where one training iteration (one PPO update: unroll + SGD) spends its time on this machine.
+
+    python benchmarks/profile_iteration.py --out DIR          # ~5 min on a 2-core CPU (both backends)
+
+Each part is compiled as its own program with the iteration's shapes and timed (median of `rounds`
+calls, all programs interleaved):
+- update: rlfd.ppo.PPO.update, the whole iteration;
+- unroll: the rollout with the stochastic policy (acting.generate_unroll);
+- env: the same number of env steps with a zero residual (no policy);
+- env_no_physics: the same, with the physics step replaced by the identity (the env's own logic only);
+- policy: the policy network on the unroll's observations, unroll_length times.
+Derived: physics (env - env_no_physics, so on the env's own states and forces); policy inference; env
+logic (prior, residual, impedance, auto-reset); unroll overhead (unroll - env - policy); PPO update
+(normaliser, GAE, SGD epochs = update - unroll). Each time is the fastest of the interleaved calls: on a
+shared machine the slower ones measure the neighbours.
+"""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+import json
+import sys
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+import common  # noqa: E402
+
+import jax  # noqa: E402
+import jax.numpy as jnp  # noqa: E402
+import tyro  # noqa: E402
+from brax.training import acting  # noqa: E402
+
+from rlfd.ppo import PPO  # noqa: E402
+
+
+@dataclasses.dataclass(frozen=True)
+class Args:
+    env: str = "peg_insertion"
+    num_envs: int = 256
+    physics: tuple[str, ...] = ("mjx", "c")
+    rounds: int = 3
+    out: str = "benchmarks/results/cpu"
+
+
+def profile(args: Args, physics: str) -> dict:
+    config = common.train_config(env=args.env, num_envs=args.num_envs)
+    env = common.residual_env(config, physics)
+    task = env.env
+    ppo = PPO(config, env)
+    state = jax.jit(ppo.init)(jax.random.PRNGKey(0))
+    T, n_sub = config.unroll_length, task.n_substeps
+    extra = ("truncation", "episode_end", "episode_success")
+    policy = lambda s: ppo.make_policy((s.normalizer, s.params.policy))  # noqa: E731
+    zeros = jnp.zeros((args.num_envs, env.action_size))
+
+    def unroll(s):
+        return acting.generate_unroll(ppo.train_env, s.env_state, policy(s), s.key, T, extra_fields=extra)[0]
+
+    def env_only(s):
+        return jax.lax.scan(lambda e, _: (ppo.train_env.step(e, zeros), None), s.env_state, None, length=T)[0]
+
+    frozen = copy.copy(task)
+    frozen._physics_step = lambda d: d  # noqa: SLF001 (the env with its physics taken out)
+    no_physics = PPO(config, dataclasses.replace(env, env=frozen)).train_env
+
+    def env_no_physics(s):
+        return jax.lax.scan(lambda e, _: (no_physics.step(e, zeros), None), s.env_state, None, length=T)[0]
+
+    def policy_only(s):
+        def body(k, _):
+            k, k_act = jax.random.split(k)
+            return k, policy(s)(s.env_state.obs + 1e-3 * jax.random.normal(k, s.env_state.obs.shape), k_act)[0]
+
+        return jax.lax.scan(body, s.key, None, length=T)[1]
+
+    programs = {"update": lambda s: ppo.update(s)[0].params, "unroll": unroll, "env": env_only,
+                "env_no_physics": env_no_physics, "policy": policy_only}
+    compiled = {name: jax.jit(fn).lower(state).compile() for name, fn in programs.items()}
+    t = common.interleaved({name: (lambda c=c: c(state)) for name, c in compiled.items()}, args.rounds)
+    s = {name: min(t[name]["times_s"]) for name in programs}
+    parts = {"physics": s["env"] - s["env_no_physics"], "policy inference": s["policy"],
+             "env logic (prior, residual, impedance, reset)": s["env_no_physics"],
+             "unroll overhead": s["unroll"] - s["env"] - s["policy"],
+             "PPO update (normaliser, GAE, SGD)": s["update"] - s["unroll"]}
+    return {"physics_backend": physics, "num_envs": args.num_envs, "unroll_length": T, "n_substeps": n_sub,
+            "seconds": s, "timings": t, "parts_s": parts, "parts_fraction": {k: v / s["update"] for k, v in parts.items()},
+            "iteration_physics_steps_per_s": args.num_envs * T * n_sub / s["update"]}
+
+
+def plot(record: dict, path: Path) -> None:
+    plt = common.pyplot()
+    rows = record["rows"]
+    fig, ax = plt.subplots(figsize=(9, 1.6 + 1.2 * len(rows)))
+    names = list(rows[0]["parts_s"])
+    for i, row in enumerate(rows):
+        left = 0.0
+        for j, name in enumerate(names):
+            v = row["parts_s"][name]
+            ax.barh(i, v, left=left, color=f"C{j}", label=name if i == 0 else None)
+            left += max(v, 0.0)
+    ax.set_yticks(range(len(rows)), [f"physics={r['physics_backend']}\n{r['iteration_physics_steps_per_s']:,.0f}"
+                                     " physics steps/s" for r in rows])
+    ax.set_xlabel("s per PPO update (one training iteration)")
+    ax.set_title(f"{record['args']['env']}, {record['args']['num_envs']} envs, {record['machine']['device']} "
+                 f"(load {record['machine']['load_average_1min']})")
+    ax.legend(fontsize=7, loc="lower right")
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def main(args: Args) -> None:
+    record: dict = {"args": dataclasses.asdict(args), "machine": common.machine(), "rows": []}
+    for physics in args.physics:
+        row = profile(args, physics)
+        record["rows"].append(row)
+        print(json.dumps(row), flush=True)
+    record["machine_after"] = common.machine()
+    out = Path(args.out)
+    common.write_json(out, "profile_iteration", record)
+    plot(record, out / "profile_iteration.png")
+    print(f"wrote {out / 'profile_iteration.json'} and .png")
+
+
+if __name__ == "__main__":
+    main(tyro.cli(Args))

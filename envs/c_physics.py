@@ -1,0 +1,140 @@
+"""MuJoCo's C engine as an opt-in physics backend under the compiled loop (CPU).
+
+`CPhysics(mj_model).step(data)` is a drop-in for `mjx.step(mjx_model, data)` for the fields an
+insertion env reads after a step: `time`, `qpos`, `qvel` and `qfrc_constraint`. Every other field of
+the returned mjx.Data is the input's, unchanged (not recomputed). One `jax.pure_callback` with
+`vmap_method="broadcast_all"` hands the whole batch (every env of every vmapped seed) to
+`mujoco.rollout`, which steps it on all cores in C; MJX on CPU is ~15x slower than that.
+
+qfrc_constraint is not in rollout's outputs, so the C model carries one contact sensor on the part
+(reduce="netforce"): the part's net contact force F and torque T about the force-weighted point P.
+For a model whose only constraints on the part are contacts (every insertion task) this is exactly
+qfrc_constraint's content: [-F, R^T(-(T + (P - x) x F))] (free joint: world-frame force, body-frame
+torque about the body origin x); checked against MjData.qfrc_constraint to 1e-13 relative.
+
+The batch crosses to the host in float32 (MJX's dtype) and is stepped in float64.
+"""
+
+from __future__ import annotations
+
+import os
+import threading
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+from mujoco import rollout
+
+S = mujoco.mjtState
+# What rollout takes as per-step "control": every input of a step that is not state.
+CONTROL_SPEC = (S.mjSTATE_CTRL | S.mjSTATE_QFRC_APPLIED | S.mjSTATE_XFRC_APPLIED | S.mjSTATE_MOCAP_POS
+                | S.mjSTATE_MOCAP_QUAT)
+CONTACT_DATA = ("found", "force", "torque", "pos", "normal", "tangent")  # the sensor's fields, in this order
+
+
+def with_part_contact_sensor(xml_path: str, part_body: str) -> mujoco.MjModel:
+    """The model of `xml_path` plus one netforce contact sensor on `part_body` (sensors do not change
+    the dynamics)."""
+    spec = mujoco.MjSpec.from_file(str(xml_path))
+    bits = sum(1 << int(getattr(mujoco.mjtConDataField, f"mjCONDATA_{f.upper()}")) for f in CONTACT_DATA)
+    spec.add_sensor(type=mujoco.mjtSensor.mjSENS_CONTACT, objtype=mujoco.mjtObj.mjOBJ_BODY, objname=part_body,
+                    intprm=[bits, 3, 1])  # intprm: data fields, reduce=netforce, one slot
+    return spec.compile()
+
+
+class CPhysics:
+    """Batched `mj_step` of a single-free-body scene through `mujoco.rollout` on `nthread` threads."""
+
+    def __init__(self, c_model: mujoco.MjModel, nthread: int | None = None):
+        m = self.model = c_model
+        if m.nq != 7 or m.nv != 6 or m.jnt_type[0] != mujoco.mjtJoint.mjJNT_FREE:
+            raise ValueError("CPhysics steps one free body (nq 7, nv 6)")
+        if mujoco.mj_stateSize(m, S.mjSTATE_FULLPHYSICS) != 1 + m.nq + m.nv:
+            raise ValueError("CPhysics carries time, qpos, qvel only: the model has act, history or plugin state")
+        if not m.opt.disableflags & mujoco.mjtDisableBit.mjDSBL_WARMSTART:
+            raise ValueError("CPhysics needs warmstart disabled: rollout returns no qacc_warmstart")
+        if m.nsensordata != 16 or m.sensor_type[0] != mujoco.mjtSensor.mjSENS_CONTACT:
+            raise ValueError("CPhysics needs the model of with_part_contact_sensor")
+        self.nthread = nthread or os.cpu_count() or 1
+        self._rollout = rollout.Rollout(nthread=self.nthread)
+        self._datas = [mujoco.MjData(m) for _ in range(self.nthread)]
+        self._lock = threading.Lock()  # one rollout at a time on the shared thread pool and MjData
+        self._buffer_cache: dict[int, dict] = {}
+
+    def close(self) -> None:
+        self._rollout.close()
+
+    # ------------------------------------------------------------ host side
+    def _buffers(self, n: int) -> dict:
+        """Per batch size: rollout's inputs and outputs, allocated once (rollout then skips its checks)."""
+        if n not in self._buffer_cache:
+            m = self.model
+            nstate, ncontrol = 1 + m.nq + m.nv, mujoco.mj_stateSize(m, int(CONTROL_SPEC))
+            self._buffer_cache[n] = {"models": [m] * n, "state0": np.zeros((n, nstate)),
+                                     "control": np.zeros((n, 1, ncontrol)), "state": np.zeros((n, 1, nstate)),
+                                     "sensor": np.zeros((n, 1, m.nsensordata))}
+        return self._buffer_cache[n]
+
+    def step_batch(self, time, qpos, qvel, ctrl, qfrc_applied, xfrc_applied, mocap_pos, mocap_quat):
+        """One mj_step of each env in the batch (leading dims anything); numpy in, numpy out."""
+        m = self.model
+        lead = qpos.shape[:-1]
+        n = int(np.prod(lead, dtype=np.int64))
+        b = self._buffers(n)
+        state0, control = b["state0"], b["control"][:, 0]
+        state0[:, 0] = time.reshape(n)
+        state0[:, 1:1 + m.nq] = qpos.reshape(n, m.nq)
+        state0[:, 1 + m.nq:] = qvel.reshape(n, m.nv)
+        column = 0
+        for a in (ctrl, qfrc_applied, xfrc_applied, mocap_pos, mocap_quat):  # CONTROL_SPEC's order
+            width = a.size // n if n else 0
+            control[:, column:column + width] = a.reshape(n, width)
+            column += width
+        with self._lock:
+            self._rollout.rollout(b["models"], self._datas, state0, b["control"], control_spec=int(CONTROL_SPEC),
+                                  nstep=1, state=b["state"], sensordata=b["sensor"], skip_checks=True)
+        state = b["state"][:, 0]
+        qfrc = constraint_force_from_sensor(b["sensor"][:, 0], state0[:, 1:4], state0[:, 4:8])
+        as_out = lambda a: a.astype(np.float32).reshape(lead + a.shape[1:])  # noqa: E731
+        return as_out(state[:, 0]), as_out(state[:, 1:1 + m.nq]), as_out(state[:, 1 + m.nq:]), as_out(qfrc)
+
+    # ------------------------------------------------------------ traced side
+    def step(self, data):
+        """`mjx.step` for time, qpos, qvel, qfrc_constraint; works under jit and any number of vmaps."""
+        f32 = lambda *shape: jax.ShapeDtypeStruct(shape, jnp.float32)  # noqa: E731
+        out_shapes = (f32(), f32(self.model.nq), f32(self.model.nv), f32(self.model.nv))
+        time, qpos, qvel, qfrc = jax.pure_callback(
+            self.step_batch, out_shapes, data.time, data.qpos, data.qvel, data.ctrl, data.qfrc_applied,
+            data.xfrc_applied, data.mocap_pos, data.mocap_quat, vmap_method="broadcast_all")
+        return data.replace(time=time, qpos=qpos, qvel=qvel, qfrc_constraint=qfrc)
+
+
+def constraint_force_from_sensor(sensor: np.ndarray, pos: np.ndarray, quat: np.ndarray) -> np.ndarray:
+    """qfrc_constraint (n, 6) of the free body from its netforce contact sensor rows (n, 16) and its
+    pre-step pose: the sensor gives the force the part exerts (contact frame), hence the minus."""
+    found, normal, tangent = sensor[:, :1], sensor[:, 10:13], sensor[:, 13:16]
+    binormal = _cross(normal, tangent)
+
+    def to_world(v):  # contact-frame vector -> world
+        return v[:, :1] * normal + v[:, 1:2] * tangent + v[:, 2:3] * binormal
+
+    force_w = -to_world(sensor[:, 1:4])
+    torque_w = -to_world(sensor[:, 4:7]) + _cross(sensor[:, 7:10] - pos, force_w)
+    out = np.concatenate([force_w, rotate_inverse(quat, torque_w)], axis=1)
+    return np.where(found > 0, out, 0.0)
+
+
+def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Row-wise a x b for (n, 3) arrays (np.cross is several times slower at these sizes)."""
+    a0, a1, a2 = a[:, 0], a[:, 1], a[:, 2]
+    b0, b1, b2 = b[:, 0], b[:, 1], b[:, 2]
+    return np.stack([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0], axis=1)
+
+
+def rotate_inverse(quat: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """R(quat)^T v, batched; quat wxyz, normalised first as MuJoCo's kinematics does."""
+    quat = quat / np.sqrt(np.sum(quat * quat, axis=1, keepdims=True))
+    w, u = quat[:, :1], -quat[:, 1:]  # the conjugate's vector part
+    t = 2.0 * _cross(u, v)
+    return v + w * t + _cross(u, t)

@@ -1,0 +1,43 @@
+"""Smoke test: every benchmark in benchmarks/ runs end to end at a tiny size in a subprocess and writes
+its JSON and PNG. The numbers are not checked (a loaded 2-core CPU makes them noise), only that each
+record holds what its plot and report read."""
+
+import json
+import os
+import pathlib
+import subprocess
+import sys
+
+import pytest
+
+ROOT = pathlib.Path(__file__).resolve().parents[1]
+TINY_TRAIN = ["--num-envs", "8", "--num-minibatches", "2", "--unroll-length", "4", "--episode-length", "8"]
+
+CASES = {
+    # raw only: the env and train columns build the run's prior (an expert rollout to compile), too slow here.
+    "scaling": (["--env", "lrot", "--columns", "raw", "--num-envs", "4", "--control-steps", "1",
+                 "--repeats", "1"], "scaling_lrot_num_envs"),
+    "cpu_physics": (["--num-envs", "4", "--physics-steps", "4", "--control-steps", "1", "--rounds", "1",
+                     "--no-env-step", "--no-why"], "cpu_physics"),
+    "profile_iteration": (["--num-envs", "4", "--physics", "c", "--rounds", "1"], "profile_iteration"),
+    "compile_time": (["--num-envs", "4", "--physics", "c", "--no-pieces"], "compile_time"),
+    # The C backend keeps the compiles small; the sweep part reuses run_ours / run_brax and is left out.
+    "brax_driver": (["--part", "single", *TINY_TRAIN, "--num-timesteps", "64", "--num-evals", "2",
+                     "--eval-episodes", "4", "--physics", "c"], "brax_driver_single"),
+}
+
+
+@pytest.mark.parametrize("name", list(CASES))
+def test_benchmark_runs_and_writes_outputs(name, tmp_path):
+    args, stem = CASES[name]
+    cmd = [sys.executable, str(ROOT / "benchmarks" / f"{name}.py"), *args, "--out", str(tmp_path)]
+    p = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=600, env=dict(os.environ))
+    assert p.returncode == 0, p.stderr[-3000:]
+    record = json.loads((tmp_path / f"{stem}.json").read_text())
+    assert (tmp_path / f"{stem}.png").stat().st_size > 0
+    assert record["machine"]["device"]
+    if name == "scaling":
+        row = record["rows"][0]
+        assert row["raw_physics_steps_per_s"] > 0 and row["raw_compile_s"] > 0
+    if name == "brax_driver":
+        assert record["single"]["brax"]["final_success"] and record["single"]["ours"]["final_success"]

@@ -1,0 +1,107 @@
+"""The opt-in C physics backend (`physics="c"`, envs/c_physics.py) against MuJoCo C and MJX.
+
+Tolerances: the backend's qfrc_constraint is rebuilt from a contact sensor, so against MjData's own
+qfrc_constraint it must agree to float64 rounding (1e-9 relative). Against MJX (float32, its own
+collision and solver code) one physics step from the same state agrees to float32 rounding amplified
+by the contact solve: measured 1e-5 relative at most for the peg over 250 in-contact states, so 1e-4.
+"""
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+import pytest
+
+import envs
+from envs.base import ASSETS, mjx
+from envs.c_physics import constraint_force_from_sensor, with_part_contact_sensor
+
+INSERTION = ["peg_insertion", "gear_insertion", "rj45_insertion"]
+
+
+@pytest.mark.parametrize("name", INSERTION)
+def test_sensor_rebuilds_qfrc_constraint_exactly(name):
+    env = envs.make(name)
+    m = with_part_contact_sensor(ASSETS / env.xml, env.part)
+    d = mujoco.MjData(m)
+    rng = np.random.default_rng(0)
+    part = m.jnt_bodyid[0]
+    contacts = 0
+    for _ in range(10):
+        mujoco.mj_resetData(m, d)
+        d.qpos[:2] = rng.uniform(-0.002, 0.002, 2)
+        d.qpos[2] = env.goal_height + rng.uniform(0.0, 0.03)
+        for _ in range(60):
+            d.xfrc_applied[part] = np.r_[rng.normal(0, 5, 3) + [0, 0, -5], rng.normal(0, 0.05, 3)]
+            pos, quat = d.qpos[:3].copy(), d.qpos[3:7].copy()
+            mujoco.mj_step(m, d)
+            rebuilt = constraint_force_from_sensor(d.sensordata[None], pos[None], quat[None])[0]
+            scale = max(1.0, np.abs(d.qfrc_constraint).max())
+            np.testing.assert_allclose(rebuilt, d.qfrc_constraint, rtol=0, atol=1e-9 * scale)
+            contacts += d.ncon > 0
+    assert contacts > 100  # the check saw contacts, not only free flight
+
+
+def test_default_backend_is_mjx():
+    env = envs.make("peg_insertion")
+    assert env.config.physics == "mjx" and env._physics_step.func is mjx.step
+
+
+def test_one_step_matches_mjx_in_contact():
+    """Peg states along expert episodes (many pressing on the rim or walls): one physics step each."""
+    em, ec = envs.make("peg_insertion"), envs.make("peg_insertion", physics="c")
+    expert = envs.make_expert("peg_insertion", em)
+
+    def episode(key):
+        s, es = em.reset(key), expert.init(key)
+
+        def body(carry, _):
+            s, es = carry
+            es, a = expert.act(es, s)
+            s = em.step(s, a)
+            return (s, es), s.data
+
+        return jax.lax.scan(body, (s, es), None, length=40)[1]
+
+    datas = jax.jit(jax.vmap(episode))(jax.random.split(jax.random.PRNGKey(1), 8))
+    datas = jax.tree.map(lambda x: x.reshape((x.shape[0] * x.shape[1],) + x.shape[2:]), datas)
+    datas = datas.replace(xfrc_applied=jnp.zeros_like(datas.xfrc_applied).at[:, 1, 2].set(4.81))  # 5 N down
+    a = jax.jit(jax.vmap(lambda d: mjx.step(em.mjx_model, d)))(datas)
+    b = jax.jit(jax.vmap(ec._physics_step))(datas)
+    qa, qb = np.asarray(a.qfrc_constraint), np.asarray(b.qfrc_constraint)
+    in_contact = np.abs(qa).max(1) > 1e-3
+    assert in_contact.sum() > 20
+    rel = np.abs(qa - qb).max(1) / np.maximum(np.abs(qa).max(1), 1e-3)
+    assert rel[in_contact].max() < 1e-4
+    np.testing.assert_allclose(b.qpos, a.qpos, atol=1e-6)
+    np.testing.assert_allclose(b.qvel, a.qvel, atol=1e-5)
+    np.testing.assert_allclose(b.time, a.time, rtol=1e-6)
+
+
+def test_env_steps_match_mjx_and_expert_succeeds():
+    """Whole control steps: identical up to float32 rounding in free flight; the expert seats the peg."""
+    results = {}
+    for physics in ("mjx", "c"):
+        env = envs.make("peg_insertion", physics=physics)
+        expert = envs.make_expert("peg_insertion", env)
+
+        def episode(key):
+            s, es = env.reset(key), expert.init(key)
+
+            def body(carry, _):
+                s, es = carry
+                es, a = expert.act(es, s)
+                s = env.step(s, a)
+                return (s, es), (s.data.qpos, s.metrics["success"])
+
+            return jax.lax.scan(body, (s, es), None, length=50)[1]
+
+        results[physics] = jax.device_get(jax.jit(jax.vmap(episode))(jax.random.split(jax.random.PRNGKey(0), 8)))
+    (qm, sm), (qc, sc) = results["mjx"], results["c"]
+    np.testing.assert_allclose(qc[:, :3], qm[:, :3], atol=1e-6)  # first 3 control steps: before any contact
+    assert sc[:, -1].mean() == 1.0 and sm[:, -1].mean() == 1.0
+
+
+def test_unknown_backend_is_named():
+    with pytest.raises(ValueError, match="physics 'gpu'"):
+        envs.make("peg_insertion", physics="gpu")

@@ -1,0 +1,302 @@
+"""The variable-friction hand: protocol and shapes in both action modes, the sliding kinematics against
+METHODS §7, friction switching, the expert, rewards on hand-built states, infeasible ends and faults,
+and the categorical PPO head on this env.
+
+MJX compiles slowly on CPU, so every physics test reads the rows of one jitted batched rollout: expert
+and random episodes, hand-built constant-action slides, an infeasible start and a NaN-injected env.
+"""
+
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import envs
+from envs.friction_finger import (JOINTS, LEFT, RIGHT, FrictionFinger, contact_geometry, flat_configuration,
+                                  wrap_quarter)
+
+NAME = "friction_finger"
+N_STEPS = 100
+KINEMATIC_STEPS = 8  # of a constant slide, well inside the workspace
+EXPERT, RANDOM, CONSTANT, NAN_FAULT, INFEASIBLE = 0, 1, 2, 3, 4
+# (mode, action index, flat finger, theta_flat deg, near-edge distance m)
+ROWS = ([(EXPERT, 0, 0, 0.0, 0.0)] * 6 + [(RANDOM, 0, 0, 0.0, 0.0)] * 3
+        + [(CONSTANT, 2, LEFT, 85.0, 0.055),   # left leads, turns up: slides up the right finger
+           (CONSTANT, 3, LEFT, 85.0, 0.055),   # left leads, turns down
+           (CONSTANT, 0, RIGHT, 95.0, 0.055),  # right leads, turns clockwise: slides up the left finger
+           (NAN_FAULT, 2, LEFT, 85.0, 0.055),
+           (INFEASIBLE, 2, LEFT, 85.0, 0.055)])  # the right finger opened 10 deg: no contact
+SLIDE_UP_RIGHT, SLIDE_DOWN_RIGHT, SLIDE_UP_LEFT, NAN_ROW, INFEASIBLE_ROW = range(9, 14)
+METRICS = ("success", "distance", "angle_error", "nan_resets", "infeasible")
+
+
+@pytest.fixture(scope="module")
+def env():
+    return envs.make(NAME)
+
+
+def hand_built(env, key, flat, theta_flat_deg, d, right_offset=0.0):
+    """A reset's episode (goal, friction) moved to the flat grip (flat, theta_flat, d), at rest."""
+    s = env.reset(key)
+    center, angle, theta_other, _ = flat_configuration(flat, jnp.deg2rad(theta_flat_deg), d)
+    theta = jnp.where(flat == LEFT, jnp.stack([jnp.deg2rad(theta_flat_deg), theta_other]),
+                      jnp.stack([theta_other, jnp.deg2rad(theta_flat_deg)]))
+    theta = theta + jnp.array([0.0, right_offset])
+    return env.state_at(theta, center, angle, {**s.info, "flat_finger": flat})
+
+
+@pytest.fixture(scope="module")
+def rollout(env):
+    expert = envs.make_expert(NAME, env)
+    mode, index, flat, theta_flat, d = (jnp.asarray(np.array(col)) for col in zip(*ROWS))
+
+    def episode(key, mode, index, flat, theta_flat, d):
+        k_act = jax.random.fold_in(key, 1)
+        offset = jnp.where(mode == INFEASIBLE, -math.radians(10.0), 0.0)
+        built = hand_built(env, key, flat, theta_flat, d, offset)
+        s = jax.tree.map(lambda a, b: jnp.where(mode >= CONSTANT, a, b), built, env.reset(key))
+        s = s.replace(data=s.data.replace(qvel=jnp.where(mode == NAN_FAULT, jnp.nan, s.data.qvel)))
+        first = s
+
+        def body(s, k):
+            _, expert_action = expert.act({}, s)
+            random_action = jax.nn.one_hot(jax.random.randint(k, (), 0, 4), 4)
+            action = jnp.select([mode == EXPERT, mode == RANDOM], [expert_action, random_action],
+                                jax.nn.one_hot(index, 4))
+            s = env.step(s, action)
+            return s, (s.data.qpos, s.obs, s.reward, s.done, {m: s.metrics[m] for m in METRICS})
+
+        _, trace = jax.lax.scan(body, s, jax.random.split(k_act, N_STEPS))
+        return first, trace
+
+    keys = jax.random.split(jax.random.PRNGKey(3), len(ROWS))
+    first, trace = jax.jit(jax.vmap(episode))(keys, mode, index, flat, theta_flat, d)
+    return jax.tree.map(np.asarray, first), jax.tree.map(np.asarray, trace)
+
+
+# -------------------------------------------------------------------- protocol and shapes
+def test_registered_and_kinds():
+    assert NAME in envs.names()
+    assert envs.action_kind(NAME) == "joint_delta"
+    assert hasattr(envs.default_config(NAME), "dense_reward")
+
+
+@pytest.mark.parametrize("discrete,goal,action_size,obs_size", [(True, "position", 4, 14), (False, "position", 2, 14),
+                                                                 (True, "pose", 4, 16), (False, "pose", 2, 16)])
+def test_shapes(discrete, goal, action_size, obs_size):
+    env = envs.make(NAME, discrete=discrete, goal=goal)
+    assert env.action_size == action_size and env.observation_size == obs_size
+    s = jax.eval_shape(env.reset, jax.random.PRNGKey(0))
+    s2 = jax.eval_shape(env.step, s, jnp.zeros(action_size))
+    assert s2.obs.shape == (obs_size,) and s2.reward.shape == () and s2.done.shape == ()
+    assert all(s2.metrics[m].shape == () for m in METRICS)
+    assert all(s2.obs.dtype == v.dtype for v in (s.obs, s2.reward, s2.done))  # every array float
+
+
+def test_bad_goal_mode():
+    with pytest.raises(ValueError, match="goal mode"):
+        envs.make(NAME, goal="orientation")
+
+
+def test_continuous_action_picks_the_leader_by_magnitude():
+    env = envs.make(NAME, discrete=False)
+    leader, turn = env.decode_action(jnp.array([0.3, -0.8]))
+    assert int(leader) == RIGHT and float(turn) == pytest.approx(-0.8 * env.config.step_angle)
+    leader, turn = env.decode_action(jnp.array([-2.0, 0.5]))  # clipped to [-1, 1]
+    assert int(leader) == LEFT and float(turn) == pytest.approx(-env.config.step_angle)
+
+
+def test_reset_samples_valid_grips(env):
+    """Starts and goals over the workspace are feasible grips, the goal away from the start."""
+    states = jax.jit(jax.vmap(env.reset))(jax.random.split(jax.random.PRNGKey(0), 256))
+    q = np.asarray(states.data.qpos)
+    assert not np.asarray(states.done).any() and np.isfinite(np.asarray(states.obs)).all()
+    assert np.asarray(states.metrics["distance"]).min() >= env.config.min_goal_distance
+    gaps, _ = jax.vmap(contact_geometry)(q[:, :2], q[:, 2:4], q[:, 4])
+    assert np.abs(np.asarray(gaps)).max() < 1e-4  # both fingers touch, neither penetrates
+    # Spread over the workspace: object x over 40 mm, y over 30 mm, both flat fingers.
+    assert np.ptp(q[:, 2]) > 0.04 and np.ptp(q[:, 3]) > 0.03
+    assert 0.3 < np.asarray(states.info["flat_finger"]).mean() < 0.7
+
+
+# -------------------------------------------------------------------- physics
+def test_no_nan_under_random_actions(rollout):
+    _, (q, obs, reward, done, m) = rollout
+    rows = [i for i, r in enumerate(ROWS) if r[0] in (EXPERT, RANDOM)]
+    assert np.isfinite(q[rows]).all() and np.isfinite(obs).all() and np.isfinite(reward).all()
+    assert m["nan_resets"][rows].sum() == 0
+
+
+@pytest.mark.parametrize("row,leader", [(SLIDE_UP_RIGHT, LEFT), (SLIDE_DOWN_RIGHT, LEFT), (SLIDE_UP_LEFT, RIGHT)])
+def test_sliding_follows_the_kinematics(rollout, row, leader):
+    """The object turns rigidly with the high-friction leader about its joint, METHODS §7's
+    (x', y') = (-(y - y_J), x - x_J) theta', and slides along the low-friction follower.
+
+    Tolerance 0.25 mm per 2 deg step (the step moves the object about 2 mm): the contacts are soft
+    (5 ms time constant), so the stuck contact creeps by about 0.05-0.1 mm a step under the grip force."""
+    first, (q, *_) = rollout
+    q = np.concatenate([first.data.qpos[row][None], q[row]])[: KINEMATIC_STEPS + 1]
+    joint = np.asarray(JOINTS[leader])
+    for t in range(KINEMATIC_STEPS):
+        dtheta = q[t + 1, leader] - q[t, leader]
+        assert abs(dtheta) > math.radians(0.5)  # the leader really turns (the first step lags)
+        c, s = math.cos(dtheta), math.sin(dtheta)
+        predicted = joint + np.array([[c, -s], [s, c]]) @ (q[t, 2:4] - joint)
+        assert np.linalg.norm(q[t + 1, 2:4] - predicted) < 2.5e-4, t
+        assert abs((q[t + 1, 4] - q[t, 4]) - dtheta) < math.radians(0.5)  # the object turns with the leader
+    # Where the object lies along each finger (its centre, in the finger's frame): fixed on the leader,
+    # sliding along the follower.
+    def along(qpos):
+        return np.array([(qpos[2:4] - JOINTS[f]) @ [math.cos(qpos[f]), math.sin(qpos[f])] for f in (LEFT, RIGHT)])
+
+    moved = np.abs(along(q[-1]) - along(q[0]))
+    assert moved[leader] < 5e-4 and moved[1 - leader] > 5e-3, moved
+
+
+def test_friction_state_in_obs(rollout):
+    _, (_, obs, *_) = rollout
+    assert np.array_equal(obs[SLIDE_UP_RIGHT, 0, 10:12], [1.0, 0.0])  # left high, right low
+    assert np.array_equal(obs[SLIDE_UP_LEFT, 0, 10:12], [0.0, 1.0])
+
+
+def test_driving_into_the_joint_limit_ends_cleanly(rollout):
+    """A constant slide leaves the workspace: done once, with one infeasible metric, then frozen."""
+    _, (q, obs, reward, done, m) = rollout
+    for row in (SLIDE_UP_RIGHT, SLIDE_DOWN_RIGHT, SLIDE_UP_LEFT):
+        assert done[row].any(), row
+        t = int(np.argmax(done[row]))
+        assert done[row, t:].all() and m["infeasible"][row].sum() == 1 and m["infeasible"][row, t] == 1
+        assert reward[row, t] == envs.default_config(NAME).failure_reward and (reward[row, t + 1:] == 0).all()
+        assert (q[row, t:] == q[row, t]).all()  # frozen after the end
+        assert np.isfinite(obs[row]).all()
+
+
+def test_infeasible_start_is_done_without_nan(rollout):
+    first, (q, obs, reward, done, m) = rollout
+    assert first.done[INFEASIBLE_ROW] == 1 and first.metrics["infeasible_contact_lost"][INFEASIBLE_ROW] == 1
+    assert done[INFEASIBLE_ROW].all() and np.isfinite(obs[INFEASIBLE_ROW]).all()
+    assert m["success"][INFEASIBLE_ROW].sum() == 0
+
+
+def test_nan_fault_resets_to_last_good_state(rollout):
+    first, (q, obs, reward, done, m) = rollout
+    assert m["nan_resets"][NAN_ROW, 0] == 1 and m["nan_resets"][NAN_ROW].sum() == 1
+    assert done[NAN_ROW, 0] == 1 and np.isfinite(obs[NAN_ROW]).all() and np.isfinite(q[NAN_ROW]).all()
+    np.testing.assert_array_equal(q[NAN_ROW, 0], first.data.qpos[NAN_ROW])
+
+
+def test_expert_reaches_the_goal(rollout):
+    _, (_, _, _, done, m) = rollout
+    rows = [i for i, r in enumerate(ROWS) if r[0] == EXPERT]
+    assert m["success"][rows, -1].sum() >= 5  # measured: 98% over 1000 episodes
+    assert done[rows].sum() == 0  # the expert never leaves the workspace here
+
+
+def test_random_policy_rarely_succeeds(rollout):
+    _, (_, _, _, _, m) = rollout
+    rows = [i for i, r in enumerate(ROWS) if r[0] == RANDOM]
+    assert m["success"][rows, -1].sum() <= 1
+
+
+# -------------------------------------------------------------------- rewards on hand-built states
+def _at_goal_offset(env, offset_m, angle_offset_rad):
+    """A feasible grip with the goal placed `offset_m` along x and `angle_offset_rad` off the object."""
+    center, angle, theta_other, _ = flat_configuration(LEFT, jnp.deg2rad(85.0), 0.055)
+    s = env.reset(jax.random.PRNGKey(0))
+    info = {**s.info, "goal_pos": center + jnp.array([offset_m, 0.0]), "goal_angle": angle + angle_offset_rad}
+    return env.state_at(jnp.stack([jnp.deg2rad(85.0), theta_other]), center, angle, info)
+
+
+@pytest.mark.parametrize("goal", ["position", "pose"])
+@pytest.mark.parametrize("offset,angle_deg", [(0.007, 3.0), (0.012, 3.0), (0.007, 7.0), (0.0, 44.0)])
+def test_reward_formulas(goal, offset, angle_deg):
+    sparse, dense = (FrictionFinger(envs.default_config(NAME).__class__(goal=goal, dense_reward=dr))
+                     for dr in (False, True))
+    a = math.radians(angle_deg)
+    error = abs(math.remainder(a, math.pi / 2))  # the square repeats every quarter turn
+    success = offset <= 0.01 and (goal == "position" or error <= math.radians(5.0))
+    for env in (sparse, dense):
+        s = _at_goal_offset(env, offset, a)
+        m = {k: float(v) for k, v in s.metrics.items()}
+        assert m["distance"] == pytest.approx(offset, abs=1e-6)
+        assert m["angle_error"] == pytest.approx(error, abs=1e-5)
+        assert m["success"] == float(success)
+        assert float(s.obs[-1]) == float(success)  # on_goal
+        # The reward a step would give in this state (state_at zeroes the reset's own).
+        terms = env.reward_terms(jnp.asarray(offset), jnp.asarray(error), jnp.asarray(success))
+        if env is sparse:
+            assert float(sum(terms.values())) == (0.0 if success else -1.0)
+        else:
+            expected = -offset / 0.1 - (error / (math.pi / 4) if goal == "pose" else 0.0)
+            assert float(sum(terms.values())) == pytest.approx(expected, abs=1e-6)
+            assert m["reward_distance"] == pytest.approx(-offset / 0.1, abs=1e-6)
+
+
+def test_wrap_quarter():
+    assert float(wrap_quarter(jnp.asarray(math.radians(88.0)))) == pytest.approx(math.radians(-2.0), abs=1e-6)
+    assert float(wrap_quarter(jnp.asarray(math.radians(-46.0)))) == pytest.approx(math.radians(44.0), abs=1e-6)
+
+
+# -------------------------------------------------------------------- the categorical PPO head
+def test_categorical_distribution():
+    from rlfd.distributions import CategoricalDistribution
+
+    dist = CategoricalDistribution(4)
+    logits = jnp.array([[0.0, 1.0, -1.0, 2.0], [0.0, 0.0, 0.0, 0.0]])
+    onehot = jax.nn.one_hot(jnp.array([3, 1]), 4)
+    np.testing.assert_allclose(dist.log_prob(logits, onehot), jax.nn.log_softmax(logits)[jnp.arange(2), jnp.array([3, 1])],
+                               rtol=1e-6)
+    p = jax.nn.softmax(logits)
+    np.testing.assert_allclose(dist.entropy(logits, None), -(p * jnp.log(p)).sum(-1), rtol=1e-6)
+    assert float(dist.entropy(logits, None)[1]) == pytest.approx(math.log(4))
+    np.testing.assert_array_equal(dist.mode(logits)[0], [0, 0, 0, 1])
+    samples = dist.sample(jnp.broadcast_to(logits[0], (20000, 4)), jax.random.PRNGKey(0))
+    assert samples.dtype == jnp.float32 and set(np.unique(np.asarray(samples.sum(-1)))) == {1.0}
+    np.testing.assert_allclose(samples.mean(0), p[0], atol=0.015)
+    np.testing.assert_array_equal(dist.postprocess(onehot), onehot)
+
+
+def test_ppo_update_with_the_categorical_head(env):
+    """Brax's generate_unroll and compute_ppo_loss run with the discrete networks on this env: finite
+    loss, gradients, and a near-uniform first policy (entropy ~ log 4)."""
+    import functools
+
+    from brax.training import acting
+    from brax.training.acme import running_statistics
+    from brax.training.agents.ppo import losses as ppo_losses
+    from brax.training.agents.ppo import networks as ppo_networks
+
+    from envs.wrappers import AutoResetEnv, VmapEnv
+    from rlfd.config import TrainConfig
+    from rlfd.ppo import make_networks
+
+    config = TrainConfig(policy_hidden=(32, 32), value_hidden=(32, 32))
+    networks = make_networks(config, env.observation_size, env.action_size, discrete=True)
+    k_policy, k_value, k_env, k_unroll, k_loss = jax.random.split(jax.random.PRNGKey(0), 5)
+    params = ppo_losses.PPONetworkParams(policy=networks.policy_network.init(k_policy),
+                                         value=networks.value_network.init(k_value))
+    train_env = VmapEnv(AutoResetEnv(env, 100))
+
+    @jax.jit
+    def update():
+        normalizer = running_statistics.init_state(jax.ShapeDtypeStruct((env.observation_size,), jnp.float32))
+        state = train_env.reset(jax.random.split(k_env, 8))
+        normalizer = running_statistics.update(normalizer, state.obs)
+        policy = ppo_networks.make_inference_fn(networks)((normalizer, params.policy))
+        _, data = acting.generate_unroll(train_env, state, policy, k_unroll, 6,
+                                         extra_fields=("truncation", "episode_end", "episode_success"))
+        loss = functools.partial(ppo_losses.compute_ppo_loss, ppo_network=networks, entropy_cost=1e-2,
+                                 discounting=0.97, reward_scaling=1.0, gae_lambda=0.95, clipping_epsilon=0.2,
+                                 normalize_advantage=True)
+        (total, metrics), grads = jax.value_and_grad(loss, has_aux=True)(params, normalizer, data, k_loss)
+        logits = networks.policy_network.apply(normalizer, params.policy, data.observation)
+        entropy = networks.parametric_action_distribution.entropy(logits, None).mean()
+        return total, grads, entropy, data.action
+
+    total, grads, entropy, actions = update()
+    assert np.isfinite(float(total))
+    assert all(np.isfinite(np.asarray(g)).all() for g in jax.tree.leaves(grads))
+    assert abs(float(entropy) - math.log(4)) < 0.1
+    assert set(np.unique(np.asarray(actions).sum(-1))) == {1.0}  # one-hot actions in the rollout

@@ -1,0 +1,201 @@
+"""Training spread over devices (rlfd/sharding.py): the mesh rule and its one-line errors; a 4-seed sweep
+over 4 simulated CPU devices gives each seed's single-device numbers; two processes over loopback
+(jax.distributed) train one env-sharded seed, and one process resumes its checkpoint on one device with
+the same numbers.
+
+The multi-device cases run in subprocesses: this process's jax already has its one CPU device."""
+
+import json
+import os
+import socket
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import train
+from conftest import TINY
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _env(local_devices: int) -> dict:
+    env = {**os.environ, "PYTHONPATH": f"{ROOT}{os.pathsep}{ROOT / 'tests'}"}
+    env["XLA_FLAGS"] = f"{env.get('XLA_FLAGS', '')} --xla_force_host_platform_device_count={local_devices}".strip()
+    return env
+
+
+# ---------------------------------------------------------------------------------------- the rule, the errors
+def test_mesh_rule():
+    from rlfd.sharding import mesh_shape
+
+    assert mesh_shape(4, 1) == (1, 4)  # one seed: its envs over every device
+    assert mesh_shape(4, 2) == (2, 2)
+    assert mesh_shape(4, 4) == (4, 1) and mesh_shape(4, 8) == (4, 1)  # a seed (or more) per device
+    assert mesh_shape(4, 3) == (1, 4)  # seeds that do not divide: each seed's envs over all
+    assert mesh_shape(1, 5) == (1, 1)
+
+
+def test_device_errors_name_the_value_and_what_is_valid():
+    from rlfd.config import ConfigError, TrainConfig
+    from rlfd.sharding import validate_devices
+
+    ok = TrainConfig(num_envs=16, num_minibatches=4)
+    validate_devices(ok, available=4)
+    validate_devices(TrainConfig(num_envs=16, num_minibatches=8, seeds=4), available=4)  # 4 x 1: any batch
+    cases = [
+        (TrainConfig(devices=8), 4, 1, "--devices 8: only 4 available; valid: 1 to 4, or 0 for all"),
+        (TrainConfig(num_envs=6, num_minibatches=1), 4, 1, "--num-envs 6 does not split over the 4 devices"),
+        (TrainConfig(num_envs=16, num_minibatches=8), 4, 1,
+         "--num-envs 16 / --num-minibatches 8 = 2 envs per minibatch do not split over the 4 devices"),
+        (TrainConfig(devices=2), 4, 2, "--devices 2: with 2 processes a run uses every process's devices"),
+    ]
+    for config, available, processes, message in cases:
+        with pytest.raises(ConfigError, match="^" + message.replace("(", r"\(").replace(")", r"\)")) as e:
+            validate_devices(config, available, processes)
+        assert "\n" not in str(e.value)
+
+
+@pytest.mark.parametrize("args, message", [
+    (["--devices", "2"], "error: --devices 2: only 1 available; valid: 1 to 1, or 0 for all"),
+    (["--devices", "-1"], "error: --devices -1 must be >= 0 (0: all devices)"),
+    (["--num-processes", "2"], "error: --coordinator '': with --num-processes 2 give process 0's address as HOST:PORT"),
+    (["--num-processes", "2", "--process-id", "2", "--coordinator", "h:1"], "error: --process-id 2 / --num-processes 2"),
+])
+def test_bad_device_flags_exit_2_with_one_line(args, message, tmp_path, capsys):
+    assert train.main(TINY + args + ["--out", str(tmp_path / "run")]) == train.EXIT_USER_ERROR
+    err = capsys.readouterr().err.strip()
+    assert err.startswith(message) and len(err.splitlines()) == 1, err
+    assert not (tmp_path / "run").exists()  # stopped before anything ran
+
+
+# ----------------------------------------------------- a sweep over 4 simulated devices against each seed alone
+def _four_device_child(out_path: str) -> None:
+    """In a process with 4 CPU devices: init and one PPO update of 4 seeds, one per device, against each
+    seed alone on 1 device."""
+    import jax
+
+    from rlfd import sharding
+    from rlfd.config import TrainConfig
+    from rlfd.experiment import build
+    from rlfd.ppo import PPO
+    from train import over_seeds
+
+    assert jax.device_count() == 4
+    config = TrainConfig(num_envs=16, num_minibatches=4, unroll_length=10, episode_length=20, num_timesteps=480,
+                         num_evals=3, eval_episodes=8)
+    env = build(config).env
+
+    def programs(n_devices, n_seeds):
+        mesh = sharding.make_mesh(n_devices, n_seeds)
+        ppo = PPO(config, env, mesh)
+        keys = sharding.put(np.stack([np.asarray(jax.random.PRNGKey(s)) for s in range(n_seeds)]),
+                            sharding.seed_sharding(mesh))
+        shardings = sharding.train_state_shardings(jax.eval_shape(over_seeds(ppo.init, n_seeds), keys), mesh)
+        init = jax.jit(over_seeds(ppo.init, n_seeds, "seed"), out_shardings=shardings)
+        update = jax.jit(over_seeds(ppo.update, n_seeds, "seed"), in_shardings=(shardings,),
+                         out_shardings=(shardings, sharding.replicated(mesh)))
+        return mesh, init, update, keys
+
+    def leaves(tree):
+        return [np.asarray(x) for x in jax.tree.leaves(jax.device_get(tree))]
+
+    def bitwise(a, b):
+        return all(np.array_equal(x, y) for x, y in zip(leaves(a), leaves(b)))
+
+    def max_rel(a, b):  # largest difference per leaf, relative to the leaf's scale
+        return max(float(np.max(np.abs(x.astype(np.float64) - y) / (np.max(np.abs(x)) + 1e-12)))
+                   for x, y in zip(leaves(a), leaves(b)) if x.size and np.issubdtype(x.dtype, np.floating))
+
+    _, init_1, update_1, _ = programs(1, 1)
+    mesh, init_sweep, update_sweep, keys = programs(4, 4)
+    sweep = init_sweep(keys)
+    (sweep_next, sweep_metrics) = update_sweep(sweep)
+    seeds = []
+    for seed in range(4):
+        alone = init_1(np.asarray(jax.random.PRNGKey(seed))[None])
+        (alone_next, alone_metrics) = update_1(alone)
+        pick = lambda tree: jax.tree.map(lambda x: x[seed:seed + 1], jax.device_get(tree))  # noqa: E731
+        seeds.append({"init_bitwise": bitwise(alone, pick(sweep)),
+                      "env_state_bitwise": bitwise(alone_next.env_state, pick(sweep_next.env_state)),
+                      "params_max_rel": max_rel(alone_next.params, pick(sweep_next.params)),
+                      "metrics": {k: [float(np.asarray(alone_metrics[k])[0]), float(np.asarray(sweep_metrics[k])[seed])]
+                                  for k in alone_metrics}})
+    Path(out_path).write_text(json.dumps({"mesh": dict(mesh.shape), "seeds": seeds,
+                                          "env_state_sharding": list(sweep.env_state.obs.sharding.spec)}))
+
+
+def test_four_seeds_over_4_devices_match_each_seed_alone(tmp_path):
+    out = tmp_path / "four_devices.json"
+    env = _env(4)
+    # Both sides compile in the child with the same flags; unoptimised, they compile about a third faster.
+    env["XLA_FLAGS"] += " --xla_backend_optimization_level=0 --xla_llvm_disable_expensive_passes=true"
+    p = subprocess.run([sys.executable, "-c", f"import test_sharding; test_sharding._four_device_child({str(out)!r})"],
+                       cwd=ROOT, env=env, capture_output=True, text=True, timeout=900)
+    assert p.returncode == 0, p.stderr[-3000:]
+    r = json.loads(out.read_text())
+    assert r["mesh"] == {"seed": 4, "env": 1} and r["env_state_sharding"] == ["seed", "env"]
+    for seed in r["seeds"]:
+        assert seed["init_bitwise"] and seed["env_state_bitwise"], seed
+        assert seed["params_max_rel"] < 1e-3, seed  # vmapped vs unbatched kernels: float rounding only
+        for name in ("total_loss", "policy_loss", "v_loss", "entropy_loss", "kl_mean"):
+            a, b = seed["metrics"][name]
+            assert b == pytest.approx(a, rel=1e-4, abs=1e-9), (name, a, b)
+    losses = [s["metrics"]["total_loss"][1] for s in r["seeds"]]
+    assert len(set(losses)) == 4  # four different runs
+
+
+# ----------------------------------------------------------------- two processes over loopback, then resume
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _rows(path):
+    return [json.loads(line) for line in (path / "metrics.jsonl").read_text().splitlines()]
+
+
+def test_one_seed_over_two_processes_then_resumed_on_one_device(tmp_path):
+    """`train.py --coordinator 127.0.0.1:PORT --num-processes 2 --process-id I`, 2 CPU devices each: one
+    seed's envs split over a 1 x 4 mesh spanning both processes (jax.distributed, gloo collectives). Both
+    processes finish with the same numbers and only process 0 writes. Then one process with one device
+    resumes the shards both saved at chunk 2 and trains chunk 3 again: from the same state, one device
+    and four give the same chunk up to the order of float sums."""
+    out = tmp_path / "two"
+    address = f"127.0.0.1:{_free_port()}"
+    procs = [subprocess.Popen([sys.executable, "train.py", *TINY, "--out", str(out), "--coordinator", address,
+                               "--num-processes", "2", "--process-id", str(i)],
+                              cwd=ROOT, env=_env(2), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+             for i in range(2)]
+    try:
+        outputs = [p.communicate(timeout=1800) for p in procs]  # compiles take minutes on a busy CPU
+    finally:
+        for p in procs:
+            p.kill()
+    for p, (_, stderr) in zip(procs, outputs):
+        assert p.returncode == 0, stderr[-3000:]
+    lines = [stdout.strip().splitlines()[-1] for stdout, _ in outputs]
+    strip = lambda line: line.split("; ")[0]  # noqa: E731 (the rest has each process's own timings)
+    assert lines[0].startswith("success ") and strip(lines[0]) == strip(lines[1]), lines
+
+    done = json.loads((out / "results.json").read_text())
+    assert done["processes"] == 2 and done["devices"] == 4 and done["mesh"] == {"seed": 1, "env": 4}
+    rows = _rows(out)
+    assert [r["chunk"] for r in rows] == [0, 1, 2]  # one writer: no line twice
+    assert all(np.isfinite(r["total_loss"]) for r in rows)
+    assert (out / "policy" / "params.msgpack").is_file()
+
+    import shutil
+
+    shutil.rmtree(out / "checkpoints" / "3")  # as if killed during chunk 3
+    (out / "results.json").unlink()
+    assert train.main(["--resume", str(out)]) == 0  # this process: one CPU device
+    resumed = json.loads((out / "results.json").read_text())
+    assert resumed["resumed_from_chunk"] == 2 and resumed["devices"] == 1 and resumed["processes"] == 1
+    again = _rows(out)
+    assert again[:2] == rows[:2]
+    for name in ("total_loss", "policy_loss", "v_loss", "entropy_loss", "kl_mean", "eval_success", "eval_return"):
+        assert again[2][name] == pytest.approx(rows[2][name], rel=1e-4, abs=1e-9), name

@@ -1,0 +1,130 @@
+"""Velocity tasks' base policies and residual strategies (seed 002): additive and combined start as the
+base, refined acts alone, the linear base closes the error, the DMP base reproduces its demonstration."""
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import envs
+from rlfd import velocity_bases
+from rlfd.config import ConfigError, TrainConfig, resolve, validate
+from rlfd.experiment import build
+from rlfd.ppo import PPO
+from rlfd.strategies import VelocityResidualEnv
+
+
+@pytest.fixture(scope="module")
+def box():
+    return envs.make("box_insertion_2d")
+
+
+def _config(**kw) -> TrainConfig:
+    c = resolve(TrainConfig(env="box_insertion_2d", num_envs=8, num_minibatches=2, unroll_length=4,
+                            num_timesteps=64, num_evals=2, eval_episodes=4, **kw))
+    validate(c)
+    return c
+
+
+@pytest.mark.parametrize("strategy", ["additive", "combined"])
+def test_stack_equals_base_at_initialisation(box, strategy):
+    """PPO's initial policy (zero-initialised mean) adds nothing: the first steps are the base's own."""
+    config = _config(base="linear", strategy=strategy, episode_length=4)  # a short warm-up: a small compile
+    env = build(config).env
+    ppo = PPO(config, env)
+    state = ppo.init(jax.random.PRNGKey(0))
+    policy = ppo.make_policy((state.normalizer, state.params.policy), deterministic=True)
+    base = velocity_bases.LinearBase(box.action_limit, box.goal_rotation, config.linear_gain)
+
+    @jax.jit
+    def both(key):
+        s = env.reset(key)
+        raw = box.reset(key)
+        for _ in range(3):
+            action = policy(s.obs, key)[0]
+            _, a_b = base.act(None, raw.obs)
+            s, raw = env.step(s, action), box.step(raw, a_b)
+        return action, s.data.qpos, raw.data.qpos
+
+    action, qpos, qpos_base = both(jax.random.PRNGKey(1))
+    assert np.all(np.asarray(action) == 0.0)
+    np.testing.assert_array_equal(np.asarray(qpos), np.asarray(qpos_base))
+
+
+def test_compose_and_observation(box):
+    limit = np.asarray(box.action_limit)
+    a_b = jnp.array([0.05, 0.0, -0.02, 0.0, 0.3, 0.0])
+    act = jnp.array([0.5, -2.0, 0.0, 0.0, 1.0, -0.1])  # -2 is clipped to -1
+    additive = VelocityResidualEnv(box, None, "additive", residual_scale=0.5)
+    np.testing.assert_allclose(additive.compose(a_b, act), a_b + 0.5 * np.clip(act, -1, 1) * limit, rtol=1e-6)
+    refined = VelocityResidualEnv(box, None, "refined")
+    np.testing.assert_allclose(refined.compose(a_b, act), np.clip(act, -1, 1) * limit, rtol=1e-6)
+    # combined sees [s, clock, a_b / limit]; additive [s, clock]
+    base = velocity_bases.LinearBase(box.action_limit, box.goal_rotation)
+    s_add = VelocityResidualEnv(box, base, "additive").reset(jax.random.PRNGKey(0))
+    s_comb = VelocityResidualEnv(box, base, "combined").reset(jax.random.PRNGKey(0))
+    n = box.observation_size
+    assert s_add.obs.shape == (n + 1,) and s_comb.obs.shape == (n + 7,)
+    np.testing.assert_allclose(s_comb.obs[n + 1:], s_comb.info["base_action"] / box.action_limit, rtol=1e-6)
+    assert float(s_add.obs[n]) == 1.0  # the clock starts full
+
+
+def test_linear_base_closes_the_error(box):
+    """clip(K error): toward the goal on every axis, and saturated at the limits far away."""
+    base = velocity_bases.LinearBase(box.action_limit, box.goal_rotation, gain=2.0)
+    s = box.reset(jax.random.PRNGKey(4))
+    qpos = jnp.array([0.02, 0.03, 0.2])  # x, z of the box and its angle about y, near the goal
+    s = box.with_qpos(s, qpos)
+    _, a = base.act(None, s.obs)
+    p, rot = velocity_bases.observed_pose(s.obs)
+    np.testing.assert_allclose(a[:3], np.clip(-2.0 * np.asarray(p), -0.1, 0.1), atol=1e-6)
+    assert float(a[4]) < 0  # rotates back toward 0 about y
+    far = box.with_qpos(s, jnp.array([0.3, 0.4, 0.0]))
+    _, a_far = base.act(None, far.obs)
+    np.testing.assert_allclose(np.abs(np.asarray(a_far)[[0, 2]]), [0.1, 0.1], rtol=1e-6)
+
+
+def test_dmp_base_reproduces_its_demonstration(box):
+    """From the demo's own start, the DMP velocity base retraces the demonstrated path (cm) and seats the box."""
+    expert = envs.make_expert("box_insertion_2d", box)
+    key = jax.random.PRNGKey(12345)
+    demo = velocity_bases.record_hole_frame_demo(box, expert, key, box.horizon)
+    assert demo["success"] == 1
+    from rlfd import priors
+
+    dmp = priors.dmp_prior_from_demo(demo, box.dt).dmp
+    base = velocity_bases.DMPVelocityBase(dmp, box.action_limit, box.goal_rotation, box.dt)
+    env = VelocityResidualEnv(box, base, "additive", horizon=box.horizon)
+    n = len(demo["times"])
+
+    @jax.jit
+    def run(k):
+        s = env.reset(jax.random.split(k)[0])  # the demo's episode (record_hole_frame_demo's env key)
+
+        def body(s, _):
+            s = env.step(s, jnp.zeros(6))
+            return s, (s.obs[:3], s.metrics["success"])
+
+        return jax.lax.scan(body, s, None, length=n + 20)[1]
+
+    positions, success = run(key)
+    error = np.linalg.norm(np.asarray(positions[: n - 1]) - demo["positions"][1:], axis=1)
+    assert error.max() < 0.01, error.max()
+    assert np.any(np.asarray(success) > 0)
+
+
+def test_strategy_flags_are_checked():
+    for kw, words in [({"env": "box_insertion_2d", "strategy": "refined", "base": "linear"}, "--base mlp"),
+                      ({"env": "box_insertion_2d", "base": "mlp"}, "--strategy refined"),
+                      ({"env": "peg_insertion", "strategy": "combined"}, "velocity task"),
+                      ({"env": "peg_insertion", "base": "msvf"}, "valid: none, dmp"),
+                      ({"env": "lrot", "env_config": ("horizn=3",)}, "horizon"),
+                      ({"env": "lrot", "env_config": ("horizon=abc",)}, "not a valid int")]:
+        with pytest.raises(ConfigError, match=words):
+            validate(TrainConfig(**kw))
+    c = resolve(TrainConfig(env="lrot", env_config=("horizon=40",)))
+    assert c.episode_length == 40
+    assert resolve(TrainConfig(env="lrot", base="msvf")).num_demos == 15
+    assert dataclasses.replace(c, strategy="refined").policy_layers == (512, 512)
