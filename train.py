@@ -77,13 +77,14 @@ def run(config, progress: bool = True, resume: bool = False) -> dict:
     ppo = PPO(config, env, mesh, experiment.initial_policy)
     keys = sharding.put(np.stack([np.asarray(jax.random.PRNGKey(s)) for s in seeds]), sharding.seed_sharding(mesh))
     n = len(seeds)
-    state_shape = jax.eval_shape(over_seeds(ppo.init, n), keys)
+    axis = sharding.SEED_AXIS
+    # One function object for the shape and the compile: jit's tracing cache then traces init once.
+    init_fn = over_seeds(ppo.init, n, axis)
+    t_compile = time.time()
+    state_shape = jax.eval_shape(init_fn, keys)
     state_sharding = sharding.train_state_shardings(state_shape, mesh)
     replicated = sharding.replicated(mesh)
-    axis = sharding.SEED_AXIS
-
-    t_compile = time.time()
-    init = jax.jit(over_seeds(ppo.init, n, axis), out_shardings=state_sharding).lower(keys).compile()
+    init = jax.jit(init_fn, out_shardings=state_sharding).lower(keys).compile()
     chunk = jax.jit(over_seeds(ppo.train_chunk, n, axis), in_shardings=(state_sharding,),
                     out_shardings=(state_sharding, replicated)).lower(state_shape).compile()
     # The baseline row: the base policy alone (zero residual); for refined RL the cloned MLP before PPO.

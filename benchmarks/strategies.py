@@ -8,6 +8,10 @@ Writes every run's outputs under OUT/ENV/CONFIG/, then OUT/table.json, OUT/table
 goal, mean ± std over seeds, wall clock, IL alone: the MSVF base without a residual and the cloned MLP
 before PPO) and OUT/curves.png (evaluation success against env steps, mean and a 95% band over seeds,
 one panel per task), all rewritten after every run so a cut-off sweep keeps what it has.
+
+A grid run in parts (say one process per configuration) is put together without training again:
+
+    python benchmarks/strategies.py --merge runs/part1 runs/part2 --out runs/strategies
 """
 
 from __future__ import annotations
@@ -50,6 +54,8 @@ class Args:
     num_minibatches: int = 8
     num_evals: int = 5
     eval_episodes: int = 64
+    merge: tuple[str, ...] = ()
+    """Earlier outputs (folders with a table.json) to combine into OUT's table and plot; nothing is trained."""
     out: str = "runs/strategies"
 
 
@@ -115,11 +121,30 @@ def plot(out: Path, rows: list[dict]) -> None:
     plt.close(fig)
 
 
+def merge_tables(paths: tuple[str, ...]) -> list[dict]:
+    """The rows of several table.json files, in the grid's order (a later file wins a repeated cell)."""
+    cells = {}
+    for path in paths:
+        table = Path(path) / "table.json"
+        if not table.is_file():
+            raise SystemExit(f"error: --merge {path}: no table.json there")
+        for row in json.loads(table.read_text()):
+            cells[(row["env"], row["config"])] = row
+    envs = list(dict.fromkeys(env for env, _ in cells))
+    return [cells[(env, name)] for env in envs for name in CONFIGS if (env, name) in cells]
+
+
 def main(args: Args) -> list[dict]:
+    out = Path(args.out)
+    if args.merge:
+        rows = merge_tables(args.merge)
+        out.mkdir(parents=True, exist_ok=True)
+        print(write_table(out, rows), flush=True)
+        plot(out, rows)
+        return rows
     unknown = [c for c in args.configs if c not in CONFIGS]
     if unknown:
         raise SystemExit(f"error: unknown configuration(s) {unknown}; valid: {', '.join(CONFIGS)}")
-    out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     rows = []
     for env in args.envs:

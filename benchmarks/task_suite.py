@@ -197,13 +197,15 @@ def main(args: Args) -> dict:
         table["envs"][name] = row
         print(f"{name}: expert {_percent(row['expert'])}  random {_percent(row['random'])}  "
               f"dmp_only {_percent(row['dmp_only'])}  ({row['wall_s']:.0f} s)", flush=True)
-    text = markdown(table)
-    print(text)
-    out = Path(args.out)
-    out.write_text(json.dumps(table, indent=2) + "\n")
-    out.with_suffix(".md").write_text(text)
-    print(f"wrote {out} and {out.with_suffix('.md')}")
+        write(table, Path(args.out))  # after every env: a cut-off run keeps what it measured
+    print(markdown(table))
+    print(f"wrote {args.out} and {Path(args.out).with_suffix('.md')}")
     return table
+
+
+def write(table: dict, out: Path) -> None:
+    out.write_text(json.dumps(table, indent=2) + "\n")
+    out.with_suffix(".md").write_text(markdown(table))
 
 
 if __name__ == "__main__":

@@ -2,11 +2,16 @@
 (prior + residual + impedance substeps + auto-reset), and the whole PPO training loop.
 
     python benchmarks/throughput.py --num-envs 256 1024 --out throughput.json
+
+Several of these may share one GPU (one process per env) with `--lock PATH`: each compiles on its own,
+then runs and times only while it holds the lock on PATH, so compiles overlap and timings do not.
 """
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
+import fcntl
 import json
 import sys
 import time
@@ -36,20 +41,37 @@ class Args:
     repeats: int = 2
     training: bool = True
     """Also time PPO updates (rollout + SGD) at each batch size."""
+    lock: str = ""
+    """A file to hold (flock) while running on the device, so processes sharing it time one at a time."""
     out: str = "throughput.json"
 
 
-def _time(f, *args, repeats: int) -> tuple[float, float]:
-    """(compile + first call seconds, best of `repeats` timed calls)."""
+@contextlib.contextmanager
+def _device_lock(path: str):
+    if not path:
+        yield
+        return
+    with open(path, "a") as f:
+        fcntl.flock(f, fcntl.LOCK_EX)
+        try:
+            yield
+        finally:
+            fcntl.flock(f, fcntl.LOCK_UN)
+
+
+def _time(f, *args, repeats: int, lock: str = "") -> tuple[float, float]:
+    """(compile seconds, best of `repeats` timed calls) of a jitted `f`; compiled outside the lock."""
     t = time.time()
-    jax.block_until_ready(f(*args))
-    first = time.time() - t
-    best = float("inf")
-    for _ in range(repeats):
-        t = time.time()
-        jax.block_until_ready(f(*args))
-        best = min(best, time.time() - t)
-    return first, best
+    compiled = f.lower(*args).compile()
+    compile_s = time.time() - t
+    with _device_lock(lock):
+        jax.block_until_ready(compiled(*args))  # warm-up
+        best = float("inf")
+        for _ in range(repeats):
+            t = time.time()
+            jax.block_until_ready(compiled(*args))
+            best = min(best, time.time() - t)
+    return compile_s, best
 
 
 def measure(args: Args, num_envs: int) -> dict:
@@ -64,7 +86,7 @@ def measure(args: Args, num_envs: int) -> dict:
     physics = jax.jit(lambda d: jax.lax.scan(
         lambda d, _: (jax.vmap(mjx.step, in_axes=(None, 0))(model, d), None), d, None,
         length=args.control_steps * n_sub)[0])
-    _, t = _time(physics, states.data, repeats=args.repeats)
+    _, t = _time(physics, states.data, repeats=args.repeats, lock=args.lock)
     row["physics_steps_per_s"] = num_envs * args.control_steps * n_sub / t
 
     train_env = VmapEnv(AutoResetEnv(env, config.episode_length))
@@ -72,16 +94,15 @@ def measure(args: Args, num_envs: int) -> dict:
     zeros = jnp.zeros((num_envs, env.action_size))
     env_steps = jax.jit(lambda s: jax.lax.scan(lambda s, _: (train_env.step(s, zeros), None), s, None,
                                                length=args.control_steps)[0])
-    _, t = _time(env_steps, tstate, repeats=args.repeats)
+    _, t = _time(env_steps, tstate, repeats=args.repeats, lock=args.lock)
     row["env_steps_per_s"] = num_envs * args.control_steps / t
     row["env_physics_steps_per_s"] = row["env_steps_per_s"] * n_sub
 
     if args.training:
         ppo = PPO(config, env)
         state = jax.jit(ppo.init)(jax.random.PRNGKey(2))
-        update = jax.jit(ppo.update)
-        first, t = _time(lambda s: update(s)[0].env_steps, state, repeats=args.repeats)
-        row["train_compile_s"] = first - t
+        compile_s, t = _time(jax.jit(ppo.update), state, repeats=args.repeats, lock=args.lock)
+        row["train_compile_s"] = compile_s
         row["train_env_steps_per_s"] = config.env_steps_per_update / t
         row["train_physics_steps_per_s"] = row["train_env_steps_per_s"] * n_sub
         row["train_over_raw_physics"] = row["train_physics_steps_per_s"] / row["physics_steps_per_s"]

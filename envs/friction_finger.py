@@ -78,6 +78,7 @@ LEFT, RIGHT = 0, 1
 ACTION_LEADER = np.array([RIGHT, RIGHT, LEFT, LEFT])
 ACTION_SIGN = np.array([-1.0, 1.0, 1.0, -1.0], np.float32)
 GOAL_MODES = ("position", "pose")
+OBS_SIZE = {"position": 14, "pose": 16}  # see FrictionFinger._obs
 
 
 @dataclasses.dataclass(frozen=True)
@@ -409,8 +410,11 @@ class FrictionFingerExpert:
     d rho_R / d theta_L = W y / rho_R > 0 and d rho_L / d theta_R = -W y / rho_L < 0 give the directions.
     Closed loop on the observation and the goal. Within `hold_radius` of the goal it never switches (a
     switch jolts the object): continuous actions are proportional and stop on the goal, discrete ones
-    dither by one step with the same leader. Pose mode uses the same plan (the angle follows the position
-    on a flat finger; no rotation primitive), so it reaches the angle only as often as the position does.
+    dither by one step with the same leader.
+    Pose mode: the object lies flat on the leader, so its angle is the leader's angle - 90 deg; the goal's
+    angle is that of its flat finger F at the goal. On the goal F therefore leads (one last switch) and
+    turns until the angle matches; the position is then off by what that switch's re-seat did to where
+    the object sits along F (several mm), so the pose expert succeeds less often than the position one.
     """
 
     control_dt: float
@@ -419,6 +423,7 @@ class FrictionFingerExpert:
     switch_ratio: float = 0.5  # switch once the leader's error is below this times the other's
     hold_radius: float = 0.008  # m: this close to the goal the leader is kept (a switch jolts the object)
     deadband: float = 0.001  # m: continuous actions leave a coordinate error below this alone
+    angle_deadband: float = math.radians(0.5)  # pose mode, on the goal: an angle error below this is left alone
 
     def init(self, rng: jax.Array) -> dict:
         del rng
@@ -439,17 +444,30 @@ class FrictionFingerExpert:
         own, other = jnp.abs(finger_error[current]), jnp.abs(finger_error[1 - current])
         # A staircase near the bipolar diagonal: switch once the leader's error is below half the other's
         # (an L-shaped path would swing the object out to the near-parallel edges), never on the goal.
+        pose = obs.shape[-1] == OBS_SIZE["pose"]  # a static shape
         on_goal = jnp.linalg.norm(goal - p) <= self.hold_radius
         keep = (leader >= 0) & (((own > self.switch_tolerance) & (own >= self.switch_ratio * other))
                                 | (other <= self.switch_tolerance) | on_goal)
         leader = jnp.where(keep, leader, jnp.argmax(jnp.abs(finger_error)))
         turn = finger_error[leader] / gain[leader]  # rad
+        settled = jnp.abs(finger_error[leader]) < self.deadband
+        if pose:
+            # The object lies flat on the leader, so on the goal the goal's flat finger F leads and turns
+            # until the angle matches. (Tried and worse: latching F for the episode, or first sliding the
+            # object along F to the goal's place: the switch's re-seat moves it by as much again.)
+            flat = info["flat_finger"]
+            leader = jnp.where(on_goal, flat, leader)
+            angle_error = wrap_quarter(info["goal_angle"] - jnp.arctan2(obs[4], obs[5]) / 4)  # obs: sin, cos 4a
+            rotate = on_goal & (leader == flat)
+            turn = jnp.where(rotate, angle_error, finger_error[leader] / gain[leader])
+            settled = jnp.where(rotate, jnp.abs(angle_error) < self.angle_deadband,
+                                jnp.abs(finger_error[leader]) < self.deadband)
         discrete = info["last_action"].shape[-1] == 4  # a static shape
         if discrete:
             up = turn > 0  # counter-clockwise
             action = jnp.where(leader == LEFT, jnp.where(up, 2, 3), jnp.where(up, 1, 0))
             return expert_state, jax.nn.one_hot(action, 4)
-        turn = jnp.where(jnp.abs(finger_error[leader]) < self.deadband, 0.0, turn / self.step_angle)
+        turn = jnp.where(settled, 0.0, turn / self.step_angle)
         # Magnitude picks the leader: the other finger gets a smaller value of the same kind (here 0, and
         # a tie goes to the left, so a zero turn of the right finger is sent as a tiny one).
         action = jnp.where(leader == LEFT, jnp.stack([jnp.clip(turn, -1, 1), 0.0]),

@@ -13,8 +13,15 @@ if ctypes.util.find_library("EGL"):
     os.environ.setdefault("MUJOCO_GL", "egl")
 
 # Many tests (and the train.py processes they start) compile the same tiny training program: JAX's
-# persistent cache, fresh for each session, compiles it once. Set before jax is imported.
-os.environ.setdefault("JAX_COMPILATION_CACHE_DIR", tempfile.mkdtemp(prefix="rlfd-test-jax-cache-"))
+# persistent cache, fresh for each session and shared by its xdist workers, compiles it once. Set before
+# jax is imported.
+_run_id = os.environ.get("PYTEST_XDIST_TESTRUNUID")
+if _run_id:
+    _cache = os.path.join(tempfile.gettempdir(), f"rlfd-test-jax-cache-{_run_id}")
+    os.makedirs(_cache, exist_ok=True)
+else:
+    _cache = tempfile.mkdtemp(prefix="rlfd-test-jax-cache-")
+os.environ.setdefault("JAX_COMPILATION_CACHE_DIR", _cache)
 
 import pytest  # noqa: E402
 
@@ -36,3 +43,12 @@ def tiny_run(tmp_path_factory):
     out = tmp_path_factory.mktemp("run")
     assert train.main(TINY + ["--out", str(out), "--seeds", "2", "--tensorboard"]) == 0
     return out
+
+
+# The longest tests first, so that neither worker is left running one of them alone at the end.
+LONGEST_FIRST = ("test_sharding.py", "test_reliability.py", "test_benchmarks.py", "test_policy.py", "test_train.py")
+
+
+def pytest_collection_modifyitems(config, items):
+    rank = {name: i for i, name in enumerate(LONGEST_FIRST)}
+    items.sort(key=lambda item: rank.get(item.path.name, len(rank)))

@@ -194,6 +194,30 @@ def test_expert_reaches_the_goal(rollout):
     assert done[rows].sum() == 0  # the expert never leaves the workspace here
 
 
+@pytest.mark.parametrize("flat", [LEFT, RIGHT])
+@pytest.mark.parametrize("discrete", [True, False])
+def test_pose_expert_hands_over_to_the_goal_finger_and_turns_to_the_angle(flat, discrete):
+    """On the goal, the pose expert makes the goal's flat finger lead (the object lies flat on the leader,
+    so that finger's angle is the object's) and turns it toward the goal angle; off the goal it plans as
+    the position expert does."""
+    env = envs.make(NAME, goal="pose", discrete=discrete)
+    expert = envs.make_expert(NAME, env)
+    center, angle, theta_other, _ = flat_configuration(flat, jnp.deg2rad(90.0), 0.06)
+    theta = jnp.stack([jnp.deg2rad(90.0), theta_other] if flat == LEFT else [theta_other, jnp.deg2rad(90.0)])
+    s = env.reset(jax.random.PRNGKey(0))
+    for goal_offset, turn_sign in ((math.radians(3.0), 1.0), (-math.radians(3.0), -1.0)):
+        info = {**s.info, "goal_pos": center, "goal_angle": angle + goal_offset, "flat_finger": jnp.asarray(flat),
+                "leader": jnp.asarray(1 - flat)}  # the other finger led up to here
+        _, action = expert.act({}, env.state_at(theta, center, angle, info))
+        leader, turn = env.decode_action(action)
+        assert int(leader) == flat and float(turn) * turn_sign > 0, (goal_offset, action)
+    far = {**info, "goal_pos": center + jnp.array([0.0, 0.03])}  # 30 mm away: the position plan's leader
+    _, action = expert.act({}, env.state_at(theta, center, angle, far))
+    _, position_action = envs.make_expert(NAME, env).act({}, envs.make(NAME, discrete=discrete).state_at(
+        theta, center, angle, {k: v for k, v in far.items()}))
+    np.testing.assert_array_equal(np.asarray(action), np.asarray(position_action))
+
+
 def test_random_policy_rarely_succeeds(rollout):
     _, (_, _, _, _, m) = rollout
     rows = [i for i, r in enumerate(ROWS) if r[0] == RANDOM]

@@ -19,6 +19,9 @@ from rlfd.demos import DemoError, load_demo
 from rlfd.policy import PolicyError, load_policy
 from rlfd.ppo import PPO
 
+# These read the shared tiny run: one xdist worker runs them all, so it is trained once.
+pytestmark = pytest.mark.xdist_group("tiny_run")
+
 ROOT = Path(__file__).resolve().parents[1]
 
 

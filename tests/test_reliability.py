@@ -11,9 +11,13 @@ from pathlib import Path
 
 import jax
 import jax.numpy as jnp
+import pytest
 
 import train
 from conftest import TINY
+
+# These read the shared tiny run: one xdist worker runs them all, so it is trained once.
+pytestmark = pytest.mark.xdist_group("tiny_run")
 
 ROOT = Path(__file__).resolve().parents[1]
 

@@ -1,7 +1,6 @@
 """Training spread over devices (rlfd/sharding.py): the mesh rule and its one-line errors; a 4-seed sweep
-over 4 simulated CPU devices gives each seed's single-device numbers; two processes over loopback
-(jax.distributed) train one env-sharded seed, and one process resumes its checkpoint on one device with
-the same numbers.
+over 4 simulated CPU devices gives each seed's single-device numbers, and its sharded checkpoint restores
+bitwise onto one device; two processes over loopback (jax.distributed) train one env-sharded seed.
 
 The multi-device cases run in subprocesses: this process's jax already has its one CPU device."""
 
@@ -93,8 +92,9 @@ def _four_device_child(out_path: str) -> None:
         ppo = PPO(config, env, mesh)
         keys = sharding.put(np.stack([np.asarray(jax.random.PRNGKey(s)) for s in range(n_seeds)]),
                             sharding.seed_sharding(mesh))
-        shardings = sharding.train_state_shardings(jax.eval_shape(over_seeds(ppo.init, n_seeds), keys), mesh)
-        init = jax.jit(over_seeds(ppo.init, n_seeds, "seed"), out_shardings=shardings)
+        init_fn = over_seeds(ppo.init, n_seeds, "seed")  # one function object: init is traced once
+        shardings = sharding.train_state_shardings(jax.eval_shape(init_fn, keys), mesh)
+        init = jax.jit(init_fn, out_shardings=shardings)
         update = jax.jit(over_seeds(ppo.update, n_seeds, "seed"), in_shardings=(shardings,),
                          out_shardings=(shardings, sharding.replicated(mesh)))
         return mesh, init, update, keys
@@ -123,11 +123,26 @@ def _four_device_child(out_path: str) -> None:
                       "params_max_rel": max_rel(alone_next.params, pick(sweep_next.params)),
                       "metrics": {k: [float(np.asarray(alone_metrics[k])[0]), float(np.asarray(sweep_metrics[k])[seed])]
                                   for k in alone_metrics}})
-    Path(out_path).write_text(json.dumps({"mesh": dict(mesh.shape), "seeds": seeds,
+    # The sweep's state, saved sharded over the 4 devices, restores bitwise onto one device.
+    import tempfile
+
+    from rlfd.checkpoint import Checkpointer
+
+    one = jax.sharding.SingleDeviceSharding(jax.devices()[0])
+    with tempfile.TemporaryDirectory() as directory:
+        checkpointer = Checkpointer(directory)
+        checkpointer.save(1, sweep_next, {"chunk": 0})
+        like = jax.tree.map(lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=one), sweep_next)
+        restored, metadata = checkpointer.restore(like)
+        checkpointer.close()
+    restore = {"bitwise": bitwise(restored, sweep_next), "metadata": metadata,
+               "one_device": all(len(x.sharding.device_set) == 1 for x in jax.tree.leaves(restored))}
+    Path(out_path).write_text(json.dumps({"mesh": dict(mesh.shape), "seeds": seeds, "restore": restore,
                                           "env_state_sharding": list(sweep.env_state.obs.sharding.spec)}))
 
 
 def test_four_seeds_over_4_devices_match_each_seed_alone(tmp_path):
+    """... and the sweep's checkpoint, saved sharded over 4 devices, restores bitwise onto 1."""
     out = tmp_path / "four_devices.json"
     env = _env(4)
     # Both sides compile in the child with the same flags; unoptimised, they compile about a third faster.
@@ -145,9 +160,10 @@ def test_four_seeds_over_4_devices_match_each_seed_alone(tmp_path):
             assert b == pytest.approx(a, rel=1e-4, abs=1e-9), (name, a, b)
     losses = [s["metrics"]["total_loss"][1] for s in r["seeds"]]
     assert len(set(losses)) == 4  # four different runs
+    assert r["restore"] == {"bitwise": True, "metadata": {"chunk": 0}, "one_device": True}
 
 
-# ----------------------------------------------------------------- two processes over loopback, then resume
+# ----------------------------------------------------------------- two processes over loopback
 def _free_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
@@ -158,12 +174,11 @@ def _rows(path):
     return [json.loads(line) for line in (path / "metrics.jsonl").read_text().splitlines()]
 
 
-def test_one_seed_over_two_processes_then_resumed_on_one_device(tmp_path):
+def test_one_seed_over_two_processes(tmp_path):
     """`train.py --coordinator 127.0.0.1:PORT --num-processes 2 --process-id I`, 2 CPU devices each: one
     seed's envs split over a 1 x 4 mesh spanning both processes (jax.distributed, gloo collectives). Both
-    processes finish with the same numbers and only process 0 writes. Then one process with one device
-    resumes the shards both saved at chunk 2 and trains chunk 3 again: from the same state, one device
-    and four give the same chunk up to the order of float sums."""
+    processes finish with the same numbers and only process 0 writes. (A sharded checkpoint restoring
+    onto another device count: test_four_seeds_over_4_devices_match_each_seed_alone.)"""
     out = tmp_path / "two"
     address = f"127.0.0.1:{_free_port()}"
     procs = [subprocess.Popen([sys.executable, "train.py", *TINY, "--out", str(out), "--coordinator", address,
@@ -188,14 +203,4 @@ def test_one_seed_over_two_processes_then_resumed_on_one_device(tmp_path):
     assert all(np.isfinite(r["total_loss"]) for r in rows)
     assert (out / "policy" / "params.msgpack").is_file()
 
-    import shutil
-
-    shutil.rmtree(out / "checkpoints" / "3")  # as if killed during chunk 3
-    (out / "results.json").unlink()
-    assert train.main(["--resume", str(out)]) == 0  # this process: one CPU device
-    resumed = json.loads((out / "results.json").read_text())
-    assert resumed["resumed_from_chunk"] == 2 and resumed["devices"] == 1 and resumed["processes"] == 1
-    again = _rows(out)
-    assert again[:2] == rows[:2]
-    for name in ("total_loss", "policy_loss", "v_loss", "entropy_loss", "kl_mean", "eval_success", "eval_return"):
-        assert again[2][name] == pytest.approx(rows[2][name], rel=1e-4, abs=1e-9), name
+    assert (out / "checkpoints" / "3").is_dir()  # saved by both processes, each its own shards

@@ -40,16 +40,17 @@ def test_stack_equals_base_at_initialisation(box, strategy):
 
     @jax.jit
     def both(key):
-        s = env.reset(key)
-        raw = box.reset(key)
-        for _ in range(3):
+        def step(carry, _):  # a scan, not an unrolled loop: one copy of each step to compile
+            s, raw = carry
             action = policy(s.obs, key)[0]
             _, a_b = base.act(None, raw.obs)
-            s, raw = env.step(s, action), box.step(raw, a_b)
-        return action, s.data.qpos, raw.data.qpos
+            return (env.step(s, action), box.step(raw, a_b)), action
 
-    action, qpos, qpos_base = both(jax.random.PRNGKey(1))
-    assert np.all(np.asarray(action) == 0.0)
+        (s, raw), actions = jax.lax.scan(step, (env.reset(key), box.reset(key)), None, length=3)
+        return actions, s.data.qpos, raw.data.qpos
+
+    actions, qpos, qpos_base = both(jax.random.PRNGKey(1))
+    assert np.all(np.asarray(actions) == 0.0)
     np.testing.assert_array_equal(np.asarray(qpos), np.asarray(qpos_base))
 
 

@@ -10,6 +10,9 @@ import pytest
 import train
 from conftest import TINY
 
+# These read the shared tiny run: one xdist worker runs them all, so it is trained once.
+pytestmark = pytest.mark.xdist_group("tiny_run")
+
 ROOT = Path(__file__).resolve().parents[1]
 
 
@@ -25,19 +28,11 @@ def test_writes_valid_results(tiny_run):
     assert r["config"]["num_envs"] == 16
     rows = [json.loads(line) for line in (tiny_run / "metrics.jsonl").read_text().splitlines()]
     assert len(rows) == 6 and {row["seed"] for row in rows} == {0, 1}
+    assert rows[0]["total_loss"] != rows[1]["total_loss"]  # the two seeds are different runs
+    # (The same seed gives the same numbers: the kill-and-resume test in test_reliability.py reruns this
+    # run from scratch in another process and must end bitwise on these rows.)
     assert (tiny_run / "learning_curve.png").stat().st_size > 10_000
     assert any((tiny_run / "checkpoints").iterdir())
-
-
-def test_same_seed_same_numbers(tiny_run, tmp_path):
-    out = tmp_path / "again"
-    assert train.main(TINY + ["--out", str(out), "--seeds", "2"]) == 0
-    again = [json.loads(line) for line in (out / "metrics.jsonl").read_text().splitlines()]
-    first = [json.loads(line) for line in (tiny_run / "metrics.jsonl").read_text().splitlines()]
-    assert len(first) == len(again) == 6
-    for a, b in zip(first, again):
-        assert {k: v for k, v in a.items() if k != "wall_time_s"} == {k: v for k, v in b.items() if k != "wall_time_s"}
-    assert first[0]["total_loss"] != first[1]["total_loss"]  # the two seeds are different runs
 
 
 @pytest.mark.parametrize("args, message", [
@@ -84,31 +79,26 @@ def _rows(path):
     return [json.loads(line) for line in (path / "metrics.jsonl").read_text().splitlines()]
 
 
-def test_resume_after_losing_the_last_checkpoint_gives_the_same_numbers(tiny_run, tmp_path, capsys):
-    """A run that died after chunk 2 (its chunk-3 checkpoint never written) resumes to the same end,
-    and a damaged newest checkpoint is reported and skipped."""
+def test_resume_past_a_damaged_last_checkpoint_gives_the_same_numbers(tiny_run, tmp_path, capsys):
+    """A run whose newest checkpoint (chunk 3) is damaged, as a kill during its write could leave it,
+    resumes from the one before, says so, and trains to the uninterrupted run's numbers."""
     import shutil
 
     run = tmp_path / "run"
     shutil.copytree(tiny_run, run)
-    shutil.rmtree(run / "checkpoints" / "3")  # as if killed during chunk 3
+    for f in (run / "checkpoints" / "3").rglob("*"):
+        if f.is_file():
+            f.write_bytes(b"garbage")
     (run / "results.json").unlink()
+    capsys.readouterr()
     assert train.main(["--resume", str(run)]) == 0
+    err = capsys.readouterr().err
+    assert "checkpoint 3" in err and "unreadable" in err
     assert len(_rows(run)) == len(_rows(tiny_run)) == 6
     assert _rows(run) == [{**r, "wall_time_s": a["wall_time_s"]} for r, a in zip(_rows(tiny_run), _rows(run))]
     done = json.loads((run / "results.json").read_text())
     assert done["success_rate"] == json.loads((tiny_run / "results.json").read_text())["success_rate"]
     assert done["resumed_from_chunk"] == 2
-
-    # Now damage the newest checkpoint: resume must fall back to the one before, and say so.
-    for f in (run / "checkpoints" / "3").rglob("*"):
-        if f.is_file():
-            f.write_bytes(b"garbage")
-    capsys.readouterr()
-    assert train.main(["--resume", str(run)]) == 0
-    err = capsys.readouterr().err
-    assert "checkpoint 3" in err and "unreadable" in err
-    assert json.loads((run / "results.json").read_text())["success_rate"] == done["success_rate"]
 
 
 def test_refuses_to_overwrite_a_run(tiny_run, capsys):
