@@ -22,6 +22,11 @@ if _run_id:
 else:
     _cache = tempfile.mkdtemp(prefix="rlfd-test-jax-cache-")
 os.environ.setdefault("JAX_COMPILATION_CACHE_DIR", _cache)
+# Unoptimised XLA code: the suite's programs are compiled far more than they run (compiling about a
+# quarter faster, measured on two of its files). Every process the tests start inherits the flags, so
+# runs compared bitwise are compiled alike.
+os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "")
+                           + " --xla_backend_optimization_level=0 --xla_llvm_disable_expensive_passes=true").strip()
 
 import pytest  # noqa: E402
 

@@ -27,7 +27,11 @@ CASES = {
 }
 
 
-@pytest.mark.parametrize("name", list(CASES))
+# These two each compile a whole training loop only to time it: `pytest -m slow` runs them.
+SLOW = {"compile_time", "profile_iteration"}
+
+
+@pytest.mark.parametrize("name", [pytest.param(n, marks=pytest.mark.slow) if n in SLOW else n for n in CASES])
 def test_benchmark_runs_and_writes_outputs(name, tmp_path):
     args, stem = CASES[name]
     cmd = [sys.executable, str(ROOT / "benchmarks" / f"{name}.py"), *args, "--out", str(tmp_path)]
