@@ -189,7 +189,8 @@ def run(config, progress: bool = True, resume: bool = False) -> dict:
     export_policy(out / "policy", config, normalizer, policy_params, env.observation_size,
                   env.action_size, experiment.demo,
                   {"seed": seeds[best], "success_rate": success[best], "eval_episodes": config.eval_episodes,
-                   "env_steps": env_steps, "prior": prior_record})
+                   "env_steps": env_steps, "prior": prior_record},
+                  msvf_policy=experiment.base_params)
     results_lib.write_json_atomic(out / "results.json", results)
     results_lib.plot_learning_curves(rows, results["base_success_rate"], out / "learning_curve.png",
                                      f"{config.env}: {run_label(config)}",

@@ -34,6 +34,9 @@ class Experiment:
     # Refined RL: (normaliser state, policy params) of the behaviour-cloned MLP PPO starts from.
     initial_policy: tuple[Any, Any] | None = None
     has_base: bool = True  # False: no base to evaluate alone (the "prior alone" row is skipped)
+    # The fitted MSVF (rlfd.msvf.MSVFPolicy) of an msvf base: exported with the policy, so a loaded policy
+    # runs on the very field it was trained on instead of a refit.
+    base_params: Any = None
 
 
 def make_task(config: TrainConfig):
@@ -50,14 +53,15 @@ def make_task(config: TrainConfig):
         raise ConfigError(f"--env-config: {e}") from None
 
 
-def build(config: TrainConfig) -> Experiment:
+def build(config: TrainConfig, msvf_policy: Any = None) -> Experiment:
+    """`msvf_policy`: an already fitted MSVF for an msvf base (an exported policy's); none: fit one."""
     config = resolve(config)
     env = make_task(config)
     kind = envs.action_kind(config.env)
     if kind == "target_pose":
         return _build_pose(config, env)
     if kind == "cartesian_velocity":
-        return _build_velocity(config, env)
+        return _build_velocity(config, env, msvf_policy)
     return Experiment(env, {"base": "none", "strategy": "direct"}, None, has_base=False)
 
 
@@ -81,8 +85,8 @@ def _build_pose(config: TrainConfig, env) -> Experiment:
     return Experiment(residual_env, record, demo)
 
 
-def _build_velocity(config: TrainConfig, env) -> Experiment:
-    from rlfd import velocity_bases
+def _build_velocity(config: TrainConfig, env, msvf_policy: Any = None) -> Experiment:
+    from rlfd import msvf, velocity_bases
 
     limit, goal_rotation = env.action_limit, env.goal_rotation
     record: dict[str, Any] = {"base": config.base, "strategy": config.strategy}
@@ -104,8 +108,11 @@ def _build_velocity(config: TrainConfig, env) -> Experiment:
         base = velocity_bases.DMPVelocityBase(fitted, limit, goal_rotation, env.dt)
         record.update(demo=source, demo_steps=int(len(demo["times"])),
                       demo_duration_s=float(demo["times"][-1] - demo["times"][0]))
+    elif config.base == "msvf" and msvf_policy is not None:
+        base = velocity_bases.MSVFBase(msvf_policy, limit, goal_rotation, msvf.msvf_velocity)
+        record["bc"] = "loaded"
     elif config.base in ("msvf", "mlp"):
-        from rlfd import bc, msvf
+        from rlfd import bc
 
         expert = envs.make_expert(config.env, env)
         demos = bc.collect_demonstrations(env, expert, jax.random.PRNGKey(DEMO_KEY), config.num_demos,
@@ -134,7 +141,9 @@ def _build_velocity(config: TrainConfig, env) -> Experiment:
             initial_policy = (normalizer, params)
         record["bc"] = {k: v for k, v in report.items() if not isinstance(v, (list, dict)) or k.endswith("loss")}
     strategy_env = VelocityResidualEnv(env, base, config.strategy, config.residual_scale, config.episode_length)
-    return Experiment(strategy_env, record, demo, initial_policy=initial_policy, has_base=base is not None)
+    base_params = base.params if isinstance(base, velocity_bases.MSVFBase) else None
+    return Experiment(strategy_env, record, demo, initial_policy=initial_policy, has_base=base is not None,
+                      base_params=base_params)
 
 
 def build_env(config: TrainConfig) -> tuple[Any, dict]:

@@ -45,17 +45,20 @@ class LoadedPolicy:
     act: Callable[[jax.Array], jax.Array]
     metadata: dict[str, Any]
     directory: pathlib.Path
+    msvf_policy: Any = None  # the exported MSVF of an msvf base
 
     def make_env(self):
-        """The residual env (task + prior) this policy was trained on."""
+        """The residual env (task + prior) this policy was trained on, with its exported MSVF base."""
         from rlfd.experiment import build
 
-        return build(self.config).env
+        return build(self.config, msvf_policy=self.msvf_policy).env
 
 
 def export_policy(directory: str | pathlib.Path, config: TrainConfig, normalizer: Any, policy_params: Any,
-                  observation_size: int, action_size: int, demo: dict | None, info: dict) -> pathlib.Path:
-    """Writes `directory` whole or not at all (built beside it, then swapped in)."""
+                  observation_size: int, action_size: int, demo: dict | None, info: dict,
+                  msvf_policy: Any = None) -> pathlib.Path:
+    """Writes `directory` whole or not at all (built beside it, then swapped in). `msvf_policy`: the
+    fitted MSVF of an msvf base, saved beside the residual (base.msgpack)."""
     directory = pathlib.Path(directory)
     tmp = directory.with_name(f".{directory.name}.tmp")
     shutil.rmtree(tmp, ignore_errors=True)
@@ -66,6 +69,11 @@ def export_policy(directory: str | pathlib.Path, config: TrainConfig, normalizer
         save_demo(tmp / "demo.npz", demo)
     meta = {"format_version": FORMAT_VERSION, "config": dataclasses.asdict(config),
             "observation_size": int(observation_size), "action_size": int(action_size), **info}
+    if msvf_policy is not None:
+        base = jax.device_get(flax.serialization.to_state_dict(msvf_policy))
+        (tmp / "base.msgpack").write_bytes(flax.serialization.msgpack_serialize(base))
+        meta["msvf"] = {"hidden": msvf_policy.hidden, "layers": msvf_policy.layers,
+                        "softening": msvf_policy.softening, "pullback": msvf_policy.pullback}
     (tmp / "policy.json").write_text(json.dumps(meta, indent=2))
     old = directory.with_name(f".{directory.name}.old")
     if directory.exists():
@@ -131,4 +139,26 @@ def load_policy(path: str | pathlib.Path) -> LoadedPolicy:
     inference = ppo_networks.make_inference_fn(networks)((normalizer, policy_params), deterministic=True)
     key = jax.random.PRNGKey(0)  # unused by the deterministic policy
     act = jax.jit(lambda obs: inference(obs, key)[0])
-    return LoadedPolicy(config=config, act=act, metadata=meta, directory=directory)
+    msvf_policy = _load_msvf(directory, meta) if config.base == "msvf" else None
+    return LoadedPolicy(config=config, act=act, metadata=meta, directory=directory, msvf_policy=msvf_policy)
+
+
+def _load_msvf(directory: pathlib.Path, meta: dict):
+    from rlfd import msvf
+
+    if "msvf" not in meta or not (directory / "base.msgpack").is_file():
+        raise PolicyError(f"{directory} lacks base.msgpack, the fitted MSVF its msvf base runs on "
+                          f"(exported by train.py from this version on); retrain or export it again")
+    sizes = meta["msvf"]
+    template = msvf.init_msvf(jax.random.PRNGKey(0), sizes["hidden"], sizes["layers"],
+                              softening=sizes["softening"], pullback=sizes["pullback"])
+    try:
+        raw = flax.serialization.msgpack_restore((directory / "base.msgpack").read_bytes())
+        policy = flax.serialization.from_state_dict(template, raw)
+    except (OSError, ValueError, KeyError, TypeError) as e:
+        raise PolicyError(f"{directory / 'base.msgpack'} is unreadable or does not match policy.json "
+                          f"({type(e).__name__}: {str(e)[:200]})") from None
+    shapes_ok = jax.tree.map(lambda a, b: np.shape(a) == np.shape(b), policy, template)
+    if not all(jax.tree.leaves(shapes_ok)):
+        raise PolicyError(f"{directory / 'base.msgpack'}: MSVF shapes do not match policy.json's sizes")
+    return jax.tree.map(jnp.asarray, policy)

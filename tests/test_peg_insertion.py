@@ -151,3 +151,29 @@ def test_dmp_prior_alone_often_fails_and_zero_residual_is_the_prior(env, expert)
     assert float(jnp.abs(base_end[:, 2]).max()) < 4e-3
     # ... which is off by more than the clearance often enough that it fails a good share of episodes.
     assert 0.2 <= float(success.mean()) <= 0.6
+
+
+_LARGE_BATCH = """
+import jax, envs
+from envs.base import mjx
+env = envs.make("peg_insertion")
+data = jax.jit(jax.vmap(env.reset))(jax.random.split(jax.random.PRNGKey(0), 4096)).data
+step = jax.jit(jax.vmap(mjx.step, in_axes=(None, 0)))
+for _ in range(4):
+    data = jax.block_until_ready(step(env.mjx_model, data))
+print("stepped")
+"""
+
+
+def test_a_4096_env_cpu_batch_steps_without_hanging():
+    """Regression: with XLA's CPU scheduler as it comes, about half of such runs parked every thread and
+    never returned; `import envs` turns that scheduler off (envs/__init__.py). Run with the optimised
+    XLA a user gets, not the suite's unoptimised one."""
+    import os
+    import subprocess
+    import sys
+
+    env = {k: v for k, v in os.environ.items() if k != "XLA_FLAGS"}
+    out = subprocess.run([sys.executable, "-c", _LARGE_BATCH], env=env, capture_output=True, text=True,
+                         timeout=300)
+    assert out.returncode == 0 and "stepped" in out.stdout, out.stderr[-2000:]

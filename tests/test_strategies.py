@@ -129,3 +129,29 @@ def test_strategy_flags_are_checked():
     assert c.episode_length == 40
     assert resolve(TrainConfig(env="lrot", base="msvf")).num_demos == 15
     assert dataclasses.replace(c, strategy="refined").policy_layers == (512, 512)
+
+
+def test_exported_msvf_policy_runs_on_the_field_it_was_trained_on(tmp_path):
+    """The fitted MSVF travels with the exported policy: the loaded env's base acts bitwise as the
+    trained one, with no refit, and a policy directory without it is refused by name."""
+    from rlfd.policy import PolicyError, export_policy, load_policy
+
+    config = _config(base="msvf", strategy="additive", num_demos=2, bc_epochs=1)
+    experiment = build(config)
+    ppo = PPO(config, experiment.env)
+    state = ppo.init(jax.random.PRNGKey(0))
+    export_policy(tmp_path / "policy", config, state.normalizer, state.params.policy,
+                  experiment.env.observation_size, experiment.env.action_size, None, {},
+                  msvf_policy=experiment.base_params)
+    loaded = load_policy(tmp_path / "policy")
+    env = loaded.make_env()
+    assert env.base.params.pullback == experiment.base_params.pullback == "inverse_jvp"
+    obs = jax.vmap(experiment.env.env.reset)(jax.random.split(jax.random.PRNGKey(1), 8)).obs
+    act = lambda base: np.asarray(jax.jit(jax.vmap(lambda o: base.act(base.init(o), o)[1]))(obs))
+    loaded_actions = act(env.base)
+    np.testing.assert_array_equal(loaded_actions, act(experiment.env.base))
+    assert np.abs(loaded_actions).max() > 0  # a field, not zeros
+
+    (tmp_path / "policy" / "base.msgpack").unlink()
+    with pytest.raises(PolicyError, match="lacks base.msgpack"):
+        load_policy(tmp_path / "policy")
