@@ -326,8 +326,9 @@ def mlp_act(networks: ppo_networks.PPONetworks, normalizer: Any, policy_params: 
 # -------------------------------------------------------------------- imitation alone
 def il_success(env: Any, act: Callable[[jax.Array], jax.Array], key: jax.Array, episodes: int,
                episode_length: int | None = None) -> dict[str, float]:
-    """Success of a policy alone on `episodes` fresh episodes of the task's horizon: at the episode's end
-    (rlfd.evaluation's measure) and at any step (the absorbing goal reached), with the wall time."""
+    """Success of a policy alone on `episodes` fresh episodes of the task's horizon, the rollout kept going
+    to the horizon: at its last step and at any step (the absorbing goal reached, which is where
+    rlfd.evaluation ends such an episode), with the wall time."""
     length = int(episode_length or env.horizon)
 
     def episode(k):

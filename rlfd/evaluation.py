@@ -1,5 +1,7 @@
 """Deterministic rollouts of a policy on a residual env: what training's evaluations and
-`train.py eval` both measure. Success is judged at the episode's end; other metrics are averaged."""
+`train.py eval` both measure. An episode ends at its last step or at the first step that is `done` (an
+absorbing goal, a fault), as it does in training: success is judged there, and the return and the
+metric means count the steps up to it."""
 
 from __future__ import annotations
 
@@ -29,13 +31,18 @@ def rollout(env: Any, act: ActFn, key: jax.Array, episode_length: int, zero_resi
 
 def evaluate(env: Any, act: ActFn, keys: jax.Array, episode_length: int,
              zero_residual: bool = False) -> dict[str, jax.Array]:
-    """Means over the episodes of `keys`: success (at the end), return, per-step metric means;
-    `nan_resets` is a total."""
+    """Means over the episodes of `keys`: success (where the episode ended), return, per-step metric
+    means; `nan_resets` is a total."""
 
     def episode(key):
-        s, (reward, metrics, _) = rollout(env, act, key, episode_length, zero_residual)
-        out = {f"mean_{k}": v.mean() for k, v in metrics.items() if k not in ("success", "nan_resets")}
-        out.update(success=s.metrics["success"], **{"return": reward.sum()})
+        _, (reward, metrics, done) = rollout(env, act, key, episode_length, zero_residual, keep=lambda s: s.done)
+        # Steps up to and including the first done; a rollout keeps stepping past it, training does not.
+        ended = jnp.cumsum(done > 0) > 0
+        alive = jnp.concatenate([jnp.ones((1,), bool), ~ended[:-1]]).astype(jnp.float32)
+        last = jnp.where(jnp.any(done > 0), jnp.argmax(done > 0), episode_length - 1)
+        out = {f"mean_{k}": jnp.sum(v * alive) / jnp.sum(alive) for k, v in metrics.items()
+               if k not in ("success", "nan_resets")}
+        out.update(success=metrics["success"][last], **{"return": jnp.sum(reward * alive)})
         # Control steps until the goal was first reached (the episode's length if never): seed 002's
         # "steps to goal".
         reached = metrics["success"] > 0

@@ -155,3 +155,27 @@ def test_exported_msvf_policy_runs_on_the_field_it_was_trained_on(tmp_path):
     (tmp_path / "policy" / "base.msgpack").unlink()
     with pytest.raises(PolicyError, match="lacks base.msgpack"):
         load_policy(tmp_path / "policy")
+
+
+def test_evaluation_ends_an_episode_where_training_would(box):
+    """An absorbing goal ends the episode (done): evaluation judges success there and sums the return
+    up to that step, not over the steps a rollout keeps taking after it."""
+    from rlfd import evaluation
+
+    env = build(_config(base="dmp")).env
+    zero = lambda obs: jnp.zeros(env.action_size)
+    keys = jax.random.split(jax.random.PRNGKey(3), 4)
+    length = 200
+    out = jax.jit(lambda k: evaluation.evaluate(env, zero, k, length))(keys)
+
+    def manual(key):
+        _, (reward, metrics, done) = evaluation.rollout(env, zero, key, length, keep=lambda s: s.done)
+        return reward, metrics["success"], done
+
+    reward, success, done = map(np.asarray, jax.jit(jax.vmap(manual))(keys))
+    first = [int(np.argmax(d > 0)) if np.any(d > 0) else length - 1 for d in done]
+    assert any(np.any(d > 0) and f < length - 1 for d, f in zip(done, first))  # some episode ended early
+    expected_return = np.mean([r[: f + 1].sum() for r, f in zip(reward, first)])
+    np.testing.assert_allclose(float(out["return"]), expected_return, rtol=1e-5)
+    assert float(out["return"]) != pytest.approx(float(reward.sum(axis=1).mean()))  # steps past done left out
+    assert float(out["success"]) == pytest.approx(np.mean([s[f] for s, f in zip(success, first)]))
