@@ -134,10 +134,9 @@ def measure_dmp_only(name: str, keys: jax.Array, length: int, args: Args) -> dic
     zeros = jnp.zeros(residual_env.action_size)
 
     def episodes(keys):
-        def episode(key):
-            s, (_, metrics, _) = evaluation.rollout(residual_env, lambda obs: zeros, key, length,
-                                                    zero_residual=True)
-            return {"success": s.metrics["success"], "nan_resets": metrics["nan_resets"].sum()}
+        def episode(key):  # judged where the episode ends, as training's evaluations are
+            out = evaluation.episode_result(residual_env, lambda obs: zeros, key, length, zero_residual=True)
+            return {"success": out["success"], "nan_resets": out.get("nan_resets", jnp.zeros((), jnp.int32))}
 
         return jax.vmap(episode)(keys)
 

@@ -29,27 +29,29 @@ def rollout(env: Any, act: ActFn, key: jax.Array, episode_length: int, zero_resi
     return jax.lax.scan(body, s, None, length=episode_length)
 
 
+def episode_result(env: Any, act: ActFn, key: jax.Array, episode_length: int,
+                   zero_residual: bool = False) -> dict[str, jax.Array]:
+    """One episode's success (where it ended), return, per-step metric means and, where the env counts
+    them, `nan_resets` (a total)."""
+    _, (reward, metrics, done) = rollout(env, act, key, episode_length, zero_residual, keep=lambda s: s.done)
+    # Steps up to and including the first done; a rollout keeps stepping past it, training does not.
+    ended = jnp.cumsum(done > 0) > 0
+    alive = jnp.concatenate([jnp.ones((1,), bool), ~ended[:-1]]).astype(jnp.float32)
+    last = jnp.where(jnp.any(done > 0), jnp.argmax(done > 0), episode_length - 1)
+    out = {f"mean_{k}": jnp.sum(v * alive) / jnp.sum(alive) for k, v in metrics.items()
+           if k not in ("success", "nan_resets")}
+    out.update(success=metrics["success"][last], **{"return": jnp.sum(reward * alive)})
+    # Control steps until the goal was first reached (the episode's length if never): seed 002's
+    # "steps to goal".
+    reached = metrics["success"] > 0
+    out["steps_to_goal"] = jnp.where(jnp.any(reached), jnp.argmax(reached) + 1, episode_length).astype(jnp.float32)
+    if "nan_resets" in metrics:
+        out["nan_resets"] = metrics["nan_resets"].sum()
+    return out
+
+
 def evaluate(env: Any, act: ActFn, keys: jax.Array, episode_length: int,
              zero_residual: bool = False) -> dict[str, jax.Array]:
-    """Means over the episodes of `keys`: success (where the episode ended), return, per-step metric
-    means; `nan_resets` is a total."""
-
-    def episode(key):
-        _, (reward, metrics, done) = rollout(env, act, key, episode_length, zero_residual, keep=lambda s: s.done)
-        # Steps up to and including the first done; a rollout keeps stepping past it, training does not.
-        ended = jnp.cumsum(done > 0) > 0
-        alive = jnp.concatenate([jnp.ones((1,), bool), ~ended[:-1]]).astype(jnp.float32)
-        last = jnp.where(jnp.any(done > 0), jnp.argmax(done > 0), episode_length - 1)
-        out = {f"mean_{k}": jnp.sum(v * alive) / jnp.sum(alive) for k, v in metrics.items()
-               if k not in ("success", "nan_resets")}
-        out.update(success=metrics["success"][last], **{"return": jnp.sum(reward * alive)})
-        # Control steps until the goal was first reached (the episode's length if never): seed 002's
-        # "steps to goal".
-        reached = metrics["success"] > 0
-        out["steps_to_goal"] = jnp.where(jnp.any(reached), jnp.argmax(reached) + 1, episode_length).astype(jnp.float32)
-        if "nan_resets" in metrics:
-            out["nan_resets"] = metrics["nan_resets"].sum()
-        return out
-
-    out = jax.vmap(episode)(keys)
+    """Means over the episodes of `keys` of `episode_result`; `nan_resets` is a total."""
+    out = jax.vmap(lambda k: episode_result(env, act, k, episode_length, zero_residual))(keys)
     return {k: jnp.sum(v) if k == "nan_resets" else jnp.mean(v) for k, v in out.items()}
