@@ -15,6 +15,11 @@ DEFAULT_BASE = {"target_pose": "dmp", "cartesian_velocity": "msvf", "joint_delta
 STRATEGIES = ("additive", "combined", "refined")
 CORRECTIONS = ("translation", "full_pose")
 DEFAULT_EPISODE_LENGTH = 50  # tasks without a horizon of their own (the rLfD insertion family)
+# PPO's reward scale where 1 is wrong. Seed 002's shaped rewards are about -20 (box, cube) to -90 (LRot) per
+# step, so discounted returns reach -600 to -3000: a value head that Adam moves by about the learning rate
+# per step needs ~10^4 steps to get there, and until then the value loss (1e4-1e5) swamps the one
+# global-norm clip both networks share. Measured on one H200 (README): LRot 100% vs 50%, cube 93% vs 76%.
+TASK_REWARD_SCALING = {"box_insertion_2d": 0.01, "cube_insertion_3d": 0.01, "lrot": 0.01}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -76,7 +81,9 @@ class TrainConfig:
     gae_lambda: float = 0.95
     clipping_epsilon: float = 0.2
     max_grad_norm: float = 1.0
-    reward_scaling: float = 1.0
+    reward_scaling: float = 0.0
+    """Multiplies the rewards PPO learns from (0: the task's own, 0.01 for box_insertion_2d,
+    cube_insertion_3d and lrot, whose per-step rewards are -20 to -90; 1 otherwise)."""
     init_noise_std: float = 0.5
     policy_hidden: tuple[int, ...] = (256, 256)
     value_hidden: tuple[int, ...] = (256, 256)
@@ -165,14 +172,21 @@ def discrete_actions(c: TrainConfig) -> bool:
     return bool(env_overrides(c).get("discrete", getattr(defaults, "discrete", False)))
 
 
+def task_reward_scaling(env: str) -> float:
+    """The reward scale PPO uses on `env` unless --reward-scaling is given."""
+    return TASK_REWARD_SCALING.get(env, 1.0)
+
+
 def resolve(c: TrainConfig) -> TrainConfig:
-    """The config with its "task's own" defaults filled in (base "", episode_length 0, num_demos 0): what is
-    logged."""
+    """The config with its "task's own" defaults filled in (base "", episode_length 0, reward_scaling 0,
+    num_demos 0): what is logged."""
     if not c.base:
         c = dataclasses.replace(c, base=DEFAULT_BASE.get(envs.action_kind(c.env), "none"))
     if c.episode_length == 0:
         horizon = getattr(envs.default_config(c.env), "horizon", DEFAULT_EPISODE_LENGTH)
         c = dataclasses.replace(c, episode_length=int(env_overrides(c).get("horizon", horizon)))
+    if c.reward_scaling == 0:
+        c = dataclasses.replace(c, reward_scaling=task_reward_scaling(c.env))
     if c.num_demos == 0 and c.base in ("msvf", "mlp"):
         c = dataclasses.replace(c, num_demos={"lrot": 15}.get(c.env, 10))
     return c

@@ -26,7 +26,7 @@ from brax.training.agents.ppo import networks as ppo_networks
 from envs.wrappers import AutoResetEnv, VmapEnv
 from rlfd import evaluation, sharding
 from rlfd.distributions import CategoricalDistribution
-from rlfd.config import TrainConfig, discrete_actions
+from rlfd.config import TrainConfig, discrete_actions, task_reward_scaling
 
 
 @flax.struct.dataclass
@@ -110,7 +110,7 @@ class PPO:
             ppo_network=self.networks,
             entropy_cost=c.entropy_cost,
             discounting=c.discounting,
-            reward_scaling=c.reward_scaling,
+            reward_scaling=c.reward_scaling or task_reward_scaling(c.env),  # 0: the task's own
             gae_lambda=c.gae_lambda,
             clipping_epsilon=c.clipping_epsilon,
             normalize_advantage=True,
@@ -172,6 +172,10 @@ class PPO:
             k, k_loss = jax.random.split(k)
             (_, metrics), grads = jax.value_and_grad(self._loss, has_aux=True)(
                 params, normalizer, minibatch, k_loss)
+            # Before clipping: one global norm clips both networks, so a value gradient far above the
+            # policy's shrinks the policy's step by the same factor (what --reward-scaling is for).
+            metrics = {**metrics, "policy_grad_norm": optax.global_norm(grads.policy),
+                       "value_grad_norm": optax.global_norm(grads.value)}
             updates, opt_state = self.optimizer.update(grads, opt_state, params)
             return (optax.apply_updates(params, updates), opt_state, k), metrics
 

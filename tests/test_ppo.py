@@ -87,3 +87,34 @@ def test_train_is_pure_and_vmaps_over_seeds():
         np.testing.assert_allclose(mv[k][0], m0[k], rtol=1e-4, atol=1e-5)
         np.testing.assert_allclose(mv[k][1], m1[k], rtol=1e-4, atol=1e-5)
     assert not np.allclose(m0["total_loss"], m1["total_loss"])  # seeds differ
+
+
+def test_gradient_norms_show_what_reward_scale_does_to_the_value_loss():
+    # Advantages are normalised, so the policy's gradient hardly depends on the reward's scale; the value
+    # loss's does, and one global-norm clip covers both networks: what --reward-scaling exists to fix.
+    def first_update(scale):
+        ppo = PPO(_config(reward_scaling=scale), PointReach())
+        _, metrics = jax.jit(ppo.update)(ppo.init(jax.random.PRNGKey(0)))
+        return float(metrics["policy_grad_norm"]), float(metrics["value_grad_norm"])
+
+    policy_1, value_1 = first_update(1.0)
+    policy_100, value_100 = first_update(100.0)
+    assert value_100 > 30 * value_1, (value_1, value_100)
+    assert 1 / 3 < policy_100 / policy_1 < 3, (policy_1, policy_100)
+    assert np.isfinite([policy_1, value_1]).all() and policy_1 > 0 and value_1 > 0
+
+
+def test_each_task_gets_its_own_reward_scale_unless_one_is_given():
+    from rlfd.config import resolve
+
+    assert resolve(TrainConfig(env="lrot")).reward_scaling == 0.01  # seed 002's -90 per step
+    assert resolve(TrainConfig(env="cube_insertion_3d")).reward_scaling == 0.01
+    assert resolve(TrainConfig(env="peg_insertion")).reward_scaling == 1.0
+    assert resolve(TrainConfig(env="lrot", reward_scaling=0.5)).reward_scaling == 0.5
+    # PPO given an unresolved config (0) uses the task's own scale, never zero rewards.
+    ppo_default = PPO(_config(), PointReach())
+    ppo_one = PPO(_config(reward_scaling=1.0), PointReach())
+    state = ppo_default.init(jax.random.PRNGKey(0))
+    _, m_default = jax.jit(ppo_default.update)(state)
+    _, m_one = jax.jit(ppo_one.update)(state)
+    np.testing.assert_array_equal(m_default["value_grad_norm"], m_one["value_grad_norm"])
