@@ -15,7 +15,8 @@ the insertion family), as training's evaluations do:
   expert demonstration) under a zero residual, rolled out by `rlfd.evaluation.rollout`; friction_finger
   has no DMP base (n/a).
 - residual PPO: mean +- std over the seeds of the runs given with --ppo-results (their own evaluation
-  episodes, deterministic policy).
+  episodes, deterministic policy): results.json files, or ENV=run/metrics.jsonl for a run stopped before
+  it wrote one (its last evaluation).
 """
 
 from __future__ import annotations
@@ -146,9 +147,22 @@ def measure_dmp_only(name: str, keys: jax.Array, length: int, args: Args) -> dic
 
 
 def ppo_rows(paths: tuple[str, ...]) -> dict[str, dict]:
-    """The PPO column from training runs' results.json, by task."""
+    """The PPO column from training runs' results.json, by task; `ENV=run/metrics.jsonl` takes a run stopped
+    before it wrote results.json at its last evaluation (every seed's row of its last chunk)."""
     rows = {}
     for path in paths:
+        if path.endswith(".jsonl"):
+            env, sep, file = path.partition("=")
+            if not sep or env not in envs.names():
+                raise SystemExit(f"--ppo-results {path}: a metrics.jsonl needs its task, as ENV=PATH with ENV one of "
+                                 f"{', '.join(envs.names())}")
+            metrics = [json.loads(line) for line in Path(file).read_text().splitlines() if line.strip()]
+            last = [m for m in metrics if m["chunk"] == max(m["chunk"] for m in metrics)]
+            success = np.array([m["eval_success"] for m in last])
+            rows[env] = {"ppo_mean": float(success.mean()), "ppo_std": float(success.std()), "ppo_seeds": len(last),
+                         "ppo_env_steps": int(last[0]["env_steps"]), "ppo_device": "", "ppo_run": file,
+                         "ppo_policy": "last evaluation of a stopped run"}
+            continue
         r = json.loads(Path(path).read_text())
         rows[r["env"]] = {"ppo_mean": r["success_rate_mean"], "ppo_std": r["success_rate_std"],
                           "ppo_seeds": len(r["seeds"]), "ppo_env_steps": r["env_steps"], "ppo_device": r["device"],

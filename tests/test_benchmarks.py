@@ -45,3 +45,18 @@ def test_benchmark_runs_and_writes_outputs(name, tmp_path):
         assert row["raw_physics_steps_per_s"] > 0 and row["raw_compile_s"] > 0
     if name == "brax_driver":
         assert record["single"]["brax"]["final_success"] and record["single"]["ours"]["final_success"]
+
+
+def test_task_suite_reads_the_ppo_column_from_a_stopped_run(tmp_path):
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    import task_suite
+
+    rows = [{"seed": s, "chunk": c, "env_steps": 512 * (c + 1), "eval_success": v}
+            for c, values in enumerate([(0.1, 0.3), (1.0, 0.5)]) for s, v in zip((0, 1), values)]
+    metrics = tmp_path / "metrics.jsonl"
+    metrics.write_text("\n".join(json.dumps(r) for r in rows) + "\n")
+    row = task_suite.ppo_rows((f"lrot={metrics}",))["lrot"]
+    assert row["ppo_mean"] == pytest.approx(0.75) and row["ppo_std"] == pytest.approx(0.25)
+    assert row["ppo_seeds"] == 2 and row["ppo_env_steps"] == 1024  # the last chunk, not the first
+    with pytest.raises(SystemExit, match="ENV=PATH"):
+        task_suite.ppo_rows((str(metrics),))
