@@ -47,6 +47,7 @@ def run(config, progress: bool = True, resume: bool = False) -> dict:
     """Trains `config` and writes its outputs; returns the results dict (also results.json).
     With `resume`, continues from the newest readable checkpoint in `config.out`."""
     import jax
+    import jax.numpy as jnp
     from tqdm import tqdm
 
     from rlfd import results as results_lib
@@ -85,17 +86,22 @@ def run(config, progress: bool = True, resume: bool = False) -> dict:
     state_sharding = sharding.train_state_shardings(state_shape, mesh)
     replicated = sharding.replicated(mesh)
     init = jax.jit(init_fn, out_shardings=state_sharding).lower(keys).compile()
-    chunk = jax.jit(over_seeds(ppo.train_chunk, n, axis), in_shardings=(state_sharding,),
-                    out_shardings=(state_sharding, replicated)).lower(state_shape).compile()
-    # The baseline row: the base policy alone (zero residual); for refined RL the cloned MLP before PPO.
+    updates = jax.jit(over_seeds(ppo.train_updates, n, axis), in_shardings=(state_sharding,),
+                      out_shardings=(state_sharding, replicated)).lower(state_shape).compile()
+    # One evaluation program, the residual zeroed or not by a traced flag: the baseline row (the base policy
+    # alone; for refined RL the cloned MLP before PPO) and every chunk's evaluation.
+    flag_sharding = sharding.seed_sharding(mesh)
+    evaluate = jax.jit(over_seeds(lambda s_z: ppo.evaluate(*s_z), n, axis),
+                       in_shardings=((state_sharding, flag_sharding),), out_shardings=replicated).lower(
+        (state_shape, jax.ShapeDtypeStruct((n,), jnp.bool_))).compile()
     refined = config.strategy == "refined"
-    evaluate_prior = jax.jit(over_seeds(lambda s: ppo.evaluate(s, zero_residual=not refined), n, axis),
-                             in_shardings=(state_sharding,), out_shardings=replicated).lower(state_shape).compile()
+    prior_only = sharding.put(np.full(n, not refined), flag_sharding)
+    with_residual = sharding.put(np.zeros(n, bool), flag_sharding)
     compile_time = time.time() - t_compile
     sharding.barrier("compiled")  # several processes: all compiled before the first collective
     state = init(keys)
 
-    base = jax.device_get(evaluate_prior(state))
+    base = jax.device_get(evaluate((state, prior_only)))
     checkpointer = Checkpointer(out / "checkpoints")
     rows: list[dict] = []
     start = 0
@@ -111,8 +117,10 @@ def run(config, progress: bool = True, resume: bool = False) -> dict:
                total=config.num_evals)
     for i in bar:
         t0 = time.time()
-        state, metrics = chunk(state)
-        metrics = jax.device_get(metrics)
+        state, metrics = updates(state)
+        evaluated = evaluate((state, with_residual))  # queued behind the updates: no host sync between
+        metrics, evaluated = jax.device_get((metrics, evaluated))
+        metrics.update({f"eval_{k}": v for k, v in evaluated.items()})
         train_time += time.time() - t0
         first_bad = np.asarray(metrics.pop("first_nonfinite_update"))
         if np.any(first_bad >= 0) or not np.all(np.isfinite(metrics["total_loss"])):
@@ -129,7 +137,7 @@ def run(config, progress: bool = True, resume: bool = False) -> dict:
                    else "no checkpoint had been written yet"))
         wall = time.time() - t_start
         chunk_rows = [{"seed": s, "chunk": i, "wall_time_s": round(wall, 3),
-                       **{k: float(np.asarray(v)[j]) for k, v in metrics.items()}} for j, s in enumerate(seeds)]
+                       **{k: float(np.asarray(v)[j]) for k, v in sorted(metrics.items())}} for j, s in enumerate(seeds)]
         for r in chunk_rows:
             r["env_steps"] = int(r["env_steps"])
         if writes:

@@ -9,8 +9,10 @@ What is compared:
   its own `training/sps` (evaluations excluded), median over epochs after the first;
 - success after the same env steps: both final policies evaluated by rlfd.evaluation on the same fresh
   deterministic episodes (Brax's own eval sums per-step metrics, not success at the episode's end);
-- compile: ours = lower().compile() of init + chunk; Brax compiles inside its first epoch, so its compile
-  is estimated as first epoch minus a later epoch; time to first eval (compile included) is exact for both;
+- compile: ours = lower().compile() of init + updates + evaluation (train.py's three programs); Brax
+  compiles inside its first epoch, so its compile is estimated as first epoch minus a later epoch (its
+  evaluator, compiled in its initial evaluation, is left out); time to first eval (compile included) is
+  exact for both;
 - sweep: wall time for `sweep_seeds` seeds, ours one vmapped program, Brax one run after another. JAX's
   persistent compilation cache is on for the whole process, so Brax's runs after the first load their
   compiled epoch from it: the comparison is Brax's best case.
@@ -143,13 +145,16 @@ def run_ours(config: TrainConfig, env) -> dict:
     ppo = PPO(config, env)
     keys = jnp.stack([jax.random.PRNGKey(s) for s in range(config.seeds)])
     state = jax.jit(over_seeds(ppo.init, config.seeds))(keys)
-    chunk = jax.jit(over_seeds(ppo.train_chunk, config.seeds)).lower(state).compile()
+    # train.py's programs: the updates, and one evaluation program (its flag zeroes the residual).
+    updates = jax.jit(over_seeds(ppo.train_updates, config.seeds)).lower(state).compile()
+    flags = jnp.zeros((config.seeds,), bool)
+    evaluate = jax.jit(over_seeds(lambda s_z: ppo.evaluate(*s_z), config.seeds)).lower((state, flags)).compile()
     compile_s = time.perf_counter() - t0
     chunk_s, evals = [], []
     for _ in range(config.num_evals):
         t = time.perf_counter()
-        state, metrics = chunk(state)
-        evals.append(float(np.mean(jax.device_get(metrics["eval_success"]))))
+        state, _ = updates(state)
+        evals.append(float(np.mean(jax.device_get(evaluate((state, flags))["success"]))))
         chunk_s.append(time.perf_counter() - t)
     wall = time.perf_counter() - t0
     steps_per_chunk = config.updates_per_eval * config.env_steps_per_update * config.seeds

@@ -61,7 +61,9 @@ def interleaved(variants: dict[str, Callable[[], Any]], rounds: int) -> dict[str
 def write_json(out: pathlib.Path, name: str, record: dict) -> pathlib.Path:
     out.mkdir(parents=True, exist_ok=True)
     path = out / f"{name}.json"
-    path.write_text(json.dumps(record, indent=2, default=_jsonable))
+    tmp = path.with_suffix(".json.tmp")  # written whole, then renamed: a cut-off run never leaves half a file
+    tmp.write_text(json.dumps(record, indent=2, default=_jsonable))
+    os.replace(tmp, path)
     return path
 
 

@@ -9,9 +9,10 @@ Each piece is traced (`lower`) and compiled (`compile`) separately, with JAX's p
 - unroll: `unroll_length` env steps with the policy (acting.generate_unroll);
 - update: one PPO update (unroll + normaliser + GAE + SGD epochs);
 - evaluate: the deterministic evaluation (eval_episodes x episode_length);
-- init, train_chunk, evaluate_prior: the three programs train.py compiles, with their total.
-train_chunk holds the physics twice (its unroll and its evaluation); evaluate_prior is a third copy of
-the evaluation, compiled on its own; `physics="c"` rows show the same programs without MJX inside.
+- init, train_updates, evaluate: the three programs train.py compiles, with their total. The physics is in
+each: the normaliser's warm-up, the unroll, and the evaluation (one program, a traced flag zeroing the
+residual for the prior's row). Until session 7 the evaluation was compiled twice, inside the chunk and on
+its own; `physics="c"` rows show the same programs without MJX inside.
 """
 
 from __future__ import annotations
@@ -91,9 +92,9 @@ def measure(args: Args, env_name: str, physics: str) -> dict:
         pieces["update"] = lower_compile(ppo.update, one)
         pieces["evaluate"] = lower_compile(ppo.evaluate, one)
     programs = {"init": lower_compile(over_seeds(ppo.init, args.seeds), keys),
-                "train_chunk": lower_compile(over_seeds(ppo.train_chunk, args.seeds), state),
-                "evaluate_prior": lower_compile(over_seeds(lambda s: ppo.evaluate(s, zero_residual=True),
-                                                           args.seeds), state)}
+                "train_updates": lower_compile(over_seeds(ppo.train_updates, args.seeds), state),
+                "evaluate": lower_compile(over_seeds(lambda s_z: ppo.evaluate(*s_z), args.seeds),
+                                          (state, jnp.ones((args.seeds,), bool)))}
     row["train_py_programs"] = programs
     row["train_py_compile_s"] = sum(p["total_s"] for p in programs.values())
     return row

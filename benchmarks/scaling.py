@@ -1,9 +1,12 @@
 """Scaling: physics steps/s of raw `mjx.step`, the env step and the PPO training loop, against the
 batch (num_envs) and against seeds in one vmap, with compile time and peak device memory.
 
-    python benchmarks/scaling.py --sweep num_envs --env peg_insertion --out DIR   # H100: ~4 min
-    python benchmarks/scaling.py --sweep seeds --env peg_insertion --out DIR      # H100: ~4 min
-    python benchmarks/scaling.py --sweep num_envs --env lrot --out DIR            # H100: ~2 min
+    python benchmarks/scaling.py --sweep num_envs --env peg_insertion --out DIR
+    python benchmarks/scaling.py --sweep seeds --env peg_insertion --out DIR
+    python benchmarks/scaling.py --sweep num_envs --env lrot --out DIR
+
+Each row compiles three programs (H100, peg: 8-21 s each; 256 to 4096 envs took 240 s in all). The JSON
+and plot are rewritten after every row, so a sweep cut off at a time limit keeps the rows it measured.
 
 Columns (all in physics steps/s; an env step is n_substeps physics steps):
 - raw: the bare scene, `jit(scan(vmap(mjx.step)))`, from reset states (nothing drives the body);
@@ -77,6 +80,20 @@ def train_support(env_name: str) -> str | None:
     return None
 
 
+def _built_env(config):
+    """rlfd.experiment.build's env, once per process: it depends on the task and its prior, not on num_envs,
+    and building an MSVF prior (demos + BC fit) takes a minute, which every row would otherwise repeat."""
+    from rlfd.experiment import build
+
+    key = dataclasses.replace(config, num_envs=1, num_minibatches=1)
+    if key not in _BUILT:
+        _BUILT[key] = build(config).env
+    return _BUILT[key]
+
+
+_BUILT: dict = {}
+
+
 def measure(args: Args, num_envs: int, seeds: int) -> dict:
     config = common.train_config(env=args.env, num_envs=num_envs, num_minibatches=min(args.num_minibatches, num_envs))
     task = envs.make(args.env)
@@ -102,10 +119,8 @@ def measure(args: Args, num_envs: int, seeds: int) -> dict:
     why_not = train_support(args.env)
     env = task
     if why_not is None and {"env", "train"} & set(args.columns):
-        from rlfd.experiment import build
-
         try:
-            env = build(config).env
+            env = _built_env(config)
         except Exception as e:  # noqa: BLE001 (a training path still being written: note it, measure the rest)
             why_not = f"rlfd.experiment.build failed: {type(e).__name__}: {e}"
     if why_not is not None:
@@ -158,26 +173,33 @@ def plot(record: dict, path: Path) -> None:
     plt.close(fig)
 
 
+def finish(record: dict, out: Path) -> Path:
+    """Derived columns, then the JSON and the plot; called after every row so a sweep cut off at a time
+    limit keeps the rows it measured."""
+    if record["args"]["sweep"] == "seeds" and record["rows"]:
+        base = record["rows"][0]
+        for r in record["rows"]:  # time of an n-seed update over a 1-seed update (ideal 1, sequential n)
+            if "train_physics_steps_per_s" in r and "train_physics_steps_per_s" in base:
+                r["train_time_over_one_seed"] = (base["train_physics_steps_per_s"] * r["seeds"]
+                                                 / r["train_physics_steps_per_s"] / base["seeds"])
+    name = f"scaling_{record['args']['env']}_{record['args']['sweep']}"
+    common.write_json(out, name, record)
+    plot(record, out / f"{name}.png")
+    return out / name
+
+
 def main(args: Args) -> None:
     record: dict = {"args": dataclasses.asdict(args), "machine": common.machine(), "rows": []}
     points = ([(n, 1) for n in sorted(args.num_envs)] if args.sweep == "num_envs"
               else [(args.seed_num_envs, s) for s in sorted(args.seeds)])
+    out = Path(args.out)
     for num_envs, seeds in points:
         row = measure(args, num_envs, seeds)
         record["rows"].append(row)
         print(json.dumps(row), flush=True)
-    if args.sweep == "seeds":
-        base = record["rows"][0]
-        for r in record["rows"]:  # time of an n-seed update over a 1-seed update (ideal 1, sequential n)
-            if "train_physics_steps_per_s" in r:
-                r["train_time_over_one_seed"] = (base["train_physics_steps_per_s"] * r["seeds"]
-                                                 / r["train_physics_steps_per_s"] / base["seeds"])
-    record["machine_after"] = common.machine()
-    out = Path(args.out)
-    name = f"scaling_{args.env}_{args.sweep}"
-    common.write_json(out, name, record)
-    plot(record, out / f"{name}.png")
-    print(f"wrote {out / name}.json and .png")
+        record["machine_after"] = common.machine()
+        path = finish(record, out)
+    print(f"wrote {path}.json and .png")
 
 
 if __name__ == "__main__":

@@ -12,6 +12,10 @@ one panel per task), all rewritten after every run so a cut-off sweep keeps what
 A grid run in parts (say one process per configuration) is put together without training again:
 
     python benchmarks/strategies.py --merge runs/part1 runs/part2 --out runs/strategies
+
+A cell trained by train.py itself (its --base and --strategy) joins with `--runs ENV:CONFIG=RUN_DIR`: its
+results.json, or for a run stopped before its last evaluation, the last chunk in its metrics.jsonl (then
+`ENV:CONFIG=RUN_DIR@DEVICE` names the card, which only results.json records).
 """
 
 from __future__ import annotations
@@ -56,6 +60,8 @@ class Args:
     eval_episodes: int = 64
     merge: tuple[str, ...] = ()
     """Earlier outputs (folders with a table.json) to combine into OUT's table and plot; nothing is trained."""
+    runs: tuple[str, ...] = ()
+    """train.py output folders as ENV:CONFIG=DIR, combined like --merge (a later one wins a repeated cell)."""
     out: str = "runs/strategies"
 
 
@@ -66,31 +72,69 @@ def run_config(args: Args, env: str, name: str) -> dict:
                          num_evals=args.num_evals, eval_episodes=args.eval_episodes,
                          out=str(Path(args.out) / env / name))
     validate(config)
-    r = train.run(config)
-    rows = results_lib.read_jsonl(Path(config.out) / "metrics.jsonl")
-    last = [row for row in rows if row["chunk"] == config.num_evals - 1]
-    return {"env": env, "config": name, "success_mean": r["success_rate_mean"], "success_std": r["success_rate_std"],
-            "per_seed": r["success_rate"],
+    train.run(config)
+    return row_from_run(env, name, Path(config.out))
+
+
+def row_from_run(env: str, name: str, run_dir: Path, device: str = "") -> dict:
+    """One cell of the grid from a train.py output folder. Success is the last evaluation's, per seed; a run
+    stopped before it wrote results.json (say, cut at a time limit) gives its last chunk in metrics.jsonl,
+    with no IL-alone, compile time or device (those come from results.json)."""
+    metrics = run_dir / "metrics.jsonl"
+    if not metrics.is_file():
+        raise SystemExit(f"error: {run_dir}: no metrics.jsonl there (not a train.py output folder?)")
+    rows = results_lib.read_jsonl(metrics)
+    chunks = sorted({row["chunk"] for row in rows})
+    last = sorted((row for row in rows if row["chunk"] == chunks[-1]), key=lambda row: row["seed"])
+    results = run_dir / "results.json"
+    if results.is_file():
+        r = json.loads(results.read_text())
+        success, il = r["success_rate"], np.mean(r["base_success_rate"])
+        timing = {"wall_time_s": r["wall_time_s"], "compile_time_s": r["compile_time_s"], "env_steps": r["env_steps"],
+                  "env_steps_per_s": r["env_steps_per_s"], "device": r["device"]}
+    else:
+        success, il = [row["eval_success"] for row in last], None
+        timing = {"wall_time_s": max(row["wall_time_s"] for row in last), "compile_time_s": None,
+                  "env_steps": last[0]["env_steps"], "env_steps_per_s": None, "device": device}
+    return {"env": env, "config": name, "success_mean": float(np.mean(success)), "success_std": float(np.std(success)),
+            "per_seed": [float(x) for x in success],
             "steps_to_goal_mean": float(np.mean([row["eval_steps_to_goal"] for row in last])),
             "steps_to_goal_std": float(np.std([row["eval_steps_to_goal"] for row in last])),
-            "il_alone": float(np.mean(r["base_success_rate"])) if name in ("refined_mlp", "msvf_additive") else None,
-            "wall_time_s": r["wall_time_s"], "compile_time_s": r["compile_time_s"], "env_steps": r["env_steps"],
-            "env_steps_per_s": r["env_steps_per_s"], "device": r["device"],
-            "curve": {"env_steps": sorted({row["env_steps"] for row in rows}),
-                      "success": [[row["eval_success"] for row in rows if row["chunk"] == c]
-                                  for c in range(config.num_evals)]}}
+            "il_alone": float(il) if il is not None and name in ("refined_mlp", "msvf_additive") else None,
+            **timing, "run": str(run_dir),
+            "curve": {"env_steps": [next(row["env_steps"] for row in rows if row["chunk"] == c) for c in chunks],
+                      "success": [[row["eval_success"] for row in rows if row["chunk"] == c] for c in chunks]}}
+
+
+def parse_run(spec: str) -> tuple[str, str, Path, str]:
+    """ENV:CONFIG=DIR[@DEVICE], checked."""
+    cell, sep, rest = spec.partition("=")
+    run_dir, _, device = rest.partition("@")
+    env, colon, name = cell.partition(":")
+    if not sep or not colon or not run_dir or name not in CONFIGS:
+        raise SystemExit(f"error: --runs {spec!r}: expected ENV:CONFIG=DIR[@DEVICE] with CONFIG one of "
+                         f"{', '.join(CONFIGS)}")
+    return env, name, Path(run_dir), device
+
+
+def _device_name(device: str) -> str:
+    """'gpu:NVIDIA H100 80GB HBM3' -> 'H100'; the table names the card each cell ran on."""
+    for card in ("H100", "H200", "A100", "L4"):
+        if card in device:
+            return card
+    return device.split(":")[0] if device else "?"
 
 
 def write_table(out: Path, rows: list[dict]) -> str:
     (out / "table.json").write_text(json.dumps(rows, indent=2))
-    lines = ["| task | configuration | success (mean ± std) | steps to goal | IL alone | wall clock | seed 002 LRot |",
-             "|---|---|---|---|---|---|---|"]
+    lines = ["| task | configuration | success (mean ± std) | steps to goal | env steps per seed | IL alone | wall clock "
+             "| device | seed 002 LRot |", "|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         il = "" if r["il_alone"] is None else f"{100 * r['il_alone']:.1f}%"
         ref = f"{SEED_LROT_MINUTES[r['config']]} min" if r["env"] == "lrot" else ""
         lines.append(f"| {r['env']} | {r['config']} | {100 * r['success_mean']:.1f}% ± {100 * r['success_std']:.1f} | "
-                     f"{r['steps_to_goal_mean']:.0f} ± {r['steps_to_goal_std']:.0f} | {il} | "
-                     f"{r['wall_time_s'] / 60:.1f} min | {ref} |")
+                     f"{r['steps_to_goal_mean']:.0f} ± {r['steps_to_goal_std']:.0f} | {r['env_steps'] / 1e6:.2f}M | "
+                     f"{il} | {r['wall_time_s'] / 60:.1f} min | {_device_name(r.get('device', ''))} | {ref} |")
     text = "\n".join(lines) + "\n"
     (out / "table.md").write_text(text)
     return text
@@ -121,8 +165,9 @@ def plot(out: Path, rows: list[dict]) -> None:
     plt.close(fig)
 
 
-def merge_tables(paths: tuple[str, ...]) -> list[dict]:
-    """The rows of several table.json files, in the grid's order (a later file wins a repeated cell)."""
+def merge_tables(paths: tuple[str, ...], runs: tuple[str, ...] = ()) -> list[dict]:
+    """The rows of several table.json files, then of train.py runs, in the grid's order (a later one wins a
+    repeated cell)."""
     cells = {}
     for path in paths:
         table = Path(path) / "table.json"
@@ -130,14 +175,17 @@ def merge_tables(paths: tuple[str, ...]) -> list[dict]:
             raise SystemExit(f"error: --merge {path}: no table.json there")
         for row in json.loads(table.read_text()):
             cells[(row["env"], row["config"])] = row
+    for spec in runs:
+        env, name, run_dir, device = parse_run(spec)
+        cells[(env, name)] = row_from_run(env, name, run_dir, device)
     envs = list(dict.fromkeys(env for env, _ in cells))
     return [cells[(env, name)] for env in envs for name in CONFIGS if (env, name) in cells]
 
 
 def main(args: Args) -> list[dict]:
     out = Path(args.out)
-    if args.merge:
-        rows = merge_tables(args.merge)
+    if args.merge or args.runs:
+        rows = merge_tables(args.merge, args.runs)
         out.mkdir(parents=True, exist_ok=True)
         print(write_table(out, rows), flush=True)
         plot(out, rows)

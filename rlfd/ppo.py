@@ -1,8 +1,9 @@
 """PPO from Brax's parts (networks, loss, GAE, observation normaliser, unroll), as pure functions.
 
-`PPO(config, env)` gives `init(key) -> TrainState`, `train_chunk(state) -> (state, metrics)` (a
-`lax.scan` over updates followed by a deterministic evaluation) and `train(key)`, the whole run as
-one pure function: `jax.jit(jax.vmap(ppo.train))(keys)` trains a seed sweep in a single compile.
+`PPO(config, env)` gives `init(key) -> TrainState`, `train_updates(state) -> (state, metrics)` (a
+`lax.scan` over updates), `evaluate(state, zero_residual)` (deterministic episodes), `train_chunk` (the
+two in one) and `train(key)`, the whole run as one pure function: `jax.jit(jax.vmap(ppo.train))(keys)`
+trains a seed sweep in a single compile.
 Brax's own `ppo.train` driver cannot run on jax >= 0.10 (it calls the removed
 `jax.device_put_replicated`), so the loop is ours.
 """
@@ -205,8 +206,9 @@ class PPO:
         return new_state, metrics
 
     # ------------------------------------------------------------------ evaluation
-    def evaluate(self, state: TrainState, zero_residual: bool = False) -> dict[str, jax.Array]:
-        """Deterministic policy (or the prior alone) on the seed's fixed evaluation episodes."""
+    def evaluate(self, state: TrainState, zero_residual: bool | jax.Array = False) -> dict[str, jax.Array]:
+        """Deterministic policy (or the prior alone) on the seed's fixed evaluation episodes. `zero_residual`
+        may be traced: one compiled program then evaluates both."""
         c = self.config
         policy = self.make_policy((state.normalizer, state.params.policy), deterministic=True)
         act = lambda obs: policy(obs, state.eval_key)[0]  # noqa: E731 (deterministic: the key is unused)
@@ -216,8 +218,10 @@ class PPO:
         return evaluation.evaluate(self.env, act, keys, c.episode_length, zero_residual)
 
     # ------------------------------------------------------------------ chunks and the whole run
-    def train_chunk(self, state: TrainState) -> tuple[TrainState, dict[str, jax.Array]]:
-        """`updates_per_eval` updates, then an evaluation: the unit between checkpoints."""
+    def train_updates(self, state: TrainState) -> tuple[TrainState, dict[str, jax.Array]]:
+        """`updates_per_eval` updates: the unit between checkpoints, less its evaluation. train.py compiles
+        it apart from `evaluate`, so one evaluation program serves the prior's row and every chunk: the
+        physics is compiled into two programs (the unroll, the evaluation) rather than three."""
         state, metrics = jax.lax.scan(lambda s, _: self.update(s), state, None,
                                       length=self.config.updates_per_eval)
         # Which update of the chunk first had a non-finite loss (-1: none), for the host to name it.
@@ -227,10 +231,14 @@ class PPO:
         successes = metrics.pop("episode_successes").sum()
         out = {k: v.mean() for k, v in metrics.items()}
         out["train_success"] = successes / jnp.maximum(episodes, 1.0)
-        out.update({f"eval_{k}": v for k, v in self.evaluate(state).items()})
         out["env_steps"] = state.env_steps
         out["first_nonfinite_update"] = first_bad
         return state, out
+
+    def train_chunk(self, state: TrainState) -> tuple[TrainState, dict[str, jax.Array]]:
+        """`train_updates`, then an evaluation, in one program (what `train` scans)."""
+        state, out = self.train_updates(state)
+        return state, {**out, **{f"eval_{k}": v for k, v in self.evaluate(state).items()}}
 
     def train(self, key: jax.Array) -> tuple[TrainState, dict[str, jax.Array]]:
         """The whole run, pure in `key`: metrics have a leading axis of num_evals."""

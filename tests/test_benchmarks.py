@@ -60,3 +60,34 @@ def test_task_suite_reads_the_ppo_column_from_a_stopped_run(tmp_path):
     assert row["ppo_seeds"] == 2 and row["ppo_env_steps"] == 1024  # the last chunk, not the first
     with pytest.raises(SystemExit, match="ENV=PATH"):
         task_suite.ppo_rows((str(metrics),))
+
+
+def test_strategies_grid_takes_a_cell_from_a_train_py_run_finished_or_stopped(tiny_run, tmp_path):
+    """`strategies.py --runs ENV:CONFIG=DIR`: a finished run gives its results.json, a run stopped before
+    results.json gives its last chunk in metrics.jsonl (the card named with @), and both join the table."""
+    import shutil
+
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    import strategies
+
+    results = json.loads((tiny_run / "results.json").read_text())
+    finished = strategies.row_from_run("peg_insertion", "linear_additive", tiny_run)
+    assert finished["per_seed"] == pytest.approx(results["success_rate"])
+    assert finished["device"] == results["device"] and finished["compile_time_s"] == results["compile_time_s"]
+    assert len(finished["curve"]["env_steps"]) == 3 and all(len(s) == 2 for s in finished["curve"]["success"])
+    assert finished["curve"]["env_steps"] == sorted(finished["curve"]["env_steps"])
+
+    stopped_dir = tmp_path / "stopped"
+    stopped_dir.mkdir()
+    shutil.copy(tiny_run / "metrics.jsonl", stopped_dir / "metrics.jsonl")  # no results.json: cut off
+    rows = strategies.main(strategies.Args(runs=(f"peg_insertion:linear_additive={stopped_dir}@H200",),
+                                           out=str(tmp_path / "grid")))
+    assert rows[0]["per_seed"] == pytest.approx(results["success_rate"])  # the last chunk is the last eval
+    assert rows[0]["device"] == "H200" and rows[0]["compile_time_s"] is None
+    table = (tmp_path / "grid" / "table.md").read_text()
+    assert "| peg_insertion | linear_additive |" in table and "| H200 |" in table
+    assert (tmp_path / "grid" / "curves.png").stat().st_size > 0
+    with pytest.raises(SystemExit, match="CONFIG one of refined_mlp"):
+        strategies.parse_run(f"peg_insertion:linear={stopped_dir}")
+    with pytest.raises(SystemExit, match="no metrics.jsonl"):
+        strategies.row_from_run("peg_insertion", "linear_additive", tmp_path / "grid")

@@ -89,6 +89,29 @@ def test_train_is_pure_and_vmaps_over_seeds():
     assert not np.allclose(m0["total_loss"], m1["total_loss"])  # seeds differ
 
 
+def test_updates_and_one_flagged_evaluation_program_equal_the_fused_chunk():
+    """train.py compiles the updates and a single evaluation program (a traced flag zeroes the residual for
+    the prior's row) instead of a chunk with its evaluation inside: the same numbers, one physics copy less."""
+    ppo = PPO(_config(num_evals=2, num_timesteps=64 * 10 * 2 * 2), PointReach())
+    state = ppo.init(jax.random.PRNGKey(0))
+    fused_state, fused = jax.jit(ppo.train_chunk)(state)
+    updated, metrics = jax.jit(ppo.train_updates)(state)
+    evaluate = jax.jit(lambda s, zero: ppo.evaluate(s, zero))
+    split = {**metrics, **{f"eval_{k}": v for k, v in evaluate(updated, jnp.array(False)).items()}}
+    assert set(split) == set(fused)
+    for k in fused:
+        np.testing.assert_allclose(split[k], fused[k], rtol=1e-6, atol=1e-7, err_msg=k)
+    for a, b in zip(jax.tree.leaves(updated.params), jax.tree.leaves(fused_state.params)):
+        np.testing.assert_array_equal(a, b)
+    # The flag, traced, does what the Python bool does: the trained residual is on or off.
+    for zero in (True, False):
+        flagged = evaluate(updated, jnp.array(zero))
+        static = jax.jit(lambda s, z=zero: ppo.evaluate(s, zero_residual=z))(updated)
+        for k in static:
+            np.testing.assert_allclose(flagged[k], static[k], rtol=1e-6, atol=1e-7, err_msg=k)
+    assert float(evaluate(updated, jnp.array(True))["return"]) != float(split["eval_return"])
+
+
 def test_gradient_norms_show_what_reward_scale_does_to_the_value_loss():
     # Advantages are normalised, so the policy's gradient hardly depends on the reward's scale; the value
     # loss's does, and one global-norm clip covers both networks: what --reward-scaling exists to fix.
