@@ -96,14 +96,18 @@ def row_from_run(env: str, name: str, run_dir: Path, device: str = "") -> dict:
         success, il = [row["eval_success"] for row in last], None
         timing = {"wall_time_s": max(row["wall_time_s"] for row in last), "compile_time_s": None,
                   "env_steps": last[0]["env_steps"], "env_steps_per_s": None, "device": device}
+    curve = {"env_steps": [next(row["env_steps"] for row in rows if row["chunk"] == c) for c in chunks],
+             "success": [[row["eval_success"] for row in rows if row["chunk"] == c] for c in chunks]}
+    if results.is_file() and len(r["base_success_rate"]) == len(curve["success"][0]):
+        # At 0 env steps the policy is the base alone (the residual starts at exactly zero; refined RL's
+        # starting MLP is the clone), measured on the same episodes: where each curve starts from.
+        curve = {"env_steps": [0, *curve["env_steps"]], "success": [list(r["base_success_rate"]), *curve["success"]]}
     return {"env": env, "config": name, "success_mean": float(np.mean(success)), "success_std": float(np.std(success)),
             "per_seed": [float(x) for x in success],
             "steps_to_goal_mean": float(np.mean([row["eval_steps_to_goal"] for row in last])),
             "steps_to_goal_std": float(np.std([row["eval_steps_to_goal"] for row in last])),
             "il_alone": float(il) if il is not None and name in ("refined_mlp", "msvf_additive") else None,
-            **timing, "run": str(run_dir),
-            "curve": {"env_steps": [next(row["env_steps"] for row in rows if row["chunk"] == c) for c in chunks],
-                      "success": [[row["eval_success"] for row in rows if row["chunk"] == c] for c in chunks]}}
+            **timing, "run": str(run_dir), "curve": curve}
 
 
 def parse_run(spec: str) -> tuple[str, str, Path, str]:
@@ -166,14 +170,17 @@ def plot(out: Path, rows: list[dict]) -> None:
 
 
 def merge_tables(paths: tuple[str, ...], runs: tuple[str, ...] = ()) -> list[dict]:
-    """The rows of several table.json files, then of train.py runs, in the grid's order (a later one wins a
-    repeated cell)."""
+    """The rows of several table.json files (each re-read from its run folder OUT/ENV/CONFIG where that is
+    kept), then of train.py runs, in the grid's order (a later one wins a repeated cell)."""
     cells = {}
     for path in paths:
         table = Path(path) / "table.json"
         if not table.is_file():
             raise SystemExit(f"error: --merge {path}: no table.json there")
         for row in json.loads(table.read_text()):
+            run_dir = Path(path) / row["env"] / row["config"]  # re-read from the run itself where it is kept
+            if (run_dir / "metrics.jsonl").is_file():
+                row = row_from_run(row["env"], row["config"], run_dir, row.get("device", ""))
             cells[(row["env"], row["config"])] = row
     for spec in runs:
         env, name, run_dir, device = parse_run(spec)

@@ -74,7 +74,10 @@ def test_strategies_grid_takes_a_cell_from_a_train_py_run_finished_or_stopped(ti
     finished = strategies.row_from_run("peg_insertion", "linear_additive", tiny_run)
     assert finished["per_seed"] == pytest.approx(results["success_rate"])
     assert finished["device"] == results["device"] and finished["compile_time_s"] == results["compile_time_s"]
-    assert len(finished["curve"]["env_steps"]) == 3 and all(len(s) == 2 for s in finished["curve"]["success"])
+    # The curve starts at 0 env steps from the base alone (results.json's row), then the 3 evaluations.
+    assert finished["curve"]["env_steps"][0] == 0 and len(finished["curve"]["env_steps"]) == 4
+    assert finished["curve"]["success"][0] == pytest.approx(results["base_success_rate"])
+    assert all(len(s) == 2 for s in finished["curve"]["success"])
     assert finished["curve"]["env_steps"] == sorted(finished["curve"]["env_steps"])
 
     stopped_dir = tmp_path / "stopped"
@@ -84,6 +87,7 @@ def test_strategies_grid_takes_a_cell_from_a_train_py_run_finished_or_stopped(ti
                                            out=str(tmp_path / "grid")))
     assert rows[0]["per_seed"] == pytest.approx(results["success_rate"])  # the last chunk is the last eval
     assert rows[0]["device"] == "H200" and rows[0]["compile_time_s"] is None
+    assert rows[0]["curve"]["env_steps"] == finished["curve"]["env_steps"][1:]  # no base row without results.json
     table = (tmp_path / "grid" / "table.md").read_text()
     assert "| peg_insertion | linear_additive |" in table and "| H200 |" in table
     assert (tmp_path / "grid" / "curves.png").stat().st_size > 0
