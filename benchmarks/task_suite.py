@@ -15,8 +15,13 @@ the insertion family), as training's evaluations do:
   expert demonstration) under a zero residual, rolled out by `rlfd.evaluation.rollout`; friction_finger
   has no DMP base (n/a).
 - residual PPO: mean +- std over the seeds of the runs given with --ppo-results (their own evaluation
-  episodes, deterministic policy): results.json files, or ENV=run/metrics.jsonl for a run stopped before
-  it wrote one (its last evaluation).
+  episodes, deterministic policy): results.json files, ENV=run/metrics.jsonl for a run stopped before
+  it wrote one (its last evaluation; ENV=PATH@CARD names the card), or ENV=table.json of benchmarks/learning.py (its full-pose PPO row).
+
+Tables measured in parts (on different machines, say) are put together without measuring again; each row
+keeps its own episode count and device:
+
+    python benchmarks/task_suite.py --merge part1.json part2.json --ppo-results ... --out table.json
 """
 
 from __future__ import annotations
@@ -62,6 +67,8 @@ class Args:
     """Where the table goes (JSON, and the same name .md); it is also printed."""
     ppo_results: tuple[str, ...] = ()
     """results.json files of residual PPO runs (train.py or benchmarks/learning.py) for the PPO column."""
+    merge: tuple[str, ...] = ()
+    """Earlier tables (this script's JSON) to combine, a later one winning a repeated task; nothing is measured."""
 
 
 def _batched(fn, keys: jax.Array, batch: int) -> dict[str, np.ndarray]:
@@ -151,8 +158,9 @@ def ppo_rows(paths: tuple[str, ...]) -> dict[str, dict]:
     before it wrote results.json at its last evaluation (every seed's row of its last chunk)."""
     rows = {}
     for path in paths:
-        if path.endswith(".jsonl"):
+        if ".jsonl" in path:
             env, sep, file = path.partition("=")
+            file, _, device = file.partition("@")  # ENV=PATH@CARD: a stopped run's metrics do not name it
             if not sep or env not in envs.names():
                 raise SystemExit(f"--ppo-results {path}: a metrics.jsonl needs its task, as ENV=PATH with ENV one of "
                                  f"{', '.join(envs.names())}")
@@ -160,8 +168,21 @@ def ppo_rows(paths: tuple[str, ...]) -> dict[str, dict]:
             last = [m for m in metrics if m["chunk"] == max(m["chunk"] for m in metrics)]
             success = np.array([m["eval_success"] for m in last])
             rows[env] = {"ppo_mean": float(success.mean()), "ppo_std": float(success.std()), "ppo_seeds": len(last),
-                         "ppo_env_steps": int(last[0]["env_steps"]), "ppo_device": "", "ppo_run": file,
+                         "ppo_env_steps": int(last[0]["env_steps"]), "ppo_device": device, "ppo_run": file,
                          "ppo_policy": "last evaluation of a stopped run"}
+            continue
+        env, sep, file = path.partition("=")
+        if sep and file.endswith("table.json"):  # benchmarks/learning.py's table: its full-pose PPO row
+            if env not in envs.names():
+                raise SystemExit(f"--ppo-results {path}: ENV must be one of {', '.join(envs.names())}")
+            table_rows = json.loads(Path(file).read_text())
+            full = [t for t in table_rows if t.get("corrections") == "full_pose" and t.get("policy") == "PPO"]
+            if not full:
+                raise SystemExit(f"--ppo-results {path}: no full_pose PPO row in that learning.py table")
+            t = full[0]
+            rows[env] = {"ppo_mean": t["success_mean"], "ppo_std": t["success_std"], "ppo_seeds": len(t["per_seed"]),
+                         "ppo_env_steps": t.get("env_steps_per_seed"), "ppo_device": t.get("device", ""),
+                         "ppo_run": file, "ppo_policy": "dmp, full-pose corrections (learning.py)"}
             continue
         r = json.loads(Path(path).read_text())
         rows[r["env"]] = {"ppo_mean": r["success_rate_mean"], "ppo_std": r["success_rate_std"],
@@ -174,19 +195,60 @@ def _percent(x) -> str:
     return "n/a" if x is None else f"{100 * x:.1f}%"
 
 
+def _card(device: str) -> str:
+    for card in ("H100", "H200"):
+        if card in device:
+            return card
+    return device.split(":")[0] if device else "?"
+
+
 def markdown(table: dict) -> str:
-    lines = ["| env | steps | expert | random | DMP only | residual PPO (mean ± std, seeds) | the seed's |",
-             "|---|---|---|---|---|---|---|"]
+    merged = "merged_from" in table
+    lines = ["| env | steps | expert | random | DMP only | residual PPO (mean ± std, seeds) | PPO env steps, card "
+             + ("| episodes, device " if merged else "") + "| the seed's |",
+             "|---|---|---|---|---|---|---|---|" + ("---|" if merged else "")]
     for name, row in table["envs"].items():
         ppo = (f"{100 * row['ppo_mean']:.1f}% ± {100 * row['ppo_std']:.1f} ({row['ppo_seeds']})"
                if "ppo_mean" in row else "not run")
+        ppo_at = (f"{row['ppo_env_steps'] / 1e6:.2f}M, {_card(row.get('ppo_device', ''))}"
+                  if row.get("ppo_env_steps") else "")
+        source = f"| {row['episodes']}, {row['device']} " if merged else ""
         lines.append(f"| {name} | {row['episode_length']} | {_percent(row['expert'])} | {_percent(row['random'])} | "
-                     f"{_percent(row['dmp_only'])} | {ppo} | {SEED_RESULTS.get(name, '—')} |")
-    return (f"{table['episodes']} episodes per cell, success at the episode's end; device {table['device']}\n\n"
-            + "\n".join(lines) + "\n")
+                     f"{_percent(row['dmp_only'])} | {ppo} | {ppo_at} {source}| {SEED_RESULTS.get(name, '—')} |")
+    head = ("episodes and device per row (tables merged)" if merged
+            else f"{table['episodes']} episodes per cell; device {table['device']}")
+    return f"{head}; success at the episode's end\n\n" + "\n".join(lines) + "\n"
+
+
+def merge(paths: tuple[str, ...], ppo: dict[str, dict]) -> dict:
+    """One table from several of this script's JSON outputs: each row tagged with its table's episodes and
+    device, the PPO column replaced by `ppo` where given."""
+    table = {"merged_from": list(paths), "envs": {}, "skipped": {}}
+    for path in paths:
+        if not Path(path).is_file():
+            raise SystemExit(f"error: --merge {path}: no such file")
+        part = json.loads(Path(path).read_text())
+        if "envs" not in part:
+            raise SystemExit(f"error: --merge {path}: not a task_suite.py table (no 'envs')")
+        for name, row in part["envs"].items():
+            row = {k: v for k, v in row.items() if not k.startswith("ppo_")}
+            if "episode_length" not in row:  # tables from before it was recorded ran the task's own horizon
+                row["episode_length"] = part.get("args", {}).get("episode_length") or resolve(
+                    TrainConfig(env=name)).episode_length
+            table["envs"][name] = {**row, "episodes": part["episodes"], "device": part["device"]}
+        table["skipped"].update(part.get("skipped", {}))
+    order = [n for n in envs.names() if n in table["envs"]]
+    table["envs"] = {n: {**table["envs"][n], **ppo.get(n, {})} for n in order}
+    return table
 
 
 def main(args: Args) -> dict:
+    if args.merge:
+        table = merge(args.merge, ppo_rows(args.ppo_results))
+        write(table, Path(args.out))
+        print(markdown(table))
+        print(f"wrote {args.out} and {Path(args.out).with_suffix('.md')}")
+        return table
     names = list(args.envs) or envs.names()
     unknown = [n for n in names if n not in envs.names()]
     if unknown:

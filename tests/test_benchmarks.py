@@ -95,3 +95,33 @@ def test_strategies_grid_takes_a_cell_from_a_train_py_run_finished_or_stopped(ti
         strategies.parse_run(f"peg_insertion:linear={stopped_dir}")
     with pytest.raises(SystemExit, match="no metrics.jsonl"):
         strategies.row_from_run("peg_insertion", "linear_additive", tmp_path / "grid")
+
+
+def test_task_suite_merges_tables_measured_apart_with_their_episodes_and_devices(tmp_path):
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    import task_suite
+
+    def table(path, episodes, device, rows):
+        path.write_text(json.dumps({"episodes": episodes, "device": device, "skipped": {}, "envs": rows}))
+        return str(path)
+
+    row = lambda expert: {"episode_length": 50, "expert": expert, "random": 0.0, "dmp_only": 0.4}  # noqa: E731
+    a = table(tmp_path / "a.json", 1000, "cuda:0", {"peg_insertion": row(0.9), "gear_insertion": row(1.0)})
+    b = table(tmp_path / "b.json", 100, "cpu:0", {"peg_insertion": {**row(1.0), "ppo_mean": 0.1}})
+    learning = tmp_path / "table.json"  # benchmarks/learning.py's table: the full-pose PPO row is the column
+    learning.write_text(json.dumps([
+        {"corrections": "none", "policy": "DMP alone", "success_mean": 0.4, "success_std": 0.0, "per_seed": [0.4]},
+        {"corrections": "full_pose", "policy": "PPO", "success_mean": 0.97, "success_std": 0.03,
+         "per_seed": [0.94, 1.0], "env_steps_per_seed": 5120000, "device": "gpu:NVIDIA H100 80GB HBM3"}]))
+    out = task_suite.main(task_suite.Args(merge=(a, b), ppo_results=(f"peg_insertion={learning}",),
+                                          out=str(tmp_path / "all.json")))
+    assert list(out["envs"]) == ["gear_insertion", "peg_insertion"]  # the registry's order
+    peg = out["envs"]["peg_insertion"]
+    assert peg["expert"] == 1.0 and peg["episodes"] == 100 and peg["device"] == "cpu:0"  # the later table wins
+    assert peg["ppo_mean"] == 0.97 and peg["ppo_seeds"] == 2  # a stale PPO cell in a part is not kept
+    assert "ppo_mean" not in out["envs"]["gear_insertion"] and out["envs"]["gear_insertion"]["episodes"] == 1000
+    md = (tmp_path / "all.md").read_text()
+    assert "| 97.0% ± 3.0 (2) | 5.12M, H100 | 100, cpu:0 |" in md and "| not run |" in md
+    assert all(line.count("|") == md.splitlines()[2].count("|") for line in md.splitlines()[2:] if line)
+    with pytest.raises(SystemExit, match="no such file"):
+        task_suite.merge((str(tmp_path / "missing.json"),), {})
