@@ -47,9 +47,13 @@ class Args:
     num_envs: int = 256
     pieces: bool = True
     """Also the pieces (mjx_step ... evaluate), not only train.py's three programs."""
+    programs: bool = True
+    """Compile the pieces and train.py's programs per env (--no-programs: only the --xla-flags runs)."""
     xla_flags: bool = False
     """Also compile one PPO update under each of XLA_FLAG_VARIANTS (a subprocess each): compile s, run s,
     and whether the updated parameters are bitwise those of the default flags."""
+    xla_variants: tuple[str, ...] = ("default", "llvm_no_expensive_passes", "backend_opt_level_1")
+    """Which of XLA_FLAG_VARIANTS `--xla-flags` compiles (default first: the others compare to it)."""
     update_only: bool = False
     """Internal: compile and run one update, print JSON (the XLA-flag subprocesses)."""
     out: str = "benchmarks/results/cpu"
@@ -59,6 +63,8 @@ XLA_FLAG_VARIANTS = {
     "default": "",
     "llvm_no_expensive_passes": "--xla_llvm_disable_expensive_passes=true",
     "backend_opt_level_1": "--xla_backend_optimization_level=1",
+    # GPU: XLA times candidate kernels (GEMM algorithms, fusion tilings) while compiling; level 0 skips it.
+    "gpu_autotune_0": "--xla_gpu_autotune_level=0",
 }
 
 
@@ -125,7 +131,8 @@ def xla_flag_variants(args: Args) -> dict:
     import subprocess
 
     out = {}
-    for name, flags in XLA_FLAG_VARIANTS.items():
+    for name in args.xla_variants:
+        flags = XLA_FLAG_VARIANTS[name]
         cmd = [sys.executable, __file__, "--update-only", "--envs", args.envs[0], "--physics", args.physics[0],
                "--num-envs", str(args.num_envs)]
         p = subprocess.run(cmd, env={**os.environ, "XLA_FLAGS": flags}, capture_output=True, text=True)
@@ -163,11 +170,15 @@ def plot(record: dict, path: Path) -> None:
 
 
 def main(args: Args) -> None:
+    unknown = sorted(set(args.xla_variants) - set(XLA_FLAG_VARIANTS))
+    if unknown or "default" not in args.xla_variants:
+        raise SystemExit(f"--xla-variants {list(args.xla_variants)}: must include 'default' and name only "
+                         f"{sorted(XLA_FLAG_VARIANTS)} (unknown: {unknown})")
     if args.update_only:
         print(json.dumps(update_only(args)))
         return
     record: dict = {"args": dataclasses.asdict(args), "machine": common.machine(), "rows": []}
-    for env_name in args.envs:
+    for env_name in args.envs if args.programs else ():
         for physics in args.physics:
             row = measure(args, env_name, physics)
             record["rows"].append(row)
@@ -177,8 +188,9 @@ def main(args: Args) -> None:
     record["machine_after"] = common.machine()
     out = Path(args.out)
     common.write_json(out, "compile_time", record)
-    plot(record, out / "compile_time.png")
-    print(f"wrote {out / 'compile_time.json'} and .png")
+    if record["rows"]:
+        plot(record, out / "compile_time.png")
+    print(f"wrote {out / 'compile_time.json'}" + (" and .png" if record["rows"] else ""))
 
 
 if __name__ == "__main__":

@@ -125,3 +125,14 @@ def test_task_suite_merges_tables_measured_apart_with_their_episodes_and_devices
     assert all(line.count("|") == md.splitlines()[2].count("|") for line in md.splitlines()[2:] if line)
     with pytest.raises(SystemExit, match="no such file"):
         task_suite.merge((str(tmp_path / "missing.json"),), {})
+
+
+def test_compile_time_refuses_unknown_xla_variants_and_runs_none_without_default(tmp_path):
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    import compile_time
+
+    for bad, hint in [(("default", "gpu_autotune_9"), "unknown: \\['gpu_autotune_9'\\]"),
+                      (("gpu_autotune_0",), "must include 'default'")]:
+        with pytest.raises(SystemExit, match=hint):
+            compile_time.main(compile_time.Args(xla_variants=bad, out=str(tmp_path)))
+    assert not any(tmp_path.iterdir())  # refused before anything was compiled or written
