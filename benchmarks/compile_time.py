@@ -2,6 +2,8 @@
 
     python benchmarks/compile_time.py --out DIR                       # peg, ~6 min on a 2-core CPU
     python benchmarks/compile_time.py --envs peg_insertion gear_insertion rj45_insertion --out DIR
+    python benchmarks/compile_time.py --no-programs --xla-flags --xla-variants default gpu_autotune_0 --out DIR
+        # one PPO update compiled under each XLA_FLAGS variant, a process each: compile s, run s, same params?
 
 Each piece is traced (`lower`) and compiled (`compile`) separately, with JAX's persistent cache off:
 - mjx_step: one batched `mjx.step` (the physics every other piece contains);
