@@ -43,11 +43,61 @@ def over_seeds(fn, n_seeds: int, spmd_axis_name: str | None = None):
     return single
 
 
+
+def compile_programs(ppo, n_seeds: int, mesh, keys, threads: bool = False) -> dict:
+    """train.py's three programs for `n_seeds` seeds on `mesh`, compiled ahead of time: `init` (keys ->
+    state), `train_updates` (a chunk of updates) and `evaluate` ((state, zero_residual flags) -> metrics;
+    one program for the prior's row and every chunk's evaluation). Each is traced and lowered in turn
+    (Python), then XLA compiles the three one after another, or with `threads` in parallel threads
+    (`benchmarks/compile_time.py --compile-threads` compares the two; on a 2-core CPU, where XLA's compile
+    already uses both cores, threads measured 1.02x the sequential time; not yet measured on a GPU).
+    Also returns the state's shape and shardings and `timings` (s): lower, compile, total."""
+    import concurrent.futures
+
+    import jax
+    import jax.numpy as jnp
+
+    from rlfd import sharding
+
+    axis = sharding.SEED_AXIS
+    t0 = time.perf_counter()
+    # One function object for the shape and the compile: jit's tracing cache then traces init once.
+    init_fn = over_seeds(ppo.init, n_seeds, axis)
+    state_shape = jax.eval_shape(init_fn, keys)
+    state_sharding = sharding.train_state_shardings(state_shape, mesh)
+    replicated = sharding.replicated(mesh)
+    flag_sharding = sharding.seed_sharding(mesh)
+    lowered = {
+        "init": jax.jit(init_fn, out_shardings=state_sharding).lower(keys),
+        "train_updates": jax.jit(over_seeds(ppo.train_updates, n_seeds, axis), in_shardings=(state_sharding,),
+                                 out_shardings=(state_sharding, replicated)).lower(state_shape),
+        "evaluate": jax.jit(over_seeds(lambda s_z: ppo.evaluate(*s_z), n_seeds, axis),
+                            in_shardings=((state_sharding, flag_sharding),), out_shardings=replicated).lower(
+            (state_shape, jax.ShapeDtypeStruct((n_seeds,), jnp.bool_))),
+    }
+    t_lowered = time.perf_counter()
+
+    def timed_compile(low):
+        t = time.perf_counter()
+        return low.compile(), time.perf_counter() - t
+
+    if threads:  # XLA compiles outside the GIL
+        with concurrent.futures.ThreadPoolExecutor(len(lowered)) as pool:
+            futures = {name: pool.submit(timed_compile, low) for name, low in lowered.items()}
+            compiled = {name: f.result() for name, f in futures.items()}
+    else:
+        compiled = {name: timed_compile(low) for name, low in lowered.items()}
+    t_done = time.perf_counter()
+    return {**{name: c for name, (c, _) in compiled.items()}, "state_shape": state_shape,
+            "state_sharding": state_sharding, "flag_sharding": flag_sharding, "threads": threads,
+            "timings": {"lower_s": t_lowered - t0, "compile_s": t_done - t_lowered, "total_s": t_done - t0,
+                        "compile_s_per_program": {name: s for name, (_, s) in compiled.items()}}}
+
+
 def run(config, progress: bool = True, resume: bool = False) -> dict:
     """Trains `config` and writes its outputs; returns the results dict (also results.json).
     With `resume`, continues from the newest readable checkpoint in `config.out`."""
     import jax
-    import jax.numpy as jnp
     from tqdm import tqdm
 
     from rlfd import results as results_lib
@@ -78,22 +128,11 @@ def run(config, progress: bool = True, resume: bool = False) -> dict:
     ppo = PPO(config, env, mesh, experiment.initial_policy)
     keys = sharding.put(np.stack([np.asarray(jax.random.PRNGKey(s)) for s in seeds]), sharding.seed_sharding(mesh))
     n = len(seeds)
-    axis = sharding.SEED_AXIS
-    # One function object for the shape and the compile: jit's tracing cache then traces init once.
-    init_fn = over_seeds(ppo.init, n, axis)
     t_compile = time.time()
-    state_shape = jax.eval_shape(init_fn, keys)
-    state_sharding = sharding.train_state_shardings(state_shape, mesh)
+    programs = compile_programs(ppo, n, mesh, keys)
+    init, updates, evaluate = programs["init"], programs["train_updates"], programs["evaluate"]
+    flag_sharding = programs["flag_sharding"]
     replicated = sharding.replicated(mesh)
-    init = jax.jit(init_fn, out_shardings=state_sharding).lower(keys).compile()
-    updates = jax.jit(over_seeds(ppo.train_updates, n, axis), in_shardings=(state_sharding,),
-                      out_shardings=(state_sharding, replicated)).lower(state_shape).compile()
-    # One evaluation program, the residual zeroed or not by a traced flag: the baseline row (the base policy
-    # alone; for refined RL the cloned MLP before PPO) and every chunk's evaluation.
-    flag_sharding = sharding.seed_sharding(mesh)
-    evaluate = jax.jit(over_seeds(lambda s_z: ppo.evaluate(*s_z), n, axis),
-                       in_shardings=((state_sharding, flag_sharding),), out_shardings=replicated).lower(
-        (state_shape, jax.ShapeDtypeStruct((n,), jnp.bool_))).compile()
     refined = config.strategy == "refined"
     prior_only = sharding.put(np.full(n, not refined), flag_sharding)
     with_residual = sharding.put(np.zeros(n, bool), flag_sharding)
@@ -176,6 +215,7 @@ def run(config, progress: bool = True, resume: bool = False) -> dict:
         "env_steps_total": env_steps * len(seeds),
         "wall_time_s": round(time.time() - t_start, 2),
         "compile_time_s": round(compile_time, 2),
+        "compile_threads": programs["threads"],
         "train_time_s": round(train_time, 2),
         "resumed_from_chunk": start if resume else None,
         "env_steps_per_s": round(trained * len(seeds) / max(train_time, 1e-9), 1),

@@ -43,10 +43,10 @@ from brax.envs import base as brax_base  # noqa: E402
 from brax.training.agents.ppo import networks as ppo_networks  # noqa: E402
 
 from envs.base import State  # noqa: E402
-from rlfd import evaluation  # noqa: E402
+from rlfd import evaluation, sharding  # noqa: E402
 from rlfd.config import TrainConfig  # noqa: E402
 from rlfd.ppo import PPO, make_networks  # noqa: E402
-from train import over_seeds  # noqa: E402
+from train import compile_programs  # noqa: E402
 
 EVAL_KEY = 10_000  # the fresh episodes both final policies are judged on
 
@@ -130,26 +130,39 @@ def train_config(args: Args, num_timesteps: int, seeds: int = 1) -> TrainConfig:
                        unroll_length=args.unroll_length, episode_length=args.episode_length, seeds=seeds)
 
 
+_EVALUATORS: dict = {}
+
+
 def final_success(env, config: TrainConfig, normalizer, policy_params, networks) -> float:
-    """Deterministic success of a trained policy on the shared fresh episodes."""
-    policy = ppo_networks.make_inference_fn(networks)((normalizer, policy_params), deterministic=True)
-    act = lambda obs: policy(obs, jax.random.PRNGKey(0))[0]  # noqa: E731
+    """Deterministic success of a trained policy on the shared fresh episodes. One compiled evaluator per
+    env and episode count serves every run (all networks come from the same make_networks config)."""
+    key = (id(env), config.eval_episodes, config.episode_length)
+    if key not in _EVALUATORS:
+        make_policy = ppo_networks.make_inference_fn(networks)
+
+        def success(normalizer, policy_params, keys):
+            policy = make_policy((normalizer, policy_params), deterministic=True)
+            act = lambda obs: policy(obs, jax.random.PRNGKey(0))[0]  # noqa: E731
+            return evaluation.evaluate(env, act, keys, config.episode_length)["success"]
+
+        _EVALUATORS[key] = jax.jit(success)
     keys = jax.random.split(jax.random.PRNGKey(EVAL_KEY), config.eval_episodes)
-    run = jax.jit(lambda k: evaluation.evaluate(env, act, k, config.episode_length)["success"])
-    return float(run(keys))
+    return float(_EVALUATORS[key](normalizer, policy_params, keys))
 
 
 # ---------------------------------------------------------------------------- ours
 def run_ours(config: TrainConfig, env) -> dict:
     t0 = time.perf_counter()
-    ppo = PPO(config, env)
+    mesh = sharding.make_mesh(1, config.seeds)  # what train.py builds on one device
+    ppo = PPO(config, env, mesh)
     keys = jnp.stack([jax.random.PRNGKey(s) for s in range(config.seeds)])
-    state = jax.jit(over_seeds(ppo.init, config.seeds))(keys)
-    # train.py's programs: the updates, and one evaluation program (its flag zeroes the residual).
-    updates = jax.jit(over_seeds(ppo.train_updates, config.seeds)).lower(state).compile()
+    # train.py's programs, compiled its way: init, the updates, and one evaluation program (its flag
+    # zeroes the residual).
+    programs = compile_programs(ppo, config.seeds, mesh, keys)
+    updates, evaluate = programs["train_updates"], programs["evaluate"]
+    state = jax.block_until_ready(programs["init"](keys))
     flags = jnp.zeros((config.seeds,), bool)
-    evaluate = jax.jit(over_seeds(lambda s_z: ppo.evaluate(*s_z), config.seeds)).lower((state, flags)).compile()
-    compile_s = time.perf_counter() - t0
+    compile_s = time.perf_counter() - t0  # the programs compiled and init run (its warm-up included)
     chunk_s, evals = [], []
     for _ in range(config.num_evals):
         t = time.perf_counter()
@@ -163,6 +176,7 @@ def run_ours(config: TrainConfig, env) -> dict:
     success = [final_success(env, config, pick(state.normalizer, i), pick(state.params.policy, i), ppo.networks)
                for i in range(config.seeds)]
     return {"env_steps": config.total_env_steps, "seeds": config.seeds, "compile_s": compile_s,
+            "compile_threads": programs["threads"], "compile_timings": programs["timings"],
             "time_to_first_eval_s": compile_s + chunk_s[0], "wall_s": wall, "chunk_s": chunk_s,
             "env_steps_per_s": steady, "train_eval_success": evals, "final_success": success}
 
@@ -222,10 +236,16 @@ def part_sweep(args: Args) -> dict:
     config = train_config(args, steps, seeds=args.sweep_seeds)
     env = common.residual_env(config, args.physics)
     ours = run_ours(config, env)
+    print(f"ours, {config.seeds} seeds in one vmap: wall {ours['wall_s']:.1f} s (compile {ours['compile_s']:.1f} s), "
+          f"success {ours['final_success']}", flush=True)
     single = dataclasses.replace(config, seeds=1)
-    t0 = time.perf_counter()
-    brax_runs = [run_brax(single, env, seed=s) for s in range(args.sweep_seeds)]
-    brax_wall = time.perf_counter() - t0
+    brax_runs = []
+    for s in range(args.sweep_seeds):  # printed as they finish: a run cut short still shows its part
+        brax_runs.append(run_brax(single, env, seed=s))
+        print(f"Brax run {s}: wall {brax_runs[-1]['wall_s']:.1f} s, success {brax_runs[-1]['final_success']}",
+              flush=True)
+    # Both walls leave out the final-success evaluation on the shared episodes.
+    brax_wall = sum(r["wall_s"] for r in brax_runs)
     return {"ours": ours, "brax_runs": brax_runs, "brax_wall_s": brax_wall,
             "targets": {"sweep_speedup (>= 3)": brax_wall / ours["wall_s"]}}
 

@@ -11,7 +11,9 @@ Each piece is traced (`lower`) and compiled (`compile`) separately, with JAX's p
 - unroll: `unroll_length` env steps with the policy (acting.generate_unroll);
 - update: one PPO update (unroll + normaliser + GAE + SGD epochs);
 - evaluate: the deterministic evaluation (eval_episodes x episode_length);
-- init, train_updates, evaluate: the three programs train.py compiles, with their total. The physics is in
+- init, train_updates, evaluate: the three programs train.py compiles (train.compile_programs, one after
+another; `--compile-threads` also times them compiled in parallel threads), with
+their total. The physics is in
 each: the normaliser's warm-up, the unroll, and the evaluation (one program, a traced flag zeroing the
 residual for the prior's row). Until session 7 the evaluation was compiled twice, inside the chunk and on
 its own; `physics="c"` rows show the same programs without MJX inside.
@@ -35,7 +37,8 @@ from brax.training import acting  # noqa: E402
 
 from envs.base import mjx  # noqa: E402
 from rlfd.ppo import PPO  # noqa: E402
-from train import over_seeds  # noqa: E402
+from rlfd import sharding  # noqa: E402
+from train import compile_programs, over_seeds  # noqa: E402
 
 jax.config.update("jax_enable_compilation_cache", False)  # measure compiles, not cache loads
 
@@ -49,6 +52,9 @@ class Args:
     num_envs: int = 256
     pieces: bool = True
     """Also the pieces (mjx_step ... evaluate), not only train.py's three programs."""
+    compile_threads: bool = False
+    """Also compile train.py's three programs in parallel threads (train.compile_programs(threads=True)),
+    beside one after another (what train.py does)."""
     programs: bool = True
     """Compile the pieces and train.py's programs per env (--no-programs: only the --xla-flags runs)."""
     xla_flags: bool = False
@@ -81,12 +87,13 @@ def lower_compile(fn, *args) -> dict:
 def measure(args: Args, env_name: str, physics: str) -> dict:
     config = common.train_config(env=env_name, num_envs=args.num_envs, seeds=args.seeds)
     env = common.residual_env(config, physics)
-    ppo = PPO(config, env)
+    mesh = sharding.make_mesh(1, args.seeds)  # what train.py builds on one device
+    ppo = PPO(config, env, mesh)
     keys = jnp.stack([jax.random.PRNGKey(s) for s in range(args.seeds)])
-    state = jax.jit(over_seeds(ppo.init, args.seeds))(keys)
-    one = jax.tree.map(lambda x: x[0], state)  # one seed's state, for the pieces
     row: dict = {"env": env_name, "physics": physics, "seeds": args.seeds, "num_envs": args.num_envs, "pieces": {}}
     if args.pieces:
+        state = jax.jit(over_seeds(ppo.init, args.seeds))(keys)
+        one = jax.tree.map(lambda x: x[0], state)  # one seed's state, for the pieces
         pieces = row["pieces"]
         if physics == "mjx":
             pieces["mjx_step"] = lower_compile(jax.vmap(mjx.step, in_axes=(None, 0)), env.env.mjx_model,
@@ -99,12 +106,17 @@ def measure(args: Args, env_name: str, physics: str) -> dict:
                                              extra_fields=("truncation", "episode_end", "episode_success")), one)
         pieces["update"] = lower_compile(ppo.update, one)
         pieces["evaluate"] = lower_compile(ppo.evaluate, one)
-    programs = {"init": lower_compile(over_seeds(ppo.init, args.seeds), keys),
-                "train_updates": lower_compile(over_seeds(ppo.train_updates, args.seeds), state),
-                "evaluate": lower_compile(over_seeds(lambda s_z: ppo.evaluate(*s_z), args.seeds),
-                                          (state, jnp.ones((args.seeds,), bool)))}
-    row["train_py_programs"] = programs
-    row["train_py_compile_s"] = sum(p["total_s"] for p in programs.values())
+    # train.py's own path (train.compile_programs): the three programs traced and lowered in turn, then
+    # compiled one after another; with --compile-threads also in parallel threads.
+    sequential = compile_programs(ppo, args.seeds, mesh, keys, threads=False)["timings"]
+    row["train_py_lower_s"] = sequential["lower_s"]
+    row["train_py_programs"] = {name: {"compile_s": t} for name, t in sequential["compile_s_per_program"].items()}
+    row["train_py_compile_s"] = sequential["total_s"]
+    if args.compile_threads:
+        threaded = compile_programs(ppo, args.seeds, mesh, keys, threads=True)["timings"]
+        row["train_py_threads"] = threaded
+        row["train_py_compile_threads_s"] = threaded["total_s"]
+        row["threads_over_sequential"] = threaded["total_s"] / sequential["total_s"]
     return row
 
 
@@ -155,7 +167,11 @@ def plot(record: dict, path: Path) -> None:
     fig, axes = plt.subplots(1, len(rows), figsize=(6 * len(rows), 4.5), squeeze=False)
     for ax, row in zip(axes[0], rows):
         items = {**{f"piece: {k}": v for k, v in row["pieces"].items()},
-                 **{f"train.py: {k}": v for k, v in row["train_py_programs"].items()}}
+                 "train.py: trace + lower (3 programs)": {"lower_s": row["train_py_lower_s"], "compile_s": 0.0},
+                 **{f"train.py: {k}": {"lower_s": 0.0, **v} for k, v in row["train_py_programs"].items()}}
+        if "train_py_threads" in row:
+            t = row["train_py_threads"]
+            items["train.py: 3 programs, threads"] = {"lower_s": t["lower_s"], "compile_s": t["compile_s"]}
         names = list(items)
         lower = [items[n]["lower_s"] for n in names]
         comp = [items[n]["compile_s"] for n in names]
@@ -163,7 +179,10 @@ def plot(record: dict, path: Path) -> None:
         ax.barh(names, comp, left=lower, label="XLA compile")
         ax.invert_yaxis()
         ax.set_xlabel("s")
-        ax.set_title(f"{row['env']} ({row['physics']}): train.py compiles {row['train_py_compile_s']:.0f} s")
+        title = f"{row['env']} ({row['physics']}): train.py compiles {row['train_py_compile_s']:.0f} s"
+        if "train_py_compile_threads_s" in row:
+            title += f", {row['train_py_compile_threads_s']:.0f} s in threads"
+        ax.set_title(title)
         ax.legend()
     fig.suptitle(f"compile time on {record['machine']['device']} (load {record['machine']['load_average_1min']})")
     fig.tight_layout()

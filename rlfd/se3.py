@@ -4,9 +4,12 @@ Poses are `jaxlie.SE3` in one fixed frame (for the velocity tasks: the hole fram
 point). Tangent vectors are in jaxlie's order `[translation part (3), rotation part (3)]`.
 
 - The chart at a goal: `x̂ = Log(H_goal⁻¹ H)`.
-- Chart velocity -> body twist: jaxlie's `T.jlog()` is `d Log(T Exp(ξ)) / dξ` at ξ = 0, the inverse right
-  Jacobian `J_r⁻¹(x̂)`. A body twist `ω_b` (`Ḣ = H ω_b^`) gives `dx̂ = jlog ω_b` (`H_goal` is constant, so
-  `T = H_goal⁻¹ H` has the same body twist as H), hence `ω_b = solve(jlog, dx̂)`.
+- Chart velocity -> body twist: `jlog(T) = d Log(T Exp(ξ)) / dξ` at ξ = 0 (jaxlie's `T.jlog()` convention),
+  the inverse right Jacobian `J_r⁻¹(x̂)`. A body twist `ω_b` (`Ḣ = H ω_b^`) gives `dx̂ = jlog ω_b`
+  (`H_goal` is constant, so `T = H_goal⁻¹ H` has the same body twist as H), hence `ω_b = solve(jlog, dx̂)`.
+  `jlog` here is that derivative by forward-mode autodiff of jaxlie's Log: jaxlie 1.5's closed-form
+  `SE3.jlog()` loses float32 accuracy just above its small-angle switch (entries off by up to 0.16 at
+  3.5e-3 rad, 4e-3 at 1e-2 rad; tests/test_se3.py), where the autodiff form stays within 5e-8.
 - Body twist -> world (spatial) twist: `Ad_H ω_b`, i.e. `Ḣ H⁻¹ = (Ad_H ω_b)^`.
 - A spatial twist's linear part is the velocity of the point at the frame's origin, not of the body:
   the body origin moves at `ṗ = v + ω × p` (= `R v_b`). The velocity tasks take `[ṗ, ω]`.
@@ -44,14 +47,23 @@ def skew(w: jax.Array) -> jax.Array:
     return jnp.array([[0.0, -w[2], w[1]], [w[2], 0.0, -w[0]], [-w[1], w[0], 0.0]], dtype=w.dtype)
 
 
+def jlog(t: jaxlie.SE3) -> jax.Array:
+    """d Log(T Exp(ξ)) / dξ at ξ = 0 (6, 6), the inverse right Jacobian J_r⁻¹(Log T): jaxlie's `T.jlog()`,
+    by autodiff of its Log (accurate in float32 at every angle inside the chart; the closed form is not).
+    Outside the chart (angle within CHART_ANGLE_MARGIN of π) Log's derivative is not finite, and the
+    closed form, finite there, is kept: callers mask the rotation part at the cut anyway."""
+    autodiff = jax.jacfwd(lambda xi: (t @ jaxlie.SE3.exp(xi)).log())(jnp.zeros(6, t.wxyz_xyz.dtype))
+    return jnp.where(in_chart(t.log()), autodiff, t.jlog())
+
+
 def chart_velocity_to_body_twist(goal: jaxlie.SE3, current: jaxlie.SE3, dx_hat: jax.Array) -> jax.Array:
     """The body twist ω_b = J_r(x̂) dx̂ whose motion changes the chart at rate dx̂ (exact, any direction)."""
-    return jnp.linalg.solve((goal.inverse() @ current).jlog(), dx_hat)
+    return jnp.linalg.solve(jlog(goal.inverse() @ current), dx_hat)
 
 
 def body_twist_to_chart_velocity(goal: jaxlie.SE3, current: jaxlie.SE3, body_twist: jax.Array) -> jax.Array:
     """dx̂ = J_r⁻¹(x̂) ω_b: the chart's rate of change under a body twist."""
-    return (goal.inverse() @ current).jlog() @ body_twist
+    return jlog(goal.inverse() @ current) @ body_twist
 
 
 def body_to_world_twist(current: jaxlie.SE3, body_twist: jax.Array) -> jax.Array:

@@ -21,12 +21,12 @@ SETTINGS = settings(max_examples=40, deadline=None)
 seeds = st.integers(0, 2**31 - 1)
 
 
-def random_pose(key, scale=0.2, max_angle=math.pi - 0.05):
-    """A pose with translation ~ scale and rotation angle below max_angle (inside the chart)."""
+def random_pose(key, scale=0.2, max_angle=math.pi - 0.05, min_angle=0.0):
+    """A pose with translation ~ scale and rotation angle in [min_angle, max_angle) (inside the chart)."""
     k1, k2, k3 = jax.random.split(key, 3)
     axis = jax.random.normal(k1, (3,))
     axis = axis / jnp.linalg.norm(axis)
-    angle = jax.random.uniform(k2, (), minval=0.0, maxval=max_angle)
+    angle = jax.random.uniform(k2, (), minval=min_angle, maxval=max_angle)
     p = scale * jax.random.normal(k3, (3,))
     return jaxlie.SE3.from_rotation_and_translation(jaxlie.SO3.exp(axis * angle), p)
 
@@ -86,11 +86,40 @@ def test_adjoint_maps_body_twists_to_world_twists(seed):
 @SETTINGS
 @given(seeds)
 def test_jlog_is_the_derivative_of_log_under_right_perturbation(seed):
-    """jaxlie's convention: T.jlog() = d Log(T Exp(ξ)) / dξ at 0 (what the pull-back inverts)."""
+    """jaxlie's convention: T.jlog() = d Log(T Exp(ξ)) / dξ at 0 (what the pull-back inverts). Angles from
+    0.05 rad: below that jaxlie's closed form loses accuracy (next test), which a 1e-8 check would catch
+    instead of the convention (the left Jacobian differs by O(angle), 0.18 in a typical entry)."""
     with enable_x64():
-        t = random_pose(jax.random.PRNGKey(seed))
+        t = random_pose(jax.random.PRNGKey(seed), min_angle=0.05)
         numeric = jax.jacfwd(lambda xi: (t @ jaxlie.SE3.exp(xi)).log())(jnp.zeros(6))
         np.testing.assert_allclose(t.jlog(), numeric, atol=1e-8)
+
+
+def test_jlog_is_accurate_in_float32_where_jaxlies_closed_form_is_not():
+    """se3.jlog (autodiff of jaxlie's Log) against the float64 derivative, over rotation angles 1e-6 to
+    3 rad in float32 (training's dtype): within 1e-5 everywhere (measured 4e-6 at worst). jaxlie 1.5's closed-form SE3.jlog() is
+    off by more than 0.05 just above its small-angle switch (measured: 0.16 at 3.5e-3 rad), which is why
+    the pull-back does not use it."""
+    angles = np.logspace(-6, math.log10(3.0), 200)
+    axis = np.array([0.3, -0.5, 0.8]) / np.linalg.norm([0.3, -0.5, 0.8])
+    p = np.array([0.1, -0.2, 0.15])
+
+    def errors(dtype):
+        def one(angle):
+            t = jaxlie.SE3.from_rotation_and_translation(jaxlie.SO3.exp(jnp.asarray(axis * angle, dtype)),
+                                                         jnp.asarray(p, dtype))
+            return se3.jlog(t), t.jlog()
+        return jax.jit(jax.vmap(one))(jnp.asarray(angles, dtype))
+
+    with enable_x64():
+        truth, _ = errors(jnp.float64)
+        truth = np.asarray(truth)
+    ours, closed_form = (np.asarray(x, np.float64) for x in errors(jnp.float32))
+    ours_error = np.abs(ours - truth).max(axis=(1, 2))
+    closed_error = np.abs(closed_form - truth).max(axis=(1, 2))
+    assert ours_error.max() < 1e-5, (ours_error.max(), angles[ours_error.argmax()])
+    assert closed_error.max() > 0.05  # the reason for se3.jlog; if jaxlie fixes it, this says so
+
 
 
 @SETTINGS

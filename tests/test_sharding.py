@@ -73,7 +73,7 @@ def test_bad_device_flags_exit_2_with_one_line(args, message, tmp_path, capsys):
 # ----------------------------------------------------- a sweep over 4 simulated devices against each seed alone
 def _four_device_child(out_path: str) -> None:
     """In a process with 4 CPU devices: init and one PPO update of 4 seeds, one per device, against each
-    seed alone on 1 device."""
+    seed alone on 1 device; and of one seed with its envs over the 4 devices against it on 1 device."""
     import jax
 
     from rlfd import sharding
@@ -110,6 +110,15 @@ def _four_device_child(out_path: str) -> None:
                    for x, y in zip(leaves(a), leaves(b)) if x.size and np.issubdtype(x.dtype, np.floating))
 
     _, init_1, update_1, _ = programs(1, 1)
+    # One seed's envs over the 4 devices (gradients and statistics averaged across them) against 1 device.
+    env_mesh, init_env, update_env, env_keys = programs(4, 1)
+    (env_next, env_metrics) = update_env(init_env(env_keys))
+    (one_next, one_metrics) = update_1(init_1(np.asarray(jax.random.PRNGKey(0))[None]))
+    env_sharded = {"mesh": dict(env_mesh.shape), "obs_sharding": list(env_next.env_state.obs.sharding.spec),
+                   "params_max_rel": max_rel(one_next.params, env_next.params),
+                   "env_state_max_rel": max_rel(one_next.env_state, env_next.env_state),
+                   "metrics": {k: [float(np.asarray(one_metrics[k])[0]), float(np.asarray(env_metrics[k])[0])]
+                               for k in one_metrics}}
     mesh, init_sweep, update_sweep, keys = programs(4, 4)
     sweep = init_sweep(keys)
     (sweep_next, sweep_metrics) = update_sweep(sweep)
@@ -138,11 +147,13 @@ def _four_device_child(out_path: str) -> None:
     restore = {"bitwise": bitwise(restored, sweep_next), "metadata": metadata,
                "one_device": all(len(x.sharding.device_set) == 1 for x in jax.tree.leaves(restored))}
     Path(out_path).write_text(json.dumps({"mesh": dict(mesh.shape), "seeds": seeds, "restore": restore,
+                                          "env_sharded": env_sharded,
                                           "env_state_sharding": list(sweep.env_state.obs.sharding.spec)}))
 
 
 def test_four_seeds_over_4_devices_match_each_seed_alone(tmp_path):
-    """... and the sweep's checkpoint, saved sharded over 4 devices, restores bitwise onto 1."""
+    """... one seed's envs over the 4 devices match that seed on one device up to float sums, and the
+    sweep's checkpoint, saved sharded over 4 devices, restores bitwise onto 1."""
     out = tmp_path / "four_devices.json"
     env = _env(4)
     # Both sides compile in the child with the same flags; unoptimised, they compile about a third faster.
@@ -161,6 +172,13 @@ def test_four_seeds_over_4_devices_match_each_seed_alone(tmp_path):
     losses = [s["metrics"]["total_loss"][1] for s in r["seeds"]]
     assert len(set(losses)) == 4  # four different runs
     assert r["restore"] == {"bitwise": True, "metadata": {"chunk": 0}, "one_device": True}
+    # One seed's envs split over 4 devices: the unsharded run's numbers up to the order of float sums.
+    e = r["env_sharded"]
+    assert e["mesh"] == {"seed": 1, "env": 4} and e["obs_sharding"] == ["seed", "env"], e
+    assert e["params_max_rel"] < 1e-3 and e["env_state_max_rel"] < 1e-3, e
+    for name in ("total_loss", "policy_loss", "v_loss", "entropy_loss", "kl_mean"):
+        a, b = e["metrics"][name]
+        assert b == pytest.approx(a, rel=1e-3, abs=1e-8), (name, a, b)
 
 
 # ----------------------------------------------------------------- two processes over loopback
