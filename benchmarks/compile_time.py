@@ -112,6 +112,8 @@ def measure(args: Args, env_name: str, physics: str) -> dict:
     row["train_py_lower_s"] = sequential["lower_s"]
     row["train_py_programs"] = {name: {"compile_s": t} for name, t in sequential["compile_s_per_program"].items()}
     row["train_py_compile_s"] = sequential["total_s"]
+    print(f"{env_name} ({physics}): train.py's programs one after another {sequential['total_s']:.1f} s "
+          f"(lower {sequential['lower_s']:.1f} s)", flush=True)
     if args.compile_threads:
         threaded = compile_programs(ppo, args.seeds, mesh, keys, threads=True)["timings"]
         row["train_py_threads"] = threaded
