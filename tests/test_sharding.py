@@ -175,10 +175,12 @@ def test_four_seeds_over_4_devices_match_each_seed_alone(tmp_path):
     # One seed's envs split over 4 devices: the unsharded run's numbers up to the order of float sums.
     e = r["env_sharded"]
     assert e["mesh"] == {"seed": 1, "env": 4} and e["obs_sharding"] == ["seed", "env"], e
-    assert e["params_max_rel"] < 1e-3 and e["env_state_max_rel"] < 1e-3, e
+    # Measured on this 2-core CPU: env states equal (the unroll starts from the same parameters), parameters
+    # within 2.2e-5 of their scale, the total loss within 1.7e-5 relative.
+    assert e["env_state_max_rel"] < 1e-6 and e["params_max_rel"] < 2e-4, e
     for name in ("total_loss", "policy_loss", "v_loss", "entropy_loss", "kl_mean"):
         a, b = e["metrics"][name]
-        assert b == pytest.approx(a, rel=1e-3, abs=1e-8), (name, a, b)
+        assert b == pytest.approx(a, rel=2e-4, abs=1e-8), (name, a, b)
 
 
 # ----------------------------------------------------------------- two processes over loopback
