@@ -46,8 +46,10 @@ def over_seeds(fn, n_seeds: int, spmd_axis_name: str | None = None):
 
 def compile_programs(ppo, n_seeds: int, mesh, keys, threads: bool = False) -> dict:
     """train.py's three programs for `n_seeds` seeds on `mesh`, compiled ahead of time: `init` (keys ->
-    state), `train_updates` (a chunk of updates) and `evaluate` ((state, zero_residual flags) -> metrics;
-    one program for the prior's row and every chunk's evaluation). Each is traced and lowered in turn
+    state; no physics but the envs' reset), `train_updates` (a chunk of updates) and `evaluate` ((state,
+    zero_residual flags) -> (metrics, observation statistics); one program for the prior's row, whose
+    statistics seed the normaliser (PPO.with_prior_statistics), and every chunk's evaluation). The
+    physics is compiled into two of them. Each is traced and lowered in turn
     (Python), then XLA compiles the three one after another, or with `threads` in parallel threads
     (`benchmarks/compile_time.py --compile-threads` compares the two; on a 2-core CPU, where XLA's compile
     already uses both cores, threads measured 1.02x the sequential time; not yet measured on a GPU).
@@ -71,8 +73,9 @@ def compile_programs(ppo, n_seeds: int, mesh, keys, threads: bool = False) -> di
         "init": jax.jit(init_fn, out_shardings=state_sharding).lower(keys),
         "train_updates": jax.jit(over_seeds(ppo.train_updates, n_seeds, axis), in_shardings=(state_sharding,),
                                  out_shardings=(state_sharding, replicated)).lower(state_shape),
-        "evaluate": jax.jit(over_seeds(lambda s_z: ppo.evaluate(*s_z), n_seeds, axis),
-                            in_shardings=((state_sharding, flag_sharding),), out_shardings=replicated).lower(
+        "evaluate": jax.jit(over_seeds(lambda s_z: ppo.evaluate_and_observe(*s_z), n_seeds, axis),
+                            in_shardings=((state_sharding, flag_sharding),),
+                            out_shardings=(replicated, state_sharding.normalizer)).lower(
             (state_shape, jax.ShapeDtypeStruct((n_seeds,), jnp.bool_))),
     }
     t_lowered = time.perf_counter()
@@ -139,8 +142,9 @@ def run(config, progress: bool = True, resume: bool = False) -> dict:
     compile_time = time.time() - t_compile
     sharding.barrier("compiled")  # several processes: all compiled before the first collective
     state = init(keys)
-
-    base = jax.device_get(evaluate((state, prior_only)))
+    base, statistics = evaluate((state, prior_only))
+    state = ppo.with_prior_statistics(state, statistics)  # before any resume: a restore replaces it
+    base = jax.device_get(base)
     checkpointer = Checkpointer(out / "checkpoints")
     rows: list[dict] = []
     start = 0
@@ -157,7 +161,7 @@ def run(config, progress: bool = True, resume: bool = False) -> dict:
     for i in bar:
         t0 = time.time()
         state, metrics = updates(state)
-        evaluated = evaluate((state, with_residual))  # queued behind the updates: no host sync between
+        evaluated, _ = evaluate((state, with_residual))  # queued behind the updates: no host sync between
         metrics, evaluated = jax.device_get((metrics, evaluated))
         metrics.update({f"eval_{k}": v for k, v in evaluated.items()})
         train_time += time.time() - t0

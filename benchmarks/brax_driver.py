@@ -18,7 +18,8 @@ What is compared:
   compiled epoch from it: the comparison is Brax's best case.
 
 Brax differs in two ways that are its design, not this adapter's: its AutoResetWrapper replays each env's
-first episode forever (ours draws a fresh one), and it has no normaliser warm-up.
+first episode forever (ours draws a fresh one), and its normaliser starts empty (ours starts from the
+prior's evaluation episodes).
 Compatibility: brax 0.14.2 calls `jax.device_put_replicated`, removed in jax 0.10; `install_jax_shims`
 adds it back in this process only (never in the library).
 """
@@ -160,14 +161,17 @@ def run_ours(config: TrainConfig, env) -> dict:
     # zeroes the residual).
     programs = compile_programs(ppo, config.seeds, mesh, keys)
     updates, evaluate = programs["train_updates"], programs["evaluate"]
-    state = jax.block_until_ready(programs["init"](keys))
+    state = programs["init"](keys)
+    # train.py's start: the prior's evaluation seeds the normaliser.
+    _, statistics = evaluate((state, jnp.ones((config.seeds,), bool)))
+    state = jax.block_until_ready(ppo.with_prior_statistics(state, statistics))
     flags = jnp.zeros((config.seeds,), bool)
-    compile_s = time.perf_counter() - t0  # the programs compiled and init run (its warm-up included)
+    compile_s = time.perf_counter() - t0  # the programs compiled, init and the prior's evaluation run
     chunk_s, evals = [], []
     for _ in range(config.num_evals):
         t = time.perf_counter()
         state, _ = updates(state)
-        evals.append(float(np.mean(jax.device_get(evaluate((state, flags))["success"]))))
+        evals.append(float(np.mean(jax.device_get(evaluate((state, flags))[0]["success"]))))
         chunk_s.append(time.perf_counter() - t)
     wall = time.perf_counter() - t0
     steps_per_chunk = config.updates_per_eval * config.env_steps_per_update * config.seeds

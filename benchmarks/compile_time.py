@@ -12,11 +12,12 @@ Each piece is traced (`lower`) and compiled (`compile`) separately, with JAX's p
 - update: one PPO update (unroll + normaliser + GAE + SGD epochs);
 - evaluate: the deterministic evaluation (eval_episodes x episode_length);
 - init, train_updates, evaluate: the three programs train.py compiles (train.compile_programs, one after
-another; `--compile-threads` also times them compiled in parallel threads), with
-their total. The physics is in
-each: the normaliser's warm-up, the unroll, and the evaluation (one program, a traced flag zeroing the
-residual for the prior's row). Until session 7 the evaluation was compiled twice, inside the chunk and on
-its own; `physics="c"` rows show the same programs without MJX inside.
+another; `--compile-threads` also times them compiled in parallel threads), with their total. The physics
+is in two of them: the unroll and the evaluation (one program, a traced flag zeroing the residual for the
+prior's row, whose observations seed the normaliser). Until session 7 the evaluation was compiled twice,
+inside the chunk and on its own; until session 11 init ran the prior for one episode per training env
+to seed the normaliser, a third copy of the physics. `physics="c"` rows show the same programs without
+MJX inside.
 """
 
 from __future__ import annotations

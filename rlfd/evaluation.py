@@ -15,25 +15,29 @@ ActFn = Callable[[jax.Array], jax.Array]
 
 
 def rollout(env: Any, act: ActFn, key: jax.Array, episode_length: int, zero_residual: bool = False,
-            keep: Callable[[Any], Any] = lambda s: None):
+            keep: Callable[[Any], Any] = lambda s: None, observe: bool = False):
     """One episode from `env.reset(key)`: (final state, per-step (reward, metrics, keep(state))).
-    `keep` picks what of each step's state to return (for a video: poses); nothing by default."""
+    `keep` picks what of each step's state to return (for a video: poses); nothing by default.
+    `observe` appends the observation each step's action was computed from."""
     s = env.reset(key)
 
     def body(s, _):
         action = act(s.obs)
         action = jnp.where(zero_residual, jnp.zeros_like(action), action)
-        s = env.step(s, action)
-        return s, (s.reward, s.metrics, keep(s))
+        nxt = env.step(s, action)
+        out = (nxt.reward, nxt.metrics, keep(nxt))
+        return nxt, (out + (s.obs,) if observe else out)
 
     return jax.lax.scan(body, s, None, length=episode_length)
 
 
 def episode_result(env: Any, act: ActFn, key: jax.Array, episode_length: int,
-                   zero_residual: bool = False) -> dict[str, jax.Array]:
+                   zero_residual: bool = False, observe: bool = False):
     """One episode's success (where it ended), return, per-step metric means and, where the env counts
-    them, `nan_resets` (a total)."""
-    _, (reward, metrics, done) = rollout(env, act, key, episode_length, zero_residual, keep=lambda s: s.done)
+    them, `nan_resets` (a total). With `observe`, also (observations the policy acted on [T, obs],
+    their weights [T]: 1 up to and including the first done, 0 after)."""
+    _, (reward, metrics, done, *acted_on) = rollout(env, act, key, episode_length, zero_residual,
+                                                    keep=lambda s: s.done, observe=observe)
     # Steps up to and including the first done; a rollout keeps stepping past it, training does not.
     ended = jnp.cumsum(done > 0) > 0
     alive = jnp.concatenate([jnp.ones((1,), bool), ~ended[:-1]]).astype(jnp.float32)
@@ -47,11 +51,26 @@ def episode_result(env: Any, act: ActFn, key: jax.Array, episode_length: int,
     out["steps_to_goal"] = jnp.where(jnp.any(reached), jnp.argmax(reached) + 1, episode_length).astype(jnp.float32)
     if "nan_resets" in metrics:
         out["nan_resets"] = metrics["nan_resets"].sum()
-    return out
+    if not observe:
+        return out
+    return out, (acted_on[0], alive)
 
 
 def evaluate(env: Any, act: ActFn, keys: jax.Array, episode_length: int,
              zero_residual: bool = False) -> dict[str, jax.Array]:
     """Means over the episodes of `keys` of `episode_result`; `nan_resets` is a total."""
     out = jax.vmap(lambda k: episode_result(env, act, k, episode_length, zero_residual))(keys)
+    return _means(out)
+
+
+def evaluate_and_observe(env: Any, act: ActFn, keys: jax.Array, episode_length: int,
+                         zero_residual: bool = False):
+    """`evaluate`, and the observations its episodes acted on with their weights ([episodes, T, obs],
+    [episodes, T]): what a normaliser can be seeded from."""
+    out, observed = jax.vmap(lambda k: episode_result(env, act, k, episode_length, zero_residual,
+                                                      observe=True))(keys)
+    return _means(out), observed
+
+
+def _means(out: dict[str, jax.Array]) -> dict[str, jax.Array]:
     return {k: jnp.sum(v) if k == "nan_resets" else jnp.mean(v) for k, v in out.items()}

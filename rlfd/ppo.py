@@ -127,30 +127,39 @@ class PPO:
         )
         normalizer = running_statistics.init_state(jax.ShapeDtypeStruct((self.env.observation_size,), jnp.float32))
         env_state = self.train_env.reset(jax.random.split(k_env, c.num_envs))
-        if self.initial_policy is None:
-            env_state, normalizer = self._warm_up_normalizer(env_state, normalizer)
-        else:  # the cloned MLP's own input statistics: it stays the policy it was fit to be
+        if self.initial_policy is not None:  # the cloned MLP's own input statistics: it stays the policy it was fit to be
             normalizer, policy_params = self.initial_policy
             params = params.replace(policy=policy_params)
         return TrainState(params=params, opt_state=self.optimizer.init(params), normalizer=normalizer,
                           env_state=env_state, key=key, eval_key=k_eval, env_steps=jnp.zeros((), jnp.int32))
 
-    def _warm_up_normalizer(self, env_state, normalizer):
-        """One episode of the prior alone (zero residual) per env, to seed the observation statistics.
-        Without it, signals that are exactly zero before the first contact (wrench, tilt) start with a
-        std at the floor and the first contacts normalise to ~1e5. Not counted as training steps."""
-        zeros = jnp.zeros((self.config.num_envs, self.env.action_size))
+    def start(self, key: jax.Array) -> TrainState:
+        """`init`, then the normaliser seeded from the prior's evaluation: the state training begins
+        from, in one function (train.py runs the two as separate programs, so that the physics is not
+        compiled into init)."""
+        state = self.init(key)
+        if not self.seeds_normalizer:
+            return state
+        _, statistics = self.evaluate_and_observe(state, zero_residual=True)
+        return self.with_prior_statistics(state, statistics)
 
-        def body(s, _):
-            s = self.train_env.step(s, zeros)
-            return s, s.obs
+    @property
+    def seeds_normalizer(self) -> bool:
+        """Whether training's normaliser starts from the prior's evaluation (`with_prior_statistics`):
+        every strategy but refined RL, which keeps the cloned MLP's."""
+        return self.initial_policy is None
 
-        env_state, obs = jax.lax.scan(body, env_state, None, length=self.config.episode_length)
-        # Sharding: these first statistics, from mean 0, sum b * (b - mean), which for near-constant
-        # signals (the quaternion's w ~ 1) is mostly rounding; summed over split envs their std changed
-        # by O(1) with the device count. Gathered (once per run), every device count starts the same.
-        obs = sharding.gather_envs(obs, self.mesh)
-        return env_state, running_statistics.update(normalizer, obs)
+    def with_prior_statistics(self, state: TrainState, statistics) -> TrainState:
+        """`state` with its observation normaliser seeded from `statistics`, the second output of
+        `evaluate_and_observe(state, zero_residual=True)`: the prior alone on the evaluation episodes.
+        Without such a start, signals that are exactly zero before the first contact (wrench, tilt)
+        begin with a std at the floor and the first contacts normalise to ~1e5. The evaluation runs
+        anyway (the prior's row), so the statistics cost no physics program of their own (until
+        session 11 `init` ran one episode per training env for them: a third copy of the physics to
+        compile, 17 of peg's 60 s on the H100)."""
+        if not self.seeds_normalizer:
+            return state
+        return state.replace(normalizer=statistics)
 
     # ------------------------------------------------------------------ one update
     def update(self, state: TrainState) -> tuple[TrainState, dict[str, jax.Array]]:
@@ -209,13 +218,32 @@ class PPO:
     def evaluate(self, state: TrainState, zero_residual: bool | jax.Array = False) -> dict[str, jax.Array]:
         """Deterministic policy (or the prior alone) on the seed's fixed evaluation episodes. `zero_residual`
         may be traced: one compiled program then evaluates both."""
+        return self._evaluate(state, zero_residual, observe=False)
+
+    def evaluate_and_observe(self, state: TrainState, zero_residual: bool | jax.Array = False):
+        """`evaluate`, and the observation statistics of its episodes (up to each one's end): a fresh
+        normaliser state, for `with_prior_statistics`. train.py's one evaluation program is this."""
+        metrics, (obs, weights) = self._evaluate(state, zero_residual, observe=True)
+        # Sharding: gathered (once per evaluation), the statistics are summed in the same order whatever
+        # the device count.
+        obs, weights = sharding.gather_envs((obs, weights), self.mesh)
+        fresh = running_statistics.init_state(jax.ShapeDtypeStruct((self.env.observation_size,), jnp.float32))
+        # Brax's batch Welford step from mean 0 sums x * (x - mean): for a signal far from 0 with a small
+        # spread (a quaternion's w near 1) that is mostly rounding, and one std came out 26% apart between
+        # two compiles of the same sum. Started at the batch's own mean (count 0, so it carries no weight),
+        # it sums centred products instead.
+        mean = jnp.einsum("et,etd->d", weights, obs) / jnp.sum(weights)
+        return metrics, running_statistics.update(fresh.replace(mean=mean), obs, weights=weights)
+
+    def _evaluate(self, state, zero_residual, observe: bool):
         c = self.config
         policy = self.make_policy((state.normalizer, state.params.policy), deterministic=True)
         act = lambda obs: policy(obs, state.eval_key)[0]  # noqa: E731 (deterministic: the key is unused)
         keys = jax.random.split(state.eval_key, c.eval_episodes)
         if sharding.env_axis_divides(self.mesh, c.eval_episodes):  # else every env device runs them all
             keys = sharding.constrain_envs(keys, self.mesh)
-        return evaluation.evaluate(self.env, act, keys, c.episode_length, zero_residual)
+        run = evaluation.evaluate_and_observe if observe else evaluation.evaluate
+        return run(self.env, act, keys, c.episode_length, zero_residual)
 
     # ------------------------------------------------------------------ chunks and the whole run
     def train_updates(self, state: TrainState) -> tuple[TrainState, dict[str, jax.Array]]:
@@ -242,5 +270,5 @@ class PPO:
 
     def train(self, key: jax.Array) -> tuple[TrainState, dict[str, jax.Array]]:
         """The whole run, pure in `key`: metrics have a leading axis of num_evals."""
-        state = self.init(key)
+        state = self.start(key)
         return jax.lax.scan(lambda s, _: self.train_chunk(s), state, None, length=self.config.num_evals)

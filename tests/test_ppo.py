@@ -141,3 +141,42 @@ def test_each_task_gets_its_own_reward_scale_unless_one_is_given():
     _, m_default = jax.jit(ppo_default.update)(state)
     _, m_one = jax.jit(ppo_one.update)(state)
     np.testing.assert_array_equal(m_default["value_grad_norm"], m_one["value_grad_norm"])
+
+
+@dataclasses.dataclass(frozen=True)
+class Countdown:
+    """Observes its step count t; done once t reaches 3. Counts how often `step` is traced."""
+
+    observation_size: int = 1
+    action_size: int = 1
+    traced_steps: list = dataclasses.field(default_factory=list)
+
+    def reset(self, rng):
+        return State(data={"t": jnp.zeros(())}, obs=jnp.zeros((1,)), reward=jnp.zeros(()), done=jnp.zeros(()),
+                     metrics={"success": jnp.zeros(())}, info={"rng": rng})
+
+    def step(self, state, action):
+        self.traced_steps.append(1)
+        t = state.data["t"] + 1
+        return state.replace(data={"t": t}, obs=t[None], done=(t >= 3).astype(jnp.float32))
+
+
+def test_training_starts_from_the_normaliser_the_priors_evaluation_seeds():
+    """init steps no env (train.py compiles no physics into it); `start` seeds the normaliser with the
+    observations the prior's evaluation acted on, each episode's up to its first done and none after."""
+    env = Countdown()
+    ppo = PPO(_config(episode_length=6, eval_episodes=8, num_envs=4, num_minibatches=2), env)
+    jax.eval_shape(ppo.init, jax.random.PRNGKey(0))
+    assert env.traced_steps == []  # the envs are reset, never stepped
+    state = jax.jit(ppo.start)(jax.random.PRNGKey(0))
+    assert env.traced_steps
+    # Each episode acts on t = 0, 1, 2 (done after the third step); steps 3..5 are past its end.
+    assert int(state.normalizer.count) == 8 * 3
+    np.testing.assert_allclose(state.normalizer.mean, [1.0], rtol=1e-6)
+    np.testing.assert_allclose(state.normalizer.std, [np.sqrt(2 / 3)], rtol=1e-5)
+    # The prior's evaluation itself is unchanged by the observing.
+    metrics, _ = jax.jit(lambda s: ppo.evaluate_and_observe(s, True))(state)
+    plain = jax.jit(lambda s: ppo.evaluate(s, True))(state)
+    assert metrics.keys() == plain.keys()
+    for k in plain:
+        np.testing.assert_array_equal(metrics[k], plain[k])

@@ -92,7 +92,9 @@ def _four_device_child(out_path: str) -> None:
         ppo = PPO(config, env, mesh)
         keys = sharding.put(np.stack([np.asarray(jax.random.PRNGKey(s)) for s in range(n_seeds)]),
                             sharding.seed_sharding(mesh))
-        init_fn = over_seeds(ppo.init, n_seeds, "seed")  # one function object: init is traced once
+        # train.py's start (init, the prior's evaluation seeding the normaliser) as one program; one
+        # function object, so it is traced once.
+        init_fn = over_seeds(ppo.start, n_seeds, "seed")
         shardings = sharding.train_state_shardings(jax.eval_shape(init_fn, keys), mesh)
         init = jax.jit(init_fn, out_shardings=shardings)
         update = jax.jit(over_seeds(ppo.update, n_seeds, "seed"), in_shardings=(shardings,),
