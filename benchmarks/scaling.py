@@ -11,7 +11,7 @@ and plot are rewritten after every row, so a sweep cut off at a time limit keeps
 Columns (all in physics steps/s; an env step is n_substeps physics steps):
 - raw: the bare scene, `jit(scan(vmap(mjx.step)))`, from reset states (nothing drives the body);
 - env: the training env's step with a zero action, auto-reset included (peg: DMP prior + residual +
-  impedance; lrot: velocity tracking of the task itself, which has no prior yet);
+  impedance; lrot: its default MSVF prior + additive residual, fit once per process);
 - train: one PPO update (rollout + SGD, rlfd.ppo.PPO.update) on `rlfd.experiment.build`'s env. A task
   that train.py cannot train yet (rlfd.config.validate refuses it) gets a note instead.
 Seeds: every column gets a leading seed axis (`vmap`, or unbatched for one seed as train.py does),
