@@ -44,15 +44,16 @@ def over_seeds(fn, n_seeds: int, spmd_axis_name: str | None = None):
 
 
 
-def compile_programs(ppo, n_seeds: int, mesh, keys, threads: bool = False) -> dict:
+def compile_programs(ppo, n_seeds: int, mesh, keys, threads: bool | None = None) -> dict:
     """train.py's three programs for `n_seeds` seeds on `mesh`, compiled ahead of time: `init` (keys ->
     state; no physics but the envs' reset), `train_updates` (a chunk of updates) and `evaluate` ((state,
     zero_residual flags) -> (metrics, observation statistics); one program for the prior's row, whose
     statistics seed the normaliser (PPO.with_prior_statistics), and every chunk's evaluation). The
     physics is compiled into two of them. Each is traced and lowered in turn
     (Python), then XLA compiles the three one after another, or with `threads` in parallel threads
-    (`benchmarks/compile_time.py --compile-threads` compares the two; on a 2-core CPU, where XLA's compile
-    already uses both cores, threads measured 1.02x the sequential time; not yet measured on a GPU).
+    (None: threads on an accelerator, in turn on a CPU). `benchmarks/compile_time.py --compile-threads`
+    compares the two: on one H200 at 2048 envs threads took 0.47-0.69x the sequential time (peg, gear,
+    RJ-45); on a 2-core CPU, where XLA's compile already uses both cores, 1.02x.
     Also returns the state's shape and shardings and `timings` (s): lower, compile, total."""
     import concurrent.futures
 
@@ -61,6 +62,8 @@ def compile_programs(ppo, n_seeds: int, mesh, keys, threads: bool = False) -> di
 
     from rlfd import sharding
 
+    if threads is None:
+        threads = jax.default_backend() != "cpu"
     axis = sharding.SEED_AXIS
     t0 = time.perf_counter()
     # One function object for the shape and the compile: jit's tracing cache then traces init once.

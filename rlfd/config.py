@@ -20,6 +20,11 @@ DEFAULT_EPISODE_LENGTH = 50  # tasks without a horizon of their own (the rLfD in
 # per step needs ~10^4 steps to get there, and until then the value loss (1e4-1e5) swamps the one
 # global-norm clip both networks share. Measured on one H200 (README): LRot 100% vs 50%, cube 93% vs 76%.
 TASK_REWARD_SCALING = {"box_insertion_2d": 0.01, "cube_insertion_3d": 0.01, "lrot": 0.01}
+# PPO's entropy cost where Brax's 1e-3 is too little. LRot (MSVF + additive, 6 seeds, 3M env steps, one
+# H200; README): 5 of 6 seeds solve with 0.01 against 2 of 6 with 1e-3, whose failing seeds settle with the
+# peg jammed in the opening or turning short of the goal: more exploration gets more seeds past both.
+TASK_ENTROPY_COST = {"lrot": 0.01}
+DEFAULT_ENTROPY_COST = 1e-3
 
 
 @dataclasses.dataclass(frozen=True)
@@ -76,7 +81,8 @@ class TrainConfig:
     num_minibatches: int = 8
     num_updates_per_batch: int = 4
     learning_rate: float = 5e-4
-    entropy_cost: float = 1e-3
+    entropy_cost: float | None = None
+    """Weight of the entropy bonus in PPO's loss (None: the task's own, 0.01 for lrot, 1e-3 otherwise)."""
     discounting: float = 0.97
     gae_lambda: float = 0.95
     clipping_epsilon: float = 0.2
@@ -177,9 +183,14 @@ def task_reward_scaling(env: str) -> float:
     return TASK_REWARD_SCALING.get(env, 1.0)
 
 
+def task_entropy_cost(env: str) -> float:
+    """The entropy cost PPO uses on `env` unless --entropy-cost is given."""
+    return TASK_ENTROPY_COST.get(env, DEFAULT_ENTROPY_COST)
+
+
 def resolve(c: TrainConfig) -> TrainConfig:
     """The config with its "task's own" defaults filled in (base "", episode_length 0, reward_scaling 0,
-    num_demos 0): what is logged."""
+    entropy_cost None, num_demos 0): what is logged."""
     if not c.base:
         c = dataclasses.replace(c, base=DEFAULT_BASE.get(envs.action_kind(c.env), "none"))
     if c.episode_length == 0:
@@ -187,6 +198,8 @@ def resolve(c: TrainConfig) -> TrainConfig:
         c = dataclasses.replace(c, episode_length=int(env_overrides(c).get("horizon", horizon)))
     if c.reward_scaling == 0:
         c = dataclasses.replace(c, reward_scaling=task_reward_scaling(c.env))
+    if c.entropy_cost is None:
+        c = dataclasses.replace(c, entropy_cost=task_entropy_cost(c.env))
     if c.num_demos == 0 and c.base in ("msvf", "mlp"):
         c = dataclasses.replace(c, num_demos={"lrot": 15}.get(c.env, 10))
     return c
@@ -256,7 +269,7 @@ def validate(c: TrainConfig) -> None:
         if isinstance(v, float) and not math.isfinite(v):
             raise ConfigError(f"--{f.name.replace('_', '-')} {v} must be a finite number")
     for name in ["entropy_cost", "max_grad_norm", "reward_scaling"]:
-        if getattr(c, name) < 0:
+        if getattr(c, name) is not None and getattr(c, name) < 0:
             raise ConfigError(f"--{name.replace('_', '-')} {getattr(c, name)} must be >= 0")
     if any(h < 1 for h in c.policy_hidden + c.value_hidden + c.bc_hidden):
         raise ConfigError(f"layer sizes must be positive: policy {c.policy_hidden}, value {c.value_hidden}")

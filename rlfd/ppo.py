@@ -27,7 +27,7 @@ from brax.training.agents.ppo import networks as ppo_networks
 from envs.wrappers import AutoResetEnv, VmapEnv
 from rlfd import evaluation, sharding
 from rlfd.distributions import CategoricalDistribution
-from rlfd.config import TrainConfig, discrete_actions, task_reward_scaling
+from rlfd.config import TrainConfig, discrete_actions, task_entropy_cost, task_reward_scaling
 
 
 @flax.struct.dataclass
@@ -109,7 +109,7 @@ class PPO:
         self._loss = functools.partial(
             ppo_losses.compute_ppo_loss,
             ppo_network=self.networks,
-            entropy_cost=c.entropy_cost,
+            entropy_cost=task_entropy_cost(c.env) if c.entropy_cost is None else c.entropy_cost,
             discounting=c.discounting,
             reward_scaling=c.reward_scaling or task_reward_scaling(c.env),  # 0: the task's own
             gae_lambda=c.gae_lambda,

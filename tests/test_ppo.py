@@ -143,6 +143,20 @@ def test_each_task_gets_its_own_reward_scale_unless_one_is_given():
     np.testing.assert_array_equal(m_default["value_grad_norm"], m_one["value_grad_norm"])
 
 
+def test_each_task_gets_its_own_entropy_cost_unless_one_is_given():
+    from rlfd.config import resolve
+
+    assert resolve(TrainConfig(env="lrot")).entropy_cost == 0.01  # measured: 5 of 6 seeds against 2 of 6
+    assert resolve(TrainConfig(env="peg_insertion")).entropy_cost == 1e-3  # Brax's default
+    assert resolve(TrainConfig(env="lrot", entropy_cost=0.0)).entropy_cost == 0.0  # no bonus is a choice
+    # PPO given an unresolved config (None) uses the task's own cost: the loss is the explicit 1e-3's.
+    state = PPO(_config(), PointReach()).init(jax.random.PRNGKey(0))
+    losses = [jax.jit(PPO(_config(entropy_cost=c), PointReach()).update)(state)[1]["entropy_loss"]
+              for c in (None, 1e-3, 1e-2)]
+    np.testing.assert_array_equal(losses[0], losses[1])
+    np.testing.assert_allclose(losses[2], 10 * losses[1], rtol=1e-2)  # the weight, not the entropy, is 10x
+
+
 @dataclasses.dataclass(frozen=True)
 class Countdown:
     """Observes its step count t; done once t reaches 3. Counts how often `step` is traced."""

@@ -104,3 +104,17 @@ def test_resume_past_a_damaged_last_checkpoint_gives_the_same_numbers(tiny_run, 
 def test_refuses_to_overwrite_a_run(tiny_run, capsys):
     assert train.main(TINY + ["--out", str(tiny_run)]) == 2
     assert "already holds a run; continue it with --resume" in capsys.readouterr().err
+
+
+def test_programs_compiled_in_parallel_threads_train_the_same_numbers(tiny_run, tmp_path, monkeypatch):
+    """On an accelerator train.py compiles its three programs in parallel threads; they are the same
+    programs, so the run trains to the sequentially compiled run's numbers."""
+    import functools
+
+    monkeypatch.setattr(train, "compile_programs", functools.partial(train.compile_programs, threads=True))
+    out = tmp_path / "threads"
+    assert train.main(TINY + ["--out", str(out), "--seeds", "2", "--tensorboard"]) == 0
+    r = json.loads((out / "results.json").read_text())
+    assert r["compile_threads"] is True
+    assert json.loads((tiny_run / "results.json").read_text())["compile_threads"] is False  # this CPU's default
+    assert _rows(out) == [{**a, "wall_time_s": b["wall_time_s"]} for a, b in zip(_rows(tiny_run), _rows(out))]
