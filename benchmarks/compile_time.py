@@ -54,8 +54,10 @@ class Args:
     pieces: bool = True
     """Also the pieces (mjx_step ... evaluate), not only train.py's three programs."""
     compile_threads: bool = False
-    """Also compile train.py's three programs in parallel threads (train.compile_programs(threads=True)),
-    beside one after another (what train.py does)."""
+    """Also compile train.py's three programs in parallel threads (train.compile_programs(threads=True),
+    what train.py does on an accelerator), beside one after another (what it does on a CPU)."""
+    base: str = ""
+    """Base policy ("": each task's default, as train.py; e.g. linear against msvf for a velocity task)."""
     programs: bool = True
     """Compile the pieces and train.py's programs per env (--no-programs: only the --xla-flags runs)."""
     xla_flags: bool = False
@@ -86,12 +88,13 @@ def lower_compile(fn, *args) -> dict:
 
 
 def measure(args: Args, env_name: str, physics: str) -> dict:
-    config = common.train_config(env=env_name, num_envs=args.num_envs, seeds=args.seeds)
+    config = common.train_config(env=env_name, num_envs=args.num_envs, seeds=args.seeds, base=args.base)
     env = common.residual_env(config, physics)
     mesh = sharding.make_mesh(1, args.seeds)  # what train.py builds on one device
     ppo = PPO(config, env, mesh)
     keys = jnp.stack([jax.random.PRNGKey(s) for s in range(args.seeds)])
-    row: dict = {"env": env_name, "physics": physics, "seeds": args.seeds, "num_envs": args.num_envs, "pieces": {}}
+    row: dict = {"env": env_name, "base": config.base, "physics": physics, "seeds": args.seeds,
+                 "num_envs": args.num_envs, "pieces": {}}
     if args.pieces:
         state = jax.jit(over_seeds(ppo.init, args.seeds))(keys)
         one = jax.tree.map(lambda x: x[0], state)  # one seed's state, for the pieces
@@ -198,6 +201,13 @@ def main(args: Args) -> None:
     if unknown or "default" not in args.xla_variants:
         raise SystemExit(f"--xla-variants {list(args.xla_variants)}: must include 'default' and name only "
                          f"{sorted(XLA_FLAG_VARIANTS)} (unknown: {unknown})")
+    from rlfd.config import ConfigError, validate
+
+    for env_name in args.envs:
+        try:  # a bad --envs / --base fails here, in one line, before anything compiles
+            validate(common.train_config(env=env_name, num_envs=args.num_envs, seeds=args.seeds, base=args.base))
+        except ConfigError as e:
+            raise SystemExit(f"compile_time.py: {e}") from None
     if args.update_only:
         print(json.dumps(update_only(args)))
         return
