@@ -10,9 +10,10 @@ What is compared:
 - success after the same env steps: both final policies evaluated by rlfd.evaluation on the same fresh
   deterministic episodes (Brax's own eval sums per-step metrics, not success at the episode's end);
 - compile: ours = lower().compile() of init + updates + evaluation (train.py's three programs); Brax
-  compiles inside its first epoch, so its compile is estimated as first epoch minus a later epoch (its
-  evaluator, compiled in its initial evaluation, is left out); time to first eval (compile included) is
-  exact for both;
+  compiles its training epoch inside its first epoch (estimated as first epoch minus a later one) and
+  its evaluator, env reset and init before its initial evaluation (estimated as that time minus a later
+  evaluation's). Two ratios: against the epoch alone (Brax's best case) and against both, which holds
+  the same work as ours; time to first eval (compile included) is exact for both;
 - sweep: wall time for `sweep_seeds` seeds, ours one vmapped program, Brax one run after another. JAX's
   persistent compilation cache is on for the whole process, so Brax's runs after the first load their
   compiled epoch from it: the comparison is Brax's best case.
@@ -214,7 +215,13 @@ def run_brax(config: TrainConfig, env, seed: int) -> dict:
     epochs = [float(p[2]["training/sps"]) for p in progress[1:] if "training/sps" in p[2]]
     epoch_s = np.diff([0.0] + [float(p[2].get("training/walltime", 0.0)) for p in progress[1:]])
     compile_estimate = float(epoch_s[0] - statistics.median(epoch_s[1:])) if len(epoch_s) > 1 else None
+    # An evaluation after epoch k: the time between progress calls k-1 and k less epoch k's training time.
+    eval_s = [times[k] - times[k - 1] - epoch_s[k - 1] for k in range(1, len(times))]
+    evaluator_compile = float(times[0] - statistics.median(eval_s)) if eval_s else None
     return {"env_steps": progress[-1][1], "compile_estimate_s": compile_estimate,
+            "evaluator_compile_estimate_s": evaluator_compile, "eval_s": eval_s,
+            "compile_with_evaluator_estimate_s": (compile_estimate + evaluator_compile
+                                                  if compile_estimate is not None and eval_s else None),
             "time_to_initial_eval_s": times[0], "time_to_first_eval_s": times[1] if len(times) > 1 else None,
             "wall_s": wall, "epoch_s": epoch_s.tolist(), "sps_per_epoch": epochs,
             "env_steps_per_s": statistics.median(epochs[1:]) if len(epochs) > 1 else (epochs or [None])[0],
@@ -232,6 +239,8 @@ def part_single(args: Args) -> dict:
         "success_ours_minus_brax (>= 0)": ours["final_success"][0] - brax["final_success"][0],
         "compile_ratio (<= 0.5)": (ours["compile_s"] / brax["compile_estimate_s"]
                                    if brax["compile_estimate_s"] else None),
+        "compile_ratio_with_brax_evaluator (<= 0.5)": (ours["compile_s"] / brax["compile_with_evaluator_estimate_s"]
+                                                       if brax["compile_with_evaluator_estimate_s"] else None),
         "time_to_first_eval_ratio": ours["time_to_first_eval_s"] / brax["time_to_first_eval_s"]}}
 
 
@@ -272,6 +281,10 @@ def plot(record: dict, path: Path) -> None:
                label="ours")
         ax.bar(x + 0.2, [s["brax"]["compile_estimate_s"] or 0, s["brax"]["time_to_first_eval_s"] or 0,
                          s["brax"]["wall_s"]], 0.4, label="Brax")
+        if s["brax"].get("evaluator_compile_estimate_s"):  # stacked on its epoch's compile
+            ax.bar(x[:1] + 0.2, [s["brax"]["evaluator_compile_estimate_s"]], 0.4,
+                   bottom=[s["brax"]["compile_estimate_s"] or 0], color="C1", alpha=0.5, hatch="//",
+                   label="Brax's evaluator, env reset, init")
         ax.set_xticks(x, ["compile", "to first eval", "whole run"])
         ax.set_ylabel("s")
         ax.set_title(f"success ours {s['ours']['final_success'][0]:.2f}, Brax {s['brax']['final_success'][0]:.2f}")

@@ -45,6 +45,10 @@ def test_benchmark_runs_and_writes_outputs(name, tmp_path):
         assert row["raw_physics_steps_per_s"] > 0 and row["raw_compile_s"] > 0
     if name == "brax_driver":
         assert record["single"]["brax"]["final_success"] and record["single"]["ours"]["final_success"]
+        # Brax's compile counted both ways: its epoch alone, and with its evaluator (the same work as ours).
+        brax = record["single"]["brax"]
+        assert brax["compile_with_evaluator_estimate_s"] > brax["compile_estimate_s"]
+        assert record["single"]["targets"]["compile_ratio_with_brax_evaluator (<= 0.5)"] > 0
 
 
 def test_task_suite_reads_the_ppo_column_from_a_stopped_run(tmp_path):
