@@ -233,7 +233,12 @@ def part_single(args: Args) -> dict:
     config = train_config(args, args.num_timesteps)
     env = common.residual_env(config, args.physics)
     ours = run_ours(config, env)
+    print(f"ours: compile {ours['compile_s']:.1f} s (threads {ours['compile_threads']}), "
+          f"{ours['env_steps_per_s']:.0f} env steps/s, success {ours['final_success']}", flush=True)
     brax = run_brax(config, env, seed=0)
+    print(f"Brax: epoch compile {brax['compile_estimate_s']}, with its evaluator "
+          f"{brax['compile_with_evaluator_estimate_s']}, {brax['env_steps_per_s']:.0f} env steps/s, "
+          f"success {brax['final_success']}", flush=True)
     return {"ours": ours, "brax": brax, "targets": {
         "env_steps_per_s_ratio (>= 0.95)": ours["env_steps_per_s"] / brax["env_steps_per_s"],
         "success_ours_minus_brax (>= 0)": ours["final_success"][0] - brax["final_success"][0],
