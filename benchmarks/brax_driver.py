@@ -168,22 +168,28 @@ def run_ours(config: TrainConfig, env) -> dict:
     state = jax.block_until_ready(ppo.with_prior_statistics(state, statistics))
     flags = jnp.zeros((config.seeds,), bool)
     compile_s = time.perf_counter() - t0  # the programs compiled, init and the prior's evaluation run
-    chunk_s, evals = [], []
+    # Training and evaluation timed apart (the block between them costs one sync per chunk): Brax's
+    # `training/sps` is its epoch's training alone, so `env_steps_per_s` is ours alone too.
+    chunk_s, train_s, evals = [], [], []
     for _ in range(config.num_evals):
         t = time.perf_counter()
-        state, _ = updates(state)
+        state, _ = jax.block_until_ready(updates(state))
+        train_s.append(time.perf_counter() - t)
         evals.append(float(np.mean(jax.device_get(evaluate((state, flags))[0]["success"]))))
         chunk_s.append(time.perf_counter() - t)
     wall = time.perf_counter() - t0
     steps_per_chunk = config.updates_per_eval * config.env_steps_per_update * config.seeds
-    steady = steps_per_chunk * (len(chunk_s) - 1) / sum(chunk_s[1:]) if len(chunk_s) > 1 else None
+    steady = lambda seconds: (steps_per_chunk * (len(seconds) - 1) / sum(seconds[1:])  # noqa: E731
+                              if len(seconds) > 1 else None)
     pick = lambda tree, i: jax.tree.map(lambda x: x[i], tree)  # noqa: E731
     success = [final_success(env, config, pick(state.normalizer, i), pick(state.params.policy, i), ppo.networks)
                for i in range(config.seeds)]
     return {"env_steps": config.total_env_steps, "seeds": config.seeds, "compile_s": compile_s,
             "compile_threads": programs["threads"], "compile_timings": programs["timings"],
             "time_to_first_eval_s": compile_s + chunk_s[0], "wall_s": wall, "chunk_s": chunk_s,
-            "env_steps_per_s": steady, "train_eval_success": evals, "final_success": success}
+            "train_s": train_s, "eval_s": [c - t for c, t in zip(chunk_s, train_s)],
+            "env_steps_per_s": steady(train_s), "env_steps_per_s_with_eval": steady(chunk_s),
+            "train_eval_success": evals, "final_success": success}
 
 
 # ---------------------------------------------------------------------------- Brax
@@ -218,6 +224,8 @@ def run_brax(config: TrainConfig, env, seed: int) -> dict:
     # An evaluation after epoch k: the time between progress calls k-1 and k less epoch k's training time.
     eval_s = [times[k] - times[k - 1] - epoch_s[k - 1] for k in range(1, len(times))]
     evaluator_compile = float(times[0] - statistics.median(eval_s)) if eval_s else None
+    # With its evaluations: epoch k's steps over the time between progress calls k-1 and k.
+    with_eval = [(progress[k][1] - progress[k - 1][1]) / (times[k] - times[k - 1]) for k in range(2, len(times))]
     return {"env_steps": progress[-1][1], "compile_estimate_s": compile_estimate,
             "evaluator_compile_estimate_s": evaluator_compile, "eval_s": eval_s,
             "compile_with_evaluator_estimate_s": (compile_estimate + evaluator_compile
@@ -225,6 +233,7 @@ def run_brax(config: TrainConfig, env, seed: int) -> dict:
             "time_to_initial_eval_s": times[0], "time_to_first_eval_s": times[1] if len(times) > 1 else None,
             "wall_s": wall, "epoch_s": epoch_s.tolist(), "sps_per_epoch": epochs,
             "env_steps_per_s": statistics.median(epochs[1:]) if len(epochs) > 1 else (epochs or [None])[0],
+            "env_steps_per_s_with_eval": statistics.median(with_eval) if with_eval else None,
             "final_success": [final_success(env, c, params[0], params[1], networks[-1])]}
 
 
@@ -241,6 +250,9 @@ def part_single(args: Args) -> dict:
           f"success {brax['final_success']}", flush=True)
     return {"ours": ours, "brax": brax, "targets": {
         "env_steps_per_s_ratio (>= 0.95)": ours["env_steps_per_s"] / brax["env_steps_per_s"],
+        "env_steps_per_s_ratio_with_eval": (ours["env_steps_per_s_with_eval"] / brax["env_steps_per_s_with_eval"]
+                                            if ours["env_steps_per_s_with_eval"] and brax["env_steps_per_s_with_eval"]
+                                            else None),
         "success_ours_minus_brax (>= 0)": ours["final_success"][0] - brax["final_success"][0],
         "compile_ratio (<= 0.5)": (ours["compile_s"] / brax["compile_estimate_s"]
                                    if brax["compile_estimate_s"] else None),
@@ -277,7 +289,12 @@ def plot(record: dict, path: Path) -> None:
     if "single" in record:
         s = record["single"]
         ax = axes[i]
-        ax.bar(["ours", "Brax"], [s["ours"]["env_steps_per_s"], s["brax"]["env_steps_per_s"]], color=["C0", "C1"])
+        kinds = [("env_steps_per_s", "training alone"), ("env_steps_per_s_with_eval", "with evaluations")]
+        for j, (key, label) in enumerate(kinds):
+            ax.bar(np.arange(2) + 0.4 * j - 0.2, [s["ours"].get(key) or 0, s["brax"].get(key) or 0], 0.4,
+                   label=label, color=["C0", "C1"], alpha=1.0 - 0.45 * j, hatch="//" if j else None)
+        ax.set_xticks(np.arange(2), ["ours", "Brax"])
+        ax.legend(loc="lower center")
         ax.set_ylabel("env steps / s (steady)")
         ax.set_title("one seed")
         ax = axes[i + 1]

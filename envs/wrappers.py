@@ -31,26 +31,37 @@ class AutoResetEnv:
     def action_size(self) -> int:
         return self.env.action_size
 
-    def reset(self, rng: jax.Array) -> State:
-        state = self.env.reset(rng)
+    @property
+    def _two_phase(self) -> bool:
+        # An env with `observe` (rlfd/strategies.py) splits a step into the task's transition and what is
+        # derived from the next state; the derived part then runs once, on the state that is kept.
+        return hasattr(self.env, "observe")
+
+    def _reset(self, rng: jax.Array, observed: bool) -> State:
+        state = self.env.reset(rng) if observed else self.env.reset_unobserved(rng)
         zero = jnp.zeros(())
         info = {**state.info, "steps": zero, "truncation": zero, "episode_end": zero, "episode_success": zero}
         return state.replace(info=info)
 
+    def reset(self, rng: jax.Array) -> State:
+        return self._reset(rng, observed=True)
+
     def step(self, state: State, action: jax.Array) -> State:
-        nstate = self.env.step(state, action)
+        two_phase = self._two_phase
+        nstate = self.env.step_unobserved(state, action) if two_phase else self.env.step(state, action)
         steps = state.info["steps"] + 1
         timeout = steps >= self.episode_length
         done = jnp.maximum(nstate.done, timeout.astype(jnp.float32))
         truncation = timeout * (1 - nstate.done)
         rng, key = jax.random.split(nstate.info["rng"])
-        fresh = self.reset(key)
+        fresh = self._reset(key, observed=not two_phase)
         info = _select(done > 0, fresh.info, {**nstate.info, "steps": steps})
         info = {**info, "rng": rng, "truncation": truncation, "episode_end": done,
                 "episode_success": done * nstate.metrics["success"]}
         # Reward, done and metrics describe the transition just taken; obs and data the next episode's start.
-        return nstate.replace(data=_select(done > 0, fresh.data, nstate.data),
-                              obs=jnp.where(done > 0, fresh.obs, nstate.obs), done=done, info=info)
+        out = nstate.replace(data=_select(done > 0, fresh.data, nstate.data),
+                             obs=jnp.where(done > 0, fresh.obs, nstate.obs), done=done, info=info)
+        return self.env.observe(out) if two_phase else out
 
 
 @dataclasses.dataclass(frozen=True)

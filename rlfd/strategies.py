@@ -59,12 +59,32 @@ class VelocityResidualEnv:
             return base_state, jnp.zeros(6)
         return self.base.act(base_state, obs)
 
-    def reset(self, rng: jax.Array) -> State:
+    # Two phases, so that an auto-reset (envs/wrappers.py) runs the base once per step: the unobserved
+    # fresh and next states are selected first and the base acts on the one kept. Acting on both doubled
+    # the base in every compiled step (the MSVF's coupling stack and its pullback, twice).
+    def reset_unobserved(self, rng: jax.Array) -> State:
+        """The task's fresh state with the base's initial state; `observe` makes it the policy's."""
         state = self.env.reset(rng)
         base_state = self.base.init(state.obs) if self.base is not None else jnp.zeros(())
-        base_state, base_action = self._base_act(base_state, state.obs)
-        info = {**state.info, "base": base_state, "base_action": base_action, "base_steps": jnp.zeros(())}
+        info = {**state.info, "base": base_state, "base_action": jnp.zeros(6), "base_steps": jnp.zeros(())}
+        return state.replace(info=info)
+
+    def step_unobserved(self, state: State, action: jax.Array) -> State:
+        """The task's next state (its own observation); the base's state carried, acted on by `observe`."""
+        nstate = self.env.step(state, self.compose(state.info["base_action"], action))
+        info = {**nstate.info, "base": state.info["base"], "base_action": state.info["base_action"],
+                "base_steps": state.info["base_steps"] + 1}
+        return nstate.replace(info=info)
+
+    def observe(self, state: State) -> State:
+        """The base acts on the task's observation; the policy's observation gains the clock (and the
+        base's action for `combined`)."""
+        base_state, base_action = self._base_act(state.info["base"], state.obs)
+        info = {**state.info, "base": base_state, "base_action": base_action}
         return state.replace(obs=self._obs(state.obs, info), info=info)
+
+    def reset(self, rng: jax.Array) -> State:
+        return self.observe(self.reset_unobserved(rng))
 
     def compose(self, base_action: jax.Array, action: jax.Array) -> jax.Array:
         """The task's action from the base's and the policy's (before the task's own clip)."""
@@ -74,11 +94,7 @@ class VelocityResidualEnv:
         return base_action + self.residual_scale * a
 
     def step(self, state: State, action: jax.Array) -> State:
-        nstate = self.env.step(state, self.compose(state.info["base_action"], action))
-        base_state, base_action = self._base_act(state.info["base"], nstate.obs)
-        info = {**nstate.info, "base": base_state, "base_action": base_action,
-                "base_steps": state.info["base_steps"] + 1}
-        return nstate.replace(obs=self._obs(nstate.obs, info), info=info)
+        return self.observe(self.step_unobserved(state, action))
 
     def _clock(self, info: dict) -> jax.Array:
         phase = self.base.phase(info["base"]) if self.base is not None else None

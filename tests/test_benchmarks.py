@@ -49,6 +49,11 @@ def test_benchmark_runs_and_writes_outputs(name, tmp_path):
         brax = record["single"]["brax"]
         assert brax["compile_with_evaluator_estimate_s"] > brax["compile_estimate_s"]
         assert record["single"]["targets"]["compile_ratio_with_brax_evaluator (<= 0.5)"] > 0
+        # Throughput counted both ways, each side: training alone (Brax's training/sps) and with evaluations.
+        ours = record["single"]["ours"]
+        assert 0 < ours["env_steps_per_s_with_eval"] < ours["env_steps_per_s"]
+        assert 0 < brax["env_steps_per_s_with_eval"] < brax["env_steps_per_s"]
+        assert record["single"]["targets"]["env_steps_per_s_ratio_with_eval"] > 0
 
 
 def test_task_suite_reads_the_ppo_column_from_a_stopped_run(tmp_path):

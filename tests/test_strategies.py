@@ -179,3 +179,44 @@ def test_evaluation_ends_an_episode_where_training_would(box):
     np.testing.assert_allclose(float(out["return"]), expected_return, rtol=1e-5)
     assert float(out["return"]) != pytest.approx(float(reward.sum(axis=1).mean()))  # steps past done left out
     assert float(out["success"]) == pytest.approx(np.mean([s[f] for s, f in zip(success, first)]))
+
+
+@dataclasses.dataclass(frozen=True)
+class _OnePhase:
+    """The strategy env seen only through reset/step: AutoResetEnv then selects whole observed states."""
+
+    env: VelocityResidualEnv
+
+    @property
+    def action_size(self) -> int:
+        return self.env.action_size
+
+    def reset(self, rng):
+        return self.env.reset(rng)
+
+    def step(self, state, action):
+        return self.env.step(state, action)
+
+
+def test_auto_reset_runs_the_base_once_with_the_same_states(box):
+    """The training env's auto-reset acts with the base on the kept state only: every observation, base
+    state (a DMP's clock) and physics state equals the one of resetting through the observed reset."""
+    from envs.wrappers import AutoResetEnv, VmapEnv
+
+    env = build(_config(base="dmp", strategy="combined")).env
+    two_phase, one_phase = VmapEnv(AutoResetEnv(env, 3)), VmapEnv(AutoResetEnv(_OnePhase(env), 3))
+    keys = jax.random.split(jax.random.PRNGKey(4), 3)
+    actions = jax.random.uniform(jax.random.PRNGKey(5), (7, 3, env.action_size), minval=-1.0, maxval=1.0)
+
+    def run(train_env):
+        def body(s, a):
+            s = train_env.step(s, a)
+            return s, (s.obs, s.info["base"], s.info["base_steps"], s.data.qpos, s.done)
+
+        return jax.lax.scan(body, train_env.reset(keys), actions)[1]
+
+    got, want = jax.jit(lambda: run(two_phase))(), jax.jit(lambda: run(one_phase))()
+    assert float(want[-1].sum()) >= 4  # episodes of 3 steps: two ends per env in 7 steps
+    assert not np.allclose(want[0][2], want[0][1])  # the DMP's clock moves the observation step to step
+    for g, w in zip(jax.tree.leaves(got), jax.tree.leaves(want)):
+        np.testing.assert_allclose(np.asarray(g), np.asarray(w), rtol=1e-5, atol=1e-6)
