@@ -44,16 +44,38 @@ def over_seeds(fn, n_seeds: int, spmd_axis_name: str | None = None):
 
 
 
-def compile_programs(ppo, n_seeds: int, mesh, keys, threads: bool | None = None) -> dict:
+PROGRAMS = ("train_updates", "evaluate", "init")  # train.py's compiled programs, the longest compile first
+# XLA options per program on a GPU (absent: XLA's defaults). The evaluation's compile is the last to end
+# (it is lowered second and contends with the updates'); without autotuning and Triton GEMMs it compiles
+# faster (a PPO update compiled so: 26% less compile, 13% slower, H100), which costs little as the
+# evaluation is ~5% of a chunk. The updates keep XLA's defaults: their speed is the training throughput.
+# Measured in benchmarks/README.md ("Compile: pipelined threads, XLA options per program").
+_FAST_COMPILE = {"xla_gpu_autotune_level": 0, "xla_gpu_enable_triton_gemm": False}
+GPU_COMPILER_OPTIONS: dict[str, dict] = {"evaluate": _FAST_COMPILE, "init": _FAST_COMPILE}
+GPU_FAST_COMPILER_OPTIONS: dict[str, dict] = {name: _FAST_COMPILE for name in PROGRAMS}  # --fast-compile
+
+
+def program_compiler_options(backend: str, fast_compile: bool) -> dict[str, dict]:
+    """XLA options per program train.py compiles with on `backend` (absent: XLA's defaults)."""
+    if backend != "gpu":
+        return {}
+    return GPU_FAST_COMPILER_OPTIONS if fast_compile else GPU_COMPILER_OPTIONS
+
+
+def compile_programs(ppo, n_seeds: int, mesh, keys, threads: bool | None = None,
+                     compiler_options: dict[str, dict] | None = None) -> dict:
     """train.py's three programs for `n_seeds` seeds on `mesh`, compiled ahead of time: `init` (keys ->
     state; no physics but the envs' reset), `train_updates` (a chunk of updates) and `evaluate` ((state,
     zero_residual flags) -> (metrics, observation statistics); one program for the prior's row, whose
     statistics seed the normaliser (PPO.with_prior_statistics), and every chunk's evaluation). The
-    physics is compiled into two of them. Each is traced and lowered in turn
-    (Python), then XLA compiles the three one after another, or with `threads` in parallel threads
+    physics is compiled into two of them. Each is traced and lowered in turn (Python, holding the GIL);
+    XLA then compiles them one after another, or with `threads` each in its own thread as soon as it is
+    lowered, so the longest compile (the updates, lowered first) overlaps the tracing of the other two
     (None: threads on an accelerator, in turn on a CPU). `benchmarks/compile_time.py --compile-threads`
     compares the two: on one H200 at 2048 envs threads took 0.47-0.69x the sequential time (peg, gear,
     RJ-45); on a 2-core CPU, where XLA's compile already uses both cores, 1.02x.
+    `compiler_options`: program name -> XLA options (None: on a GPU GPU_COMPILER_OPTIONS, or with the
+    config's fast_compile GPU_FAST_COMPILER_OPTIONS; none elsewhere).
     Also returns the state's shape and shardings and `timings` (s): lower, compile, total."""
     import concurrent.futures
 
@@ -64,6 +86,11 @@ def compile_programs(ppo, n_seeds: int, mesh, keys, threads: bool | None = None)
 
     if threads is None:
         threads = jax.default_backend() != "cpu"
+    if compiler_options is None:
+        compiler_options = program_compiler_options(jax.default_backend(), ppo.config.fast_compile)
+    unknown = sorted(set(compiler_options) - set(PROGRAMS))
+    if unknown:
+        raise ValueError(f"compiler_options for {unknown}: no such program; valid: {list(PROGRAMS)}")
     axis = sharding.SEED_AXIS
     t0 = time.perf_counter()
     # One function object for the shape and the compile: jit's tracing cache then traces init once.
@@ -72,31 +99,38 @@ def compile_programs(ppo, n_seeds: int, mesh, keys, threads: bool | None = None)
     state_sharding = sharding.train_state_shardings(state_shape, mesh)
     replicated = sharding.replicated(mesh)
     flag_sharding = sharding.seed_sharding(mesh)
-    lowered = {
-        "init": jax.jit(init_fn, out_shardings=state_sharding).lower(keys),
-        "train_updates": jax.jit(over_seeds(ppo.train_updates, n_seeds, axis), in_shardings=(state_sharding,),
-                                 out_shardings=(state_sharding, replicated)).lower(state_shape),
-        "evaluate": jax.jit(over_seeds(lambda s_z: ppo.evaluate_and_observe(*s_z), n_seeds, axis),
-                            in_shardings=((state_sharding, flag_sharding),),
-                            out_shardings=(replicated, state_sharding.normalizer)).lower(
+    lowerings = {  # the longest compile first
+        "train_updates": lambda: jax.jit(over_seeds(ppo.train_updates, n_seeds, axis),
+                                         in_shardings=(state_sharding,),
+                                         out_shardings=(state_sharding, replicated)).lower(state_shape),
+        "evaluate": lambda: jax.jit(over_seeds(lambda s_z: ppo.evaluate_and_observe(*s_z), n_seeds, axis),
+                                    in_shardings=((state_sharding, flag_sharding),),
+                                    out_shardings=(replicated, state_sharding.normalizer)).lower(
             (state_shape, jax.ShapeDtypeStruct((n_seeds,), jnp.bool_))),
+        "init": lambda: jax.jit(init_fn, out_shardings=state_sharding).lower(keys),
     }
-    t_lowered = time.perf_counter()
 
-    def timed_compile(low):
+    def timed_compile(name, low):
         t = time.perf_counter()
-        return low.compile(), time.perf_counter() - t
+        return low.compile(compiler_options.get(name)), time.perf_counter() - t
 
-    if threads:  # XLA compiles outside the GIL
-        with concurrent.futures.ThreadPoolExecutor(len(lowered)) as pool:
-            futures = {name: pool.submit(timed_compile, low) for name, low in lowered.items()}
-            compiled = {name: f.result() for name, f in futures.items()}
-    else:
-        compiled = {name: timed_compile(low) for name, low in lowered.items()}
+    lower_s = {"init_shape": time.perf_counter() - t0}
+    compiled = {}
+    with concurrent.futures.ThreadPoolExecutor(len(lowerings)) as pool:
+        for name, lower in lowerings.items():
+            t = time.perf_counter()
+            low = lower()
+            lower_s[name] = time.perf_counter() - t
+            # XLA compiles outside the GIL: in threads the next program traces meanwhile.
+            compiled[name] = pool.submit(timed_compile, name, low) if threads else timed_compile(name, low)
+        if threads:
+            compiled = {name: future.result() for name, future in compiled.items()}
     t_done = time.perf_counter()
     return {**{name: c for name, (c, _) in compiled.items()}, "state_shape": state_shape,
             "state_sharding": state_sharding, "flag_sharding": flag_sharding, "threads": threads,
-            "timings": {"lower_s": t_lowered - t0, "compile_s": t_done - t_lowered, "total_s": t_done - t0,
+            "compiler_options": compiler_options,
+            "timings": {"lower_s": sum(lower_s.values()), "compile_s": t_done - t0 - sum(lower_s.values()),
+                        "total_s": t_done - t0, "lower_s_per_program": lower_s,
                         "compile_s_per_program": {name: s for name, (_, s) in compiled.items()}}}
 
 
@@ -223,6 +257,7 @@ def run(config, progress: bool = True, resume: bool = False) -> dict:
         "wall_time_s": round(time.time() - t_start, 2),
         "compile_time_s": round(compile_time, 2),
         "compile_threads": programs["threads"],
+        "compiler_options": programs["compiler_options"],
         "train_time_s": round(train_time, 2),
         "resumed_from_chunk": start if resume else None,
         "env_steps_per_s": round(trained * len(seeds) / max(train_time, 1e-9), 1),

@@ -27,10 +27,12 @@ adds it back in this process only (never in the library).
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import statistics
 import sys
 import tempfile
+import threading
 import time
 from pathlib import Path
 
@@ -67,6 +69,8 @@ class Args:
     sweep_seeds: int = 8
     sweep_timesteps: int = 0
     """Env steps per seed in the sweep (0: num_timesteps)."""
+    fast_compile: bool = False
+    """Ours: TrainConfig.fast_compile (the updates also compiled without autotuning and Triton GEMMs)."""
     physics: str = "mjx"
     """The task's physics backend for both drivers ("c": MuJoCo C through a host callback, CPU only)."""
     out: str = "benchmarks/results/cpu"
@@ -129,8 +133,43 @@ class BraxEnv(brax_base.Env):
 def train_config(args: Args, num_timesteps: int, seeds: int = 1) -> TrainConfig:
     return common.train_config(num_envs=args.num_envs, num_timesteps=num_timesteps, num_evals=args.num_evals,
                        eval_episodes=args.eval_episodes, num_minibatches=args.num_minibatches,
-                       unroll_length=args.unroll_length, episode_length=args.episode_length, seeds=seeds)
+                       unroll_length=args.unroll_length, episode_length=args.episode_length, seeds=seeds,
+                       fast_compile=args.fast_compile)
 
+
+class CompileLog:
+    """JAX's own compile events (jax.monitoring) while a driver runs: trace, lower to MLIR, and XLA's
+    compile (its GPU autotuning included), summed, with each XLA compile by name. Brax compiles in its
+    driver's thread, one program after another, so its sum is a lower bound of its compile wall time;
+    ours compiles its programs in parallel threads, so its sum exceeds its wall time."""
+
+    EVENTS = {"/jax/core/compile/jaxpr_trace_duration": "trace_s",
+              "/jax/core/compile/jaxpr_to_mlir_module_duration": "lower_s",
+              "/jax/core/compile/backend_compile_duration": "xla_compile_s"}
+
+    def __init__(self):
+        self.record: dict | None = None
+        self.lock = threading.Lock()  # our programs compile in threads
+        jax.monitoring.register_event_duration_secs_listener(self._listen)
+
+    def _listen(self, event: str, duration: float, **kwargs) -> None:
+        with self.lock:
+            if self.record is not None and event in self.EVENTS:
+                self.record[self.EVENTS[event]] += duration
+                if event.endswith("backend_compile_duration") and duration > 0.1:
+                    self.record["xla_compiles"].append([str(kwargs.get("fun_name", "?")), round(duration, 3)])
+
+    @contextlib.contextmanager
+    def measure(self):
+        self.record = {"trace_s": 0.0, "lower_s": 0.0, "xla_compile_s": 0.0, "xla_compiles": []}
+        try:
+            yield self.record
+        finally:
+            self.record["total_s"] = self.record["trace_s"] + self.record["lower_s"] + self.record["xla_compile_s"]
+            self.record = None
+
+
+COMPILE_LOG: CompileLog | None = None  # made in main, once per process (listeners cannot all be removed)
 
 _EVALUATORS: dict = {}
 
@@ -154,6 +193,16 @@ def final_success(env, config: TrainConfig, normalizer, policy_params, networks)
 
 # ---------------------------------------------------------------------------- ours
 def run_ours(config: TrainConfig, env) -> dict:
+    with COMPILE_LOG.measure() as compiles:  # training and its evaluations, as Brax's below
+        ours = _train_ours(config, env)
+    state, ppo = ours.pop("state"), ours.pop("ppo")
+    pick = lambda tree, i: jax.tree.map(lambda x: x[i], tree)  # noqa: E731
+    success = [final_success(env, config, pick(state.normalizer, i), pick(state.params.policy, i), ppo.networks)
+               for i in range(config.seeds)]
+    return {**ours, "final_success": success, "compile_events": compiles}
+
+
+def _train_ours(config: TrainConfig, env) -> dict:
     t0 = time.perf_counter()
     mesh = sharding.make_mesh(1, config.seeds)  # what train.py builds on one device
     ppo = PPO(config, env, mesh)
@@ -181,15 +230,14 @@ def run_ours(config: TrainConfig, env) -> dict:
     steps_per_chunk = config.updates_per_eval * config.env_steps_per_update * config.seeds
     steady = lambda seconds: (steps_per_chunk * (len(seconds) - 1) / sum(seconds[1:])  # noqa: E731
                               if len(seconds) > 1 else None)
-    pick = lambda tree, i: jax.tree.map(lambda x: x[i], tree)  # noqa: E731
-    success = [final_success(env, config, pick(state.normalizer, i), pick(state.params.policy, i), ppo.networks)
-               for i in range(config.seeds)]
-    return {"env_steps": config.total_env_steps, "seeds": config.seeds, "compile_s": compile_s,
+    return {"state": state, "ppo": ppo, "env_steps": config.total_env_steps, "seeds": config.seeds,
+            "compile_s": compile_s,
             "compile_threads": programs["threads"], "compile_timings": programs["timings"],
+            "compiler_options": programs["compiler_options"],
             "time_to_first_eval_s": compile_s + chunk_s[0], "wall_s": wall, "chunk_s": chunk_s,
             "train_s": train_s, "eval_s": [c - t for c, t in zip(chunk_s, train_s)],
             "env_steps_per_s": steady(train_s), "env_steps_per_s_with_eval": steady(chunk_s),
-            "train_eval_success": evals, "final_success": success}
+            "train_eval_success": evals}
 
 
 # ---------------------------------------------------------------------------- Brax
@@ -207,15 +255,16 @@ def run_brax(config: TrainConfig, env, seed: int) -> dict:
 
     progress = []
     t0 = time.perf_counter()
-    _, params, _ = brax_ppo.train(
-        environment=BraxEnv(env), num_timesteps=c.total_env_steps, episode_length=c.episode_length,
-        num_envs=c.num_envs, batch_size=c.num_envs // c.num_minibatches, num_minibatches=c.num_minibatches,
-        unroll_length=c.unroll_length, num_updates_per_batch=c.num_updates_per_batch,
-        learning_rate=c.learning_rate, entropy_cost=c.entropy_cost, discounting=c.discounting,
-        gae_lambda=c.gae_lambda, clipping_epsilon=c.clipping_epsilon, max_grad_norm=c.max_grad_norm,
-        reward_scaling=c.reward_scaling, normalize_observations=True, network_factory=network_factory,
-        seed=seed, num_evals=c.num_evals + 1, num_eval_envs=c.eval_episodes, deterministic_eval=True,
-        progress_fn=lambda step, m: progress.append((time.perf_counter() - t0, int(step), dict(m))))
+    with COMPILE_LOG.measure() as compiles:
+        _, params, _ = brax_ppo.train(
+            environment=BraxEnv(env), num_timesteps=c.total_env_steps, episode_length=c.episode_length,
+            num_envs=c.num_envs, batch_size=c.num_envs // c.num_minibatches, num_minibatches=c.num_minibatches,
+            unroll_length=c.unroll_length, num_updates_per_batch=c.num_updates_per_batch,
+            learning_rate=c.learning_rate, entropy_cost=c.entropy_cost, discounting=c.discounting,
+            gae_lambda=c.gae_lambda, clipping_epsilon=c.clipping_epsilon, max_grad_norm=c.max_grad_norm,
+            reward_scaling=c.reward_scaling, normalize_observations=True, network_factory=network_factory,
+            seed=seed, num_evals=c.num_evals + 1, num_eval_envs=c.eval_episodes, deterministic_eval=True,
+            progress_fn=lambda step, m: progress.append((time.perf_counter() - t0, int(step), dict(m))))
     wall = time.perf_counter() - t0
     times = [p[0] for p in progress]
     epochs = [float(p[2]["training/sps"]) for p in progress[1:] if "training/sps" in p[2]]
@@ -234,7 +283,8 @@ def run_brax(config: TrainConfig, env, seed: int) -> dict:
             "wall_s": wall, "epoch_s": epoch_s.tolist(), "sps_per_epoch": epochs,
             "env_steps_per_s": statistics.median(epochs[1:]) if len(epochs) > 1 else (epochs or [None])[0],
             "env_steps_per_s_with_eval": statistics.median(with_eval) if with_eval else None,
-            "final_success": [final_success(env, c, params[0], params[1], networks[-1])]}
+            "final_success": [final_success(env, c, params[0], params[1], networks[-1])],
+            "compile_events": compiles}
 
 
 # ---------------------------------------------------------------------------- parts
@@ -248,6 +298,10 @@ def part_single(args: Args) -> dict:
     print(f"Brax: epoch compile {brax['compile_estimate_s']}, with its evaluator "
           f"{brax['compile_with_evaluator_estimate_s']}, {brax['env_steps_per_s']:.0f} env steps/s, "
           f"success {brax['final_success']}", flush=True)
+    for name, d in (("ours", ours), ("Brax", brax)):
+        e = d["compile_events"]
+        print(f"{name}'s compile events: trace {e['trace_s']:.1f} s, lower {e['lower_s']:.1f} s, "
+              f"XLA {e['xla_compile_s']:.1f} s; {e['xla_compiles']}", flush=True)
     return {"ours": ours, "brax": brax, "targets": {
         "env_steps_per_s_ratio (>= 0.95)": ours["env_steps_per_s"] / brax["env_steps_per_s"],
         "env_steps_per_s_ratio_with_eval": (ours["env_steps_per_s_with_eval"] / brax["env_steps_per_s_with_eval"]
@@ -258,6 +312,10 @@ def part_single(args: Args) -> dict:
                                    if brax["compile_estimate_s"] else None),
         "compile_ratio_with_brax_evaluator (<= 0.5)": (ours["compile_s"] / brax["compile_with_evaluator_estimate_s"]
                                                        if brax["compile_with_evaluator_estimate_s"] else None),
+        # Brax's compile as JAX itself timed it (trace + lower + XLA, every program of its run, its
+        # evaluator's second compile after its first epoch included): a lower bound of its compile wall time.
+        "compile_ratio_to_brax_compile_events (<= 0.5)": (ours["compile_s"] / brax["compile_events"]["total_s"]
+                                                          if brax["compile_events"]["total_s"] else None),
         "time_to_first_eval_ratio": ours["time_to_first_eval_s"] / brax["time_to_first_eval_s"]}}
 
 
@@ -277,7 +335,18 @@ def part_sweep(args: Args) -> dict:
     # Both walls leave out the final-success evaluation on the shared episodes.
     brax_wall = sum(r["wall_s"] for r in brax_runs)
     return {"ours": ours, "brax_runs": brax_runs, "brax_wall_s": brax_wall,
-            "targets": {"sweep_speedup (>= 3)": brax_wall / ours["wall_s"]}}
+            "targets": {"sweep_speedup (>= 3)": brax_wall / ours["wall_s"],
+                        **success_difference(ours["final_success"], [r["final_success"][0] for r in brax_runs])}}
+
+
+def success_difference(ours: list[float], brax: list[float]) -> dict:
+    """Mean success, ours less Brax's, over the seeds, with its standard error (Welch: each side's own
+    spread): the success target is the difference at least 0, which one seed per side cannot show."""
+    a, b = np.asarray(ours, float), np.asarray(brax, float)
+    se = (float(np.sqrt(a.var(ddof=1) / a.size + b.var(ddof=1) / b.size))
+          if min(a.size, b.size) > 1 else None)
+    return {"success_mean_ours_minus_brax (>= 0)": float(a.mean() - b.mean()),
+            "success_difference_standard_error": se}
 
 
 def plot(record: dict, path: Path) -> None:
@@ -307,6 +376,10 @@ def plot(record: dict, path: Path) -> None:
             ax.bar(x[:1] + 0.2, [s["brax"]["evaluator_compile_estimate_s"]], 0.4,
                    bottom=[s["brax"]["compile_estimate_s"] or 0], color="C1", alpha=0.5, hatch="//",
                    label="Brax's evaluator, env reset, init")
+        events = s["brax"].get("compile_events")
+        if events:  # what JAX itself timed compiling in Brax's run: trace + lower + XLA
+            ax.scatter(x[:1] + 0.2, [events["total_s"]], marker="_", s=900, color="k", zorder=3,
+                       label="Brax's compile events (JAX)")
         ax.set_xticks(x, ["compile", "to first eval", "whole run"])
         ax.set_ylabel("s")
         ax.set_title(f"success ours {s['ours']['final_success'][0]:.2f}, Brax {s['brax']['final_success'][0]:.2f}")
@@ -329,6 +402,8 @@ def plot(record: dict, path: Path) -> None:
 
 
 def main(args: Args) -> None:
+    global COMPILE_LOG
+    COMPILE_LOG = COMPILE_LOG or CompileLog()
     install_jax_shims()
     use_persistent_compilation_cache()
     record: dict = {"args": dataclasses.asdict(args), "machine": common.machine()}

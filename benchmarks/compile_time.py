@@ -53,6 +53,11 @@ class Args:
     num_envs: int = 256
     pieces: bool = True
     """Also the pieces (mjx_step ... evaluate), not only train.py's three programs."""
+    compiler_options: str = ""
+    """XLA options per train.py program as JSON, e.g. '{"evaluate": {"xla_gpu_autotune_level": 0}}'
+    ("": train.py's own, train.GPU_COMPILER_OPTIONS on a GPU; "{}": XLA's defaults)."""
+    sequential: bool = True
+    """Compile train.py's three programs one after another (--no-sequential: only in threads)."""
     compile_threads: bool = False
     """Also compile train.py's three programs in parallel threads (train.compile_programs(threads=True),
     what train.py does on an accelerator), beside one after another (what it does on a CPU)."""
@@ -76,7 +81,27 @@ XLA_FLAG_VARIANTS = {
     "backend_opt_level_1": "--xla_backend_optimization_level=1",
     # GPU: XLA times candidate kernels (GEMM algorithms, fusion tilings) while compiling; level 0 skips it.
     "gpu_autotune_0": "--xla_gpu_autotune_level=0",
+    # GPU: XLA's Triton GEMM fusions, each autotuned over tilings; off, dots go to cuBLAS.
+    "gpu_no_triton_gemm": "--xla_gpu_enable_triton_gemm=false",
+    "gpu_autotune_0_no_triton_gemm": "--xla_gpu_autotune_level=0 --xla_gpu_enable_triton_gemm=false",
+    # GPU: autotuning on, without its default level 4's buffer init / reinit / correctness checks.
+    "gpu_autotune_1": "--xla_gpu_autotune_level=1",
+    "gpu_autotune_2": "--xla_gpu_autotune_level=2",
 }
+
+
+def options(args: Args) -> dict | None:
+    """--compiler-options parsed (None: train.py's own)."""
+    if not args.compiler_options:
+        return None
+    try:
+        parsed = json.loads(args.compiler_options)
+    except json.JSONDecodeError as e:
+        raise SystemExit(f"--compiler-options {args.compiler_options!r}: not JSON ({e})") from None
+    if not isinstance(parsed, dict) or not all(isinstance(v, dict) for v in parsed.values()):
+        raise SystemExit(f"--compiler-options {args.compiler_options!r}: must map program names to dicts "
+                         "of XLA options, e.g. '{\"evaluate\": {\"xla_gpu_autotune_level\": 0}}'")
+    return parsed
 
 
 def lower_compile(fn, *args) -> dict:
@@ -112,17 +137,25 @@ def measure(args: Args, env_name: str, physics: str) -> dict:
         pieces["evaluate"] = lower_compile(ppo.evaluate, one)
     # train.py's own path (train.compile_programs): the three programs traced and lowered in turn, then
     # compiled one after another; with --compile-threads also in parallel threads.
-    sequential = compile_programs(ppo, args.seeds, mesh, keys, threads=False)["timings"]
-    row["train_py_lower_s"] = sequential["lower_s"]
-    row["train_py_programs"] = {name: {"compile_s": t} for name, t in sequential["compile_s_per_program"].items()}
-    row["train_py_compile_s"] = sequential["total_s"]
-    print(f"{env_name} ({physics}): train.py's programs one after another {sequential['total_s']:.1f} s "
-          f"(lower {sequential['lower_s']:.1f} s)", flush=True)
+    if args.sequential:
+        sequential = compile_programs(ppo, args.seeds, mesh, keys, threads=False,
+                                      compiler_options=options(args))["timings"]
+        row["train_py_lower_s"] = sequential["lower_s"]
+        row["train_py_programs"] = {name: {"compile_s": t}
+                                    for name, t in sequential["compile_s_per_program"].items()}
+        row["train_py_compile_s"] = sequential["total_s"]
+        print(f"{env_name} ({physics}): train.py's programs one after another {sequential['total_s']:.1f} s "
+              f"(lower {sequential['lower_s']:.1f} s)", flush=True)
     if args.compile_threads:
-        threaded = compile_programs(ppo, args.seeds, mesh, keys, threads=True)["timings"]
+        programs = compile_programs(ppo, args.seeds, mesh, keys, threads=True, compiler_options=options(args))
+        threaded = programs["timings"]
         row["train_py_threads"] = threaded
+        row["train_py_compiler_options"] = programs["compiler_options"]
         row["train_py_compile_threads_s"] = threaded["total_s"]
-        row["threads_over_sequential"] = threaded["total_s"] / sequential["total_s"]
+        print(f"{env_name} ({physics}): train.py's programs in threads {threaded['total_s']:.1f} s "
+              f"(lower {threaded['lower_s']:.1f} s, {threaded['compile_s_per_program']})", flush=True)
+        if args.sequential:
+            row["threads_over_sequential"] = threaded["total_s"] / sequential["total_s"]
     return row
 
 
@@ -172,9 +205,10 @@ def plot(record: dict, path: Path) -> None:
     rows = record["rows"]
     fig, axes = plt.subplots(1, len(rows), figsize=(6 * len(rows), 4.5), squeeze=False)
     for ax, row in zip(axes[0], rows):
-        items = {**{f"piece: {k}": v for k, v in row["pieces"].items()},
-                 "train.py: trace + lower (3 programs)": {"lower_s": row["train_py_lower_s"], "compile_s": 0.0},
-                 **{f"train.py: {k}": {"lower_s": 0.0, **v} for k, v in row["train_py_programs"].items()}}
+        items = {f"piece: {k}": v for k, v in row["pieces"].items()}
+        if "train_py_programs" in row:  # one after another
+            items["train.py: trace + lower (3 programs)"] = {"lower_s": row["train_py_lower_s"], "compile_s": 0.0}
+            items.update({f"train.py: {k}": {"lower_s": 0.0, **v} for k, v in row["train_py_programs"].items()})
         if "train_py_threads" in row:
             t = row["train_py_threads"]
             items["train.py: 3 programs, threads"] = {"lower_s": t["lower_s"], "compile_s": t["compile_s"]}
@@ -185,9 +219,11 @@ def plot(record: dict, path: Path) -> None:
         ax.barh(names, comp, left=lower, label="XLA compile")
         ax.invert_yaxis()
         ax.set_xlabel("s")
-        title = f"{row['env']} ({row['physics']}): train.py compiles {row['train_py_compile_s']:.0f} s"
+        title = f"{row['env']} ({row['physics']}): train.py compiles"
+        if "train_py_compile_s" in row:
+            title += f" {row['train_py_compile_s']:.0f} s in turn"
         if "train_py_compile_threads_s" in row:
-            title += f", {row['train_py_compile_threads_s']:.0f} s in threads"
+            title += f" {row['train_py_compile_threads_s']:.0f} s in threads"
         ax.set_title(title)
         ax.legend()
     fig.suptitle(f"compile time on {record['machine']['device']} (load {record['machine']['load_average_1min']})")
@@ -208,6 +244,7 @@ def main(args: Args) -> None:
             validate(common.train_config(env=env_name, num_envs=args.num_envs, seeds=args.seeds, base=args.base))
         except ConfigError as e:
             raise SystemExit(f"compile_time.py: {e}") from None
+    options(args)  # a bad --compiler-options fails here too
     if args.update_only:
         print(json.dumps(update_only(args)))
         return

@@ -76,6 +76,9 @@ class TrainConfig:
     instead of recording one from the scripted expert. Every run saves the demo it used as demo.npz."""
     tensorboard: bool = False
     """Also log the metrics to OUT/tensorboard/ (one run per seed) for TensorBoard."""
+    fast_compile: bool = False
+    """GPU: compile the training updates too without XLA's autotuning and Triton GEMMs (the evaluation
+    always is): 15-30% less compile, 6-13% slower training (benchmarks/README.md); for short runs."""
     # PPO (Brax's names).
     unroll_length: int = 20
     num_minibatches: int = 8

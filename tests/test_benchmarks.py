@@ -54,6 +54,14 @@ def test_benchmark_runs_and_writes_outputs(name, tmp_path):
         assert 0 < ours["env_steps_per_s_with_eval"] < ours["env_steps_per_s"]
         assert 0 < brax["env_steps_per_s_with_eval"] < brax["env_steps_per_s"]
         assert record["single"]["targets"]["env_steps_per_s_ratio_with_eval"] > 0
+        # JAX's own compile events: our three programs (each over_seeds' `single`) and Brax's epoch and
+        # evaluator, each side's XLA seconds the sum of its compiles.
+        for side in (ours, brax):
+            events = side["compile_events"]
+            assert events["xla_compile_s"] >= sum(s for _, s in events["xla_compiles"]) > 0
+        assert [n for n, _ in ours["compile_events"]["xla_compiles"]].count("jit(single)") == 3
+        assert any("generate_eval_unroll" in n for n, _ in brax["compile_events"]["xla_compiles"])
+        assert record["single"]["targets"]["compile_ratio_to_brax_compile_events (<= 0.5)"] > 0
 
 
 def test_task_suite_reads_the_ppo_column_from_a_stopped_run(tmp_path):
@@ -145,3 +153,14 @@ def test_compile_time_refuses_unknown_xla_variants_and_runs_none_without_default
         with pytest.raises(SystemExit, match=hint):
             compile_time.main(compile_time.Args(xla_variants=bad, out=str(tmp_path)))
     assert not any(tmp_path.iterdir())  # refused before anything was compiled or written
+
+
+def test_sweep_success_difference_and_its_standard_error():
+    """The sweep's success target: ours less Brax's over the seeds, with Welch's standard error."""
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    import brax_driver
+
+    d = brax_driver.success_difference([1.0, 0.0], [0.5, 0.5])
+    assert d["success_mean_ours_minus_brax (>= 0)"] == 0.0
+    assert d["success_difference_standard_error"] == pytest.approx(0.5)  # sqrt(0.5 / 2 + 0 / 2)
+    assert brax_driver.success_difference([0.9], [0.8])["success_difference_standard_error"] is None

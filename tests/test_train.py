@@ -107,14 +107,29 @@ def test_refuses_to_overwrite_a_run(tiny_run, capsys):
 
 
 def test_programs_compiled_in_parallel_threads_train_the_same_numbers(tiny_run, tmp_path, monkeypatch):
-    """On an accelerator train.py compiles its three programs in parallel threads; they are the same
-    programs, so the run trains to the sequentially compiled run's numbers."""
+    """On an accelerator train.py compiles its three programs in parallel threads, each with its XLA
+    options (here --fast-compile's GPU options, which a CPU compile ignores); they are the same programs,
+    so the run trains to the sequentially compiled run's numbers."""
     import functools
 
-    monkeypatch.setattr(train, "compile_programs", functools.partial(train.compile_programs, threads=True))
+    options = train.program_compiler_options("gpu", fast_compile=True)
+    monkeypatch.setattr(train, "compile_programs",
+                        functools.partial(train.compile_programs, threads=True, compiler_options=options))
     out = tmp_path / "threads"
     assert train.main(TINY + ["--out", str(out), "--seeds", "2", "--tensorboard"]) == 0
     r = json.loads((out / "results.json").read_text())
-    assert r["compile_threads"] is True
+    assert r["compile_threads"] is True and r["compiler_options"] == options
     assert json.loads((tiny_run / "results.json").read_text())["compile_threads"] is False  # this CPU's default
     assert _rows(out) == [{**a, "wall_time_s": b["wall_time_s"]} for a, b in zip(_rows(tiny_run), _rows(out))]
+
+
+def test_xla_options_per_program_by_backend_and_a_bad_program_name_is_refused():
+    """On a GPU the evaluation and init compile without autotuning and Triton GEMMs, the updates with XLA's
+    defaults (their speed is the training throughput) unless --fast-compile; a CPU gets none."""
+    assert train.program_compiler_options("cpu", fast_compile=True) == {}
+    default = train.program_compiler_options("gpu", fast_compile=False)
+    assert "train_updates" not in default and default["evaluate"]["xla_gpu_autotune_level"] == 0
+    fast = train.program_compiler_options("gpu", fast_compile=True)
+    assert set(fast) == set(train.PROGRAMS) and fast["train_updates"]["xla_gpu_enable_triton_gemm"] is False
+    with pytest.raises(ValueError, match=r"\['evalute'\]: no such program; valid: \['train_updates'"):
+        train.compile_programs(None, 1, None, None, compiler_options={"evalute": {}})
