@@ -3,6 +3,7 @@ residual peg env, budget, network and PPO settings, in one process.
 
     python benchmarks/brax_driver.py --part single --out DIR    # one seed each: env steps/s, success, compile
     python benchmarks/brax_driver.py --part sweep --out DIR     # 8 seeds: our jit(vmap) vs 8 sequential Brax runs
+    python benchmarks/brax_driver.py --part pool --pool A/brax_driver_sweep.json B/... --out DIR  # seeds pooled
 
 What is compared:
 - env steps/s: ours = steps of chunks 2.. / their wall time (each chunk ends in an evaluation); Brax's =
@@ -19,8 +20,9 @@ What is compared:
   compiled epoch from it: the comparison is Brax's best case.
 
 Brax differs in two ways that are its design, not this adapter's: its AutoResetWrapper replays each env's
-first episode forever (ours draws a fresh one), and its normaliser starts empty (ours starts from the
-prior's evaluation episodes).
+first episode forever (ours draws a fresh one; `--fixed-starts` gives ours Brax's), and its normaliser
+starts empty (ours starts from the prior's evaluation episodes). Sweeps of distinct `--seed`s pool into
+one success comparison with `--part pool`.
 Compatibility: brax 0.14.2 calls `jax.device_put_replicated`, removed in jax 0.10; `install_jax_shims`
 adds it back in this process only (never in the library).
 """
@@ -28,6 +30,7 @@ adds it back in this process only (never in the library).
 from __future__ import annotations
 
 import contextlib
+import json
 import dataclasses
 import statistics
 import sys
@@ -35,6 +38,7 @@ import tempfile
 import threading
 import time
 from pathlib import Path
+from typing import Literal
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import common  # noqa: E402
@@ -58,7 +62,7 @@ EVAL_KEY = 10_000  # the fresh episodes both final policies are judged on
 @dataclasses.dataclass(frozen=True)
 class Args:
     part: str = "single"
-    """single (one seed each), sweep (8 seeds), or all."""
+    """single (one seed each), sweep (8 seeds), all, or pool (pools the seeds of --pool sweeps, no training)."""
     num_envs: int = 256
     num_timesteps: int = 640_000
     num_evals: int = 5
@@ -69,6 +73,17 @@ class Args:
     sweep_seeds: int = 8
     sweep_timesteps: int = 0
     """Env steps per seed in the sweep (0: num_timesteps)."""
+    sweep_brax_runs: int = -1
+    """Brax runs in the sweep (-1: sweep_seeds; fewer: the speedup is estimated from their mean wall)."""
+    seed: int = 0
+    """First seed of both drivers: ours trains seed, seed+1, ... in one vmap, Brax's runs take the same."""
+    fixed_starts: bool = False
+    """Ours: TrainConfig.fixed_starts (every env replays its first episode start, as Brax's auto-reset)."""
+    ours_normalizer: Literal["prior", "empty"] = "prior"
+    """Ours: TrainConfig.normalizer_start (prior: from the prior's evaluation episodes, train.py's
+    default; empty: Brax's)."""
+    pool: tuple[str, ...] = ()
+    """--part pool: sweep JSONs (brax_driver_sweep.json) of one setting whose seeds are pooled."""
     fast_compile: bool = False
     """Ours: TrainConfig.fast_compile (the updates also compiled without autotuning and Triton GEMMs)."""
     physics: str = "mjx"
@@ -134,7 +149,8 @@ def train_config(args: Args, num_timesteps: int, seeds: int = 1) -> TrainConfig:
     return common.train_config(num_envs=args.num_envs, num_timesteps=num_timesteps, num_evals=args.num_evals,
                        eval_episodes=args.eval_episodes, num_minibatches=args.num_minibatches,
                        unroll_length=args.unroll_length, episode_length=args.episode_length, seeds=seeds,
-                       fast_compile=args.fast_compile)
+                       seed=args.seed, fast_compile=args.fast_compile, fixed_starts=args.fixed_starts,
+                       normalizer_start=args.ours_normalizer)
 
 
 class CompileLog:
@@ -206,13 +222,13 @@ def _train_ours(config: TrainConfig, env) -> dict:
     t0 = time.perf_counter()
     mesh = sharding.make_mesh(1, config.seeds)  # what train.py builds on one device
     ppo = PPO(config, env, mesh)
-    keys = jnp.stack([jax.random.PRNGKey(s) for s in range(config.seeds)])
+    keys = jnp.stack([jax.random.PRNGKey(config.seed + s) for s in range(config.seeds)])  # train.py's keys
     # train.py's programs, compiled its way: init, the updates, and one evaluation program (its flag
     # zeroes the residual).
     programs = compile_programs(ppo, config.seeds, mesh, keys)
     updates, evaluate = programs["train_updates"], programs["evaluate"]
     state = programs["init"](keys)
-    # train.py's start: the prior's evaluation seeds the normaliser.
+    # train.py's start: the prior's evaluation seeds the normaliser (unless normalizer_start is empty).
     _, statistics = evaluate((state, jnp.ones((config.seeds,), bool)))
     state = jax.block_until_ready(ppo.with_prior_statistics(state, statistics))
     flags = jnp.zeros((config.seeds,), bool)
@@ -294,7 +310,7 @@ def part_single(args: Args) -> dict:
     ours = run_ours(config, env)
     print(f"ours: compile {ours['compile_s']:.1f} s (threads {ours['compile_threads']}), "
           f"{ours['env_steps_per_s']:.0f} env steps/s, success {ours['final_success']}", flush=True)
-    brax = run_brax(config, env, seed=0)
+    brax = run_brax(config, env, seed=config.seed)
     print(f"Brax: epoch compile {brax['compile_estimate_s']}, with its evaluator "
           f"{brax['compile_with_evaluator_estimate_s']}, {brax['env_steps_per_s']:.0f} env steps/s, "
           f"success {brax['final_success']}", flush=True)
@@ -324,19 +340,79 @@ def part_sweep(args: Args) -> dict:
     config = train_config(args, steps, seeds=args.sweep_seeds)
     env = common.residual_env(config, args.physics)
     ours = run_ours(config, env)
+    ours["seed_list"] = [config.seed + s for s in range(config.seeds)]
     print(f"ours, {config.seeds} seeds in one vmap: wall {ours['wall_s']:.1f} s (compile {ours['compile_s']:.1f} s), "
           f"success {ours['final_success']}", flush=True)
     single = dataclasses.replace(config, seeds=1)
     brax_runs = []
-    for s in range(args.sweep_seeds):  # printed as they finish: a run cut short still shows its part
-        brax_runs.append(run_brax(single, env, seed=s))
+    n_brax = args.sweep_seeds if args.sweep_brax_runs < 0 else args.sweep_brax_runs
+    for s in ours["seed_list"][:n_brax]:  # printed as they finish: a run cut short still shows its part
+        brax_runs.append({**run_brax(single, env, seed=s), "seed": s})
         print(f"Brax run {s}: wall {brax_runs[-1]['wall_s']:.1f} s, success {brax_runs[-1]['final_success']}",
               flush=True)
     # Both walls leave out the final-success evaluation on the shared episodes.
     brax_wall = sum(r["wall_s"] for r in brax_runs)
-    return {"ours": ours, "brax_runs": brax_runs, "brax_wall_s": brax_wall,
-            "targets": {"sweep_speedup (>= 3)": brax_wall / ours["wall_s"],
-                        **success_difference(ours["final_success"], [r["final_success"][0] for r in brax_runs])}}
+    targets = {}
+    if len(brax_runs) == config.seeds:
+        targets["sweep_speedup (>= 3)"] = brax_wall / ours["wall_s"]
+    elif brax_runs:  # fewer runs: as many sequential runs as seeds, each as long as these on average
+        targets["sweep_speedup_estimate (>= 3)"] = brax_wall / len(brax_runs) * config.seeds / ours["wall_s"]
+    if brax_runs:
+        targets.update(success_difference(ours["final_success"], [r["final_success"][0] for r in brax_runs]))
+    return {"ours": ours, "brax_runs": brax_runs, "brax_wall_s": brax_wall, "targets": targets}
+
+
+# What must match for two sweeps' seeds to pool (the seeds and ours' reset mode may differ).
+POOLED_SETTING = ("num_envs", "num_minibatches", "unroll_length", "episode_length", "eval_episodes", "num_evals",
+                  "physics", "fast_compile")
+
+
+def ours_group(args: dict) -> str:
+    """Ours' pooled group: its reset mode and normaliser start, the two ways Brax's driver differs."""
+    return ("ours" + ("_fixed_starts" if args.get("fixed_starts") else "")
+            + ("_empty_normalizer" if args.get("ours_normalizer", "prior") == "empty" else ""))
+
+
+def part_pool(paths: tuple[str, ...]) -> dict:
+    """Pools the per-seed final successes of several sweeps of one setting: Brax's runs from all of
+    them, ours grouped by reset mode (fresh episodes, or fixed starts as Brax's). Each seed counts once
+    per driver and mode; a seed seen twice is refused (it would count one run twice)."""
+    if not paths:
+        raise SystemExit("--part pool needs --pool A.json B.json ...: sweeps written by --part sweep")
+    records = [json.loads(Path(p).read_text()) for p in paths]
+    setting = lambda a: ({k: a.get(k) for k in POOLED_SETTING}, a.get("sweep_timesteps") or a["num_timesteps"])  # noqa: E731
+    for p, r in zip(paths, records):
+        if "sweep" not in r:
+            raise SystemExit(f"{p} has no sweep part (written by --part {r['args']['part']})")
+        if setting(r["args"]) != setting(records[0]["args"]):
+            raise SystemExit(f"{p}'s setting {setting(r['args'])} differs from {paths[0]}'s "
+                             f"{setting(records[0]['args'])}: only sweeps of one setting pool")
+    groups: dict[str, dict[int, float]] = {"brax": {}}
+
+    def add(group: str, seed: int, success: float, path: str) -> None:
+        seen = groups.setdefault(group, {})
+        if seed in seen:
+            raise SystemExit(f"seed {seed} of {group} appears twice (again in {path}): pool sweeps of distinct seeds")
+        seen[seed] = success
+
+    for p, r in zip(paths, records):
+        first = r["args"].get("seed", 0)
+        ours = r["sweep"]["ours"]
+        mode = ours_group(r["args"])
+        for i, success in enumerate(ours["final_success"]):
+            add(mode, ours.get("seed_list", [first + j for j in range(len(ours["final_success"]))])[i], success, p)
+        for i, run in enumerate(r["sweep"]["brax_runs"]):
+            add("brax", run.get("seed", first + i), run["final_success"][0], p)
+    summary = {g: {"seeds": sorted(v), "success": [v[k] for k in sorted(v)],
+                   "mean": float(np.mean(list(v.values()))) if v else None} for g, v in groups.items()}
+    targets = {}
+    for g in sorted(summary):
+        if g != "brax" and summary["brax"]["success"]:
+            diff = success_difference(summary[g]["success"], summary["brax"]["success"])
+            targets[g] = {k.replace("ours", g, 1): v for k, v in diff.items()}
+    devices = sorted({r.get("machine", {}).get("device", "?") for r in records})
+    return {"sources": list(paths), "devices": devices, "env_steps": setting(records[0]["args"])[1], "groups": summary,
+            "targets": targets}
 
 
 def success_difference(ours: list[float], brax: list[float]) -> dict:
@@ -347,6 +423,30 @@ def success_difference(ours: list[float], brax: list[float]) -> dict:
           if min(a.size, b.size) > 1 else None)
     return {"success_mean_ours_minus_brax (>= 0)": float(a.mean() - b.mean()),
             "success_difference_standard_error": se}
+
+
+def plot_pool(record: dict, path: Path) -> None:
+    """Every seed's final success by driver (dots), with each group's mean and its standard error."""
+    plt = common.pyplot()
+    names = sorted(g for g in record["groups"] if g != "brax") + ["brax"]
+    label = lambda g: "Brax" if g == "brax" else g.replace("ours_", "ours\n").replace("_", " ").replace(" empty", "\nempty")  # noqa: E731
+    groups = [(g, label(g)) for g in names if record["groups"][g]["success"]]
+    fig, ax = plt.subplots(figsize=(2.2 * len(groups) + 1.5, 4))
+    rng = np.random.default_rng(0)
+    for x, (g, label) in enumerate(groups):
+        y = np.asarray(record["groups"][g]["success"])
+        ax.scatter(x + rng.uniform(-0.12, 0.12, y.size), y, s=18, alpha=0.6, color=f"C{x}")
+        se = y.std(ddof=1) / np.sqrt(y.size) if y.size > 1 else 0.0
+        ax.errorbar(x + 0.25, y.mean(), yerr=se, fmt="o", color="k", capsize=4)
+        ax.annotate(f"{y.mean():.3f}\n(n={y.size})", (x + 0.3, y.mean()), fontsize=8, va="center")
+    ax.set_xticks(range(len(groups)), [label for _, label in groups])
+    ax.set_xlim(-0.5, len(groups) - 0.2)
+    ax.set_ylabel("final success (fresh episodes)")
+    ax.set_title(f"{', '.join(record['devices'])}: final success after {record['env_steps'] / 1e6:.1f}M env steps "
+                 f"per seed, mean ± standard error")
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
 
 
 def plot(record: dict, path: Path) -> None:
@@ -404,6 +504,14 @@ def plot(record: dict, path: Path) -> None:
 def main(args: Args) -> None:
     global COMPILE_LOG
     COMPILE_LOG = COMPILE_LOG or CompileLog()
+    if args.part == "pool":  # no training: the sweeps' records only
+        record = part_pool(args.pool)
+        print(json.dumps({"targets": record["targets"], "means": {g: v["mean"] for g, v in record["groups"].items()}},
+                         indent=1), flush=True)
+        common.write_json(Path(args.out), "brax_driver_pool", record)
+        plot_pool(record, Path(args.out) / "brax_driver_pool.png")
+        print(f"wrote {Path(args.out) / 'brax_driver_pool'}.json and .png")
+        return
     install_jax_shims()
     use_persistent_compilation_cache()
     record: dict = {"args": dataclasses.asdict(args), "machine": common.machine()}

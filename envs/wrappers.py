@@ -1,7 +1,8 @@
 """Training-time wrappers: episode limit with truncation, and auto-reset to a *fresh* random episode.
 
 Brax's AutoResetWrapper restarts every env from its first state forever, so a batch of N envs only
-ever sees N hole poses; here a finished env draws a new episode from its own key.
+ever sees N hole poses; here a finished env draws a new episode from its own key (`fixed_starts`
+gives Brax's behaviour, for comparing with its driver).
 """
 
 from __future__ import annotations
@@ -22,10 +23,13 @@ def _select(pred: jax.Array, on_true: Any, on_false: Any) -> Any:
 @dataclasses.dataclass(frozen=True)
 class AutoResetEnv:
     """Ends an episode after `episode_length` steps (truncation) or on the env's own `done`,
-    and resets it in place. `info` gains `steps`, `truncation`, `episode_end`, `episode_success`."""
+    and resets it in place. `info` gains `steps`, `truncation`, `episode_end`, `episode_success`.
+    `fixed_starts`: every reset of an env replays its first episode start (its first key, kept in
+    `info["start_key"]`), as Brax's AutoResetWrapper does; otherwise each reset draws a fresh episode."""
 
     env: Any
     episode_length: int
+    fixed_starts: bool = False
 
     @property
     def action_size(self) -> int:
@@ -41,6 +45,8 @@ class AutoResetEnv:
         state = self.env.reset(rng) if observed else self.env.reset_unobserved(rng)
         zero = jnp.zeros(())
         info = {**state.info, "steps": zero, "truncation": zero, "episode_end": zero, "episode_success": zero}
+        if self.fixed_starts:
+            info["start_key"] = rng
         return state.replace(info=info)
 
     def reset(self, rng: jax.Array) -> State:
@@ -54,6 +60,8 @@ class AutoResetEnv:
         done = jnp.maximum(nstate.done, timeout.astype(jnp.float32))
         truncation = timeout * (1 - nstate.done)
         rng, key = jax.random.split(nstate.info["rng"])
+        if self.fixed_starts:
+            key = state.info["start_key"]
         fresh = self._reset(key, observed=not two_phase)
         info = _select(done > 0, fresh.info, {**nstate.info, "steps": steps})
         info = {**info, "rng": rng, "truncation": truncation, "episode_end": done,

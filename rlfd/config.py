@@ -14,6 +14,7 @@ BASES = {"target_pose": ("none", "dmp"), "cartesian_velocity": ("none", "linear"
 DEFAULT_BASE = {"target_pose": "dmp", "cartesian_velocity": "msvf", "joint_delta": "none"}
 STRATEGIES = ("additive", "combined", "refined")
 CORRECTIONS = ("translation", "full_pose")
+NORMALIZER_STARTS = ("prior", "empty")
 DEFAULT_EPISODE_LENGTH = 50  # tasks without a horizon of their own (the rLfD insertion family)
 # PPO's reward scale where 1 is wrong. Seed 002's shaped rewards are about -20 (box, cube) to -90 (LRot) per
 # step, so discounted returns reach -600 to -3000: a value head that Adam moves by about the learning rate
@@ -76,6 +77,12 @@ class TrainConfig:
     instead of recording one from the scripted expert. Every run saves the demo it used as demo.npz."""
     tensorboard: bool = False
     """Also log the metrics to OUT/tensorboard/ (one run per seed) for TensorBoard."""
+    normalizer_start: str = "prior"
+    """Where PPO's observation normaliser starts: prior (the statistics of the prior's own evaluation
+    episodes) or empty (Brax's: the first batch alone). Refined RL keeps the cloned MLP's either way."""
+    fixed_starts: bool = False
+    """Every training env restarts from its own first episode start, as Brax's AutoResetWrapper does
+    (N envs then train on N starts only); by default each reset draws a fresh episode."""
     fast_compile: bool = False
     """GPU: compile the training updates too without XLA's autotuning and Triton GEMMs (the evaluation
     always is): 15-30% less compile, 6-13% slower training (benchmarks/README.md); for short runs."""
@@ -231,6 +238,8 @@ def validate(c: TrainConfig) -> None:
         raise ConfigError(f"--dense-reward: {c.env} has one reward, already dense (seed 002's terms); drop the flag")
     if c.corrections not in CORRECTIONS:
         raise ConfigError(f"--corrections {c.corrections!r} is not valid; valid: {', '.join(CORRECTIONS)}")
+    if c.normalizer_start not in NORMALIZER_STARTS:
+        raise ConfigError(f"--normalizer-start {c.normalizer_start!r} is not valid; valid: {', '.join(NORMALIZER_STARTS)}")
     positive = ["num_envs", "num_timesteps", "seeds", "eval_episodes", "num_evals",
                 "unroll_length", "num_minibatches", "num_updates_per_batch"]
     for name in positive:

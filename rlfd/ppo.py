@@ -102,7 +102,7 @@ class PPO:
         self.mesh = mesh
         # Refined RL: (normaliser state, policy params) of the behaviour-cloned MLP to start from.
         self.initial_policy = initial_policy
-        self.train_env = VmapEnv(AutoResetEnv(env, c.episode_length))
+        self.train_env = VmapEnv(AutoResetEnv(env, c.episode_length, c.fixed_starts))
         self.networks = make_networks(c, env.observation_size, env.action_size, discrete_actions(c))
         self.make_policy = ppo_networks.make_inference_fn(self.networks)
         self.optimizer = optax.chain(optax.clip_by_global_norm(c.max_grad_norm), optax.adam(c.learning_rate))
@@ -146,8 +146,8 @@ class PPO:
     @property
     def seeds_normalizer(self) -> bool:
         """Whether training's normaliser starts from the prior's evaluation (`with_prior_statistics`):
-        every strategy but refined RL, which keeps the cloned MLP's."""
-        return self.initial_policy is None
+        with `normalizer_start` prior, for every strategy but refined RL, which keeps the cloned MLP's."""
+        return self.initial_policy is None and self.config.normalizer_start == "prior"
 
     def with_prior_statistics(self, state: TrainState, statistics) -> TrainState:
         """`state` with its observation normaliser seeded from `statistics`, the second output of
@@ -156,7 +156,9 @@ class PPO:
         begin with a std at the floor and the first contacts normalise to ~1e5. The evaluation runs
         anyway (the prior's row), so the statistics cost no physics program of their own (until
         session 11 `init` ran one episode per training env for them: a third copy of the physics to
-        compile, 17 of peg's 60 s on the H100)."""
+        compile, 17 of peg's 60 s on the H100). The network's input clip at 10 std bounds those now, and
+        `normalizer_start="empty"` (Brax's start) skips the seeding: on peg it trained no worse
+        (benchmarks/README.md)."""
         if not self.seeds_normalizer:
             return state
         return state.replace(normalizer=statistics)

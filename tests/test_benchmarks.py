@@ -164,3 +164,43 @@ def test_sweep_success_difference_and_its_standard_error():
     assert d["success_mean_ours_minus_brax (>= 0)"] == 0.0
     assert d["success_difference_standard_error"] == pytest.approx(0.5)  # sqrt(0.5 / 2 + 0 / 2)
     assert brax_driver.success_difference([0.9], [0.8])["success_difference_standard_error"] is None
+
+
+def _sweep_record(seed: int, ours: list[float], brax: list[float], **args) -> dict:
+    """A sweep's record as brax_driver's --part sweep writes it (the fields --part pool reads)."""
+    setting = dict(part="sweep", num_envs=2048, num_minibatches=16, unroll_length=20, episode_length=50,
+                   eval_episodes=256, num_evals=3, physics="mjx", fast_compile=False, num_timesteps=640_000,
+                   sweep_timesteps=3_000_000, seed=seed, fixed_starts=False, ours_normalizer="prior")
+    return {"args": {**setting, **args}, "sweep": {
+        "ours": {"final_success": ours, "seed_list": [seed + i for i in range(len(ours))]},
+        "brax_runs": [{"final_success": [b], "seed": seed + i} for i, b in enumerate(brax)]}}
+
+
+def test_pooled_sweeps_group_ours_by_setting_and_refuse_a_seed_twice(tmp_path):
+    """--part pool: Brax's runs pool over every sweep, ours by reset mode and normaliser start; a seed
+    counted twice, or sweeps of different settings, are refused."""
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    import brax_driver
+
+    def write(name, record):
+        (tmp_path / name).write_text(json.dumps(record))
+        return str(tmp_path / name)
+
+    a = write("a.json", _sweep_record(0, [0.8, 0.6], [0.9, 0.7]))
+    b = write("b.json", _sweep_record(2, [1.0, 0.6], [0.8]))
+    c = write("c.json", _sweep_record(0, [0.9, 0.7], [], ours_normalizer="empty", fixed_starts=True))
+    record = brax_driver.part_pool((a, b, c))
+    groups = record["groups"]
+    assert groups["ours"] == {"seeds": [0, 1, 2, 3], "success": [0.8, 0.6, 1.0, 0.6], "mean": pytest.approx(0.75)}
+    assert groups["brax"]["seeds"] == [0, 1, 2] and groups["brax"]["mean"] == pytest.approx(0.8)
+    assert groups["ours_fixed_starts_empty_normalizer"]["seeds"] == [0, 1]
+    assert record["targets"]["ours"]["success_mean_ours_minus_brax (>= 0)"] == pytest.approx(-0.05)
+    assert record["targets"]["ours_fixed_starts_empty_normalizer"][
+        "success_mean_ours_fixed_starts_empty_normalizer_minus_brax (>= 0)"] == pytest.approx(0.0)
+    brax_driver.plot_pool(record, tmp_path / "pool.png")
+    assert (tmp_path / "pool.png").stat().st_size > 10_000
+    with pytest.raises(SystemExit, match="seed 0 of ours appears twice"):
+        brax_driver.part_pool((a, a))
+    other = write("d.json", _sweep_record(4, [0.5], [0.5], num_envs=1024))
+    with pytest.raises(SystemExit, match="only sweeps of one setting pool"):
+        brax_driver.part_pool((a, other))

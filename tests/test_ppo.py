@@ -188,6 +188,11 @@ def test_training_starts_from_the_normaliser_the_priors_evaluation_seeds():
     assert int(state.normalizer.count) == 8 * 3
     np.testing.assert_allclose(state.normalizer.mean, [1.0], rtol=1e-6)
     np.testing.assert_allclose(state.normalizer.std, [np.sqrt(2 / 3)], rtol=1e-5)
+    # normalizer_start empty (Brax's): the same evaluation runs, the normaliser stays as init made it.
+    empty = jax.jit(PPO(_config(episode_length=6, eval_episodes=8, num_envs=4, num_minibatches=2,
+                                normalizer_start="empty"), env).start)(jax.random.PRNGKey(0))
+    assert int(empty.normalizer.count) == 0
+    np.testing.assert_array_equal(empty.normalizer.mean, [0.0])
     # The prior's evaluation itself is unchanged by the observing.
     metrics, _ = jax.jit(lambda s: ppo.evaluate_and_observe(s, True))(state)
     plain = jax.jit(lambda s: ppo.evaluate(s, True))(state)

@@ -46,6 +46,7 @@ def test_writes_valid_results(tiny_run):
     (["--env-config", "physics=gpu", "--out", "/tmp/rlfd-test-bad-physics"], "--env-config: physics 'gpu': valid are"),
     (["--env", "lrot", "--dense-reward"], "--dense-reward: lrot has one reward, already dense"),
     (["--corrections", "rotation"], "--corrections 'rotation' is not valid; valid: translation, full_pose"),
+    (["--normalizer-start", "zero"], "--normalizer-start 'zero' is not valid; valid: prior, empty"),
     (["--num-envs", "100", "--num-minibatches", "8"], "--num-envs 100 must be divisible by --num-minibatches 8"),
     (["--num-envs", "0"], "--num-envs 0 must be a positive integer"),
     (["--learning-rate", "-1"], "--learning-rate -1.0 must be in (0.0, 1.0]"),
