@@ -199,3 +199,30 @@ def test_training_starts_from_the_normaliser_the_priors_evaluation_seeds():
     assert metrics.keys() == plain.keys()
     for k in plain:
         np.testing.assert_array_equal(metrics[k], plain[k])
+
+
+def test_fixed_starts_replay_each_envs_first_start_and_fresh_resets_do_not():
+    """`fixed_starts` (Brax's AutoResetWrapper): every reset of an env restores its first start (point and
+    goal); by default each reset draws a new episode; the envs differ from one another either way."""
+    from envs.wrappers import AutoResetEnv, VmapEnv
+
+    keys = jax.random.split(jax.random.PRNGKey(6), 3)
+    actions = jax.random.uniform(jax.random.PRNGKey(7), (7, 3, 2), minval=-1.0, maxval=1.0)
+
+    def run(fixed):
+        train_env = VmapEnv(AutoResetEnv(PointReach(), 3, fixed_starts=fixed))
+        first = train_env.reset(keys)
+
+        def body(s, a):
+            s = train_env.step(s, a)
+            return s, (s.obs, s.data["pos"], s.data["goal"])
+
+        return (first.obs, first.data["pos"], first.data["goal"]), jax.lax.scan(body, first, actions)[1]
+
+    for fixed in (True, False):
+        start, steps = jax.jit(lambda: run(fixed))()
+        assert not np.allclose(start[1][0], start[1][1])  # three envs, three starts
+        for t in (2, 5):  # the steps that end the 3-step episodes: their obs and data are the next start
+            same = all(np.allclose(x[t], x0) for x, x0 in zip(steps, start))
+            assert same == fixed, (fixed, t)
+        assert not np.allclose(steps[1][1], start[1])  # mid-episode the point moved on

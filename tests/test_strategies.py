@@ -221,31 +221,3 @@ def test_auto_reset_runs_the_base_once_with_the_same_states(box):
     for g, w in zip(jax.tree.leaves(got), jax.tree.leaves(want)):
         np.testing.assert_allclose(np.asarray(g), np.asarray(w), rtol=1e-5, atol=1e-6)
 
-
-def test_fixed_starts_replay_each_envs_first_start_and_fresh_resets_do_not():
-    """`fixed_starts` (Brax's AutoResetWrapper): every reset of an env restores its first start, physics
-    and observation; by default each reset draws a new episode, and the envs differ from one another
-    either way."""
-    from envs.wrappers import AutoResetEnv, VmapEnv
-
-    env = build(_config(base="linear")).env
-    keys = jax.random.split(jax.random.PRNGKey(6), 3)
-    actions = jax.random.uniform(jax.random.PRNGKey(7), (7, 3, env.action_size), minval=-1.0, maxval=1.0)
-
-    def run(fixed):
-        train_env = VmapEnv(AutoResetEnv(env, 3, fixed_starts=fixed))
-        first = train_env.reset(keys)
-
-        def body(s, a):
-            s = train_env.step(s, a)
-            return s, (s.obs, s.data.qpos)
-
-        return (first.obs, first.data.qpos), jax.lax.scan(body, first, actions)[1]
-
-    for fixed in (True, False):
-        (obs0, qpos0), (obs, qpos) = jax.jit(lambda: run(fixed))()
-        assert not np.allclose(qpos0[0], qpos0[1])  # three envs, three starts
-        for t in (2, 5):  # the steps that end the 3-step episodes: their obs and data are the next start
-            same = np.allclose(obs[t], obs0) and np.allclose(qpos[t], qpos0)
-            assert same == fixed, (fixed, t)
-        assert not np.allclose(qpos[1], qpos0)  # mid-episode the state moved on
