@@ -1,6 +1,6 @@
 """Training spread over devices (rlfd/sharding.py): the mesh rule and its one-line errors; a 4-seed sweep
 over 4 simulated CPU devices gives each seed's single-device numbers, and its sharded checkpoint restores
-bitwise onto one device; two processes over loopback (jax.distributed) train one env-sharded seed.
+bitwise onto one device; two processes over loopback (jax.distributed) train two seeds on a 2 x 2 mesh.
 
 The multi-device cases run in subprocesses: this process's jax already has its one CPU device."""
 
@@ -71,11 +71,15 @@ def test_bad_device_flags_exit_2_with_one_line(args, message, tmp_path, capsys):
 
 
 # ----------------------------------------------------- a sweep over 4 simulated devices against each seed alone
-def _four_device_child(out_path: str) -> None:
+def _four_device_child(out_path: str, env_name: str) -> None:
     """In a process with 4 CPU devices: init and one PPO update of 4 seeds, one per device, against each
-    seed alone on 1 device; and of one seed with its envs over the 4 devices against it on 1 device."""
+    seed alone on 1 device; and of one seed with its envs over the 4 devices against it on 1 device.
+    `env_name` "point_reach" (no physics to compile: seconds) or a registered task (minutes)."""
+    import dataclasses
+
     import jax
 
+    from point_reach import PointReach
     from rlfd import sharding
     from rlfd.config import TrainConfig
     from rlfd.experiment import build
@@ -85,7 +89,11 @@ def _four_device_child(out_path: str) -> None:
     assert jax.device_count() == 4
     config = TrainConfig(num_envs=16, num_minibatches=4, unroll_length=10, episode_length=20, num_timesteps=480,
                          num_evals=3, eval_episodes=8)
-    env = build(config).env
+    if env_name == "point_reach":
+        env = PointReach()
+    else:
+        config = dataclasses.replace(config, env=env_name)
+        env = build(config).env
 
     def programs(n_devices, n_seeds):
         mesh = sharding.make_mesh(n_devices, n_seeds)
@@ -129,7 +137,7 @@ def _four_device_child(out_path: str) -> None:
         alone = init_1(np.asarray(jax.random.PRNGKey(seed))[None])
         (alone_next, alone_metrics) = update_1(alone)
         pick = lambda tree: jax.tree.map(lambda x: x[seed:seed + 1], jax.device_get(tree))  # noqa: E731
-        seeds.append({"init_bitwise": bitwise(alone, pick(sweep)),
+        seeds.append({"init_max_rel": max_rel(alone, pick(sweep)),
                       "env_state_bitwise": bitwise(alone_next.env_state, pick(sweep_next.env_state)),
                       "params_max_rel": max_rel(alone_next.params, pick(sweep_next.params)),
                       "metrics": {k: [float(np.asarray(alone_metrics[k])[0]), float(np.asarray(sweep_metrics[k])[seed])]
@@ -153,20 +161,28 @@ def _four_device_child(out_path: str) -> None:
                                           "env_state_sharding": list(sweep.env_state.obs.sharding.spec)}))
 
 
-def test_four_seeds_over_4_devices_match_each_seed_alone(tmp_path):
+@pytest.mark.parametrize("env_name", [
+    "point_reach",  # the sharding rules on a small pytree, in seconds
+    # The same on peg's MJX state (every leaf of mjx.Data split over seeds), 5 minutes of compile on 2
+    # cores; peg's envs split over devices stay in the default run (test_two_seeds_over_two_processes).
+    pytest.param("peg_insertion", marks=pytest.mark.slow),
+])
+def test_four_seeds_over_4_devices_match_each_seed_alone(env_name, tmp_path):
     """... one seed's envs over the 4 devices match that seed on one device up to float sums, and the
     sweep's checkpoint, saved sharded over 4 devices, restores bitwise onto 1."""
     out = tmp_path / "four_devices.json"
     env = _env(4)
     # Both sides compile in the child with the same flags; unoptimised, they compile about a third faster.
     env["XLA_FLAGS"] += " --xla_backend_optimization_level=0 --xla_llvm_disable_expensive_passes=true"
-    p = subprocess.run([sys.executable, "-c", f"import test_sharding; test_sharding._four_device_child({str(out)!r})"],
-                       cwd=ROOT, env=env, capture_output=True, text=True, timeout=900)
+    child = f"import test_sharding; test_sharding._four_device_child({str(out)!r}, {env_name!r})"
+    p = subprocess.run([sys.executable, "-c", child], cwd=ROOT, env=env, capture_output=True, text=True, timeout=900)
     assert p.returncode == 0, p.stderr[-3000:]
     r = json.loads(out.read_text())
     assert r["mesh"] == {"seed": 4, "env": 1} and r["env_state_sharding"] == ["seed", "env"]
     for seed in r["seeds"]:
-        assert seed["init_bitwise"] and seed["env_state_bitwise"], seed
+        # The start: equal up to the rounding of the prior's observation means, which a vmapped reduction
+        # orders differently (bitwise on peg, 1 ulp of one mean on point_reach); the envs' states bitwise.
+        assert seed["init_max_rel"] < 1e-6 and seed["env_state_bitwise"], seed
         assert seed["params_max_rel"] < 1e-3, seed  # vmapped vs unbatched kernels: float rounding only
         for name in ("total_loss", "policy_loss", "v_loss", "entropy_loss", "kl_mean"):
             a, b = seed["metrics"][name]
@@ -196,15 +212,15 @@ def _rows(path):
     return [json.loads(line) for line in (path / "metrics.jsonl").read_text().splitlines()]
 
 
-def test_one_seed_over_two_processes(tmp_path):
-    """`train.py --coordinator 127.0.0.1:PORT --num-processes 2 --process-id I`, 2 CPU devices each: one
-    seed's envs split over a 1 x 4 mesh spanning both processes (jax.distributed, gloo collectives). Both
-    processes finish with the same numbers and only process 0 writes. (A sharded checkpoint restoring
-    onto another device count: test_four_seeds_over_4_devices_match_each_seed_alone.)"""
+def test_two_seeds_over_two_processes(tmp_path):
+    """`train.py --seeds 2 --coordinator 127.0.0.1:PORT --num-processes 2 --process-id I`, 2 CPU devices
+    each: peg's MJX state split over a 2 x 2 mesh (seeds x envs) spanning both processes (jax.distributed,
+    gloo collectives). Both processes finish with the same numbers and only process 0 writes. (A sharded
+    checkpoint restoring onto another device count: test_four_seeds_over_4_devices_match_each_seed_alone.)"""
     out = tmp_path / "two"
     address = f"127.0.0.1:{_free_port()}"
-    procs = [subprocess.Popen([sys.executable, "train.py", *TINY, "--out", str(out), "--coordinator", address,
-                               "--num-processes", "2", "--process-id", str(i)],
+    procs = [subprocess.Popen([sys.executable, "train.py", *TINY, "--out", str(out), "--seeds", "2",
+                               "--coordinator", address, "--num-processes", "2", "--process-id", str(i)],
                               cwd=ROOT, env=_env(2), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
              for i in range(2)]
     try:
@@ -219,9 +235,9 @@ def test_one_seed_over_two_processes(tmp_path):
     assert lines[0].startswith("success ") and strip(lines[0]) == strip(lines[1]), lines
 
     done = json.loads((out / "results.json").read_text())
-    assert done["processes"] == 2 and done["devices"] == 4 and done["mesh"] == {"seed": 1, "env": 4}
+    assert done["processes"] == 2 and done["devices"] == 4 and done["mesh"] == {"seed": 2, "env": 2}
     rows = _rows(out)
-    assert [r["chunk"] for r in rows] == [0, 1, 2]  # one writer: no line twice
+    assert [(r["chunk"], r["seed"]) for r in rows] == [(c, s) for c in range(3) for s in (0, 1)]  # one writer
     assert all(np.isfinite(r["total_loss"]) for r in rows)
     assert (out / "policy" / "params.msgpack").is_file()
 
