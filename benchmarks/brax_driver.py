@@ -417,12 +417,11 @@ def part_pool(paths: tuple[str, ...]) -> dict:
 
 def success_difference(ours: list[float], brax: list[float]) -> dict:
     """Mean success, ours less Brax's, over the seeds, with its standard error (Welch: each side's own
-    spread): the success target is the difference at least 0, which one seed per side cannot show."""
-    a, b = np.asarray(ours, float), np.asarray(brax, float)
-    se = (float(np.sqrt(a.var(ddof=1) / a.size + b.var(ddof=1) / b.size))
-          if min(a.size, b.size) > 1 else None)
-    return {"success_mean_ours_minus_brax (>= 0)": float(a.mean() - b.mean()),
-            "success_difference_standard_error": se}
+    spread) and Welch's p: the success target is the difference at least 0, which one seed per side
+    cannot show."""
+    w = common.welch(ours, brax)
+    return {"success_mean_ours_minus_brax (>= 0)": w["difference"],
+            "success_difference_standard_error": w["standard_error"], "welch_p_value": w["p_value"]}
 
 
 def plot_pool(record: dict, path: Path) -> None:

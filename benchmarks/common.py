@@ -10,6 +10,7 @@ import pathlib
 import statistics
 import sys
 import time
+import warnings
 from typing import Any, Callable
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
@@ -56,6 +57,25 @@ def interleaved(variants: dict[str, Callable[[], Any]], rounds: int) -> dict[str
             times[name].append(time_call(f))
     return {name: {"first_call_s": first[name], "times_s": times[name], "median_s": statistics.median(times[name])}
             for name in variants}
+
+
+def welch(a, b) -> dict:
+    """Mean of `a` less mean of `b` (per-seed results of two groups), its standard error with each group's
+    own spread, and Welch's two-sided t-test p value (None where a side has a single value)."""
+    import numpy as np
+    from scipy import stats  # a dependency of jax
+
+    a, b = np.asarray(a, float), np.asarray(b, float)
+    if min(a.size, b.size) < 2:
+        return {"difference": float(a.mean() - b.mean()), "standard_error": None, "p_value": None}
+    se = float(np.sqrt(a.var(ddof=1) / a.size + b.var(ddof=1) / b.size))
+    if se == 0:
+        p = 1.0 if a.mean() == b.mean() else 0.0
+    else:
+        with warnings.catch_warnings():  # scipy warns of cancellation when one group has no spread: exact then
+            warnings.simplefilter("ignore", RuntimeWarning)
+            p = float(stats.ttest_ind(a, b, equal_var=False).pvalue)
+    return {"difference": float(a.mean() - b.mean()), "standard_error": se, "p_value": p}
 
 
 def write_json(out: pathlib.Path, name: str, record: dict) -> pathlib.Path:

@@ -8,6 +8,7 @@ import pathlib
 import subprocess
 import sys
 
+import numpy as np
 import pytest
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
@@ -163,7 +164,67 @@ def test_sweep_success_difference_and_its_standard_error():
     d = brax_driver.success_difference([1.0, 0.0], [0.5, 0.5])
     assert d["success_mean_ours_minus_brax (>= 0)"] == 0.0
     assert d["success_difference_standard_error"] == pytest.approx(0.5)  # sqrt(0.5 / 2 + 0 / 2)
+    assert d["welch_p_value"] == pytest.approx(1.0)
     assert brax_driver.success_difference([0.9], [0.8])["success_difference_standard_error"] is None
+
+
+def test_welch_difference_uses_each_groups_own_spread():
+    """common.welch: the standard error sums each group's variance over its size, and p is Welch's
+    (t on the Welch-Satterthwaite degrees of freedom), not Student's pooled test."""
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    import common
+    from scipy import stats
+
+    a, b = [0.2, 0.4, 0.9, 0.7, 0.8], [0.5, 0.55, 0.6]
+    va, vb = np.var(a, ddof=1) / 5, np.var(b, ddof=1) / 3
+    t = (np.mean(a) - np.mean(b)) / np.sqrt(va + vb)
+    df = (va + vb) ** 2 / (va ** 2 / 4 + vb ** 2 / 2)
+    w = common.welch(a, b)
+    assert w["difference"] == pytest.approx(np.mean(a) - np.mean(b))
+    assert w["standard_error"] == pytest.approx(np.sqrt(va + vb))
+    assert w["p_value"] == pytest.approx(2 * stats.t.sf(abs(t), df))
+    assert w["p_value"] != pytest.approx(stats.ttest_ind(a, b).pvalue, rel=1e-3)  # the pooled test differs
+    assert common.welch([0.5], [0.1, 0.2])["p_value"] is None
+
+
+def test_compare_runs_sets_each_run_against_the_first(tiny_run, tmp_path):
+    """compare_runs.py on train.py output folders: the label is the config that differs, the difference
+    is over seeds with Welch's standard error; runs of another task, or not finished, are refused."""
+    import shutil
+
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    import compare_runs
+
+    results = json.loads((tiny_run / "results.json").read_text())
+    other = tmp_path / "empty"
+    other.mkdir()
+    shutil.copy(tiny_run / "metrics.jsonl", other / "metrics.jsonl")
+    changed = {**results, "config": {**results["config"], "normalizer_start": "empty", "out": "elsewhere"},
+               "success_rate": [x + 0.25 for x in results["success_rate"]]}
+    (other / "results.json").write_text(json.dumps(changed))
+    record = compare_runs.compare((str(tiny_run), str(other)))
+    first, second = record["runs"]
+    assert first["label"] == "reference" and second["label"] == "normalizer_start=empty"  # `out` is not a setting
+    assert first["success"] == pytest.approx(results["success_rate"]) and len(first["curve_success"]) == 2
+    assert second["minus_reference"]["difference"] == pytest.approx(0.25)
+    assert second["minus_reference"]["standard_error"] == pytest.approx(
+        np.sqrt(2 * np.var(results["success_rate"], ddof=1) / 2))
+    compare_runs.main(compare_runs.Args(runs=(str(tiny_run), str(other)), out=str(tmp_path / "out"),
+                                        labels=("prior", "empty")))
+    written = json.loads((tmp_path / "out" / "compare_runs.json").read_text())
+    assert [r["label"] for r in written["runs"]] == ["prior", "empty"]
+    assert (tmp_path / "out" / "compare_runs.png").stat().st_size > 10_000
+
+    (other / "results.json").write_text(json.dumps({**changed, "config": {**changed["config"], "env": "lrot"}}))
+    with pytest.raises(SystemExit, match="has env='lrot' but .* has 'peg_insertion': only runs of one task"):
+        compare_runs.compare((str(tiny_run), str(other)))
+    (other / "results.json").unlink()
+    with pytest.raises(SystemExit, match="no results.json"):
+        compare_runs.compare((str(tiny_run), str(other)))
+    with pytest.raises(SystemExit, match="at least two runs"):
+        compare_runs.compare((str(tiny_run),))
+    with pytest.raises(SystemExit, match="--labels has 1 names for 2 runs"):
+        compare_runs.compare((str(tiny_run), str(tiny_run)), ("a",))
 
 
 def _sweep_record(seed: int, ours: list[float], brax: list[float], **args) -> dict:
