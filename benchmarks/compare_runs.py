@@ -1,13 +1,15 @@
-"""Several train.py runs of one task and budget, compared over their seeds: did a flag help?
+"""Several train.py runs of one task, compared over their seeds: did a flag help?
 
     python benchmarks/compare_runs.py runs/a runs/b [runs/c ...] --out DIR [--labels A B ...]
 
-Each run is a train.py output folder (its results.json and metrics.jsonl). Every run after the first is
-set against the first: the difference of the mean final success over seeds, its standard error (Welch:
-each run's own spread) and Welch's two-sided p. A run's label is, unless given, the config fields in
-which it differs from the first (for example `normalizer_start=empty`). Writes compare_runs.json and
-compare_runs.png: every seed's final success with each run's mean and standard error, and each run's
-evaluation success against env steps (mean over seeds, band ± one standard error).
+Each run is a train.py output folder, finished or stopped (metrics.jsonl, and results.json or a
+checkpoint). The runs are compared at the last evaluation every one of them reached: a finished run's
+final one, or where the slowest stopped. Every run after the first is set against the first: the
+difference of the mean success over seeds, its standard error (Welch: each run's own spread) and Welch's
+two-sided p. A run's label is, unless given, the config fields in which it differs from the first (for
+example `normalizer_start=empty`). Writes compare_runs.json and compare_runs.png: every seed's success
+with each run's mean and standard error, and each run's evaluation success against env steps (mean over
+seeds, band ± one standard error).
 """
 
 from __future__ import annotations
@@ -25,34 +27,48 @@ import tyro  # noqa: E402
 
 # Config fields that say where or how a run was launched, not what it trained.
 NOT_THE_SETTING = ("out", "resume", "coordinator", "num_processes", "process_id", "devices", "tensorboard",
-                   "seed", "seeds")
-MUST_MATCH = ("env", "num_timesteps", "eval_episodes", "episode_length")
+                   "seed", "seeds", "num_evals", "num_timesteps")
+MUST_MATCH = ("env", "eval_episodes", "episode_length")
 
 
 @dataclasses.dataclass(frozen=True)
 class Args:
-    runs: tuple[str, ...]
-    """train.py output folders; the first is the reference."""
+    runs: tyro.conf.Positional[tuple[str, ...]]
+    """train.py output folders, finished or stopped (their newest checkpoint names the config); the
+    first is the reference."""
     out: str = "benchmarks/results/compare_runs"
     labels: tuple[str, ...] = ()
     """one name per run (default: the config fields that differ from the first run's)."""
 
 
 def load_run(path: Path) -> dict:
-    """A finished run's per-seed final success and per-seed evaluation curve."""
+    """A run's per-seed evaluations, chunk by chunk (metrics.jsonl), and its config: results.json's for
+    a finished run, else its newest checkpoint's."""
+    metrics = path / "metrics.jsonl"
+    if not metrics.is_file():
+        raise SystemExit(f"{path}: no metrics.jsonl (not a train.py output folder)")
+    rows = [json.loads(line) for line in metrics.read_text().splitlines() if line.strip()]
     results_path = path / "results.json"
-    if not results_path.is_file():
-        raise SystemExit(f"{path}: no results.json (not a finished train.py run; resume it with "
-                         f"`python train.py --resume {path}`)")
-    results = json.loads(results_path.read_text())
-    rows = [json.loads(line) for line in (path / "metrics.jsonl").read_text().splitlines() if line.strip()]
-    curves = {}
-    for seed in results["seeds"]:
-        mine = sorted((r for r in rows if r["seed"] == seed), key=lambda r: r["chunk"])
-        curves[seed] = ([r["env_steps"] for r in mine], [r["eval_success"] for r in mine])
-    return {"path": str(path), "config": results["config"], "seeds": results["seeds"],
-            "success": results["success_rate"], "base_success": results["base_success_rate"],
-            "device": results.get("device", "?"), "curves": curves}
+    if results_path.is_file():
+        results = json.loads(results_path.read_text())
+        config, device, base = results["config"], results.get("device", "?"), results["base_success_rate"]
+    else:  # stopped: the config its checkpoints carry
+        from rlfd.checkpoint import Checkpointer
+
+        try:
+            config = Checkpointer(path / "checkpoints").latest_metadata()["config"]
+        except FileNotFoundError:
+            raise SystemExit(f"{path}: neither results.json nor a readable checkpoint") from None
+        device, base = "?", None
+    seeds = sorted({r["seed"] for r in rows})
+    by_chunk: dict[int, dict[int, dict]] = {}
+    for r in rows:
+        by_chunk.setdefault(r["chunk"], {})[r["seed"]] = r
+    complete = sorted(c for c, seen in by_chunk.items() if len(seen) == len(seeds))
+    if not complete:
+        raise SystemExit(f"{path}: no evaluation that every seed reached yet")
+    return {"path": str(path), "config": config, "seeds": seeds, "finished": results_path.is_file(),
+            "chunks": {c: by_chunk[c] for c in complete}, "base_success": base, "device": device}
 
 
 def default_label(run: dict, reference: dict) -> str:
@@ -62,6 +78,9 @@ def default_label(run: dict, reference: dict) -> str:
 
 
 def compare(paths: tuple[str, ...], labels: tuple[str, ...] = ()) -> dict:
+    """Each run's per-seed success at the last evaluation every run reached (a finished run's is its
+    final one), set against the first run's; refused where the runs' tasks, evaluations or env steps
+    at that evaluation differ."""
     if len(paths) < 2:
         raise SystemExit(f"compare_runs needs at least two runs, got {len(paths)}: {list(paths)}")
     if labels and len(labels) != len(paths):
@@ -72,22 +91,28 @@ def compare(paths: tuple[str, ...], labels: tuple[str, ...] = ()) -> dict:
         for key in MUST_MATCH:
             if run["config"].get(key) != reference["config"].get(key):
                 raise SystemExit(f"{run['path']} has {key}={run['config'].get(key)!r} but {reference['path']} has "
-                                 f"{reference['config'].get(key)!r}: only runs of one task, budget and "
-                                 f"evaluation compare")
+                                 f"{reference['config'].get(key)!r}: only runs of one task and evaluation compare")
+    chunk = min(max(run["chunks"]) for run in runs)
+    steps = {run["path"]: next(iter(run["chunks"][chunk].values()))["env_steps"] for run in runs}
+    if len(set(steps.values())) > 1:
+        raise SystemExit(f"the runs reach different env steps at evaluation {chunk}: {steps}; compare runs of "
+                         f"one batch and evaluation schedule")
     names = list(labels) or ["reference"] + [default_label(r, reference) for r in runs[1:]]
-    record = {"reference": reference["path"], "env": reference["config"]["env"],
-              "env_steps": reference["config"]["num_timesteps"], "devices": sorted({r["device"] for r in runs}),
-              "runs": []}
+    record = {"reference": reference["path"], "env": reference["config"]["env"], "chunk": chunk,
+              "env_steps": steps[reference["path"]], "devices": sorted({r["device"] for r in runs}), "runs": []}
     for name, run in zip(names, runs):
-        success = np.asarray(run["success"])
-        entry = {"label": name, "path": run["path"], "seeds": run["seeds"], "success": run["success"],
-                 "mean": float(success.mean()), "median": float(np.median(success)),
+        at = run["chunks"][chunk]
+        success = np.asarray([at[s]["eval_success"] for s in run["seeds"]])
+        curve_chunks = [c for c in run["chunks"] if c <= chunk]
+        entry = {"label": name, "path": run["path"], "finished": run["finished"], "seeds": run["seeds"],
+                 "success": success.tolist(), "mean": float(success.mean()), "median": float(np.median(success)),
                  "standard_error": float(success.std(ddof=1) / np.sqrt(success.size)) if success.size > 1 else None,
-                 "base_success_mean": float(np.mean(run["base_success"])),
-                 "curve_env_steps": next(iter(run["curves"].values()))[0],
-                 "curve_success": [v for _, v in run["curves"].values()]}
+                 "base_success_mean": None if run["base_success"] is None else float(np.mean(run["base_success"])),
+                 "curve_env_steps": [next(iter(run["chunks"][c].values()))["env_steps"] for c in curve_chunks],
+                 "curve_success": [[run["chunks"][c][s]["eval_success"] for c in curve_chunks] for s in run["seeds"]]}
         if run is not reference:
-            entry["minus_reference"] = common.welch(run["success"], reference["success"])
+            entry["minus_reference"] = common.welch(entry["success"], [
+                reference["chunks"][chunk][s]["eval_success"] for s in reference["seeds"]])
         record["runs"].append(entry)
     return record
 
@@ -114,17 +139,19 @@ def plot(record: dict, path: Path) -> None:
         ax_curve.plot(steps, mean, marker="o", ms=3, color=f"C{i}", label=f"{run['label']} (n={n})")
         ax_curve.fill_between(steps, mean - se, mean + se, color=f"C{i}", alpha=0.2)
     base = record["runs"][0]["base_success_mean"]
-    ax_curve.axhline(base, color="k", ls="--", label="prior alone")
+    if base is not None:  # a stopped run has no results.json, so no row of its base alone
+        ax_curve.axhline(base, color="k", ls="--", label="prior alone")
     ax_seeds.set_xticks(range(len(record["runs"])), [r["label"].replace(", ", "\n") for r in record["runs"]])
     ax_seeds.set_xlim(-0.5, len(record["runs"]) - 0.1)
-    ax_seeds.set_ylabel("final success per seed")
-    ax_seeds.set_title("final success, mean ± standard error")
+    ax_seeds.set_ylabel("evaluation success per seed")
+    ax_seeds.set_title("each seed, and the mean ± standard error")
     ax_curve.set_xlabel("env steps per seed")
     ax_curve.set_ylabel("evaluation success")
     ax_curve.set_title("mean over seeds ± standard error")
     ax_curve.legend(fontsize=8)
-    fig.suptitle(f"{record['env']}, {record['env_steps'] / 1e6:.2f}M env steps per seed, "
-                 f"{', '.join(record['devices'])}")
+    devices = [d for d in record["devices"] if d != "?"]  # a stopped run has no results.json to name it
+    fig.suptitle(f"{record['env']}, success at {record['env_steps'] / 1e6:.2f}M env steps per seed"
+                 + (f", {', '.join(devices)}" if devices else ""))
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)
@@ -132,8 +159,10 @@ def plot(record: dict, path: Path) -> None:
 
 def main(args: Args) -> None:
     record = compare(args.runs, args.labels)
+    print(f"{record['env']}: success at evaluation {record['chunk']} ({record['env_steps']:,} env steps per seed)")
     for run in record["runs"]:
-        line = f"{run['label']}: {run['mean']:.3f} mean, {run['median']:.3f} median over {len(run['seeds'])} seeds"
+        line = (f"{run['label']}: {run['mean']:.3f} mean, {run['median']:.3f} median over {len(run['seeds'])} seeds"
+                f"{'' if run['finished'] else ' (stopped)'}")
         if "minus_reference" in run:
             d = run["minus_reference"]
             line += f"; minus reference {d['difference']:+.3f}"

@@ -189,23 +189,28 @@ def test_welch_difference_uses_each_groups_own_spread():
 
 def test_compare_runs_sets_each_run_against_the_first(tiny_run, tmp_path):
     """compare_runs.py on train.py output folders: the label is the config that differs, the difference
-    is over seeds with Welch's standard error; runs of another task, or not finished, are refused."""
+    is over seeds with Welch's standard error, at the last evaluation every run reached (a stopped run
+    names its config through its checkpoint); runs of another task are refused."""
     import shutil
 
     sys.path.insert(0, str(ROOT / "benchmarks"))
     import compare_runs
 
     results = json.loads((tiny_run / "results.json").read_text())
+    rows = [json.loads(line) for line in (tiny_run / "metrics.jsonl").read_text().splitlines()]
     other = tmp_path / "empty"
     other.mkdir()
-    shutil.copy(tiny_run / "metrics.jsonl", other / "metrics.jsonl")
-    changed = {**results, "config": {**results["config"], "normalizer_start": "empty", "out": "elsewhere"},
-               "success_rate": [x + 0.25 for x in results["success_rate"]]}
+    # The same run relabelled and 0.25 better at every evaluation.
+    (other / "metrics.jsonl").write_text("".join(json.dumps({**r, "eval_success": r["eval_success"] + 0.25}) + "\n"
+                                                 for r in rows))
+    changed = {**results, "config": {**results["config"], "normalizer_start": "empty", "out": "elsewhere"}}
     (other / "results.json").write_text(json.dumps(changed))
     record = compare_runs.compare((str(tiny_run), str(other)))
     first, second = record["runs"]
+    assert record["chunk"] == 2 and record["env_steps"] == results["env_steps"]
     assert first["label"] == "reference" and second["label"] == "normalizer_start=empty"  # `out` is not a setting
-    assert first["success"] == pytest.approx(results["success_rate"]) and len(first["curve_success"]) == 2
+    assert first["success"] == pytest.approx(results["success_rate"])  # the final evaluation is results.json's
+    assert len(first["curve_success"]) == 2 and len(first["curve_success"][0]) == 3
     assert second["minus_reference"]["difference"] == pytest.approx(0.25)
     assert second["minus_reference"]["standard_error"] == pytest.approx(
         np.sqrt(2 * np.var(results["success_rate"], ddof=1) / 2))
@@ -215,12 +220,23 @@ def test_compare_runs_sets_each_run_against_the_first(tiny_run, tmp_path):
     assert [r["label"] for r in written["runs"]] == ["prior", "empty"]
     assert (tmp_path / "out" / "compare_runs.png").stat().st_size > 10_000
 
+    # Stopped after its second evaluation: no results.json; the config comes from its checkpoint.
+    stopped = tmp_path / "stopped"
+    stopped.mkdir()
+    (stopped / "metrics.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows if r["chunk"] < 2))
+    shutil.copytree(tiny_run / "checkpoints", stopped / "checkpoints")
+    record = compare_runs.compare((str(other), str(stopped)))
+    assert record["chunk"] == 1 and not record["runs"][1]["finished"]
+    at_1 = [r["eval_success"] for r in rows if r["chunk"] == 1]
+    assert record["runs"][1]["success"] == pytest.approx(at_1)
+    assert record["runs"][1]["minus_reference"]["difference"] == pytest.approx(-0.25)
+    assert record["runs"][1]["label"] == "normalizer_start=prior"
+
     (other / "results.json").write_text(json.dumps({**changed, "config": {**changed["config"], "env": "lrot"}}))
     with pytest.raises(SystemExit, match="has env='lrot' but .* has 'peg_insertion': only runs of one task"):
         compare_runs.compare((str(tiny_run), str(other)))
-    (other / "results.json").unlink()
-    with pytest.raises(SystemExit, match="no results.json"):
-        compare_runs.compare((str(tiny_run), str(other)))
+    with pytest.raises(SystemExit, match="no metrics.jsonl"):
+        compare_runs.compare((str(tiny_run), str(tmp_path / "out")))
     with pytest.raises(SystemExit, match="at least two runs"):
         compare_runs.compare((str(tiny_run),))
     with pytest.raises(SystemExit, match="--labels has 1 names for 2 runs"):
