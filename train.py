@@ -161,6 +161,8 @@ def run(config, progress: bool = True, resume: bool = False) -> dict:
     env, prior_record = experiment.env, experiment.prior_record
     if experiment.demo is not None and writes:
         save_demo(out / "demo.npz", experiment.demo)
+    if writes:  # before training: a run stopped early still says what it was (benchmarks/compare_runs.py)
+        results_lib.write_json_atomic(out / "config.json", dataclasses.asdict(config))
     seeds = [config.seed + i for i in range(config.seeds)]
     # The state lives on a ('seed', 'env') mesh of the run's devices (rlfd/sharding.py): env states split
     # over both axes, the rest over seeds; metrics come back replicated so every process can read them.

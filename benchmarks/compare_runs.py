@@ -2,8 +2,8 @@
 
     python benchmarks/compare_runs.py runs/a runs/b [runs/c ...] --out DIR [--labels A B ...]
 
-Each run is a train.py output folder, finished or stopped (metrics.jsonl, and results.json or a
-checkpoint). The runs are compared at the last evaluation every one of them reached: a finished run's
+Each run is a train.py output folder, finished or stopped (metrics.jsonl, and results.json, or
+config.json, or a checkpoint). The runs are compared at the last evaluation every one of them reached: a finished run's
 final one, or where the slowest stopped. Every run after the first is set against the first: the
 difference of the mean success over seeds, its standard error (Welch: each run's own spread) and Welch's
 two-sided p. A run's label is, unless given, the config fields in which it differs from the first (for
@@ -34,8 +34,8 @@ MUST_MATCH = ("env", "eval_episodes", "episode_length")
 @dataclasses.dataclass(frozen=True)
 class Args:
     runs: tyro.conf.Positional[tuple[str, ...]]
-    """train.py output folders, finished or stopped (their newest checkpoint names the config); the
-    first is the reference."""
+    """train.py output folders, finished or stopped (config.json or the newest checkpoint names the
+    config); the first is the reference."""
     out: str = "benchmarks/results/compare_runs"
     labels: tuple[str, ...] = ()
     """one name per run (default: the config fields that differ from the first run's)."""
@@ -52,13 +52,15 @@ def load_run(path: Path) -> dict:
     if results_path.is_file():
         results = json.loads(results_path.read_text())
         config, device, base = results["config"], results.get("device", "?"), results["base_success_rate"]
-    else:  # stopped: the config its checkpoints carry
+    elif (path / "config.json").is_file():  # stopped: the config train.py wrote before training
+        config, device, base = json.loads((path / "config.json").read_text()), "?", None
+    else:  # stopped, written before config.json existed: the config its checkpoints carry
         from rlfd.checkpoint import Checkpointer
 
         try:
             config = Checkpointer(path / "checkpoints").latest_metadata()["config"]
         except FileNotFoundError:
-            raise SystemExit(f"{path}: neither results.json nor a readable checkpoint") from None
+            raise SystemExit(f"{path}: no results.json, config.json or readable checkpoint") from None
         device, base = "?", None
     seeds = sorted({r["seed"] for r in rows})
     by_chunk: dict[int, dict[int, dict]] = {}

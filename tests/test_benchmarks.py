@@ -231,6 +231,12 @@ def test_compare_runs_sets_each_run_against_the_first(tiny_run, tmp_path):
     assert record["runs"][1]["success"] == pytest.approx(at_1)
     assert record["runs"][1]["minus_reference"]["difference"] == pytest.approx(-0.25)
     assert record["runs"][1]["label"] == "normalizer_start=prior"
+    shutil.rmtree(stopped / "checkpoints")  # train.py's config.json names it as well
+    shutil.copy(tiny_run / "config.json", stopped / "config.json")
+    assert compare_runs.compare((str(other), str(stopped)))["runs"][1]["label"] == "normalizer_start=prior"
+    (stopped / "config.json").unlink()
+    with pytest.raises(SystemExit, match="no results.json, config.json or readable checkpoint"):
+        compare_runs.compare((str(other), str(stopped)))
 
     (other / "results.json").write_text(json.dumps({**changed, "config": {**changed["config"], "env": "lrot"}}))
     with pytest.raises(SystemExit, match="has env='lrot' but .* has 'peg_insertion': only runs of one task"):

@@ -26,6 +26,7 @@ def test_writes_valid_results(tiny_run):
     assert all(0.0 <= x <= 1.0 for x in r["success_rate"] + r["base_success_rate"])
     assert r["env_steps"] == 480 and r["env_steps_per_s"] > 0 and r["compile_time_s"] > 0
     assert r["config"]["num_envs"] == 16
+    assert json.loads((tiny_run / "config.json").read_text()) == r["config"]  # written before training began
     rows = [json.loads(line) for line in (tiny_run / "metrics.jsonl").read_text().splitlines()]
     assert len(rows) == 6 and {row["seed"] for row in rows} == {0, 1}
     assert rows[0]["total_loss"] != rows[1]["total_loss"]  # the two seeds are different runs
