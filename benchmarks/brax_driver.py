@@ -75,6 +75,10 @@ class Args:
     """Env steps per seed in the sweep (0: num_timesteps)."""
     sweep_brax_runs: int = -1
     """Brax runs in the sweep (-1: sweep_seeds; fewer: the speedup is estimated from their mean wall)."""
+    sweep_drivers: Literal["both", "ours", "brax"] = "both"
+    """--part sweep: both drivers (the speedup needs both), or one alone, so that several processes can
+    share one card (e.g. Brax's runs beside ours); their walls are then no speed comparison. --part pool
+    pools one-driver sweeps with the rest."""
     seed: int = 0
     """First seed of both drivers: ours trains seed, seed+1, ... in one vmap, Brax's runs take the same."""
     fixed_starts: bool = False
@@ -240,7 +244,7 @@ def _train_ours(config: TrainConfig, env) -> dict:
         t = time.perf_counter()
         state, _ = jax.block_until_ready(updates(state))
         train_s.append(time.perf_counter() - t)
-        evals.append(float(np.mean(jax.device_get(evaluate((state, flags))[0]["success"]))))
+        evals.append(np.asarray(jax.device_get(evaluate((state, flags))[0]["success"])).reshape(-1).tolist())
         chunk_s.append(time.perf_counter() - t)
     wall = time.perf_counter() - t0
     steps_per_chunk = config.updates_per_eval * config.env_steps_per_update * config.seeds
@@ -253,7 +257,8 @@ def _train_ours(config: TrainConfig, env) -> dict:
             "time_to_first_eval_s": compile_s + chunk_s[0], "wall_s": wall, "chunk_s": chunk_s,
             "train_s": train_s, "eval_s": [c - t for c, t in zip(chunk_s, train_s)],
             "env_steps_per_s": steady(train_s), "env_steps_per_s_with_eval": steady(chunk_s),
-            "train_eval_success": evals}
+            # The mean over seeds after each chunk (on each seed's own evaluation episodes), and each seed's.
+            "train_eval_success": [float(np.mean(e)) for e in evals], "train_eval_success_per_seed": evals}
 
 
 # ---------------------------------------------------------------------------- Brax
@@ -339,25 +344,28 @@ def part_sweep(args: Args) -> dict:
     steps = args.sweep_timesteps or args.num_timesteps
     config = train_config(args, steps, seeds=args.sweep_seeds)
     env = common.residual_env(config, args.physics)
-    ours = run_ours(config, env)
-    ours["seed_list"] = [config.seed + s for s in range(config.seeds)]
-    print(f"ours, {config.seeds} seeds in one vmap: wall {ours['wall_s']:.1f} s (compile {ours['compile_s']:.1f} s), "
-          f"success {ours['final_success']}", flush=True)
+    seed_list = [config.seed + s for s in range(config.seeds)]
+    ours = None
+    if args.sweep_drivers != "brax":
+        ours = run_ours(config, env)
+        ours["seed_list"] = seed_list
+        print(f"ours, {config.seeds} seeds in one vmap: wall {ours['wall_s']:.1f} s (compile {ours['compile_s']:.1f} s), "
+              f"success {ours['final_success']}", flush=True)
     single = dataclasses.replace(config, seeds=1)
     brax_runs = []
-    n_brax = args.sweep_seeds if args.sweep_brax_runs < 0 else args.sweep_brax_runs
-    for s in ours["seed_list"][:n_brax]:  # printed as they finish: a run cut short still shows its part
-        brax_runs.append({**run_brax(single, env, seed=s), "seed": s})
-        print(f"Brax run {s}: wall {brax_runs[-1]['wall_s']:.1f} s, success {brax_runs[-1]['final_success']}",
-              flush=True)
+    n_brax = 0 if args.sweep_drivers == "ours" else args.sweep_seeds if args.sweep_brax_runs < 0 else args.sweep_brax_runs
+    for s in (seed_list + [seed_list[-1] + 1 + i for i in range(max(0, n_brax - len(seed_list)))])[:n_brax]:
+        brax_runs.append({**run_brax(single, env, seed=s), "seed": s})  # printed as they finish: a run
+        print(f"Brax run {s}: wall {brax_runs[-1]['wall_s']:.1f} s, "  # cut short still shows its part
+              f"success {brax_runs[-1]['final_success']}", flush=True)
     # Both walls leave out the final-success evaluation on the shared episodes.
     brax_wall = sum(r["wall_s"] for r in brax_runs)
     targets = {}
-    if len(brax_runs) == config.seeds:
+    if ours and len(brax_runs) == config.seeds:
         targets["sweep_speedup (>= 3)"] = brax_wall / ours["wall_s"]
-    elif brax_runs:  # fewer runs: as many sequential runs as seeds, each as long as these on average
+    elif ours and brax_runs:  # fewer runs: as many sequential runs as seeds, each as long as these on average
         targets["sweep_speedup_estimate (>= 3)"] = brax_wall / len(brax_runs) * config.seeds / ours["wall_s"]
-    if brax_runs:
+    if ours and brax_runs:
         targets.update(success_difference(ours["final_success"], [r["final_success"][0] for r in brax_runs]))
     return {"ours": ours, "brax_runs": brax_runs, "brax_wall_s": brax_wall, "targets": targets}
 
@@ -397,7 +405,7 @@ def part_pool(paths: tuple[str, ...]) -> dict:
 
     for p, r in zip(paths, records):
         first = r["args"].get("seed", 0)
-        ours = r["sweep"]["ours"]
+        ours = r["sweep"]["ours"] or {"final_success": []}  # None: a Brax-only sweep (--sweep-drivers brax)
         mode = ours_group(r["args"])
         for i, success in enumerate(ours["final_success"]):
             add(mode, ours.get("seed_list", [first + j for j in range(len(ours["final_success"]))])[i], success, p)
@@ -487,12 +495,15 @@ def plot(record: dict, path: Path) -> None:
     if "sweep" in record:
         s = record["sweep"]
         ax = axes[i]
-        ax.bar(["ours (vmap)", "Brax (sequential)"], [s["ours"]["wall_s"], s["brax_wall_s"]], color=["C0", "C1"])
+        # A one-driver sweep (--sweep-drivers) plots its driver alone.
+        drivers = ([("ours (vmap)", s["ours"]["wall_s"], s["ours"]["final_success"])] if s["ours"] else []) + (
+            [("Brax (sequential)", s["brax_wall_s"], [r["final_success"][0] for r in s["brax_runs"]])]
+            if s["brax_runs"] else [])
+        ax.bar([d[0] for d in drivers], [d[1] for d in drivers], color=["C0", "C1"][:len(drivers)])
         ax.set_ylabel("s")
-        ax.set_title(f"{s['ours']['seeds']} seeds, wall time")
+        ax.set_title(f"{s['ours']['seeds'] if s['ours'] else len(s['brax_runs'])} seeds, wall time")
         ax = axes[i + 1]
-        ax.boxplot([s["ours"]["final_success"], [r["final_success"][0] for r in s["brax_runs"]]],
-                   tick_labels=["ours", "Brax"])
+        ax.boxplot([d[2] for d in drivers], tick_labels=[d[0].split()[0] for d in drivers])
         ax.set_ylabel("final success")
     fig.suptitle(f"{record['machine']['device']}: our loop vs Brax's ppo.train, {record['args']['num_envs']} envs")
     fig.tight_layout()

@@ -249,13 +249,14 @@ def test_compare_runs_sets_each_run_against_the_first(tiny_run, tmp_path):
         compare_runs.compare((str(tiny_run), str(tiny_run)), ("a",))
 
 
-def _sweep_record(seed: int, ours: list[float], brax: list[float], **args) -> dict:
-    """A sweep's record as brax_driver's --part sweep writes it (the fields --part pool reads)."""
+def _sweep_record(seed: int, ours: list[float] | None, brax: list[float], **args) -> dict:
+    """A sweep's record as brax_driver's --part sweep writes it (the fields --part pool reads); `ours`
+    None: a Brax-only sweep (--sweep-drivers brax)."""
     setting = dict(part="sweep", num_envs=2048, num_minibatches=16, unroll_length=20, episode_length=50,
                    eval_episodes=256, num_evals=3, physics="mjx", fast_compile=False, num_timesteps=640_000,
                    sweep_timesteps=3_000_000, seed=seed, fixed_starts=False, ours_normalizer="prior")
     return {"args": {**setting, **args}, "sweep": {
-        "ours": {"final_success": ours, "seed_list": [seed + i for i in range(len(ours))]},
+        "ours": None if ours is None else {"final_success": ours, "seed_list": [seed + i for i in range(len(ours))]},
         "brax_runs": [{"final_success": [b], "seed": seed + i} for i, b in enumerate(brax)]}}
 
 
@@ -272,14 +273,15 @@ def test_pooled_sweeps_group_ours_by_setting_and_refuse_a_seed_twice(tmp_path):
     a = write("a.json", _sweep_record(0, [0.8, 0.6], [0.9, 0.7]))
     b = write("b.json", _sweep_record(2, [1.0, 0.6], [0.8]))
     c = write("c.json", _sweep_record(0, [0.9, 0.7], [], ours_normalizer="empty", fixed_starts=True))
-    record = brax_driver.part_pool((a, b, c))
+    brax_only = write("brax_only.json", _sweep_record(5, None, [0.4]))
+    record = brax_driver.part_pool((a, b, c, brax_only))
     groups = record["groups"]
     assert groups["ours"] == {"seeds": [0, 1, 2, 3], "success": [0.8, 0.6, 1.0, 0.6], "mean": pytest.approx(0.75)}
-    assert groups["brax"]["seeds"] == [0, 1, 2] and groups["brax"]["mean"] == pytest.approx(0.8)
+    assert groups["brax"]["seeds"] == [0, 1, 2, 5] and groups["brax"]["mean"] == pytest.approx(0.7)
     assert groups["ours_fixed_starts_empty_normalizer"]["seeds"] == [0, 1]
-    assert record["targets"]["ours"]["success_mean_ours_minus_brax (>= 0)"] == pytest.approx(-0.05)
+    assert record["targets"]["ours"]["success_mean_ours_minus_brax (>= 0)"] == pytest.approx(0.05)
     assert record["targets"]["ours_fixed_starts_empty_normalizer"][
-        "success_mean_ours_fixed_starts_empty_normalizer_minus_brax (>= 0)"] == pytest.approx(0.0)
+        "success_mean_ours_fixed_starts_empty_normalizer_minus_brax (>= 0)"] == pytest.approx(0.1)
     brax_driver.plot_pool(record, tmp_path / "pool.png")
     assert (tmp_path / "pool.png").stat().st_size > 10_000
     with pytest.raises(SystemExit, match="seed 0 of ours appears twice"):
