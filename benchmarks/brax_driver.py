@@ -3,6 +3,7 @@ residual peg env, budget, network and PPO settings, in one process.
 
     python benchmarks/brax_driver.py --part single --out DIR    # one seed each: env steps/s, success, compile
     python benchmarks/brax_driver.py --part sweep --out DIR     # 8 seeds: our jit(vmap) vs 8 sequential Brax runs
+    python benchmarks/brax_driver.py --part sweep --sweep-drivers brax --sweep-seeds 1 --seed S  # one Brax run
     python benchmarks/brax_driver.py --part pool --pool A/brax_driver_sweep.json B/... --out DIR  # seeds pooled
 
 What is compared:
