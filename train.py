@@ -259,6 +259,9 @@ def run(config, progress: bool = True, resume: bool = False) -> dict:
         "wall_time_s": round(time.time() - t_start, 2),
         "compile_time_s": round(compile_time, 2),
         "compile_threads": programs["threads"],
+        # Tracing and lowering against XLA's compile (s): a persistent-cache hit saves only the latter.
+        "compile_timings": {k: (round(v, 2) if isinstance(v, float) else {n: round(t, 2) for n, t in v.items()})
+                            for k, v in programs["timings"].items()},
         "compiler_options": programs["compiler_options"],
         "train_time_s": round(train_time, 2),
         "resumed_from_chunk": start if resume else None,

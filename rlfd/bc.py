@@ -331,12 +331,12 @@ def il_success(env: Any, act: Callable[[jax.Array], jax.Array], key: jax.Array, 
     rlfd.evaluation ends such an episode), with the wall time."""
     length = int(episode_length or env.horizon)
 
-    def episode(k):
-        final, (_, metrics, _) = evaluation.rollout(env, act, k, length)
-        return final.metrics["success"], jnp.max(metrics["success"]), metrics["distance"][-1]
+    def run(keys):
+        final, (_, metrics, _) = evaluation.rollouts(env, act, keys, length)
+        return final.metrics["success"], jnp.max(metrics["success"], axis=1), metrics["distance"][:, -1]
 
     t0 = time.perf_counter()
-    final, ever, distance = jax.jit(jax.vmap(episode))(jax.random.split(key, episodes))
+    final, ever, distance = jax.jit(run)(jax.random.split(key, episodes))
     final, ever = np.asarray(final), np.asarray(ever)
     return {"success_final": float(final.mean()), "success_any_step": float(ever.mean()),
             "final_distance_median_m": float(np.median(np.asarray(distance))), "episodes": episodes,

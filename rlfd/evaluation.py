@@ -31,13 +31,40 @@ def rollout(env: Any, act: ActFn, key: jax.Array, episode_length: int, zero_resi
     return jax.lax.scan(body, s, None, length=episode_length)
 
 
-def episode_result(env: Any, act: ActFn, key: jax.Array, episode_length: int,
-                   zero_residual: bool = False, observe: bool = False):
-    """One episode's success (where it ended), return, per-step metric means and, where the env counts
-    them, `nan_resets` (a total). With `observe`, also (observations the policy acted on [T, obs],
-    their weights [T]: 1 up to and including the first done, 0 after)."""
-    _, (reward, metrics, done, *acted_on) = rollout(env, act, key, episode_length, zero_residual,
-                                                    keep=lambda s: s.done, observe=observe)
+def rollouts(env: Any, act: ActFn, keys: jax.Array, episode_length: int, zero_residual: bool = False,
+             keep: Callable[[Any], Any] = lambda s: None, observe: bool = False):
+    """`rollout` of every key's episode, stepped together: (final states [E], per-step outputs [E, T]).
+    The episodes are vmapped inside one scan over time rather than the scan vmapped over episodes: the
+    batching rule of a vmapped scan re-batches the body (the whole physics step) until the carry's
+    batching settles, which made tracing peg's evaluation 1.6x as long as tracing its training update."""
+    s = depend_on(jax.vmap(env.reset)(keys), keys)
+    step, act, keep = jax.vmap(env.step), jax.vmap(act), jax.vmap(keep)
+
+    def body(s, _):
+        action = act(s.obs)
+        action = jnp.where(zero_residual, jnp.zeros_like(action), action)
+        nxt = step(s, action)
+        out = (nxt.reward, nxt.metrics, keep(nxt))
+        return nxt, (out + (s.obs,) if observe else out)
+
+    final, per_step = jax.lax.scan(body, s, None, length=episode_length)
+    return final, jax.tree.map(lambda x: jnp.swapaxes(x, 0, 1), per_step)
+
+
+def depend_on(tree: Any, witness: jax.Array) -> Any:
+    """`tree` unchanged, each leaf made to depend on `witness` (XLA folds it away). Under a vmap (train.py's
+    over seeds), a scan's carry leaf that does not depend on the vmapped input starts unbatched, becomes
+    batched after a step, and the scan's batching rule re-batches the whole body once per round of that
+    discovery: four times for peg's evaluation. Started from leaves that all depend on the seed's keys,
+    the carry is batched from the start and the body is batched once."""
+    flat = jnp.ravel(witness)
+    same = flat[0] == flat[0]  # True, but data-dependent on witness
+    return jax.tree.map(lambda x: jnp.where(same, x, x), tree)
+
+
+def _summary(reward, metrics, done, episode_length: int):
+    """One episode's results from its per-step reward, metrics and done ([T]), and the weights of its
+    steps (1 up to and including the first done, 0 after)."""
     # Steps up to and including the first done; a rollout keeps stepping past it, training does not.
     ended = jnp.cumsum(done > 0) > 0
     alive = jnp.concatenate([jnp.ones((1,), bool), ~ended[:-1]]).astype(jnp.float32)
@@ -51,15 +78,32 @@ def episode_result(env: Any, act: ActFn, key: jax.Array, episode_length: int,
     out["steps_to_goal"] = jnp.where(jnp.any(reached), jnp.argmax(reached) + 1, episode_length).astype(jnp.float32)
     if "nan_resets" in metrics:
         out["nan_resets"] = metrics["nan_resets"].sum()
-    if not observe:
-        return out
-    return out, (acted_on[0], alive)
+    return out, alive
+
+
+def episode_result(env: Any, act: ActFn, key: jax.Array, episode_length: int,
+                   zero_residual: bool = False, observe: bool = False):
+    """One episode's success (where it ended), return, per-step metric means and, where the env counts
+    them, `nan_resets` (a total). With `observe`, also (observations the policy acted on [T, obs],
+    their weights [T]: 1 up to and including the first done, 0 after)."""
+    _, (reward, metrics, done, *acted_on) = rollout(env, act, key, episode_length, zero_residual,
+                                                    keep=lambda s: s.done, observe=observe)
+    out, alive = _summary(reward, metrics, done, episode_length)
+    return (out, (acted_on[0], alive)) if observe else out
+
+
+def _episode_results(env, act, keys, episode_length, zero_residual, observe):
+    """`episode_result` of every key's episode, from one `rollouts`: ([E] results, ([E, T, obs], [E, T]))."""
+    _, (reward, metrics, done, *acted_on) = rollouts(env, act, keys, episode_length, zero_residual,
+                                                     keep=lambda s: s.done, observe=observe)
+    out, alive = jax.vmap(lambda r, m, d: _summary(r, m, d, episode_length))(reward, metrics, done)
+    return out, ((acted_on[0], alive) if observe else None)
 
 
 def evaluate(env: Any, act: ActFn, keys: jax.Array, episode_length: int,
              zero_residual: bool = False) -> dict[str, jax.Array]:
     """Means over the episodes of `keys` of `episode_result`; `nan_resets` is a total."""
-    out = jax.vmap(lambda k: episode_result(env, act, k, episode_length, zero_residual))(keys)
+    out, _ = _episode_results(env, act, keys, episode_length, zero_residual, observe=False)
     return _means(out)
 
 
@@ -67,8 +111,7 @@ def evaluate_and_observe(env: Any, act: ActFn, keys: jax.Array, episode_length: 
                          zero_residual: bool = False):
     """`evaluate`, and the observations its episodes acted on with their weights ([episodes, T, obs],
     [episodes, T]): what a normaliser can be seeded from."""
-    out, observed = jax.vmap(lambda k: episode_result(env, act, k, episode_length, zero_residual,
-                                                      observe=True))(keys)
+    out, observed = _episode_results(env, act, keys, episode_length, zero_residual, observe=True)
     return _means(out), observed
 
 
