@@ -19,6 +19,10 @@ NAME = "box_insertion_2d"
 EPISODE_LENGTH = 110  # the expert seats the box in 80-100 steps
 
 
+# The module's fixtures are built once: all its tests run on one xdist worker.
+pytestmark = pytest.mark.xdist_group("bc")
+
+
 @pytest.fixture(scope="module")
 def env():
     return envs.make(NAME)

@@ -80,6 +80,7 @@ def test_task_suite_reads_the_ppo_column_from_a_stopped_run(tmp_path):
         task_suite.ppo_rows((str(metrics),))
 
 
+@pytest.mark.xdist_group("tiny_run")  # on the worker that trains the shared run
 def test_strategies_grid_takes_a_cell_from_a_train_py_run_finished_or_stopped(tiny_run, tmp_path):
     """`strategies.py --runs ENV:CONFIG=DIR`: a finished run gives its results.json, a run stopped before
     results.json gives its last chunk in metrics.jsonl (the card named with @), and both join the table."""
@@ -187,6 +188,7 @@ def test_welch_difference_uses_each_groups_own_spread():
     assert common.welch([0.5], [0.1, 0.2])["p_value"] is None
 
 
+@pytest.mark.xdist_group("tiny_run")  # on the worker that trains the shared run
 def test_compare_runs_sets_each_run_against_the_first(tiny_run, tmp_path):
     """compare_runs.py on train.py output folders: the label is the config that differs, the difference
     is over seeds with Welch's standard error, at the last evaluation every run reached (a stopped run

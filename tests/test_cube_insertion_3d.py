@@ -23,6 +23,10 @@ ROWS = [EXPERT] * 6 + [RANDOM] * 6 + [FAULT, CONSTANT, CONSTANT, CONSTANT]
 FAULT_ROW, TABLE, WALL, FLOOR = 12, 13, 14, 15
 
 
+# The module's fixtures are built once: all its tests run on one xdist worker.
+pytestmark = pytest.mark.xdist_group("cube_insertion_3d")
+
+
 @pytest.fixture(scope="module")
 def env():
     return envs.make(NAME)

@@ -54,6 +54,10 @@ def oracle_rollout():
     return traj
 
 
+# The module's fixtures are built once: all its tests run on one xdist worker.
+pytestmark = pytest.mark.xdist_group("dmp")
+
+
 @pytest.fixture(scope="module")
 def oracle_traj():
     return oracle_rollout()

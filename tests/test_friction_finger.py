@@ -32,6 +32,10 @@ SLIDE_UP_RIGHT, SLIDE_DOWN_RIGHT, SLIDE_UP_LEFT, NAN_ROW, INFEASIBLE_ROW = range
 METRICS = ("success", "distance", "angle_error", "nan_resets", "infeasible")
 
 
+# The module's fixtures are built once: all its tests run on one xdist worker.
+pytestmark = pytest.mark.xdist_group("friction_finger")
+
+
 @pytest.fixture(scope="module")
 def env():
     return envs.make(NAME)

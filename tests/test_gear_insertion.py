@@ -27,6 +27,10 @@ CASES = {
 }
 
 
+# The module's fixtures are built once: all its tests run on one xdist worker.
+pytestmark = pytest.mark.xdist_group("gear_insertion")
+
+
 @pytest.fixture(scope="module")
 def env():
     return envs.make(NAME)

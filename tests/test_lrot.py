@@ -26,6 +26,10 @@ FAULT_ROW, TWIST_AT_OPENING, LIFT_LOCKED, PUSH, ON_ROOF = 9, 10, 11, 12, 13
 INSERT_HEIGHT = ROOF_BOTTOM - FOOT_HALF_HEIGHT + 0.001  # the default insert_height_margin
 
 
+# The module's fixtures are built once: all its tests run on one xdist worker.
+pytestmark = pytest.mark.xdist_group("lrot")
+
+
 @pytest.fixture(scope="module")
 def env():
     return envs.make(NAME)

@@ -28,6 +28,10 @@ def randomised(policy, key, std=0.1):
     return policy.replace(net=net)
 
 
+# The module's fixtures are built once: all its tests run on one xdist worker.
+pytestmark = pytest.mark.xdist_group("msvf")
+
+
 @pytest.fixture(scope="module")
 def policy():
     return randomised(msvf.init_msvf(jax.random.PRNGKey(0)), jax.random.PRNGKey(1))

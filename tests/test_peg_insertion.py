@@ -11,6 +11,10 @@ from rlfd import priors
 from rlfd.residual import ResidualEnv
 
 
+# The module's fixtures are built once: all its tests run on one xdist worker.
+pytestmark = pytest.mark.xdist_group("peg_insertion")
+
+
 @pytest.fixture(scope="module")
 def env():
     return envs.make("peg_insertion")

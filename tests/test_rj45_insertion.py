@@ -26,6 +26,10 @@ CASES = {
 }
 
 
+# The module's fixtures are built once: all its tests run on one xdist worker.
+pytestmark = pytest.mark.xdist_group("rj45_insertion")
+
+
 @pytest.fixture(scope="module")
 def env():
     return envs.make(NAME)

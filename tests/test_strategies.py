@@ -16,6 +16,10 @@ from rlfd.ppo import PPO
 from rlfd.strategies import VelocityResidualEnv
 
 
+# The module's fixtures are built once: all its tests run on one xdist worker.
+pytestmark = pytest.mark.xdist_group("strategies")
+
+
 @pytest.fixture(scope="module")
 def box():
     return envs.make("box_insertion_2d")
