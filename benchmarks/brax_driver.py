@@ -506,7 +506,10 @@ def plot(record: dict, path: Path) -> None:
         ax = axes[i + 1]
         ax.boxplot([d[2] for d in drivers], tick_labels=[d[0].split()[0] for d in drivers])
         ax.set_ylabel("final success")
-    fig.suptitle(f"{record['machine']['device']}: our loop vs Brax's ppo.train, {record['args']['num_envs']} envs")
+        ax.set_title("mean " + ", ".join(f"{d[0].split()[0]} {np.mean(d[2]):.3f}" for d in drivers))
+    physics = record["args"].get("physics", "mjx")  # records before the flag existed ran MJX
+    fig.suptitle(f"{record['machine']['device']}: our loop vs Brax's ppo.train, {record['args']['num_envs']} envs, "
+                 f"{'MuJoCo C' if physics == 'c' else 'MJX'} physics")
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)
