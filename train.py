@@ -456,10 +456,10 @@ def main(argv: list[str] | None = None) -> int:
         if resume:  # the saved config, on the devices and processes of this launch
             launch = {k: getattr(config, k) for k in ("devices", "coordinator", "num_processes", "process_id")}
             config = dataclasses.replace(resumed_config(config.resume), **launch)
-        elif (pathlib.Path(config.out) / "checkpoints").is_dir():
+        validate(config)  # a bad flag is named first, whatever --out holds
+        if not resume and (pathlib.Path(config.out) / "checkpoints").is_dir():
             raise ConfigError(f"--out {config.out} already holds a run; continue it with --resume {config.out} "
                               f"or choose another --out (nothing is overwritten)")
-        validate(config)
         import jax
 
         from rlfd import sharding

@@ -35,6 +35,13 @@ TINY = ["--num-envs", "16", "--num-minibatches", "4", "--unroll-length", "10", "
         "--num-timesteps", "480", "--num-evals", "3", "--eval-episodes", "8", "--demo-duration", "2.2"]
 
 
+@pytest.fixture(autouse=True)
+def _in_a_temporary_directory(tmp_path, monkeypatch):
+    """Every test runs in its own empty directory: a user's runs/latest (train.py's default --out) in the
+    checkout must not change what a test sees, and no test writes into the checkout."""
+    monkeypatch.chdir(tmp_path)
+
+
 @pytest.fixture(scope="session")
 def tiny_args():
     return list(TINY)

@@ -70,9 +70,9 @@ def test_bad_flags_exit_2_with_one_line(args, message, capsys):
     assert message in err and len(err.splitlines()) == 1
 
 
-def test_bad_flag_from_the_shell_exits_2_before_compiling():
-    p = subprocess.run([sys.executable, "train.py", "--env", "nope"], cwd=ROOT, capture_output=True, text=True,
-                       timeout=120)
+def test_bad_flag_from_the_shell_exits_2_before_compiling(tmp_path):
+    p = subprocess.run([sys.executable, str(ROOT / "train.py"), "--env", "nope"], cwd=tmp_path,
+                       capture_output=True, text=True, timeout=120)
     assert p.returncode == 2
     assert "error: --env 'nope' is not a task" in p.stderr and "Traceback" not in p.stderr
 
@@ -101,6 +101,14 @@ def test_resume_past_a_damaged_last_checkpoint_gives_the_same_numbers(tiny_run, 
     done = json.loads((run / "results.json").read_text())
     assert done["success_rate"] == json.loads((tiny_run / "results.json").read_text())["success_rate"]
     assert done["resumed_from_chunk"] == 2
+
+
+def test_a_bad_flag_is_named_even_where_the_default_out_holds_a_run(tmp_path, capsys):
+    """A user whose last `python train.py` left runs/latest sees the bad flag's own error, not the guard's."""
+    (tmp_path / "runs" / "latest" / "checkpoints").mkdir(parents=True)
+    assert train.main(["--num-envs", "100"]) == 2
+    err = capsys.readouterr().err
+    assert "--num-envs 100 must be divisible by --num-minibatches 8" in err and "already holds a run" not in err
 
 
 def test_refuses_to_overwrite_a_run(tiny_run, capsys):
