@@ -11,7 +11,7 @@ What is compared:
   its own `training/sps` (evaluations excluded), median over epochs after the first;
 - success after the same env steps: both final policies evaluated by rlfd.evaluation on the same fresh
   deterministic episodes (Brax's own eval sums per-step metrics, not success at the episode's end);
-- compile: ours = lower().compile() of init + updates + evaluation (train.py's three programs); Brax
+- compile: ours = lower().compile() of init + updates + evaluation (rlfd.training's three programs); Brax
   compiles its training epoch inside its first epoch (estimated as first epoch minus a later one) and
   its evaluator, env reset and init before its initial evaluation (estimated as that time minus a later
   evaluation's). Two ratios: against the epoch alone (Brax's best case) and against both, which holds
@@ -34,14 +34,12 @@ import contextlib
 import json
 import dataclasses
 import statistics
-import sys
 import tempfile
 import threading
 import time
 from pathlib import Path
 from typing import Literal
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
 import common  # noqa: E402
 
 import jax  # noqa: E402
@@ -52,10 +50,10 @@ from brax.envs import base as brax_base  # noqa: E402
 from brax.training.agents.ppo import networks as ppo_networks  # noqa: E402
 
 from envs.base import State  # noqa: E402
-from rlfd import evaluation, sharding  # noqa: E402
+from rlfd import evaluation  # noqa: E402
 from rlfd.config import TrainConfig  # noqa: E402
-from rlfd.ppo import PPO, make_networks  # noqa: E402
-from train import compile_programs  # noqa: E402
+from rlfd.agents.networks import make_networks  # noqa: E402
+from rlfd.training import Trainer  # noqa: E402
 
 EVAL_KEY = 10_000  # the fresh episodes both final policies are judged on
 
@@ -224,19 +222,17 @@ def run_ours(config: TrainConfig, env) -> dict:
 
 
 def _train_ours(config: TrainConfig, env) -> dict:
+    """Our side through the run's own Trainer (rlfd.training): its programs, compiled its way, its start
+    (the prior's evaluation seeds the normaliser unless normalizer_start is empty); only the timing is
+    this benchmark's."""
+    from rlfd.experiment import build
+
     t0 = time.perf_counter()
-    mesh = sharding.make_mesh(1, config.seeds)  # what train.py builds on one device
-    ppo = PPO(config, env, mesh)
-    keys = jnp.stack([jax.random.PRNGKey(config.seed + s) for s in range(config.seeds)])  # train.py's keys
-    # train.py's programs, compiled its way: init, the updates, and one evaluation program (its flag
-    # zeroes the residual).
-    programs = compile_programs(ppo, config.seeds, mesh, keys)
-    updates, evaluate = programs["train_updates"], programs["evaluate"]
-    state = programs["init"](keys)
-    # train.py's start: the prior's evaluation seeds the normaliser (unless normalizer_start is empty).
-    _, statistics = evaluate((state, jnp.ones((config.seeds,), bool)))
-    state = jax.block_until_ready(ppo.with_prior_statistics(state, statistics))
-    flags = jnp.zeros((config.seeds,), bool)
+    trainer = Trainer(config, dataclasses.replace(build(config), env=env))
+    programs = trainer.compile()
+    updates, evaluate, ppo = trainer.updates, trainer.evaluate, trainer.ppo
+    state = jax.block_until_ready(trainer.start()[0])
+    flags = trainer.with_residual
     compile_s = time.perf_counter() - t0  # the programs compiled, init and the prior's evaluation run
     # Training and evaluation timed apart (the block between them costs one sync per chunk): Brax's
     # `training/sps` is its epoch's training alone, so `env_steps_per_s` is ours alone too.

@@ -8,14 +8,11 @@ import json
 import os
 import pathlib
 import statistics
-import sys
 import time
 import warnings
 from typing import Any, Callable
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
-if str(ROOT) not in sys.path:
-    sys.path.insert(0, str(ROOT))
 
 import jax  # noqa: E402
 

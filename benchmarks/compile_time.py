@@ -11,13 +11,11 @@ Each piece is traced (`lower`) and compiled (`compile`) separately, with JAX's p
 - unroll: `unroll_length` env steps with the policy (acting.generate_unroll);
 - update: one PPO update (unroll + normaliser + GAE + SGD epochs);
 - evaluate: the deterministic evaluation (eval_episodes x episode_length);
-- init, train_updates, evaluate: the three programs train.py compiles (train.compile_programs, one after
-another; `--compile-threads` also times them compiled in parallel threads), with their total. The physics
-is in two of them: the unroll and the evaluation (one program, a traced flag zeroing the residual for the
-prior's row, whose observations seed the normaliser). Until session 7 the evaluation was compiled twice,
-inside the chunk and on its own; until session 11 init ran the prior for one episode per training env
-to seed the normaliser, a third copy of the physics. `physics="c"` rows show the same programs without
-MJX inside.
+- init, train_updates, evaluate: the three programs a run compiles (rlfd.training.compile_programs, one
+after another; `--compile-threads` also times them compiled in parallel threads), with their total. The
+physics is in two of them: the unroll and the evaluation (one program, a traced flag zeroing the residual
+for the prior's row, whose observations seed the normaliser). `physics="c"` rows show the same programs
+without MJX inside.
 """
 
 from __future__ import annotations
@@ -28,7 +26,6 @@ import sys
 import time
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
 import common  # noqa: E402
 
 import jax  # noqa: E402
@@ -37,9 +34,9 @@ import tyro  # noqa: E402
 from brax.training import acting  # noqa: E402
 
 from envs.base import mjx  # noqa: E402
-from rlfd.ppo import PPO  # noqa: E402
+from rlfd.agents.ppo import PPO  # noqa: E402
 from rlfd import sharding  # noqa: E402
-from train import compile_programs, over_seeds  # noqa: E402
+from rlfd.training import compile_programs, over_seeds  # noqa: E402
 
 jax.config.update("jax_enable_compilation_cache", False)  # measure compiles, not cache loads
 
@@ -55,11 +52,11 @@ class Args:
     """Also the pieces (mjx_step ... evaluate), not only train.py's three programs."""
     compiler_options: str = ""
     """XLA options per train.py program as JSON, e.g. '{"evaluate": {"xla_gpu_autotune_level": 0}}'
-    ("": train.py's own, train.GPU_COMPILER_OPTIONS on a GPU; "{}": XLA's defaults)."""
+    ("": train.py's own, rlfd.training.GPU_COMPILER_OPTIONS on a GPU; "{}": XLA's defaults)."""
     sequential: bool = True
     """Compile train.py's three programs one after another (--no-sequential: only in threads)."""
     compile_threads: bool = False
-    """Also compile train.py's three programs in parallel threads (train.compile_programs(threads=True),
+    """Also compile train.py's three programs in parallel threads (rlfd.training.compile_programs(threads=True),
     what train.py does on an accelerator), beside one after another (what it does on a CPU)."""
     base: str = ""
     """Base policy ("": each task's default, as train.py; e.g. linear against msvf for a velocity task)."""
@@ -135,7 +132,7 @@ def measure(args: Args, env_name: str, physics: str) -> dict:
                                              extra_fields=("truncation", "episode_end", "episode_success")), one)
         pieces["update"] = lower_compile(ppo.update, one)
         pieces["evaluate"] = lower_compile(ppo.evaluate, one)
-    # train.py's own path (train.compile_programs): the three programs traced and lowered in turn, then
+    # a run's own path (rlfd.training.compile_programs): the three programs traced and lowered in turn, then
     # compiled one after another; with --compile-threads also in parallel threads.
     if args.sequential:
         sequential = compile_programs(ppo, args.seeds, mesh, keys, threads=False,

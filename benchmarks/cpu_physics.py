@@ -23,8 +23,7 @@ import subprocess
 import sys
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-import common  # noqa: E402  (puts the repo root on sys.path)
+import common  # noqa: E402
 
 import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
@@ -108,7 +107,7 @@ def measure_raw(args: Args, env, num_envs: int) -> dict:
 
 def measure_env_and_train(args: Args, num_envs: int) -> dict:
     from envs.wrappers import AutoResetEnv, VmapEnv
-    from rlfd.ppo import PPO
+    from rlfd.agents.ppo import PPO
 
     config = common.train_config(env=args.env, num_envs=num_envs)
     row: dict = {"num_envs": num_envs}

@@ -13,21 +13,19 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import sys
 import time
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import jax
 import numpy as np
 import tyro
 
 from rlfd import sharding
-from rlfd.config import TrainConfig
+from rlfd.config import TrainConfig, resolve
 from rlfd.experiment import build_env
-from rlfd.ppo import PPO
-from train import over_seeds
+from rlfd.agents.ppo import PPO
+from rlfd.training import over_seeds
 
 
 @dataclasses.dataclass(frozen=True)
@@ -52,9 +50,9 @@ class Args:
 
 def measure(args: Args, n_devices: int) -> dict:
     num_envs = args.num_envs * (n_devices if args.per_device else 1)
-    config = TrainConfig(env=args.env, num_envs=num_envs, seeds=args.seeds, devices=n_devices,
+    config = resolve(TrainConfig(env=args.env, num_envs=num_envs, seeds=args.seeds, devices=n_devices,
                          num_minibatches=args.num_minibatches, unroll_length=args.unroll_length,
-                         episode_length=args.episode_length, num_timesteps=num_envs * args.unroll_length)
+                         episode_length=args.episode_length, num_timesteps=num_envs * args.unroll_length))
     sharding.validate_devices(config, jax.device_count(), jax.process_count())
     env, _ = build_env(config)
     mesh = sharding.make_mesh(n_devices, args.seeds)

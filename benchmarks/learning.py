@@ -8,16 +8,14 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import sys
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import numpy as np
 import tyro
 
-import train
-from rlfd.config import TrainConfig, validate
+from rlfd.training import train
+from rlfd.config import TrainConfig, resolve, validate
 
 # rLfD Table 4.5 (real robot), the same task's column, for reference.
 PAPER = {
@@ -68,7 +66,7 @@ def main(args: Args) -> None:
                              num_evals=args.num_evals,
                              eval_episodes=args.eval_episodes, out=str(out / corrections))
         validate(config)
-        r = train.run(config)
+        r = train(resolve(config))
         base_rates = r["base_success_rate"]
         rows.append({"corrections": corrections, "policy": "PPO", "success_mean": r["success_rate_mean"],
                      "success_std": r["success_rate_std"], "per_seed": r["success_rate"],

@@ -15,11 +15,9 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import sys
 import time
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import jax
 import jax.numpy as jnp
@@ -28,7 +26,7 @@ import numpy as np
 import tyro
 
 import envs
-from rlfd import bc, msvf, se3
+from rlfd.priors import bc, msvf, se3
 
 
 @dataclasses.dataclass(frozen=True)

@@ -20,10 +20,8 @@ from __future__ import annotations
 import copy
 import dataclasses
 import json
-import sys
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
 import common  # noqa: E402
 
 import jax  # noqa: E402
@@ -31,7 +29,7 @@ import jax.numpy as jnp  # noqa: E402
 import tyro  # noqa: E402
 from brax.training import acting  # noqa: E402
 
-from rlfd.ppo import PPO  # noqa: E402
+from rlfd.agents.ppo import PPO  # noqa: E402
 
 
 @dataclasses.dataclass(frozen=True)

@@ -24,11 +24,9 @@ from __future__ import annotations
 import dataclasses
 import json
 import statistics
-import sys
 import time
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
 import common  # noqa: E402
 
 import jax  # noqa: E402
@@ -39,7 +37,7 @@ import envs  # noqa: E402
 from envs.base import mjx  # noqa: E402
 from envs.wrappers import AutoResetEnv, VmapEnv  # noqa: E402
 from rlfd.config import ConfigError, validate  # noqa: E402
-from train import over_seeds  # noqa: E402
+from rlfd.training import over_seeds  # noqa: E402
 
 GPU_NUM_ENVS = (256, 1024, 4096, 16384, 65536)
 GPU_SEEDS = (1, 2, 4, 8, 16)
@@ -135,7 +133,7 @@ def measure(args: Args, num_envs: int, seeds: int) -> dict:
 
         record("env", _timed(over_seeds(env_steps, seeds), state, args.repeats), batch * args.control_steps * n_sub)
     if "train" in args.columns and why_not is None:
-        from rlfd.ppo import PPO
+        from rlfd.agents.ppo import PPO
 
         ppo = PPO(config, env)
         seed_keys = jnp.stack([jax.random.PRNGKey(s) for s in range(seeds)])

@@ -10,20 +10,18 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import sys
 import time
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import jax
 import jax.numpy as jnp
 import tyro
 
-from rlfd.config import TrainConfig
+from rlfd.config import TrainConfig, resolve
 from rlfd.experiment import build_env
-from rlfd.ppo import PPO
-from train import over_seeds
+from rlfd.agents.ppo import PPO
+from rlfd.training import over_seeds
 
 
 @dataclasses.dataclass(frozen=True)
@@ -39,7 +37,7 @@ class Args:
 
 
 def measure(args: Args, num_envs: int, n_seeds: int) -> dict:
-    config = TrainConfig(env=args.env, num_envs=num_envs, num_minibatches=args.num_minibatches)
+    config = resolve(TrainConfig(env=args.env, num_envs=num_envs, num_minibatches=args.num_minibatches))
     env, _ = build_env(config)
     ppo = PPO(config, env)
     keys = jnp.stack([jax.random.PRNGKey(s) for s in range(n_seeds)])

@@ -22,17 +22,15 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import sys
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import numpy as np
 import tyro
 
-import train
+from rlfd.training import train
 from rlfd import results as results_lib
-from rlfd.config import TrainConfig, validate
+from rlfd.config import TrainConfig, resolve, validate
 
 # (name, base, strategy): seed 002's five configurations.
 CONFIGS = {
@@ -72,7 +70,7 @@ def run_config(args: Args, env: str, name: str) -> dict:
                          num_evals=args.num_evals, eval_episodes=args.eval_episodes,
                          out=str(Path(args.out) / env / name))
     validate(config)
-    train.run(config)
+    train(resolve(config))
     return row_from_run(env, name, Path(config.out))
 
 

@@ -28,11 +28,9 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import sys
 import time
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import jax
 import jax.numpy as jnp
@@ -138,7 +136,7 @@ def measure_expert_and_random(name: str, keys: jax.Array, length: int, args: Arg
 def measure_dmp_only(name: str, keys: jax.Array, length: int, args: Args) -> dict[str, float]:
     if "dmp" not in BASES.get(envs.action_kind(name), ()):
         return {"dmp_only": None}
-    residual_env, record = build_env(TrainConfig(env=name, base="dmp", episode_length=length))
+    residual_env, record = build_env(resolve(TrainConfig(env=name, base="dmp", episode_length=length)))
     zeros = jnp.zeros(residual_env.action_size)
 
     def episodes(keys):

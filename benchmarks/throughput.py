@@ -13,11 +13,9 @@ import contextlib
 import dataclasses
 import fcntl
 import json
-import sys
 import time
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import jax
 import jax.numpy as jnp
@@ -27,7 +25,7 @@ from envs.base import mjx
 from envs.wrappers import AutoResetEnv, VmapEnv
 from rlfd.config import TrainConfig, resolve
 from rlfd.experiment import build_env
-from rlfd.ppo import PPO
+from rlfd.agents.ppo import PPO
 
 
 @dataclasses.dataclass(frozen=True)

@@ -2,28 +2,9 @@
 
 from __future__ import annotations
 
-import importlib.util
-import os
 from typing import Any, Callable
 
-
-def _avoid_xla_cpu_scheduler_hang() -> None:
-    """XLA's CPU backend (jaxlib 0.10.2) sometimes never finishes a batched peg-insertion `mjx.step` at
-    3072+ envs: every thread parks idle and `block_until_ready` waits forever. With its concurrency-
-    optimised scheduler off, none of 14 such runs hung; with it on, 2 of 5 one-step and 4 of 4 four-step
-    runs did, and speed did not differ beyond noise (README, Performance). Read when the CPU backend starts, so set before the first computation; a
-    flag the user already gave wins. Machines with a CUDA plugin are left as they are."""
-    flag = "--xla_cpu_enable_concurrency_optimized_scheduler"
-    flags = os.environ.get("XLA_FLAGS", "")
-    if flag in flags or any(importlib.util.find_spec(f"jax_plugins.xla_cuda{v}") for v in (12, 13)
-                            if importlib.util.find_spec("jax_plugins")):
-        return
-    os.environ["XLA_FLAGS"] = f"{flags} {flag}=false".strip()
-
-
-_avoid_xla_cpu_scheduler_hang()
-
-from envs.base import MjxEnv, State, replace_config  # noqa: E402
+from envs.base import MjxEnv, State, replace_config
 
 _REGISTRY: dict[str, tuple[Callable[..., MjxEnv], Callable[[], Any], Callable[..., Any]]] = {}
 
@@ -47,6 +28,11 @@ def _lookup(name: str):
 
 def default_config(name: str) -> Any:
     return _lookup(name)[1]()
+
+
+def train_defaults(name: str) -> dict[str, Any]:
+    """Task `name`'s own training presets (MjxEnv.train_defaults): what rlfd.config.resolve fills in."""
+    return dict(_lookup(name)[0].train_defaults)
 
 
 def action_kind(name: str) -> str:
@@ -94,4 +80,5 @@ def _register_builtin() -> None:
 
 _register_builtin()
 
-__all__ = ["MjxEnv", "State", "action_kind", "make", "make_expert", "names", "register", "default_config"]
+__all__ = ["MjxEnv", "State", "action_kind", "default_config", "make", "make_expert", "names", "register",
+           "train_defaults"]

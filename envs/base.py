@@ -7,7 +7,7 @@ import contextlib
 import dataclasses
 import io
 import pathlib
-from typing import Any
+from typing import Any, ClassVar
 
 import flax.struct
 import jax
@@ -53,6 +53,9 @@ class MjxEnv(abc.ABC):
     # What `step` takes: "target_pose" ([pos, quat wxyz] for an impedance controller: DMP priors and
     # pose residuals compose onto it) or "cartesian_velocity" ([v, w]: linear / MSVF base policies).
     action_kind: str = "target_pose"
+    # The task's training presets: the TrainConfig fields rlfd.config.resolve fills in where the user gave
+    # none (base, episode_length, reward_scaling, entropy_cost, num_demos). A task states its own tuning.
+    train_defaults: ClassVar[dict[str, Any]] = {}
 
     def __init__(self, mj_model: mujoco.MjModel, n_substeps: int):
         self.mj_model = mj_model
@@ -62,6 +65,11 @@ class MjxEnv(abc.ABC):
         self.mjx_model = mjx.put_model(mj_model, device=device)
         self.n_substeps = int(n_substeps)
         self._data0 = mjx.make_data(self.mjx_model, device=device)
+
+    @property
+    def unwrapped(self) -> "MjxEnv":
+        """The task itself (wrappers and residual envs return the task they wrap)."""
+        return self
 
     @property
     def dt(self) -> float:

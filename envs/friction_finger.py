@@ -1,11 +1,11 @@
-"""Variable-friction two-finger within-hand manipulation, "friction_finger" (seed 001; METHODS §5, §7).
+"""Variable-friction two-finger within-hand manipulation, "friction_finger" (seed 001; docs/methods.md §7).
 
 The Yale OpenHand Model VF: two fingers on revolute joints 62 mm apart hold a 25 mm, 60 g square
 object. Each finger's surface is switched between high friction (the object sticks to it) and low
 friction (the object slides along it). One finger leads in position control and holds the object with
 high friction; the other, with low friction, is in torque control and keeps the object squeezed with a
 constant closing torque. Turning the leader carries the object about the leader's joint while it slides
-along the follower (METHODS §7: `(x', y') = (-y, x) theta_L'` about the left joint).
+along the follower (docs/methods.md §7: `(x', y') = (-y, x) theta_L'` about the left joint).
 
 The plane is horizontal (gravity along -z, normal to the finger plane): the thesis's model and figures
 are a top view of the hand with an overhead camera, the kinematics have no gravity term, and with
@@ -24,7 +24,7 @@ kept only where every contact lies on its finger, both joints are in range and t
 6-20 deg: every sample is a grip the hand can hold. The goal is drawn with the start's flat finger.
 
 What the simulated hand does (and the expert plans around): while a leader turns, the object moves
-rigidly with it (tests check METHODS §7 to 0.25 mm a step). When a leader turns *away* from the object
+rigidly with it (tests check docs/methods.md §7 to 0.25 mm a step). When a leader turns *away* from the object
 (opening), the follower's push re-seats the object flat onto the leader within a step or two, a turn
 by the convergence angle (6-20 deg) that moves its centre a few mm; so every switch of the holding
 finger jolts the object a little. Soft contacts also let a held object creep toward the palm by about
@@ -55,6 +55,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from typing import ClassVar
 
 import jax
 import jax.numpy as jnp
@@ -96,7 +97,7 @@ class FrictionFingerConfig:
     kd: float = 1.0  # N m s / rad: about critical with the 5e-3 kg m^2 reflected inertia
     closing_torque: float = 0.3  # N m (hardware: 0.15 to 0.5)
     max_target_lead: float = math.radians(6.0)  # the leader's target stays this close to its angle
-    # Friction, drawn per episode (not published; METHODS §7).
+    # Friction, drawn per episode (not published; docs/methods.md §7).
     mu_high: tuple[float, float] = (1.0, 1.5)
     mu_low: tuple[float, float] = (0.05, 0.1)
     # Workspace: joint range and where contacts may lie along a finger (from its joint).
@@ -152,7 +153,7 @@ def flat_configuration(flat, theta_flat, d):
     """The grip with the object flat on finger `flat` at angle theta_flat, near edge at distance d along it.
 
     Returns (object centre, object angle, the other finger's angle, where along the other finger its corner
-    contact lies). The centre is METHODS §7's `(d + w_o/2) u + (w_o/2 + f_w) n` from the flat finger's
+    contact lies). The centre is docs/methods.md §7's `(d + w_o/2) u + (w_o/2 + f_w) n` from the flat finger's
     joint; the other finger closes (left: theta decreasing, right: increasing) until it first touches a
     corner sphere: for a corner at (rho, phi) from its joint, n . (c - J) = f_w + r at
     theta = phi -+ asin((f_w + r) / rho).
@@ -199,6 +200,7 @@ class FrictionFinger(MjxEnv):
 
     # A new kind: the training code feeds the policy's action straight to the env (no base policy).
     action_kind = "joint_delta"
+    train_defaults: ClassVar[dict] = {"base": "none"}  # the policy acts on the joints directly
 
     def __init__(self, config: FrictionFingerConfig | None = None):
         self.config = c = config or default_config()

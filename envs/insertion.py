@@ -82,6 +82,9 @@ class InsertionEnv(MjxEnv):
     Subclasses set the class attributes below and pass their config to `__init__`.
     """
 
+    # A DMP fit to one expert demonstration; 50 control steps at 20 Hz, rLfD's episode.
+    train_defaults: ClassVar[dict] = {"base": "dmp", "episode_length": 50}
+
     xml: ClassVar[str]  # asset file name in envs/assets
     part: ClassVar[str]  # the free body the controller drives
     goal_height: ClassVar[float]  # m, part origin above the hole frame when inserted

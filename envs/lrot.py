@@ -25,6 +25,7 @@ from __future__ import annotations
 import dataclasses
 import itertools
 import math
+from typing import ClassVar
 
 import jax
 import jax.numpy as jnp
@@ -102,6 +103,11 @@ def phase_goals() -> tuple[np.ndarray, np.ndarray]:
 
 class LRot(VelocityTask):
     """MJX LRot. `step` takes a hole-frame Cartesian velocity `[v, omega]`; `info['phase']` is the phase."""
+
+    # 15 demonstrations (seed 002, Table 5.1). Entropy cost 0.01 against Brax's 1e-3: 5 of 6 MSVF + additive
+    # seeds solve at 3M env steps against 2 of 6, whose failures settle jammed in the opening or turning
+    # short of the goal (docs/performance.md).
+    train_defaults: ClassVar[dict] = {**VelocityTask.train_defaults, "num_demos": 15, "entropy_cost": 0.01}
 
     def __init__(self, config: LRotConfig | None = None):
         self.config = config or default_config()

@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import itertools
 import math
-from typing import Any
+from typing import Any, ClassVar
 
 import jax
 import jax.numpy as jnp
@@ -102,6 +102,11 @@ class VelocityTask(MjxEnv):
     """
 
     action_kind = "cartesian_velocity"
+    # Seed 002's MSVF base (behaviour-cloned from 10 expert demonstrations, its Table 5.1). The shaped rewards
+    # are about -20 to -90 per step, so discounted returns reach -600 to -3000: a value head that Adam moves
+    # by about the learning rate per step needs ~10^4 steps to get there, and until then the value loss
+    # swamps the one global-norm clip both networks share; scaled by 0.01 they train (docs/performance.md).
+    train_defaults: ClassVar[dict] = {"base": "msvf", "num_demos": 10, "reward_scaling": 0.01}
 
     def __init__(self, mj_model: mujoco.MjModel, config: Any, body_name: str):
         c = config
@@ -269,9 +274,9 @@ def min_jerk(u: jax.Array) -> jax.Array:
     return u**3 * (10 - 15 * u + 6 * u**2)
 
 
-def observed_pose(obs: jax.Array) -> tuple[jax.Array, jaxlie.SO3]:
-    """(goal-relative position, rotation) in the hole frame, from the observation's x = [p, R]."""
-    return obs[OBS_POS], jaxlie.SO3.from_matrix(obs[OBS_ROT].reshape(3, 3))
+def observed_pose(obs: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """(goal-relative position, rotation matrix) in the hole frame, from the observation's x = [p, R]."""
+    return obs[OBS_POS], obs[OBS_ROT].reshape(3, 3)
 
 
 def start_pose_in_hole_frame(info: dict) -> tuple[jax.Array, jaxlie.SO3]:
@@ -289,6 +294,7 @@ def track_waypoints(expert: Any, es: dict, obs: jax.Array, waypoints_p: jax.Arra
     goes through a first-order low-pass filter with a random coefficient (the seed's "smoothing").
     """
     p, rot = observed_pose(obs)
+    rot = jaxlie.SO3.from_matrix(rot)
     seg, clock = es["seg"], es["clock"] + expert.control_dt
     n_seg = waypoints_p.shape[0] - 1
     u = jnp.clip(clock / es["durations"][seg], 0.0, 1.0)

@@ -8,12 +8,26 @@ gives Brax's behaviour, for comparing with its driver).
 from __future__ import annotations
 
 import dataclasses
-from typing import Any
+from typing import Any, Protocol, runtime_checkable
 
 import jax
 import jax.numpy as jnp
 
 from envs.base import State
+
+
+@runtime_checkable
+class TwoPhaseEnv(Protocol):
+    """An env whose step splits into the transition and what is derived from the state kept (a base
+    policy's action, the observation built from it): `step(s, a) == observe(step_unobserved(s, a))` and
+    `reset(k) == observe(reset_unobserved(k))`. An auto-reset then derives once per step, on the state
+    it keeps (rlfd.residual.ResidualEnv)."""
+
+    def reset_unobserved(self, rng: jax.Array) -> State: ...
+
+    def step_unobserved(self, state: State, action: jax.Array) -> State: ...
+
+    def observe(self, state: State) -> State: ...
 
 
 def _select(pred: jax.Array, on_true: Any, on_false: Any) -> Any:
@@ -36,10 +50,12 @@ class AutoResetEnv:
         return self.env.action_size
 
     @property
+    def unwrapped(self) -> Any:
+        return self.env.unwrapped
+
+    @property
     def _two_phase(self) -> bool:
-        # An env with `observe` (rlfd/strategies.py) splits a step into the task's transition and what is
-        # derived from the next state; the derived part then runs once, on the state that is kept.
-        return hasattr(self.env, "observe")
+        return isinstance(self.env, TwoPhaseEnv)
 
     def _reset(self, rng: jax.Array, observed: bool) -> State:
         state = self.env.reset(rng) if observed else self.env.reset_unobserved(rng)
@@ -81,6 +97,10 @@ class VmapEnv:
     @property
     def action_size(self) -> int:
         return self.env.action_size
+
+    @property
+    def unwrapped(self) -> Any:
+        return self.env.unwrapped
 
     def reset(self, rng: jax.Array) -> State:
         return jax.vmap(self.env.reset)(rng)

@@ -6,26 +6,15 @@ import dataclasses
 import math
 
 import envs
+from rlfd.residual import CORRECTIONS, STRATEGIES
 
 # Base policies per kind of task action (envs.action_kind): the pose tasks' priors make a target pose,
 # the velocity tasks' a hole-frame velocity; "joint_delta" tasks (friction_finger) have none.
 BASES = {"target_pose": ("none", "dmp"), "cartesian_velocity": ("none", "linear", "dmp", "msvf", "mlp"),
          "joint_delta": ("none",)}
-DEFAULT_BASE = {"target_pose": "dmp", "cartesian_velocity": "msvf", "joint_delta": "none"}
-STRATEGIES = ("additive", "combined", "refined")
-CORRECTIONS = ("translation", "full_pose")
 NORMALIZER_STARTS = ("prior", "empty")
-DEFAULT_EPISODE_LENGTH = 50  # tasks without a horizon of their own (the rLfD insertion family)
-# PPO's reward scale where 1 is wrong. Seed 002's shaped rewards are about -20 (box, cube) to -90 (LRot) per
-# step, so discounted returns reach -600 to -3000: a value head that Adam moves by about the learning rate
-# per step needs ~10^4 steps to get there, and until then the value loss (1e4-1e5) swamps the one
-# global-norm clip both networks share. Measured on one H200 (README): LRot 100% vs 50%, cube 93% vs 76%.
-TASK_REWARD_SCALING = {"box_insertion_2d": 0.01, "cube_insertion_3d": 0.01, "lrot": 0.01}
-# PPO's entropy cost where Brax's 1e-3 is too little. LRot (MSVF + additive, 6 seeds, 3M env steps, one
-# H200; README): 5 of 6 seeds solve with 0.01 against 2 of 6 with 1e-3, whose failing seeds settle with the
-# peg jammed in the opening or turning short of the goal: more exploration gets more seeds past both.
-TASK_ENTROPY_COST = {"lrot": 0.01}
-DEFAULT_ENTROPY_COST = 1e-3
+# What resolve() fills in where a task states no preset of its own (envs.train_defaults).
+DEFAULTS = {"base": "none", "episode_length": 50, "reward_scaling": 1.0, "entropy_cost": 1e-3, "num_demos": 10}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -85,7 +74,7 @@ class TrainConfig:
     (N envs then train on N starts only); by default each reset draws a fresh episode."""
     fast_compile: bool = False
     """GPU: compile the training updates too without XLA's autotuning and Triton GEMMs (the evaluation
-    always is): 15-30% less compile, 6-13% slower training (benchmarks/README.md); for short runs."""
+    always is): 15-30% less compile, 6-13% slower training (docs/performance.md §5); for short runs."""
     # PPO (Brax's names).
     unroll_length: int = 20
     num_minibatches: int = 8
@@ -188,31 +177,37 @@ def discrete_actions(c: TrainConfig) -> bool:
     return bool(env_overrides(c).get("discrete", getattr(defaults, "discrete", False)))
 
 
-def task_reward_scaling(env: str) -> float:
-    """The reward scale PPO uses on `env` unless --reward-scaling is given."""
-    return TASK_REWARD_SCALING.get(env, 1.0)
+@dataclasses.dataclass(frozen=True)
+class ResolvedConfig(TrainConfig):
+    """A TrainConfig whose "the task's own" fields are filled in (by `resolve`, the one place that does):
+    what every part of a run reads and what results.json logs."""
 
 
-def task_entropy_cost(env: str) -> float:
-    """The entropy cost PPO uses on `env` unless --entropy-cost is given."""
-    return TASK_ENTROPY_COST.get(env, DEFAULT_ENTROPY_COST)
-
-
-def resolve(c: TrainConfig) -> TrainConfig:
-    """The config with its "task's own" defaults filled in (base "", episode_length 0, reward_scaling 0,
-    entropy_cost None, num_demos 0): what is logged."""
+def resolve(c: TrainConfig) -> ResolvedConfig:
+    """`c` with the task's presets filled in where the user gave none: base "", episode_length 0 (the
+    task's horizon, after --env-config), reward_scaling 0, entropy_cost None, num_demos 0 (bases fit to
+    several demonstrations only). Idempotent."""
+    presets = {**DEFAULTS, **envs.train_defaults(c.env)}
+    fields = {}
     if not c.base:
-        c = dataclasses.replace(c, base=DEFAULT_BASE.get(envs.action_kind(c.env), "none"))
+        fields["base"] = presets["base"]
     if c.episode_length == 0:
-        horizon = getattr(envs.default_config(c.env), "horizon", DEFAULT_EPISODE_LENGTH)
-        c = dataclasses.replace(c, episode_length=int(env_overrides(c).get("horizon", horizon)))
+        horizon = getattr(envs.default_config(c.env), "horizon", presets["episode_length"])
+        fields["episode_length"] = int(env_overrides(c).get("horizon", horizon))
     if c.reward_scaling == 0:
-        c = dataclasses.replace(c, reward_scaling=task_reward_scaling(c.env))
+        fields["reward_scaling"] = float(presets["reward_scaling"])
     if c.entropy_cost is None:
-        c = dataclasses.replace(c, entropy_cost=task_entropy_cost(c.env))
-    if c.num_demos == 0 and c.base in ("msvf", "mlp"):
-        c = dataclasses.replace(c, num_demos={"lrot": 15}.get(c.env, 10))
-    return c
+        fields["entropy_cost"] = float(presets["entropy_cost"])
+    if c.num_demos == 0 and fields.get("base", c.base) in ("msvf", "mlp"):
+        fields["num_demos"] = int(presets["num_demos"])
+    values = {f.name: getattr(c, f.name) for f in dataclasses.fields(TrainConfig)}
+    return ResolvedConfig(**{**values, **fields})
+
+
+def require_resolved(c: TrainConfig) -> None:
+    """Raises TypeError unless `c` came out of `resolve` (a run reads no unfilled "task's own" field)."""
+    if not isinstance(c, ResolvedConfig):
+        raise TypeError(f"expected rlfd.config.resolve(config), got a {type(c).__name__}: pass the resolved config")
 
 
 def validate(c: TrainConfig) -> None:
@@ -221,7 +216,7 @@ def validate(c: TrainConfig) -> None:
         raise ConfigError(f"--env {c.env!r} is not a task; valid: {', '.join(envs.names())}")
     kind = envs.action_kind(c.env)
     bases = BASES.get(kind, ("none",))
-    c = dataclasses.replace(c, base=c.base or DEFAULT_BASE.get(kind, "none"))
+    c = resolve(c)
     if c.base not in bases:
         raise ConfigError(f"--base {c.base!r} is not a base policy for {c.env} ({kind} actions); valid: "
                           f"{', '.join(bases)}")
@@ -290,7 +285,7 @@ def validate(c: TrainConfig) -> None:
     if c.demo:
         if c.base != "dmp":
             raise ConfigError(f"--demo {c.demo} is only used by --base dmp, not --base {c.base}")
-        from rlfd.demos import load_demo  # raises DemoError (a ConfigError) naming the file and the problem
+        from rlfd.priors.demos import load_demo  # raises DemoError (a ConfigError) naming the file and the problem
 
         load_demo(c.demo)
 

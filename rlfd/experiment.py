@@ -1,9 +1,11 @@
-"""Builds what a run trains on from its config: task -> base policy (fit to demonstrations) -> the env PPO sees.
+"""Builds what a run trains on from its resolved config: task -> base policy (fit to demonstrations) ->
+the env the learner sees.
 
 By the kind of action the task takes (envs.action_kind):
-- target_pose (peg, gear, RJ-45): a DMP prior fit to one expert demo, the pose residual (rlfd/residual.py);
-- cartesian_velocity (2-D box, 3-D cube, LRot): a velocity base (rlfd/velocity_bases.py) under a strategy
-  (rlfd/strategies.py); msvf and mlp bases are behaviour-cloned from expert demos (rlfd/bc.py);
+- target_pose (peg, gear, RJ-45): a DMP prior fit to one expert demo (or the hold prior), under a
+  PoseComposer (rlfd.residual);
+- cartesian_velocity (2-D box, 3-D cube, LRot): a velocity base under a VelocityComposer strategy; msvf and
+  mlp bases are behaviour-cloned from expert demos (rlfd.priors.bc);
 - joint_delta (friction_finger): the task itself, the policy acts directly.
 """
 
@@ -16,19 +18,18 @@ import jax
 import numpy as np
 
 import envs
-from rlfd import priors
 from envs.base import AssetError
-from rlfd.config import ConfigError, TrainConfig, env_overrides, resolve
-from rlfd.demos import load_demo
-from rlfd.residual import ResidualEnv
-from rlfd.strategies import VelocityResidualEnv
+from rlfd.config import ConfigError, ResolvedConfig, env_overrides, require_resolved
+from rlfd.priors import bases
+from rlfd.priors.demos import load_demo
+from rlfd.residual import PoseComposer, ResidualEnv, VelocityComposer
 
 DEMO_KEY = 12345  # every seed's residual sits on the same base, from the same demonstrations
 
 
 @dataclasses.dataclass(frozen=True)
 class Experiment:
-    env: Any  # what PPO trains on: ResidualEnv, VelocityResidualEnv or the task itself
+    env: Any  # what the learner trains on: a ResidualEnv, or the task itself
     prior_record: dict  # how the base was made (goes into results.json)
     demo: dict[str, np.ndarray] | None  # the pose demonstration a DMP was fit to (None without a DMP)
     # Refined RL: (normaliser state, policy params) of the behaviour-cloned MLP PPO starts from.
@@ -39,7 +40,7 @@ class Experiment:
     base_params: Any = None
 
 
-def make_task(config: TrainConfig):
+def make_task(config: ResolvedConfig):
     """The task with the run's overrides (--env-config, and --dense-reward where the task has it)."""
     overrides = env_overrides(config)
     defaults = envs.default_config(config.env)
@@ -53,9 +54,10 @@ def make_task(config: TrainConfig):
         raise ConfigError(f"--env-config: {e}") from None
 
 
-def build(config: TrainConfig, msvf_policy: Any = None) -> Experiment:
-    """`msvf_policy`: an already fitted MSVF for an msvf base (an exported policy's); none: fit one."""
-    config = resolve(config)
+def build(config: ResolvedConfig, msvf_policy: Any = None) -> Experiment:
+    """The experiment `config` describes. `msvf_policy`: an already fitted MSVF for an msvf base (an
+    exported policy's); none: fit one."""
+    require_resolved(config)
     env = make_task(config)
     kind = envs.action_kind(config.env)
     if kind == "target_pose":
@@ -65,54 +67,53 @@ def build(config: TrainConfig, msvf_policy: Any = None) -> Experiment:
     return Experiment(env, {"base": "none", "strategy": "direct"}, None, has_base=False)
 
 
-def _build_pose(config: TrainConfig, env) -> Experiment:
+def _build_pose(config: ResolvedConfig, env) -> Experiment:
     demo = None
     if config.base == "dmp":
         if config.demo:
             demo = load_demo(config.demo)
-            prior = priors.dmp_prior_from_demo(demo, env.dt)
+            prior = bases.DMPPrior(bases.fit_dmp(demo), control_dt=env.dt)
             source = str(config.demo)
         else:
             expert = envs.make_expert(config.env, env)
-            prior, demo = priors.fit_dmp_prior(env, expert, jax.random.PRNGKey(DEMO_KEY), config.demo_duration)
+            prior, demo = bases.fit_dmp_prior(env, expert, jax.random.PRNGKey(DEMO_KEY), config.demo_duration)
             source = f"scripted expert, key {DEMO_KEY}"
         record = {"base": "dmp", "demo": source, "demo_steps": int(len(demo["times"])),
                   "demo_duration_s": float(demo["times"][-1] - demo["times"][0])}
     else:
-        prior = priors.HoldPrior(control_dt=env.dt, horizon=config.episode_length * env.dt)
+        prior = bases.HoldPrior(control_dt=env.dt, horizon=config.episode_length * env.dt)
         record = {"base": "none"}
-    residual_env = ResidualEnv(env, prior, config.corrections, config.max_translation, config.max_rotation)
-    return Experiment(residual_env, record, demo)
+    composer = PoseComposer(config.corrections, config.max_translation, config.max_rotation)
+    return Experiment(ResidualEnv(env, prior, composer, config.episode_length), record, demo)
 
 
-def _build_velocity(config: TrainConfig, env, msvf_policy: Any = None) -> Experiment:
-    from rlfd import msvf, velocity_bases
+def _build_velocity(config: ResolvedConfig, env, msvf_policy: Any = None) -> Experiment:
+    from rlfd.priors import msvf
 
     limit, goal_rotation = env.action_limit, env.goal_rotation
     record: dict[str, Any] = {"base": config.base, "strategy": config.strategy}
     demo, base, initial_policy = None, None, None
     if config.base == "linear":
-        base = velocity_bases.LinearBase(limit, goal_rotation, config.linear_gain)
+        base = bases.LinearBase(limit, goal_rotation, config.linear_gain)
         record["gain"] = config.linear_gain
     elif config.base == "dmp":
         if config.demo:
             demo, source = load_demo(config.demo), str(config.demo)
         else:
             expert = envs.make_expert(config.env, env)
-            demo = velocity_bases.record_hole_frame_demo(env, expert, jax.random.PRNGKey(DEMO_KEY),
+            demo = bases.record_hole_frame_demo(env, expert, jax.random.PRNGKey(DEMO_KEY),
                                                          config.episode_length)
             if demo["success"] < 1:
                 raise RuntimeError(f"the {config.env} expert demonstration failed; cannot fit a DMP to it")
             source = f"scripted expert, key {DEMO_KEY}"
-        fitted = priors.dmp_prior_from_demo(demo, env.dt).dmp
-        base = velocity_bases.DMPVelocityBase(fitted, limit, goal_rotation, env.dt)
+        base = bases.DMPVelocityBase(bases.fit_dmp(demo), limit, goal_rotation, env.dt)
         record.update(demo=source, demo_steps=int(len(demo["times"])),
                       demo_duration_s=float(demo["times"][-1] - demo["times"][0]))
     elif config.base == "msvf" and msvf_policy is not None:
-        base = velocity_bases.MSVFBase(msvf_policy, limit, goal_rotation, msvf.msvf_velocity)
+        base = bases.MSVFBase(msvf_policy, limit, goal_rotation, msvf.msvf_velocity)
         record["bc"] = "loaded"
     elif config.base in ("msvf", "mlp"):
-        from rlfd import bc
+        from rlfd.priors import bc
 
         expert = envs.make_expert(config.env, env)
         demos = bc.collect_demonstrations(env, expert, jax.random.PRNGKey(DEMO_KEY), config.num_demos,
@@ -126,13 +127,13 @@ def _build_velocity(config: TrainConfig, env, msvf_policy: Any = None) -> Experi
             # The same field as jacfwd + solve (tests/test_msvf.py), 4.6x cheaper per step on CPU: one
             # forward-mode pass through the closed-form inverse, no 6x6 Jacobian to build and solve.
             policy = policy.replace(pullback="inverse_jvp")
-            base = velocity_bases.MSVFBase(policy, limit, goal_rotation, msvf.msvf_velocity)
+            base = bases.MSVFBase(policy, limit, goal_rotation, msvf.msvf_velocity)
         else:
             # The refined policy sees what PPO's policy sees: the task's observation and the clock.
             clock = 1.0 - np.minimum(np.arange(demos["obs"].shape[1]) / config.episode_length, 1.0)
             clock = np.broadcast_to(clock[None, :, None], demos["obs"].shape[:2] + (1,))
             demos = {**demos, "obs": np.concatenate([demos["obs"], clock], axis=-1).astype(np.float32)}
-            from rlfd.ppo import make_networks
+            from rlfd.agents.networks import make_networks
 
             networks = make_networks(config, demos["obs"].shape[-1], 6)
             normalizer, params, report = bc.fit_mlp(env, demos, k_fit, epochs=config.bc_epochs,
@@ -140,13 +141,15 @@ def _build_velocity(config: TrainConfig, env, msvf_policy: Any = None) -> Experi
                                                     action_limit=np.asarray(limit))
             initial_policy = (normalizer, params)
         record["bc"] = {k: v for k, v in report.items() if not isinstance(v, (list, dict)) or k.endswith("loss")}
-    strategy_env = VelocityResidualEnv(env, base, config.strategy, config.residual_scale, config.episode_length)
-    base_params = base.params if isinstance(base, velocity_bases.MSVFBase) else None
-    return Experiment(strategy_env, record, demo, initial_policy=initial_policy, has_base=base is not None,
+    has_base = base is not None
+    composer = VelocityComposer(limit, config.strategy, config.residual_scale)
+    residual_env = ResidualEnv(env, base if has_base else bases.ZeroBase(), composer, config.episode_length)
+    base_params = base.params if isinstance(base, bases.MSVFBase) else None
+    return Experiment(residual_env, record, demo, initial_policy=initial_policy, has_base=has_base,
                       base_params=base_params)
 
 
-def build_env(config: TrainConfig) -> tuple[Any, dict]:
+def build_env(config: ResolvedConfig) -> tuple[Any, dict]:
     """The env a run trains on and a record of how its base was made."""
     experiment = build(config)
     return experiment.env, experiment.prior_record

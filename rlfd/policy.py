@@ -29,8 +29,10 @@ import numpy as np
 from brax.training.acme import running_statistics
 from brax.training.agents.ppo import networks as ppo_networks
 
-from rlfd.config import ConfigError, TrainConfig, discrete_actions
-from rlfd.demos import save_demo
+import envs
+
+from rlfd.config import ConfigError, EvalConfig, ResolvedConfig, TrainConfig, discrete_actions, resolve
+from rlfd.priors.demos import save_demo
 
 FORMAT_VERSION = 1
 
@@ -41,7 +43,7 @@ class PolicyError(ConfigError):
 
 @dataclasses.dataclass(frozen=True)
 class LoadedPolicy:
-    config: TrainConfig
+    config: ResolvedConfig
     act: Callable[[jax.Array], jax.Array]
     metadata: dict[str, Any]
     directory: pathlib.Path
@@ -97,7 +99,7 @@ def _policy_dir(path: str | pathlib.Path) -> pathlib.Path:
 
 def load_policy(path: str | pathlib.Path) -> LoadedPolicy:
     """The policy exported in `path` (a run directory or a policy directory), with a jitted `act(obs)`."""
-    from rlfd.ppo import make_networks
+    from rlfd.agents.networks import make_networks
 
     directory = _policy_dir(path)
     try:
@@ -114,7 +116,7 @@ def load_policy(path: str | pathlib.Path) -> LoadedPolicy:
         if not (directory / "demo.npz").is_file():
             raise PolicyError(f"{directory} lacks demo.npz, the demonstration its DMP prior is fit to")
         config = dataclasses.replace(config, demo=str(directory / "demo.npz"))
-    config = dataclasses.replace(config, resume="", out=str(directory))
+    config = resolve(dataclasses.replace(config, resume="", out=str(directory)))
 
     networks = make_networks(config, meta["observation_size"], meta["action_size"], discrete_actions(config))
     template = {
@@ -144,7 +146,7 @@ def load_policy(path: str | pathlib.Path) -> LoadedPolicy:
 
 
 def _load_msvf(directory: pathlib.Path, meta: dict):
-    from rlfd import msvf
+    from rlfd.priors import msvf
 
     if "msvf" not in meta or not (directory / "base.msgpack").is_file():
         raise PolicyError(f"{directory} lacks base.msgpack, the fitted MSVF its msvf base runs on "
@@ -162,3 +164,71 @@ def _load_msvf(directory: pathlib.Path, meta: dict):
     if not all(jax.tree.leaves(shapes_ok)):
         raise PolicyError(f"{directory / 'base.msgpack'}: MSVF shapes do not match policy.json's sizes")
     return jax.tree.map(jnp.asarray, policy)
+
+
+def evaluate_exported(config: EvalConfig) -> dict:
+    """`train.py eval`: the exported policy and its base alone on the same fresh episodes, and a video.
+
+    Args:
+      config: what to evaluate and where to write it (eval.json, the video).
+
+    Returns:
+      The evaluation record (also written as JSON): success rates, metric means, the video's path.
+    """
+    import time
+
+    from rlfd import evaluation, results as results_lib
+
+    t_start = time.time()
+    policy = load_policy(config.checkpoint)
+    env = policy.make_env()
+    length = policy.config.episode_length
+    if config.video:  # fail before evaluating if offscreen rendering is unavailable
+        from rlfd.render import make_renderer
+
+        make_renderer(env.unwrapped.mj_model, config.width, config.height).close()
+    keys = jax.random.split(jax.random.PRNGKey(config.seed), config.episodes)
+    run_eval = jax.jit(lambda keys, zero: evaluation.evaluate(env, policy.act, keys, length, zero),
+                       static_argnums=1)
+    residual = jax.device_get(run_eval(keys, False))
+    prior = jax.device_get(run_eval(keys, True))
+    out = {"policy": str(policy.directory), "env": policy.config.env, "episodes": config.episodes,
+           "seed": config.seed, "success_rate": float(residual["success"]),
+           "base_success_rate": float(prior["success"]),
+           "metrics": {k: float(v) for k, v in residual.items()},
+           "base_metrics": {k: float(v) for k, v in prior.items()}}
+    if config.video:
+        from rlfd.render import render_frames, write_video
+
+        pose = envs.action_kind(policy.config.env) == "target_pose"
+
+        def keep(s):
+            # Markers: the estimated goal and the base's target (pose tasks); the goal itself otherwise.
+            goal = s.info.get("goal_pos", jnp.zeros(3))
+            goal = jnp.zeros(3).at[: goal.shape[-1]].set(goal)
+            return {"qpos": s.data.qpos, "mocap_pos": s.data.mocap_pos, "mocap_quat": s.data.mocap_quat,
+                    "estimate": s.info.get("goal_estimate_pos", goal), "target": (s.info["applied_base_action"][:3] if pose else goal),
+                    "success": s.metrics["success"]}
+
+        def episode(key):  # the reset state, then every control step
+            _, (_, _, kept) = evaluation.rollout(env, policy.act, key, length, keep=keep)
+            return jax.tree.map(lambda a, b: jnp.concatenate([a[None], b]), keep(env.reset(key)), kept)
+
+        n = min(config.video_episodes, config.episodes)
+        frames = jax.device_get(jax.jit(jax.vmap(episode))(keys[:n]))
+        hold = int(round(0.5 / env.dt))  # half a second on each episode's last frame
+        frames = {k: np.concatenate([np.concatenate([v[e], np.repeat(v[e][-1:], hold, 0)]) for e in range(n)])
+                  for k, v in frames.items()}
+        images = render_frames(env.unwrapped.mj_model, frames, config.width, config.height)
+        write_video(config.video, images, fps=1.0 / env.dt)
+        import imageio.v2 as imageio
+
+        still = pathlib.Path(config.video).with_suffix(".png")
+        imageio.imwrite(still, images[len(images) // (2 * n)])  # mid-first-episode frame, for reports
+        out["video"] = {"path": str(config.video), "frames": int(len(images)), "fps": 1.0 / env.dt,
+                        "episodes": n, "still": str(still)}
+    out["wall_time_s"] = round(time.time() - t_start, 2)
+    path = pathlib.Path(config.out) if config.out else policy.directory / "eval.json"
+    results_lib.write_json_atomic(path, out)
+    out["json"] = str(path)
+    return out

@@ -1,9 +1,7 @@
 import os
-import sys
 import tempfile
 
 # Tests import the project from the checkout (envs/ and rlfd/ live at the top level).
-sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 # Offscreen rendering (train.py eval --video) needs a headless GL backend, fixed when mujoco is imported;
 # where libEGL is missing, mujoco would fail to import with it, so the render tests then report that.
@@ -13,7 +11,7 @@ if ctypes.util.find_library("EGL"):
     os.environ.setdefault("MUJOCO_GL", "egl")
 
 # Many tests (and the train.py processes they start) compile the same tiny training program: JAX's
-# persistent cache, fresh for each session and shared by its xdist workers, compiles it once. Set before
+# persistent cache, fresh for each pytest run and shared by its xdist workers, compiles it once. Set before
 # jax is imported.
 _run_id = os.environ.get("PYTEST_XDIST_TESTRUNUID")
 if _run_id:
@@ -50,10 +48,10 @@ def tiny_args():
 @pytest.fixture(scope="session")
 def tiny_run(tmp_path_factory):
     """The finished tiny run (with TensorBoard logs) that several test files inspect; do not modify it."""
-    import train
+    from rlfd import cli
 
     out = tmp_path_factory.mktemp("run")
-    assert train.main(TINY + ["--out", str(out), "--seeds", "2", "--tensorboard"]) == 0
+    assert cli.main(TINY + ["--out", str(out), "--seeds", "2", "--tensorboard"]) == 0
     return out
 
 

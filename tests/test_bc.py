@@ -13,7 +13,7 @@ from brax.training.agents.ppo import networks as ppo_networks
 
 import envs
 from envs.velocity_task import cube_symmetries
-from rlfd import bc, msvf
+from rlfd.priors import bc, msvf
 
 NAME = "box_insertion_2d"
 EPISODE_LENGTH = 110  # the expert seats the box in 80-100 steps
@@ -73,7 +73,7 @@ def test_split_is_by_demonstration(demos):
 
 def test_chart_targets_recover_the_actions(env, demos):
     """The MSVF's targets are the actions mapped into the chart; mapping back gives the actions."""
-    from rlfd import se3
+    from rlfd.priors import se3
 
     obs, actions = bc.flat_steps(demos, np.arange(5))
     targets = bc.chart_targets(NAME, obs[:50], actions[:50])

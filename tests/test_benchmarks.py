@@ -66,7 +66,6 @@ def test_benchmark_runs_and_writes_outputs(name, tmp_path):
 
 
 def test_task_suite_reads_the_ppo_column_from_a_stopped_run(tmp_path):
-    sys.path.insert(0, str(ROOT / "benchmarks"))
     import task_suite
 
     rows = [{"seed": s, "chunk": c, "env_steps": 512 * (c + 1), "eval_success": v}
@@ -86,7 +85,6 @@ def test_strategies_grid_takes_a_cell_from_a_train_py_run_finished_or_stopped(ti
     results.json gives its last chunk in metrics.jsonl (the card named with @), and both join the table."""
     import shutil
 
-    sys.path.insert(0, str(ROOT / "benchmarks"))
     import strategies
 
     results = json.loads((tiny_run / "results.json").read_text())
@@ -117,7 +115,6 @@ def test_strategies_grid_takes_a_cell_from_a_train_py_run_finished_or_stopped(ti
 
 
 def test_task_suite_merges_tables_measured_apart_with_their_episodes_and_devices(tmp_path):
-    sys.path.insert(0, str(ROOT / "benchmarks"))
     import task_suite
 
     def table(path, episodes, device, rows):
@@ -147,7 +144,6 @@ def test_task_suite_merges_tables_measured_apart_with_their_episodes_and_devices
 
 
 def test_compile_time_refuses_unknown_xla_variants_and_runs_none_without_default(tmp_path):
-    sys.path.insert(0, str(ROOT / "benchmarks"))
     import compile_time
 
     for bad, hint in [(("default", "gpu_autotune_9"), "unknown: \\['gpu_autotune_9'\\]"),
@@ -159,7 +155,6 @@ def test_compile_time_refuses_unknown_xla_variants_and_runs_none_without_default
 
 def test_sweep_success_difference_and_its_standard_error():
     """The sweep's success target: ours less Brax's over the seeds, with Welch's standard error."""
-    sys.path.insert(0, str(ROOT / "benchmarks"))
     import brax_driver
 
     d = brax_driver.success_difference([1.0, 0.0], [0.5, 0.5])
@@ -172,7 +167,6 @@ def test_sweep_success_difference_and_its_standard_error():
 def test_welch_difference_uses_each_groups_own_spread():
     """common.welch: the standard error sums each group's variance over its size, and p is Welch's
     (t on the Welch-Satterthwaite degrees of freedom), not Student's pooled test."""
-    sys.path.insert(0, str(ROOT / "benchmarks"))
     import common
     from scipy import stats
 
@@ -195,7 +189,6 @@ def test_compare_runs_sets_each_run_against_the_first(tiny_run, tmp_path):
     names its config through its checkpoint); runs of another task are refused."""
     import shutil
 
-    sys.path.insert(0, str(ROOT / "benchmarks"))
     import compare_runs
 
     results = json.loads((tiny_run / "results.json").read_text())
@@ -265,7 +258,6 @@ def _sweep_record(seed: int, ours: list[float] | None, brax: list[float], **args
 def test_pooled_sweeps_group_ours_by_setting_and_refuse_a_seed_twice(tmp_path):
     """--part pool: Brax's runs pool over every sweep, ours by reset mode and normaliser start; a seed
     counted twice, or sweeps of different settings, are refused."""
-    sys.path.insert(0, str(ROOT / "benchmarks"))
     import brax_driver
 
     def write(name, record):

@@ -6,7 +6,7 @@ import jaxlie
 import numpy as np
 import pytest
 
-from rlfd import dmp as D
+from rlfd.priors import dmp as D
 
 pr = pytest.importorskip("pytransform3d.rotations")
 mp_dmp = pytest.importorskip("movement_primitives.dmp")

@@ -1,5 +1,5 @@
 """The variable-friction hand: protocol and shapes in both action modes, the sliding kinematics against
-METHODS §7, friction switching, the expert, rewards on hand-built states, infeasible ends and faults,
+docs/methods.md §7, friction switching, the expert, rewards on hand-built states, infeasible ends and faults,
 and the categorical PPO head on this env.
 
 MJX compiles slowly on CPU, so every physics test reads the rows of one jitted batched rollout: expert
@@ -135,7 +135,7 @@ def test_no_nan_under_random_actions(rollout):
 
 @pytest.mark.parametrize("row,leader", [(SLIDE_UP_RIGHT, LEFT), (SLIDE_DOWN_RIGHT, LEFT), (SLIDE_UP_LEFT, RIGHT)])
 def test_sliding_follows_the_kinematics(rollout, row, leader):
-    """The object turns rigidly with the high-friction leader about its joint, METHODS §7's
+    """The object turns rigidly with the high-friction leader about its joint, docs/methods.md §7's
     (x', y') = (-(y - y_J), x - x_J) theta', and slides along the low-friction follower.
 
     Tolerance 0.25 mm per 2 deg step (the step moves the object about 2 mm): the contacts are soft
@@ -269,7 +269,7 @@ def test_wrap_quarter():
 
 # -------------------------------------------------------------------- the categorical PPO head
 def test_categorical_distribution():
-    from rlfd.distributions import CategoricalDistribution
+    from rlfd.agents.distributions import CategoricalDistribution
 
     dist = CategoricalDistribution(4)
     logits = jnp.array([[0.0, 1.0, -1.0, 2.0], [0.0, 0.0, 0.0, 0.0]])
@@ -298,9 +298,9 @@ def test_ppo_update_with_the_categorical_head(env):
 
     from envs.wrappers import AutoResetEnv, VmapEnv
     from rlfd.config import TrainConfig
-    from rlfd.ppo import make_networks
+    from rlfd.agents.networks import make_networks
 
-    config = TrainConfig(policy_hidden=(32, 32), value_hidden=(32, 32))
+    config = TrainConfig(env="friction_finger", policy_hidden=(32, 32), value_hidden=(32, 32))
     networks = make_networks(config, env.observation_size, env.action_size, discrete=True)
     k_policy, k_value, k_env, k_unroll, k_loss = jax.random.split(jax.random.PRNGKey(0), 5)
     params = ppo_losses.PPONetworkParams(policy=networks.policy_network.init(k_policy),

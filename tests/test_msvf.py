@@ -10,7 +10,7 @@ import jaxlie
 import numpy as np
 import pytest
 
-from rlfd import msvf, se3
+from rlfd.priors import msvf, se3
 
 if hasattr(jax, "enable_x64"):
     enable_x64 = jax.enable_x64

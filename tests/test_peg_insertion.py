@@ -7,8 +7,8 @@ import pytest
 
 import envs
 from envs.peg_insertion import GOAL_HEIGHT
-from rlfd import priors
-from rlfd.residual import ResidualEnv
+from rlfd.priors import bases
+from rlfd.residual import PoseComposer, ResidualEnv
 
 
 # The module's fixtures are built once: all its tests run on one xdist worker.
@@ -138,15 +138,15 @@ def test_physics_fault_resets_only_that_env(env):
 
 
 def test_dmp_prior_alone_often_fails_and_zero_residual_is_the_prior(env, expert):
-    prior, demo = priors.fit_dmp_prior(env, expert, jax.random.PRNGKey(12345), demo_duration=2.2)
+    prior, demo = bases.fit_dmp_prior(env, expert, jax.random.PRNGKey(12345), demo_duration=2.2)
     assert demo["success"] == 1.0
-    residual_env = ResidualEnv(env, prior, "full_pose")
+    residual_env = ResidualEnv(env, prior, PoseComposer("full_pose"))
     keys = jax.random.split(jax.random.PRNGKey(6), 64)
 
     def episode(key):
         s = residual_env.reset(key)
         s, pos = jax.lax.scan(lambda s, _: (residual_env.step(s, jnp.zeros(6)), s.data.qpos[:3]), s, None, 60)
-        return s.metrics["success"], s.info["base_pos"] - s.info["goal_estimate_pos"]
+        return s.metrics["success"], s.info["applied_base_action"][:3] - s.info["goal_estimate_pos"]
 
     success, base_end = jax.jit(jax.vmap(episode))(keys)
     # The DMP converges laterally on the *estimated* goal (and presses a little below the seat, as the

@@ -12,12 +12,12 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-import train
+from rlfd import cli
 from envs.base import AssetError, load_model
 from rlfd.checkpoint import Checkpointer
-from rlfd.demos import DemoError, load_demo
+from rlfd.priors.demos import DemoError, load_demo
 from rlfd.policy import PolicyError, load_policy
-from rlfd.ppo import PPO
+from rlfd.agents.ppo import PPO
 
 # These read the shared tiny run: one xdist worker runs them all, so it is trained once.
 pytestmark = pytest.mark.xdist_group("tiny_run")
@@ -48,7 +48,7 @@ def test_eval_command_evaluates_and_writes_a_video(tiny_run, tmp_path, capsys):
     video, out = tmp_path / "rollout.mp4", tmp_path / "eval.json"
     args = ["eval", "--checkpoint", str(tiny_run), "--episodes", "8", "--video", str(video),
             "--video-episodes", "2", "--width", "160", "--height", "120", "--out", str(out)]
-    assert train.main(args) == 0
+    assert cli.main(args) == 0
     assert "success" in capsys.readouterr().out
     r = json.loads(out.read_text())
     assert r["episodes"] == 8 and 0 <= r["success_rate"] <= 1 and 0 <= r["base_success_rate"] <= 1

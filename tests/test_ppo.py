@@ -5,12 +5,11 @@ import dataclasses
 import jax
 import jax.numpy as jnp
 import numpy as np
-import pytest
 
 from envs.base import State
 from point_reach import PointReach
-from rlfd.config import TrainConfig
-from rlfd.ppo import PPO
+from rlfd.config import TrainConfig, resolve
+from rlfd.agents.ppo import PPO
 
 
 def _config(**kw):
@@ -18,20 +17,25 @@ def _config(**kw):
                 num_minibatches=4, num_updates_per_batch=4, eval_episodes=64, learning_rate=1e-3,
                 policy_hidden=(32, 32), value_hidden=(32, 32), discounting=0.9, init_noise_std=0.5)
     base.update(kw)
-    return TrainConfig(**base)
+    return resolve(TrainConfig(**base))
 
 
 def test_ppo_learns_a_tiny_task():
+    """The run's own sequence (rlfd.training): the normaliser seeded from the prior's evaluation, then
+    chunks of updates; the zero-initialised policy does not move, a trained one reaches most goals."""
     ppo = PPO(_config(), PointReach())
     state = ppo.init(jax.random.PRNGKey(0))
-    before = jax.jit(ppo.evaluate)(state)
-    _, metrics = jax.jit(ppo.train)(jax.random.PRNGKey(0))
-    after = jax.tree.map(lambda x: x[-1], metrics)
-    # The zero-initialised policy does not move; a trained one reaches most goals.
+    before, statistics = jax.jit(lambda s: ppo.evaluate_and_observe(s, zero_residual=True))(state)
+    state = ppo.with_prior_statistics(state, statistics)
+    updates, steps = jax.jit(ppo.train_updates), []
+    for _ in range(ppo.config.num_evals):
+        state, metrics = updates(state)
+        steps.append(int(metrics["env_steps"]))
+    after = jax.jit(ppo.evaluate)(state)
     assert float(before["success"]) < 0.1
-    assert float(after["eval_success"]) > 0.7, metrics["eval_success"]
-    assert float(after["eval_return"]) > float(before["return"]) + 3.0
-    assert bool(jnp.all(metrics["env_steps"][1:] > metrics["env_steps"][:-1]))
+    assert float(after["success"]) > 0.7, after["success"]
+    assert float(after["return"]) > float(before["return"]) + 3.0
+    assert steps == [ppo.config.updates_per_eval * ppo.config.env_steps_per_update * (i + 1) for i in range(4)]
 
 
 def test_untrained_residual_is_exactly_zero():
@@ -47,42 +51,36 @@ def test_untrained_residual_is_exactly_zero():
         np.testing.assert_array_equal(a[k], b[k])
 
 
-def test_train_is_pure_and_vmaps_over_seeds():
+def test_updates_are_pure_and_vmap_over_seeds():
+    """A chunk of updates is a pure function of its state: the same state gives the same numbers, and a
+    seed sweep in one vmap gives each seed's own run (what rlfd.training compiles)."""
     ppo = PPO(_config(num_evals=2, num_timesteps=64 * 10 * 2 * 2), PointReach())
-    train = jax.jit(ppo.train)
-    keys = jnp.stack([jax.random.PRNGKey(0), jax.random.PRNGKey(1)])
-    _, m0 = train(keys[0])
-    _, m0_again = train(keys[0])
-    _, m1 = train(keys[1])
-    _, mv = jax.jit(jax.vmap(ppo.train))(keys)
+    updates = jax.jit(ppo.train_updates)
+    s0, s1 = ppo.init(jax.random.PRNGKey(0)), ppo.init(jax.random.PRNGKey(1))
+    _, m0 = updates(s0)
+    _, m0_again = updates(s0)
+    _, m1 = updates(s1)
+    both = jax.tree.map(lambda a, b: jnp.stack([a, b]), s0, s1)
+    _, mv = jax.jit(jax.vmap(ppo.train_updates))(both)
     for k in m0:
-        np.testing.assert_array_equal(m0[k], m0_again[k])  # same key, same numbers
+        np.testing.assert_array_equal(m0[k], m0_again[k])  # same state, same numbers
         np.testing.assert_allclose(mv[k][0], m0[k], rtol=1e-4, atol=1e-5)
         np.testing.assert_allclose(mv[k][1], m1[k], rtol=1e-4, atol=1e-5)
     assert not np.allclose(m0["total_loss"], m1["total_loss"])  # seeds differ
 
 
-def test_updates_and_one_flagged_evaluation_program_equal_the_fused_chunk():
-    """train.py compiles the updates and a single evaluation program (a traced flag zeroes the residual for
-    the prior's row) instead of a chunk with its evaluation inside: the same numbers, one physics copy less."""
+def test_one_flagged_evaluation_program_is_the_prior_or_the_residual():
+    """One evaluation program serves the prior's row and every chunk's: a traced flag zeroes the residual
+    exactly as the Python bool does."""
     ppo = PPO(_config(num_evals=2, num_timesteps=64 * 10 * 2 * 2), PointReach())
-    state = ppo.init(jax.random.PRNGKey(0))
-    fused_state, fused = jax.jit(ppo.train_chunk)(state)
-    updated, metrics = jax.jit(ppo.train_updates)(state)
+    updated, _ = jax.jit(ppo.train_updates)(ppo.init(jax.random.PRNGKey(0)))
     evaluate = jax.jit(lambda s, zero: ppo.evaluate(s, zero))
-    split = {**metrics, **{f"eval_{k}": v for k, v in evaluate(updated, jnp.array(False)).items()}}
-    assert set(split) == set(fused)
-    for k in fused:
-        np.testing.assert_allclose(split[k], fused[k], rtol=1e-6, atol=1e-7, err_msg=k)
-    for a, b in zip(jax.tree.leaves(updated.params), jax.tree.leaves(fused_state.params)):
-        np.testing.assert_array_equal(a, b)
-    # The flag, traced, does what the Python bool does: the trained residual is on or off.
     for zero in (True, False):
         flagged = evaluate(updated, jnp.array(zero))
         static = jax.jit(lambda s, z=zero: ppo.evaluate(s, zero_residual=z))(updated)
         for k in static:
             np.testing.assert_allclose(flagged[k], static[k], rtol=1e-6, atol=1e-7, err_msg=k)
-    assert float(evaluate(updated, jnp.array(True))["return"]) != float(split["eval_return"])
+    assert float(evaluate(updated, jnp.array(True))["return"]) != float(evaluate(updated, jnp.array(False))["return"])
 
 
 def test_gradient_norms_show_what_reward_scale_does_to_the_value_loss():
@@ -148,22 +146,30 @@ class Countdown:
         return state.replace(data={"t": t}, obs=t[None], done=(t >= 3).astype(jnp.float32))
 
 
+def _start(ppo, key):
+    """What rlfd.training runs before the first update: init, the prior's evaluation, its statistics."""
+    state = ppo.init(key)
+    _, statistics = ppo.evaluate_and_observe(state, zero_residual=True)
+    return ppo.with_prior_statistics(state, statistics)
+
+
 def test_training_starts_from_the_normaliser_the_priors_evaluation_seeds():
-    """init steps no env (train.py compiles no physics into it); `start` seeds the normaliser with the
-    observations the prior's evaluation acted on, each episode's up to its first done and none after."""
+    """init steps no env (no physics is compiled into it); the prior's evaluation seeds the normaliser
+    with the observations it acted on, each episode's up to its first done and none after."""
     env = Countdown()
     ppo = PPO(_config(episode_length=6, eval_episodes=8, num_envs=4, num_minibatches=2), env)
     jax.eval_shape(ppo.init, jax.random.PRNGKey(0))
     assert env.traced_steps == []  # the envs are reset, never stepped
-    state = jax.jit(ppo.start)(jax.random.PRNGKey(0))
+    state = jax.jit(lambda k: _start(ppo, k))(jax.random.PRNGKey(0))
     assert env.traced_steps
     # Each episode acts on t = 0, 1, 2 (done after the third step); steps 3..5 are past its end.
     assert int(state.normalizer.count) == 8 * 3
     np.testing.assert_allclose(state.normalizer.mean, [1.0], rtol=1e-6)
     np.testing.assert_allclose(state.normalizer.std, [np.sqrt(2 / 3)], rtol=1e-5)
     # normalizer_start empty (Brax's): the same evaluation runs, the normaliser stays as init made it.
-    empty = jax.jit(PPO(_config(episode_length=6, eval_episodes=8, num_envs=4, num_minibatches=2,
-                                normalizer_start="empty"), env).start)(jax.random.PRNGKey(0))
+    empty_ppo = PPO(_config(episode_length=6, eval_episodes=8, num_envs=4, num_minibatches=2,
+                            normalizer_start="empty"), env)
+    empty = jax.jit(lambda k: _start(empty_ppo, k))(jax.random.PRNGKey(0))
     assert int(empty.normalizer.count) == 0
     np.testing.assert_array_equal(empty.normalizer.mean, [0.0])
     # The prior's evaluation itself is unchanged by the observing.

@@ -13,7 +13,7 @@ import jax
 import jax.numpy as jnp
 import pytest
 
-import train
+from rlfd import cli
 from conftest import TINY
 
 # These read the shared tiny run: one xdist worker runs them all, so it is trained once.
@@ -41,7 +41,7 @@ def test_kill_9_mid_run_then_resume_gives_the_uninterrupted_numbers(tiny_run, tm
     assert proc.returncode == -signal.SIGKILL, proc.stderr.read().decode()[-2000:]  # killed, not finished
     assert not (out / "results.json").exists()
 
-    assert train.main(["--resume", str(out)]) == 0
+    assert cli.main(["--resume", str(out)]) == 0
     done = json.loads((out / "results.json").read_text())
     reference = json.loads((tiny_run / "results.json").read_text())
     assert done["resumed_from_chunk"] >= 1
@@ -54,21 +54,21 @@ def test_nan_loss_stops_naming_the_update_and_keeps_the_last_good_checkpoint(tin
                                                                               capsys):
     """Poison the policy's parameters from the 5th update on (of 3 chunks x 3 updates): chunk 0 is good
     and checkpointed, chunk 1 goes NaN at its 2nd update (update 5), and the run stops there."""
-    import rlfd.ppo
+    import rlfd.agents.ppo
 
-    class PoisonedPPO(rlfd.ppo.PPO):
+    class PoisonedPPO(rlfd.agents.ppo.PPO):
         def update(self, state):
             poison = state.env_steps >= 4 * self.config.env_steps_per_update
             params = jax.tree.map(lambda p: jnp.where(poison, jnp.nan, p), state.params)
             return super().update(state.replace(params=params))
 
-    monkeypatch.setattr(rlfd.ppo, "PPO", PoisonedPPO)
+    monkeypatch.setattr(rlfd.agents.ppo, "PPO", PoisonedPPO)
     out = tmp_path / "nan"
     args = list(tiny_args)
     args[args.index("--num-timesteps") + 1] = "1440"  # 3 updates per chunk
-    code = train.main(args + ["--out", str(out)])
+    code = cli.main(args + ["--out", str(out)])
     err = capsys.readouterr().err
-    assert code == train.EXIT_NAN
+    assert code == cli.EXIT_NAN
     assert "loss became NaN/Inf at update 5 of 9 (chunk 1, seeds [0])" in err, err
     assert f"the last good checkpoint (chunk 1) is kept in {out / 'checkpoints'}" in err
     assert sorted(p.name for p in (out / "checkpoints").iterdir() if p.name.isdigit()) == ["1"]

@@ -9,7 +9,7 @@ import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from rlfd import se3
+from rlfd.priors import se3
 
 # Float64 for the 1e-6 finite-difference checks (jax.enable_x64 replaced jax.experimental.enable_x64).
 if hasattr(jax, "enable_x64"):

@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-import train
+from rlfd import cli
 from conftest import TINY
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -64,7 +64,7 @@ def test_device_errors_name_the_value_and_what_is_valid():
     (["--num-processes", "2", "--process-id", "2", "--coordinator", "h:1"], "error: --process-id 2 / --num-processes 2"),
 ])
 def test_bad_device_flags_exit_2_with_one_line(args, message, tmp_path, capsys):
-    assert train.main(TINY + args + ["--out", str(tmp_path / "run")]) == train.EXIT_USER_ERROR
+    assert cli.main(TINY + args + ["--out", str(tmp_path / "run")]) == cli.EXIT_USER_ERROR
     err = capsys.readouterr().err.strip()
     assert err.startswith(message) and len(err.splitlines()) == 1, err
     assert not (tmp_path / "run").exists()  # stopped before anything ran
@@ -81,10 +81,10 @@ def _four_device_child(out_path: str, env_name: str) -> None:
 
     from point_reach import PointReach
     from rlfd import sharding
-    from rlfd.config import TrainConfig
+    from rlfd.config import TrainConfig, resolve
     from rlfd.experiment import build
-    from rlfd.ppo import PPO
-    from train import over_seeds
+    from rlfd.agents.ppo import PPO
+    from rlfd.training import over_seeds
 
     assert jax.device_count() == 4
     config = TrainConfig(num_envs=16, num_minibatches=4, unroll_length=10, episode_length=20, num_timesteps=480,
@@ -93,6 +93,8 @@ def _four_device_child(out_path: str, env_name: str) -> None:
         env = PointReach()
     else:
         config = dataclasses.replace(config, env=env_name)
+    config = resolve(config)
+    if env_name != "point_reach":
         env = build(config).env
 
     def programs(n_devices, n_seeds):

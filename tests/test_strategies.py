@@ -9,11 +9,12 @@ import numpy as np
 import pytest
 
 import envs
-from rlfd import velocity_bases
+from envs.velocity_task import observed_pose
 from rlfd.config import ConfigError, TrainConfig, resolve, validate
 from rlfd.experiment import build
-from rlfd.ppo import PPO
-from rlfd.strategies import VelocityResidualEnv
+from rlfd.agents.ppo import PPO
+from rlfd.priors import bases
+from rlfd.residual import ResidualEnv, VelocityComposer
 
 
 # The module's fixtures are built once: all its tests run on one xdist worker.
@@ -40,14 +41,14 @@ def test_stack_equals_base_at_initialisation(box, strategy):
     ppo = PPO(config, env)
     state = ppo.init(jax.random.PRNGKey(0))
     policy = ppo.make_policy((state.normalizer, state.params.policy), deterministic=True)
-    base = velocity_bases.LinearBase(box.action_limit, box.goal_rotation, config.linear_gain)
+    base = bases.LinearBase(box.action_limit, box.goal_rotation, config.linear_gain)
 
     @jax.jit
     def both(key):
         def step(carry, _):  # a scan, not an unrolled loop: one copy of each step to compile
             s, raw = carry
             action = policy(s.obs, key)[0]
-            _, a_b = base.act(None, raw.obs)
+            _, a_b = base.act(None, raw.obs, raw.info)
             return (env.step(s, action), box.step(raw, a_b)), action
 
         (s, raw), actions = jax.lax.scan(step, (env.reset(key), box.reset(key)), None, length=3)
@@ -62,14 +63,14 @@ def test_compose_and_observation(box):
     limit = np.asarray(box.action_limit)
     a_b = jnp.array([0.05, 0.0, -0.02, 0.0, 0.3, 0.0])
     act = jnp.array([0.5, -2.0, 0.0, 0.0, 1.0, -0.1])  # -2 is clipped to -1
-    additive = VelocityResidualEnv(box, None, "additive", residual_scale=0.5)
-    np.testing.assert_allclose(additive.compose(a_b, act), a_b + 0.5 * np.clip(act, -1, 1) * limit, rtol=1e-6)
-    refined = VelocityResidualEnv(box, None, "refined")
-    np.testing.assert_allclose(refined.compose(a_b, act), np.clip(act, -1, 1) * limit, rtol=1e-6)
+    additive = VelocityComposer(box.action_limit, "additive", residual_scale=0.5)
+    np.testing.assert_allclose(additive.compose(a_b, act, {}), a_b + 0.5 * np.clip(act, -1, 1) * limit, rtol=1e-6)
+    refined = VelocityComposer(box.action_limit, "refined")
+    np.testing.assert_allclose(refined.compose(a_b, act, {}), np.clip(act, -1, 1) * limit, rtol=1e-6)
     # combined sees [s, clock, a_b / limit]; additive [s, clock]
-    base = velocity_bases.LinearBase(box.action_limit, box.goal_rotation)
-    s_add = VelocityResidualEnv(box, base, "additive").reset(jax.random.PRNGKey(0))
-    s_comb = VelocityResidualEnv(box, base, "combined").reset(jax.random.PRNGKey(0))
+    base = bases.LinearBase(box.action_limit, box.goal_rotation)
+    s_add = ResidualEnv(box, base, VelocityComposer(box.action_limit, "additive")).reset(jax.random.PRNGKey(0))
+    s_comb = ResidualEnv(box, base, VelocityComposer(box.action_limit, "combined")).reset(jax.random.PRNGKey(0))
     n = box.observation_size
     assert s_add.obs.shape == (n + 1,) and s_comb.obs.shape == (n + 7,)
     np.testing.assert_allclose(s_comb.obs[n + 1:], s_comb.info["base_action"] / box.action_limit, rtol=1e-6)
@@ -78,16 +79,16 @@ def test_compose_and_observation(box):
 
 def test_linear_base_closes_the_error(box):
     """clip(K error): toward the goal on every axis, and saturated at the limits far away."""
-    base = velocity_bases.LinearBase(box.action_limit, box.goal_rotation, gain=2.0)
+    base = bases.LinearBase(box.action_limit, box.goal_rotation, gain=2.0)
     s = box.reset(jax.random.PRNGKey(4))
     qpos = jnp.array([0.02, 0.03, 0.2])  # x, z of the box and its angle about y, near the goal
     s = box.with_qpos(s, qpos)
-    _, a = base.act(None, s.obs)
-    p, rot = velocity_bases.observed_pose(s.obs)
+    _, a = base.act(None, s.obs, s.info)
+    p, rot = observed_pose(s.obs)
     np.testing.assert_allclose(a[:3], np.clip(-2.0 * np.asarray(p), -0.1, 0.1), atol=1e-6)
     assert float(a[4]) < 0  # rotates back toward 0 about y
     far = box.with_qpos(s, jnp.array([0.3, 0.4, 0.0]))
-    _, a_far = base.act(None, far.obs)
+    _, a_far = base.act(None, far.obs, far.info)
     np.testing.assert_allclose(np.abs(np.asarray(a_far)[[0, 2]]), [0.1, 0.1], rtol=1e-6)
 
 
@@ -95,13 +96,10 @@ def test_dmp_base_reproduces_its_demonstration(box):
     """From the demo's own start, the DMP velocity base retraces the demonstrated path (cm) and seats the box."""
     expert = envs.make_expert("box_insertion_2d", box)
     key = jax.random.PRNGKey(12345)
-    demo = velocity_bases.record_hole_frame_demo(box, expert, key, box.horizon)
+    demo = bases.record_hole_frame_demo(box, expert, key, box.horizon)
     assert demo["success"] == 1
-    from rlfd import priors
-
-    dmp = priors.dmp_prior_from_demo(demo, box.dt).dmp
-    base = velocity_bases.DMPVelocityBase(dmp, box.action_limit, box.goal_rotation, box.dt)
-    env = VelocityResidualEnv(box, base, "additive", horizon=box.horizon)
+    base = bases.DMPVelocityBase(bases.fit_dmp(demo), box.action_limit, box.goal_rotation, box.dt)
+    env = ResidualEnv(box, base, VelocityComposer(box.action_limit, "additive"), horizon=box.horizon)
     n = len(demo["times"])
 
     @jax.jit
@@ -151,7 +149,7 @@ def test_exported_msvf_policy_runs_on_the_field_it_was_trained_on(tmp_path):
     env = loaded.make_env()
     assert env.base.params.pullback == experiment.base_params.pullback == "inverse_jvp"
     obs = jax.vmap(experiment.env.env.reset)(jax.random.split(jax.random.PRNGKey(1), 8)).obs
-    act = lambda base: np.asarray(jax.jit(jax.vmap(lambda o: base.act(base.init(o), o)[1]))(obs))
+    act = lambda base: np.asarray(jax.jit(jax.vmap(lambda o: base.act(base.init(o, None), o, None)[1]))(obs))
     loaded_actions = act(env.base)
     np.testing.assert_array_equal(loaded_actions, act(experiment.env.base))
     assert np.abs(loaded_actions).max() > 0  # a field, not zeros
@@ -187,9 +185,9 @@ def test_evaluation_ends_an_episode_where_training_would(box):
 
 @dataclasses.dataclass(frozen=True)
 class _OnePhase:
-    """The strategy env seen only through reset/step: AutoResetEnv then selects whole observed states."""
+    """The residual env seen only through reset/step: AutoResetEnv then selects whole observed states."""
 
-    env: VelocityResidualEnv
+    env: ResidualEnv
 
     @property
     def action_size(self) -> int:

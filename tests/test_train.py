@@ -7,7 +7,7 @@ from pathlib import Path
 
 import pytest
 
-import train
+from rlfd import cli, training
 from conftest import TINY
 
 # These read the shared tiny run: one xdist worker runs them all, so it is trained once.
@@ -65,7 +65,7 @@ def test_writes_valid_results(tiny_run):
     (["eval", "--checkpoint", ".", "--episodes", "0"], "--episodes 0 must be a positive integer"),
 ])
 def test_bad_flags_exit_2_with_one_line(args, message, capsys):
-    assert train.main(args) == 2
+    assert cli.main(args) == 2
     err = capsys.readouterr().err.strip()
     assert message in err and len(err.splitlines()) == 1
 
@@ -93,7 +93,7 @@ def test_resume_past_a_damaged_last_checkpoint_gives_the_same_numbers(tiny_run, 
             f.write_bytes(b"garbage")
     (run / "results.json").unlink()
     capsys.readouterr()
-    assert train.main(["--resume", str(run)]) == 0
+    assert cli.main(["--resume", str(run)]) == 0
     err = capsys.readouterr().err
     assert "checkpoint 3" in err and "unreadable" in err
     assert len(_rows(run)) == len(_rows(tiny_run)) == 6
@@ -106,13 +106,13 @@ def test_resume_past_a_damaged_last_checkpoint_gives_the_same_numbers(tiny_run, 
 def test_a_bad_flag_is_named_even_where_the_default_out_holds_a_run(tmp_path, capsys):
     """A user whose last `python train.py` left runs/latest sees the bad flag's own error, not the guard's."""
     (tmp_path / "runs" / "latest" / "checkpoints").mkdir(parents=True)
-    assert train.main(["--num-envs", "100"]) == 2
+    assert cli.main(["--num-envs", "100"]) == 2
     err = capsys.readouterr().err
     assert "--num-envs 100 must be divisible by --num-minibatches 8" in err and "already holds a run" not in err
 
 
 def test_refuses_to_overwrite_a_run(tiny_run, capsys):
-    assert train.main(TINY + ["--out", str(tiny_run)]) == 2
+    assert cli.main(TINY + ["--out", str(tiny_run)]) == 2
     assert "already holds a run; continue it with --resume" in capsys.readouterr().err
 
 
@@ -122,11 +122,11 @@ def test_programs_compiled_in_parallel_threads_train_the_same_numbers(tiny_run, 
     so the run trains to the sequentially compiled run's numbers."""
     import functools
 
-    options = train.program_compiler_options("gpu", fast_compile=True)
-    monkeypatch.setattr(train, "compile_programs",
-                        functools.partial(train.compile_programs, threads=True, compiler_options=options))
+    options = training.program_compiler_options("gpu", fast_compile=True)
+    monkeypatch.setattr(training, "compile_programs",
+                        functools.partial(training.compile_programs, threads=True, compiler_options=options))
     out = tmp_path / "threads"
-    assert train.main(TINY + ["--out", str(out), "--seeds", "2", "--tensorboard"]) == 0
+    assert cli.main(TINY + ["--out", str(out), "--seeds", "2", "--tensorboard"]) == 0
     r = json.loads((out / "results.json").read_text())
     assert r["compile_threads"] is True and r["compiler_options"] == options
     assert json.loads((tiny_run / "results.json").read_text())["compile_threads"] is False  # this CPU's default
@@ -136,10 +136,10 @@ def test_programs_compiled_in_parallel_threads_train_the_same_numbers(tiny_run, 
 def test_xla_options_per_program_by_backend_and_a_bad_program_name_is_refused():
     """On a GPU the evaluation and init compile without autotuning and Triton GEMMs, the updates with XLA's
     defaults (their speed is the training throughput) unless --fast-compile; a CPU gets none."""
-    assert train.program_compiler_options("cpu", fast_compile=True) == {}
-    default = train.program_compiler_options("gpu", fast_compile=False)
+    assert training.program_compiler_options("cpu", fast_compile=True) == {}
+    default = training.program_compiler_options("gpu", fast_compile=False)
     assert "train_updates" not in default and default["evaluate"]["xla_gpu_autotune_level"] == 0
-    fast = train.program_compiler_options("gpu", fast_compile=True)
-    assert set(fast) == set(train.PROGRAMS) and fast["train_updates"]["xla_gpu_enable_triton_gemm"] is False
+    fast = training.program_compiler_options("gpu", fast_compile=True)
+    assert set(fast) == set(training.PROGRAMS) and fast["train_updates"]["xla_gpu_enable_triton_gemm"] is False
     with pytest.raises(ValueError, match=r"\['evalute'\]: no such program; valid: \['train_updates'"):
-        train.compile_programs(None, 1, None, None, compiler_options={"evalute": {}})
+        training.compile_programs(None, 1, None, None, compiler_options={"evalute": {}})

@@ -1,4 +1,4 @@
-"""SE(3) chart helpers for stable vector fields (METHODS.md §4), on jaxlie.
+"""SE(3) chart helpers for stable vector fields (docs/methods.md §4.1, §4.5; the chart's cut at π: §5.1), on jaxlie.
 
 Poses are `jaxlie.SE3` in one fixed frame (for the velocity tasks: the hole frame, origin at the goal
 point). Tangent vectors are in jaxlie's order `[translation part (3), rotation part (3)]`.

@@ -1,11 +1,10 @@
 """PPO from Brax's parts (networks, loss, GAE, observation normaliser, unroll), as pure functions.
 
 `PPO(config, env)` gives `init(key) -> TrainState`, `train_updates(state) -> (state, metrics)` (a
-`lax.scan` over updates), `evaluate(state, zero_residual)` (deterministic episodes), `train_chunk` (the
-two in one) and `train(key)`, the whole run as one pure function: `jax.jit(jax.vmap(ppo.train))(keys)`
-trains a seed sweep in a single compile.
-Brax's own `ppo.train` driver cannot run on jax >= 0.10 (it calls the removed
-`jax.device_put_replicated`), so the loop is ours.
+`lax.scan` over `updates_per_eval` updates) and `evaluate_and_observe(state, zero_residual)`
+(deterministic episodes). Each is pure in its state, so `jax.vmap` over a leading seed axis trains a
+seed sweep in one compile; rlfd.training compiles and runs them. Brax's own `ppo.train` driver cannot
+run on jax >= 0.10 (it calls the removed `jax.device_put_replicated`), so the loop is ours.
 """
 
 from __future__ import annotations
@@ -13,21 +12,19 @@ from __future__ import annotations
 import functools
 from typing import Any
 
-import flax.linen
 import flax.struct
 import jax
 import jax.numpy as jnp
 import optax
 from brax.training import acting
-from brax.training import networks as brax_networks
 from brax.training.acme import running_statistics
 from brax.training.agents.ppo import losses as ppo_losses
 from brax.training.agents.ppo import networks as ppo_networks
 
 from envs.wrappers import AutoResetEnv, VmapEnv
 from rlfd import evaluation, sharding
-from rlfd.distributions import CategoricalDistribution
-from rlfd.config import TrainConfig, discrete_actions, task_entropy_cost, task_reward_scaling
+from rlfd.agents.networks import make_networks
+from rlfd.config import ResolvedConfig, discrete_actions, require_resolved
 
 
 @flax.struct.dataclass
@@ -41,62 +38,13 @@ class TrainState:
     env_steps: jax.Array
 
 
-def _zeros_init():
-    return jax.nn.initializers.zeros
-
-
-def make_networks(config: TrainConfig, observation_size: int, action_size: int,
-                  discrete: bool = False) -> ppo_networks.PPONetworks:
-    """Brax's PPO policy and value networks for the residual (also rebuilt by rlfd.policy.load_policy).
-
-    `discrete`: a categorical policy over `action_size` one-hot actions (rlfd.distributions) whose MLP
-    outputs the logits, with Brax's default kernel init (not zeros) and the logits layer scaled by 0.01,
-    so the first policy is near uniform.
-    """
-    # Clipped: some observations (the contact wrench, tilt) are exactly zero in the first batches, so
-    # their running std starts at the floor and would blow the first contacts up to ~1e5.
-    preprocess = functools.partial(running_statistics.normalize, max_abs_value=10.0)
-    if discrete:
-        categorical = CategoricalDistribution(action_size)
-        logits_net = brax_networks.make_policy_network(
-            categorical.param_size, observation_size, preprocess_observations_fn=preprocess,
-            hidden_layer_sizes=config.policy_layers, activation=flax.linen.swish)
-        last = f"hidden_{len(config.policy_layers)}"
-
-        def init_policy(key):
-            # Default (lecun) init, the logits layer scaled down: a near-uniform first policy that still
-            # depends on the observation (a zero layer would not).
-            params = logits_net.init(key)
-            layer = params["params"][last]
-            scaled = {**layer, "kernel": layer["kernel"] * 0.01}
-            return {**params, "params": {**params["params"], last: scaled}}
-
-        return ppo_networks.PPONetworks(
-            policy_network=brax_networks.FeedForwardNetwork(init=init_policy, apply=logits_net.apply),
-            value_network=brax_networks.make_value_network(
-                observation_size, preprocess_observations_fn=preprocess,
-                hidden_layer_sizes=config.value_hidden, activation=flax.linen.swish),
-            parametric_action_distribution=categorical,
-        )
-    return ppo_networks.make_ppo_networks(
-        observation_size,
-        action_size,
-        preprocess_observations_fn=preprocess,
-        policy_hidden_layer_sizes=config.policy_layers,
-        value_hidden_layer_sizes=config.value_hidden,
-        distribution_type="normal",  # bounded by the composition's clip, not a tanh
-        noise_std_type="log",
-        init_noise_std=config.init_noise_std,
-        mean_kernel_init_fn=_zeros_init,  # zero residual at init: the stack reproduces the prior
-    )
-
-
 class PPO:
     """Residual PPO on `env` (a ResidualEnv): the policy outputs the residual only. With a `mesh`
     (rlfd.sharding), each seed's env batch stays split over the mesh's env axis inside the update."""
 
-    def __init__(self, config: TrainConfig, env: Any, mesh: jax.sharding.Mesh | None = None,
+    def __init__(self, config: ResolvedConfig, env: Any, mesh: jax.sharding.Mesh | None = None,
                  initial_policy: tuple[Any, Any] | None = None):
+        require_resolved(config)
         self.config = c = config
         self.env = env
         self.mesh = mesh
@@ -109,9 +57,9 @@ class PPO:
         self._loss = functools.partial(
             ppo_losses.compute_ppo_loss,
             ppo_network=self.networks,
-            entropy_cost=task_entropy_cost(c.env) if c.entropy_cost is None else c.entropy_cost,
+            entropy_cost=c.entropy_cost,
             discounting=c.discounting,
-            reward_scaling=c.reward_scaling or task_reward_scaling(c.env),  # 0: the task's own
+            reward_scaling=c.reward_scaling,
             gae_lambda=c.gae_lambda,
             clipping_epsilon=c.clipping_epsilon,
             normalize_advantage=True,
@@ -133,16 +81,6 @@ class PPO:
         return TrainState(params=params, opt_state=self.optimizer.init(params), normalizer=normalizer,
                           env_state=env_state, key=key, eval_key=k_eval, env_steps=jnp.zeros((), jnp.int32))
 
-    def start(self, key: jax.Array) -> TrainState:
-        """`init`, then the normaliser seeded from the prior's evaluation: the state training begins
-        from, in one function (train.py runs the two as separate programs, so that the physics is not
-        compiled into init)."""
-        state = self.init(key)
-        if not self.seeds_normalizer:
-            return state
-        _, statistics = self.evaluate_and_observe(state, zero_residual=True)
-        return self.with_prior_statistics(state, statistics)
-
     @property
     def seeds_normalizer(self) -> bool:
         """Whether training's normaliser starts from the prior's evaluation (`with_prior_statistics`):
@@ -153,12 +91,9 @@ class PPO:
         """`state` with its observation normaliser seeded from `statistics`, the second output of
         `evaluate_and_observe(state, zero_residual=True)`: the prior alone on the evaluation episodes.
         Without such a start, signals that are exactly zero before the first contact (wrench, tilt)
-        begin with a std at the floor and the first contacts normalise to ~1e5. The evaluation runs
-        anyway (the prior's row), so the statistics cost no physics program of their own (until
-        session 11 `init` ran one episode per training env for them: a third copy of the physics to
-        compile, 17 of peg's 60 s on the H100). The network's input clip at 10 std bounds those now, and
-        `normalizer_start="empty"` (Brax's start) skips the seeding: on peg it trained no worse
-        (benchmarks/README.md)."""
+        begin with a std at the floor. The evaluation runs anyway (the prior's row), so the statistics
+        cost no physics program of their own. `normalizer_start="empty"` (Brax's start) skips the seeding
+        (docs/performance.md compares the two)."""
         if not self.seeds_normalizer:
             return state
         return state.replace(normalizer=statistics)
@@ -224,7 +159,7 @@ class PPO:
 
     def evaluate_and_observe(self, state: TrainState, zero_residual: bool | jax.Array = False):
         """`evaluate`, and the observation statistics of its episodes (up to each one's end): a fresh
-        normaliser state, for `with_prior_statistics`. train.py's one evaluation program is this."""
+        normaliser state, for `with_prior_statistics`. The run's one evaluation program is this."""
         metrics, (obs, weights) = self._evaluate(state, zero_residual, observe=True)
         # Sharding: gathered (once per evaluation), the statistics are summed in the same order whatever
         # the device count.
@@ -249,8 +184,8 @@ class PPO:
 
     # ------------------------------------------------------------------ chunks and the whole run
     def train_updates(self, state: TrainState) -> tuple[TrainState, dict[str, jax.Array]]:
-        """`updates_per_eval` updates: the unit between checkpoints, less its evaluation. train.py compiles
-        it apart from `evaluate`, so one evaluation program serves the prior's row and every chunk: the
+        """`updates_per_eval` updates: the unit between checkpoints, less its evaluation. Compiled apart from
+        `evaluate_and_observe`, so one evaluation program serves the prior's row and every chunk: the
         physics is compiled into two programs (the unroll, the evaluation) rather than three."""
         state, metrics = jax.lax.scan(lambda s, _: self.update(s), state, None,
                                       length=self.config.updates_per_eval)
@@ -264,13 +199,3 @@ class PPO:
         out["env_steps"] = state.env_steps
         out["first_nonfinite_update"] = first_bad
         return state, out
-
-    def train_chunk(self, state: TrainState) -> tuple[TrainState, dict[str, jax.Array]]:
-        """`train_updates`, then an evaluation, in one program (what `train` scans)."""
-        state, out = self.train_updates(state)
-        return state, {**out, **{f"eval_{k}": v for k, v in self.evaluate(state).items()}}
-
-    def train(self, key: jax.Array) -> tuple[TrainState, dict[str, jax.Array]]:
-        """The whole run, pure in `key`: metrics have a leading axis of num_evals."""
-        state = self.start(key)
-        return jax.lax.scan(lambda s, _: self.train_chunk(s), state, None, length=self.config.num_evals)

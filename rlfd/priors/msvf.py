@@ -29,7 +29,7 @@ import jaxlie
 import numpy as np
 from flax import struct
 
-from rlfd import se3
+from rlfd.priors import se3
 
 # Coupling masks (True: the dimensions a layer conditions on and passes through; the rest it transforms).
 # Translation/rotation splits alternate with mixed ones: with only the former, the translation part is an

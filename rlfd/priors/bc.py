@@ -25,9 +25,9 @@ import optax
 from brax.training.acme import running_statistics
 from brax.training.agents.ppo import networks as ppo_networks
 
-from envs.velocity_task import OBS_ROT, cube_symmetries, nearest_symmetry, quarter_turns
-from rlfd import evaluation, msvf, se3
-from rlfd.velocity_bases import observed_pose
+from envs.velocity_task import OBS_ROT, cube_symmetries, nearest_symmetry, observed_pose, quarter_turns
+from rlfd import evaluation
+from rlfd.priors import msvf, se3
 
 # Seed 002, Table 5.1: demonstrations per task.
 NUM_DEMOS = {"box_insertion_2d": 10, "cube_insertion_3d": 10, "lrot": 15}
@@ -197,7 +197,7 @@ def smooth_l1(error: jax.Array, beta: float = 1.0) -> jax.Array:
 
 def msvf_loss(policy: msvf.MSVFPolicy, batch: dict, rotation_weight: float = 1.0, origin_weight: float = 10.0,
               origin_beta: float = 1e-4) -> jax.Array:
-    """SmoothL1 on the scaled chart velocities (rotation part weighted) + SmoothL1(c(0), 0) (METHODS §4).
+    """SmoothL1 on the scaled chart velocities (rotation part weighted) + SmoothL1(c(0), 0) (docs/methods.md §4.7).
 
     The origin term's small beta keeps its slope down to |c(0)| ~ 1e-4 (with beta 1 it is quadratic and
     left c(0) at ~8e-3); weight 10 and the decaying step bring |c(0)| to ~3e-5 in 60 epochs on box_insertion_2d.

@@ -1,0 +1,367 @@
+"""The one training loop: config -> experiment -> compiled programs -> chunks -> outputs.
+
+    from rlfd.config import TrainConfig, resolve
+    from rlfd.training import train
+
+    results = train(resolve(TrainConfig(env="peg_insertion", seeds=4, out="runs/peg")))
+
+Every seed trains inside one `jax.vmap`, compiled once. Three programs are compiled ahead of time (`init`,
+`train_updates`, `evaluate`); the host only loops over chunks (updates, an evaluation, a checkpoint each)
+to draw the progress bar and write the outputs: results.json, metrics.jsonl, learning_curve.png,
+checkpoints/, policy/, config.json, demo.npz.
+"""
+
+from __future__ import annotations
+
+import concurrent.futures
+import dataclasses
+import pathlib
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+import envs
+from rlfd import sharding
+from rlfd.config import ConfigError, ResolvedConfig, TrainConfig, require_resolved
+
+
+def over_seeds(fn, n_seeds: int, spmd_axis_name: str | None = None):
+    """`jax.vmap(fn)` over a leading seed axis. One seed runs unbatched with the axis added back: a vmap
+    over a size-1 axis doubled the step time of MJX on CPU (measured 6.1 s vs 3.2 s per update).
+    `spmd_axis_name`: the mesh axis the seed axis is split over (sharding constraints inside `fn` keep it)."""
+    if n_seeds > 1:
+        return jax.vmap(fn, spmd_axis_name=spmd_axis_name)
+
+    def single(x):
+        out = fn(jax.tree.map(lambda a: a[0], x))
+        return jax.tree.map(lambda a: jnp.asarray(a)[None], out)
+
+    return single
+
+
+
+
+PROGRAMS = ("train_updates", "evaluate", "init")  # the compiled programs, the longest compile first
+# XLA options per program on a GPU (absent: XLA's defaults). The evaluation's compile is the last to end
+# (it is lowered second and contends with the updates'); without autotuning and Triton GEMMs it compiles
+# faster (a PPO update compiled so: 26% less compile, 13% slower, H100), which costs little as the
+# evaluation is ~5% of a chunk. The updates keep XLA's defaults: their speed is the training throughput.
+# Measured in benchmarks/README.md ("Compile: pipelined threads, XLA options per program").
+_FAST_COMPILE = {"xla_gpu_autotune_level": 0, "xla_gpu_enable_triton_gemm": False}
+GPU_COMPILER_OPTIONS: dict[str, dict] = {"evaluate": _FAST_COMPILE, "init": _FAST_COMPILE}
+GPU_FAST_COMPILER_OPTIONS: dict[str, dict] = {name: _FAST_COMPILE for name in PROGRAMS}  # --fast-compile
+
+
+def program_compiler_options(backend: str, fast_compile: bool) -> dict[str, dict]:
+    """XLA options per program train.py compiles with on `backend` (absent: XLA's defaults)."""
+    if backend != "gpu":
+        return {}
+    return GPU_FAST_COMPILER_OPTIONS if fast_compile else GPU_COMPILER_OPTIONS
+
+
+def compile_programs(ppo, n_seeds: int, mesh, keys, threads: bool | None = None,
+                     compiler_options: dict[str, dict] | None = None) -> dict:
+    """train.py's three programs for `n_seeds` seeds on `mesh`, compiled ahead of time: `init` (keys ->
+    state; no physics but the envs' reset), `train_updates` (a chunk of updates) and `evaluate` ((state,
+    zero_residual flags) -> (metrics, observation statistics); one program for the prior's row, whose
+    statistics seed the normaliser (PPO.with_prior_statistics), and every chunk's evaluation). The
+    physics is compiled into two of them. Each is traced and lowered in turn (Python, holding the GIL);
+    XLA then compiles them one after another, or with `threads` each in its own thread as soon as it is
+    lowered, so the longest compile (the updates, lowered first) overlaps the tracing of the other two
+    (None: threads on an accelerator, in turn on a CPU). `benchmarks/compile_time.py --compile-threads`
+    compares the two: on one H200 at 2048 envs threads took 0.47-0.69x the sequential time (peg, gear,
+    RJ-45); on a 2-core CPU, where XLA's compile already uses both cores, 1.02x.
+    `compiler_options`: program name -> XLA options (None: on a GPU GPU_COMPILER_OPTIONS, or with the
+    config's fast_compile GPU_FAST_COMPILER_OPTIONS; none elsewhere).
+    Also returns the state's shape and shardings and `timings` (s): lower, compile, total."""
+    if threads is None:
+        threads = jax.default_backend() != "cpu"
+    if compiler_options is None:
+        compiler_options = program_compiler_options(jax.default_backend(), ppo.config.fast_compile)
+    unknown = sorted(set(compiler_options) - set(PROGRAMS))
+    if unknown:
+        raise ValueError(f"compiler_options for {unknown}: no such program; valid: {list(PROGRAMS)}")
+    axis = sharding.SEED_AXIS
+    t0 = time.perf_counter()
+    # One function object for the shape and the compile: jit's tracing cache then traces init once.
+    init_fn = over_seeds(ppo.init, n_seeds, axis)
+    state_shape = jax.eval_shape(init_fn, keys)
+    state_sharding = sharding.train_state_shardings(state_shape, mesh)
+    replicated = sharding.replicated(mesh)
+    flag_sharding = sharding.seed_sharding(mesh)
+    lowerings = {  # the longest compile first
+        "train_updates": lambda: jax.jit(over_seeds(ppo.train_updates, n_seeds, axis),
+                                         in_shardings=(state_sharding,),
+                                         out_shardings=(state_sharding, replicated)).lower(state_shape),
+        "evaluate": lambda: jax.jit(over_seeds(lambda s_z: ppo.evaluate_and_observe(*s_z), n_seeds, axis),
+                                    in_shardings=((state_sharding, flag_sharding),),
+                                    out_shardings=(replicated, state_sharding.normalizer)).lower(
+            (state_shape, jax.ShapeDtypeStruct((n_seeds,), jnp.bool_))),
+        "init": lambda: jax.jit(init_fn, out_shardings=state_sharding).lower(keys),
+    }
+
+    def timed_compile(name, low):
+        t = time.perf_counter()
+        return low.compile(compiler_options.get(name)), time.perf_counter() - t
+
+    lower_s = {"init_shape": time.perf_counter() - t0}
+    compiled = {}
+    with concurrent.futures.ThreadPoolExecutor(len(lowerings)) as pool:
+        for name, lower in lowerings.items():
+            t = time.perf_counter()
+            low = lower()
+            lower_s[name] = time.perf_counter() - t
+            # XLA compiles outside the GIL: in threads the next program traces meanwhile.
+            compiled[name] = pool.submit(timed_compile, name, low) if threads else timed_compile(name, low)
+        if threads:
+            compiled = {name: future.result() for name, future in compiled.items()}
+    t_done = time.perf_counter()
+    return {**{name: c for name, (c, _) in compiled.items()}, "state_shape": state_shape,
+            "state_sharding": state_sharding, "flag_sharding": flag_sharding, "threads": threads,
+            "compiler_options": compiler_options,
+            "timings": {"lower_s": sum(lower_s.values()), "compile_s": t_done - t0 - sum(lower_s.values()),
+                        "total_s": t_done - t0, "lower_s_per_program": lower_s,
+                        "compile_s_per_program": {name: s for name, (_, s) in compiled.items()}}}
+
+
+class Trainer:
+    """One run's parts: the experiment (task, base, residual env), the seeds' mesh, the learner and its
+    three compiled programs. `train` drives them through the chunks and writes the outputs; a benchmark
+    may drive the same parts with its own timing.
+
+    Args:
+      config: the resolved run config (rlfd.config.resolve).
+      experiment: what to train on (default: rlfd.experiment.build(config)).
+    """
+
+    def __init__(self, config: ResolvedConfig, experiment=None):
+        from rlfd.agents.ppo import PPO
+        from rlfd.experiment import build
+
+        require_resolved(config)
+        self.config = config
+        self.experiment = build(config) if experiment is None else experiment
+        self.env = self.experiment.env
+        self.seeds = [config.seed + i for i in range(config.seeds)]
+        # The state lives on a ('seed', 'env') mesh of the run's devices (rlfd/sharding.py): env states split
+        # over both axes, the rest over seeds; metrics come back replicated so every process can read them.
+        self.mesh = sharding.make_mesh(sharding.num_devices(config), len(self.seeds))
+        self.ppo = PPO(config, self.env, self.mesh, self.experiment.initial_policy)
+        self.keys = sharding.put(np.stack([np.asarray(jax.random.PRNGKey(s)) for s in self.seeds]),
+                                 sharding.seed_sharding(self.mesh))
+        self.programs: dict | None = None
+
+    def compile(self) -> dict:
+        """Compiles init, train_updates and evaluate (compile_programs); returns their record."""
+        self.programs = compile_programs(self.ppo, len(self.seeds), self.mesh, self.keys)
+        n, flags = len(self.seeds), self.programs["flag_sharding"]
+        self.init, self.updates, self.evaluate = (self.programs[k] for k in ("init", "train_updates", "evaluate"))
+        # The base's row: refined RL's "base" is the cloned MLP, evaluated as the policy it starts as.
+        self.base_only = sharding.put(np.full(n, self.config.strategy != "refined"), flags)
+        self.with_residual = sharding.put(np.zeros(n, bool), flags)
+        return self.programs
+
+    def start(self):
+        """The state training begins from, and the base's evaluation on the seeds' evaluation episodes
+        (whose observations seed the normaliser unless normalizer_start is empty)."""
+        state = self.init(self.keys)
+        base, statistics = self.evaluate((state, self.base_only))
+        return self.ppo.with_prior_statistics(state, statistics), base
+
+    def chunk(self, state):
+        """`updates_per_eval` updates, then the evaluation: (state, metrics with `eval_*` entries), on the host."""
+        state, metrics = self.updates(state)
+        evaluated, _ = self.evaluate((state, self.with_residual))  # queued behind the updates: no host sync
+        metrics, evaluated = jax.device_get((metrics, evaluated))
+        return state, {**metrics, **{f"eval_{k}": v for k, v in evaluated.items()}}
+
+
+def train(config: ResolvedConfig, progress: bool = True, resume: bool = False) -> dict:
+    """Trains `config` and writes its outputs to `config.out`.
+
+    Args:
+      config: the resolved run config (rlfd.config.resolve).
+      progress: draw a progress bar (process 0 only).
+      resume: continue from the newest readable checkpoint in `config.out`.
+
+    Returns:
+      The results dict, also written as results.json.
+
+    Raises:
+      FloatingPointError: the PPO loss became NaN/Inf (nothing of that chunk is saved).
+    """
+    from tqdm import tqdm
+
+    from rlfd import results as results_lib
+    from rlfd.checkpoint import Checkpointer
+    from rlfd.policy import export_policy
+    from rlfd.priors.demos import save_demo
+
+    require_resolved(config)
+    t_start = time.time()
+    out = pathlib.Path(config.out)
+    out.mkdir(parents=True, exist_ok=True)
+    metrics_path = out / "metrics.jsonl"
+    writes = sharding.is_main_process()  # of several processes, only process 0 writes outputs
+
+    trainer = Trainer(config)
+    experiment, env, seeds, mesh = trainer.experiment, trainer.env, trainer.seeds, trainer.mesh
+    prior_record = experiment.prior_record
+    if experiment.demo is not None and writes:
+        save_demo(out / "demo.npz", experiment.demo)
+    if writes:  # before training: a run stopped early still says what it was (benchmarks/compare_runs.py)
+        results_lib.write_json_atomic(out / "config.json", dataclasses.asdict(config))
+    t_compile = time.time()
+    programs = trainer.compile()
+    replicated = sharding.replicated(mesh)
+    refined = config.strategy == "refined"
+    compile_time = time.time() - t_compile
+    sharding.barrier("compiled")  # several processes: all compiled before the first collective
+    state, base = trainer.start()  # before any resume: a restore replaces the state
+    base = jax.device_get(base)
+    checkpointer = Checkpointer(out / "checkpoints")
+    rows: list[dict] = []
+    start = 0
+    if resume:
+        state, _, start = checkpointer.restore_latest_good(state)
+        rows = [r for r in results_lib.read_jsonl(metrics_path) if r["chunk"] < start]
+    if writes:
+        results_lib.write_jsonl_atomic(metrics_path, rows)  # the rows of the chunks kept, never half of them
+    writers = tensorboard_writers(out, seeds) if config.tensorboard and writes else None
+    train_time = 0.0
+    bar = tqdm(range(start, config.num_evals), desc=f"{config.env} {run_label(config)}",
+               unit="chunk", disable=not (progress and writes), dynamic_ncols=True, initial=start,
+               total=config.num_evals)
+    for i in bar:
+        t0 = time.time()
+        state, metrics = trainer.chunk(state)
+        train_time += time.time() - t0
+        first_bad = np.asarray(metrics.pop("first_nonfinite_update"))
+        if np.any(first_bad >= 0) or not np.all(np.isfinite(metrics["total_loss"])):
+            bar.close()
+            checkpointer.close()
+            bad = [s for s, u in zip(seeds, first_bad) if u >= 0]
+            # 1-based over the run; a loss that is non-finite only in the chunk's mean counts as its first update
+            update = i * config.updates_per_eval + (int(first_bad[first_bad >= 0].min()) if bad else 0) + 1
+            kept = checkpointer.latest_step()
+            raise FloatingPointError(
+                f"the PPO loss became NaN/Inf at update {update} of {config.num_evals * config.updates_per_eval} "
+                f"(chunk {i}, seeds {bad}); training stopped, nothing of that chunk was saved; "
+                + (f"the last good checkpoint (chunk {kept}) is kept in {checkpointer.directory}" if kept
+                   else "no checkpoint had been written yet"))
+        wall = time.time() - t_start
+        chunk_rows = [{"seed": s, "chunk": i, "wall_time_s": round(wall, 3),
+                       **{k: float(np.asarray(v)[j]) for k, v in sorted(metrics.items())}} for j, s in enumerate(seeds)]
+        for r in chunk_rows:
+            r["env_steps"] = int(r["env_steps"])
+        if writes:
+            results_lib.append_jsonl(metrics_path, chunk_rows)
+        if writers is not None:
+            results_lib.log_tensorboard(writers, chunk_rows)
+        rows += chunk_rows
+        checkpointer.save(i + 1, state, {"config": dataclasses.asdict(config), "chunk": i})
+        steps_done = (i + 1 - start) * config.updates_per_eval * config.env_steps_per_update * len(seeds)
+        bar.set_postfix(success=f"{np.mean(metrics['eval_success']):.2f}",
+                        train=f"{np.mean(metrics['train_success']):.2f}",
+                        steps_s=f"{steps_done / train_time:,.0f}")
+    bar.close()
+    checkpointer.close()
+    if writers is not None:
+        for w in writers.values():
+            w.close()
+    if start == config.num_evals:  # resumed a finished run: report its last evaluation
+        metrics = {k: np.array([r[k] for r in rows if r["chunk"] == start - 1]) for k in ("eval_success",)}
+
+    success = [float(x) for x in metrics["eval_success"]]
+    env_steps = config.total_env_steps
+    trained = (config.num_evals - start) * config.updates_per_eval * config.env_steps_per_update  # this process
+    device = jax.devices()[0]
+    results = {
+        "env": config.env,
+        "config": dataclasses.asdict(config),
+        "prior": prior_record,
+        "seeds": seeds,
+        "success_rate": success,
+        "success_rate_mean": float(np.mean(success)),
+        "success_rate_std": float(np.std(success)),
+        "base_success_rate": [float(x) for x in base["success"]],
+        "eval_episodes": config.eval_episodes,
+        "env_steps": env_steps,
+        "env_steps_total": env_steps * len(seeds),
+        "wall_time_s": round(time.time() - t_start, 2),
+        "compile_time_s": round(compile_time, 2),
+        "compile_threads": programs["threads"],
+        # Tracing and lowering against XLA's compile (s): a persistent-cache hit saves only the latter.
+        "compile_timings": {k: (round(v, 2) if isinstance(v, float) else {n: round(t, 2) for n, t in v.items()})
+                            for k, v in programs["timings"].items()},
+        "compiler_options": programs["compiler_options"],
+        "train_time_s": round(train_time, 2),
+        "resumed_from_chunk": start if resume else None,
+        "env_steps_per_s": round(trained * len(seeds) / max(train_time, 1e-9), 1),
+        "physics_steps_per_s": round(trained * len(seeds) * env.unwrapped.n_substeps
+                                     / max(train_time, 1e-9), 1),
+        "device": f"{device.platform}:{device.device_kind}",
+        "devices": mesh.size,
+        "mesh": dict(mesh.shape),
+        "processes": jax.process_count(),
+        "jax_version": jax.__version__,
+    }
+    # The exported policy is the best seed's (ties: the first), loadable without any training state.
+    best = int(np.argmax(success))
+    pick = jax.jit(lambda tree: jax.tree.map(lambda x: x[best], tree), out_shardings=replicated)
+    normalizer, policy_params = jax.device_get(pick((state.normalizer, state.params.policy)))
+    results["policy"] = {"directory": str(out / "policy"), "seed": seeds[best]}
+    if not writes:
+        return results
+    export_policy(out / "policy", config, normalizer, policy_params, env.observation_size,
+                  env.action_size, experiment.demo,
+                  {"seed": seeds[best], "success_rate": success[best], "eval_episodes": config.eval_episodes,
+                   "env_steps": env_steps, "prior": prior_record},
+                  msvf_policy=experiment.base_params)
+    results_lib.write_json_atomic(out / "results.json", results)
+    results_lib.plot_learning_curves(rows, results["base_success_rate"], out / "learning_curve.png",
+                                     f"{config.env}: {run_label(config)}",
+                                     base_return=[float(x) for x in base["return"]],
+                                     policy_label="residual" if experiment.has_base else "policy",
+                                     base_label=("cloned MLP before PPO" if refined else "prior alone")
+                                     if experiment.has_base or refined else "zero action")
+    return results
+
+
+def run_label(config) -> str:
+    """How the run's policy is made, for titles: base + corrections (pose tasks) or base + strategy."""
+    kind = envs.action_kind(config.env)
+    if kind == "target_pose":
+        return f"{config.base} + {config.corrections} residual"
+    if kind == "cartesian_velocity":
+        return "refined BC MLP" if config.strategy == "refined" else f"{config.base} + {config.strategy} residual"
+    return "policy alone (no base)"
+
+
+
+def tensorboard_writers(out: pathlib.Path, seeds: list[int]) -> dict:
+    from tensorboardX import SummaryWriter
+
+    return {s: SummaryWriter(str(out / "tensorboard" / f"seed_{s}")) for s in seeds}
+
+
+
+def resumed_config(directory: str) -> TrainConfig:
+    """The config a run in `directory` was started with (stored in its checkpoints)."""
+    from rlfd.checkpoint import Checkpointer
+
+    ckpt = pathlib.Path(directory) / "checkpoints"
+    if not ckpt.is_dir() or not any(p.name.isdigit() for p in ckpt.iterdir()):
+        raise ConfigError(f"--resume {directory}: no checkpoints/ with a saved chunk in it; "
+                          f"start a run with --out {directory} first")
+    try:
+        meta = Checkpointer(ckpt).latest_metadata()
+    except FileNotFoundError as e:
+        raise ConfigError(f"--resume {directory}: {e}") from None
+    fields = {f.name for f in dataclasses.fields(TrainConfig)}
+    values = {k: tuple(v) if isinstance(v, list) else v for k, v in meta["config"].items() if k in fields}
+    return dataclasses.replace(TrainConfig(**values), out=str(directory), resume="")
+
+
