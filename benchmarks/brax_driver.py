@@ -45,7 +45,6 @@ import common  # noqa: E402
 import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
-import tyro  # noqa: E402
 from brax.envs import base as brax_base  # noqa: E402
 from brax.training.agents.ppo import networks as ppo_networks  # noqa: E402
 
@@ -541,4 +540,4 @@ def main(args: Args) -> None:
 
 
 if __name__ == "__main__":
-    main(tyro.cli(Args))
+    main(common.cli(Args))

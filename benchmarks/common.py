@@ -124,3 +124,14 @@ def residual_env(config, physics: str = "mjx"):
         return experiment.env
     task = envs.make(config.env, dense_reward=config.dense_reward, physics=physics)
     return dataclasses.replace(experiment.env, env=task)
+
+
+def cli(args_class):
+    """The script's arguments (tyro), after the command line's XLA CPU setting (rlfd.cli), which must be
+    made before JAX starts its CPU backend."""
+    import tyro
+
+    from rlfd.cli import avoid_xla_cpu_scheduler_hang
+
+    avoid_xla_cpu_scheduler_hang()
+    return tyro.cli(args_class)

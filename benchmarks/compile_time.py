@@ -30,7 +30,6 @@ import common  # noqa: E402
 
 import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
-import tyro  # noqa: E402
 from brax.training import acting  # noqa: E402
 
 from envs.base import mjx  # noqa: E402
@@ -262,4 +261,4 @@ def main(args: Args) -> None:
 
 
 if __name__ == "__main__":
-    main(tyro.cli(Args))
+    main(common.cli(Args))

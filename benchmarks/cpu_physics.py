@@ -29,7 +29,6 @@ import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 import mujoco  # noqa: E402
 import numpy as np  # noqa: E402
-import tyro  # noqa: E402
 from mujoco import rollout  # noqa: E402
 
 import envs  # noqa: E402
@@ -290,4 +289,4 @@ def main(args: Args) -> None:
 
 
 if __name__ == "__main__":
-    main(tyro.cli(Args))
+    main(common.cli(Args))

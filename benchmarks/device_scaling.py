@@ -19,7 +19,8 @@ from pathlib import Path
 
 import jax
 import numpy as np
-import tyro
+
+import common
 
 from rlfd import sharding
 from rlfd.config import TrainConfig, resolve
@@ -103,4 +104,4 @@ def main(args: Args) -> None:
 
 
 if __name__ == "__main__":
-    main(tyro.cli(Args))
+    main(common.cli(Args))

@@ -12,7 +12,8 @@ from pathlib import Path
 
 
 import numpy as np
-import tyro
+
+import common
 
 from rlfd.training import train
 from rlfd.config import TrainConfig, resolve, validate
@@ -77,4 +78,4 @@ def main(args: Args) -> None:
 
 
 if __name__ == "__main__":
-    main(tyro.cli(Args))
+    main(common.cli(Args))

@@ -23,7 +23,8 @@ import jax
 import jax.numpy as jnp
 import jaxlie
 import numpy as np
-import tyro
+
+import common
 
 import envs
 from rlfd.priors import bc, msvf, se3
@@ -198,4 +199,4 @@ def main(args: Args) -> dict:
 
 
 if __name__ == "__main__":
-    main(tyro.cli(Args))
+    main(common.cli(Args))

@@ -26,7 +26,6 @@ import common  # noqa: E402
 
 import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
-import tyro  # noqa: E402
 from brax.training import acting  # noqa: E402
 
 from rlfd.agents.ppo import PPO  # noqa: E402
@@ -122,4 +121,4 @@ def main(args: Args) -> None:
 
 
 if __name__ == "__main__":
-    main(tyro.cli(Args))
+    main(common.cli(Args))

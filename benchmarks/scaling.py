@@ -31,7 +31,6 @@ import common  # noqa: E402
 
 import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
-import tyro  # noqa: E402
 
 import envs  # noqa: E402
 from envs.base import mjx  # noqa: E402
@@ -201,4 +200,4 @@ def main(args: Args) -> None:
 
 
 if __name__ == "__main__":
-    main(tyro.cli(Args))
+    main(common.cli(Args))

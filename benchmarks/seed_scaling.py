@@ -16,7 +16,8 @@ from pathlib import Path
 
 import jax
 import jax.numpy as jnp
-import tyro
+
+import common
 
 from rlfd.config import TrainConfig, resolve
 from rlfd.experiment import build_env
@@ -75,4 +76,4 @@ def main(args: Args) -> None:
 
 
 if __name__ == "__main__":
-    main(tyro.cli(Args))
+    main(common.cli(Args))

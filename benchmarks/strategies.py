@@ -26,7 +26,8 @@ from pathlib import Path
 
 
 import numpy as np
-import tyro
+
+import common
 
 from rlfd.training import train
 from rlfd import results as results_lib
@@ -209,4 +210,4 @@ def main(args: Args) -> list[dict]:
 
 
 if __name__ == "__main__":
-    main(tyro.cli(Args))
+    main(common.cli(Args))

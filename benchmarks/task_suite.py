@@ -36,7 +36,8 @@ import jax
 import jax.numpy as jnp
 import jaxlie
 import numpy as np
-import tyro
+
+import common
 
 import envs
 from rlfd import evaluation
@@ -282,4 +283,4 @@ def write(table: dict, out: Path) -> None:
 
 
 if __name__ == "__main__":
-    main(tyro.cli(Args))
+    main(common.cli(Args))

@@ -19,7 +19,8 @@ from pathlib import Path
 
 import jax
 import jax.numpy as jnp
-import tyro
+
+import common
 
 from envs.base import mjx
 from envs.wrappers import AutoResetEnv, VmapEnv
@@ -120,4 +121,4 @@ def main(args: Args) -> None:
 
 
 if __name__ == "__main__":
-    main(tyro.cli(Args))
+    main(common.cli(Args))

@@ -12,6 +12,7 @@ from typing import Any, ClassVar
 import flax.struct
 import jax
 import jax.numpy as jnp
+import jaxlie
 import mujoco
 
 # mujoco.mjx prints a line when the optional Warp backend is absent (always, on CPU): keep it quiet.
@@ -19,6 +20,18 @@ with contextlib.redirect_stdout(io.StringIO()):
     from mujoco import mjx
 
 ASSETS = pathlib.Path(__file__).parent / "assets"
+GRAVITY = 9.81  # m/s^2, what the controllers compensate
+
+
+def min_jerk(u: jax.Array) -> jax.Array:
+    """The minimum-jerk profile 10u^3 - 15u^4 + 6u^5 on u clipped to [0, 1]: the experts' segments."""
+    u = jnp.clip(u, 0.0, 1.0)
+    return u**3 * (10 - 15 * u + 6 * u**2)
+
+
+def rotation_log(goal: jax.Array, current: jax.Array) -> jax.Array:
+    """omega_err = Log(R_goal R_cur^-1) of two rotation matrices (jaxlie SO3.log)."""
+    return jaxlie.SO3.from_matrix(goal @ current.T).log()
 
 
 @flax.struct.dataclass

@@ -28,9 +28,8 @@ import jaxlie
 import mujoco
 from mujoco import mjx
 
-from envs.base import ASSETS, AssetError, MjxEnv, State, load_model, physics_fault
+from envs.base import GRAVITY, ASSETS, AssetError, MjxEnv, State, load_model, min_jerk, physics_fault
 
-GRAVITY = 9.81
 
 
 @dataclasses.dataclass(frozen=True)
@@ -288,10 +287,6 @@ class WaypointExpert:
         goal_rot = jaxlie.SO3(info["goal_quat"])
         lift = info["goal_pos"] + jnp.array([0.0, 0.0, self.lift_height])
         seat = info["goal_pos"] - jnp.array([0.0, 0.0, self.press_depth])
-
-        def min_jerk(u):
-            u = jnp.clip(u, 0.0, 1.0)
-            return u**3 * (10 - 15 * u + 6 * u**2)
 
         u1 = jnp.clip(t / t1, 0.0, 1.0)
         s1, s2 = min_jerk(u1), min_jerk((t - t1) / t2)

@@ -21,9 +21,8 @@ import mujoco
 import numpy as np
 from mujoco import mjx
 
-from envs.base import MjxEnv, State, physics_fault
+from envs.base import GRAVITY, MjxEnv, State, min_jerk, physics_fault, rotation_log
 
-GRAVITY = 9.81
 # Layout of the observation's first 12 entries (seed 002's state x = [p, R]).
 OBS_POS = slice(0, 3)
 OBS_ROT = slice(3, 12)
@@ -54,11 +53,6 @@ def rotation_reward(omega: jax.Array, w_rot: jax.Array, beta: float) -> jax.Arra
 def joint_reward(qvel: jax.Array, beta: float) -> jax.Array:
     """r_joint = -beta_joint (1/n) sum_i qdot_i^2 over the joints that move the body."""
     return -beta * jnp.mean(qvel**2)
-
-
-def rotation_log(goal: jax.Array, current: jax.Array) -> jax.Array:
-    """omega_err = Log(R_goal R_cur^-1) of two rotation matrices (jaxlie SO3.log)."""
-    return jaxlie.SO3.from_matrix(goal @ current.T).log()
 
 
 # -------------------------------------------------------------------- symmetries
@@ -269,11 +263,6 @@ def reset_state(env: SymmetricInsertion, data: mjx.Data, info: dict) -> State:
 
 
 # -------------------------------------------------------------------- the expert machinery
-def min_jerk(u: jax.Array) -> jax.Array:
-    u = jnp.clip(u, 0.0, 1.0)
-    return u**3 * (10 - 15 * u + 6 * u**2)
-
-
 def observed_pose(obs: jax.Array) -> tuple[jax.Array, jax.Array]:
     """(goal-relative position, rotation matrix) in the hole frame, from the observation's x = [p, R]."""
     return obs[OBS_POS], obs[OBS_ROT].reshape(3, 3)

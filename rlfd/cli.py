@@ -138,3 +138,8 @@ def main(argv: list[str] | None = None) -> int:
     except FloatingPointError as e:
         print(f"error: {e}", file=sys.stderr)
         return EXIT_NAN
+
+
+def main_eval(argv: list[str] | None = None) -> int:
+    """`rlfd-eval`: the same as `train.py eval`."""
+    return main(["eval", *(sys.argv[1:] if argv is None else argv)])

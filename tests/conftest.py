@@ -1,8 +1,6 @@
 import os
 import tempfile
 
-# Tests import the project from the checkout (envs/ and rlfd/ live at the top level).
-
 # Offscreen rendering (train.py eval --video) needs a headless GL backend, fixed when mujoco is imported;
 # where libEGL is missing, mujoco would fail to import with it, so the render tests then report that.
 import ctypes.util  # noqa: E402
@@ -25,6 +23,11 @@ os.environ.setdefault("JAX_COMPILATION_CACHE_DIR", _cache)
 # runs compared bitwise are compiled alike.
 os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "")
                            + " --xla_backend_optimization_level=0 --xla_llvm_disable_expensive_passes=true").strip()
+# The CLI's own XLA CPU setting (rlfd.cli.avoid_xla_cpu_scheduler_hang), so that runs in this process and
+# the train.py processes the tests start compile alike.
+from rlfd.cli import avoid_xla_cpu_scheduler_hang  # noqa: E402
+
+avoid_xla_cpu_scheduler_hang()
 
 import pytest  # noqa: E402
 

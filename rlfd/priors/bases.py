@@ -25,6 +25,7 @@ import jax.numpy as jnp
 import jaxlie
 import numpy as np
 
+from envs.base import rotation_log
 from envs.velocity_task import observed_pose
 from rlfd.priors import dmp as dmp_lib
 
@@ -39,8 +40,7 @@ class BasePolicy(Protocol):
 
 def pose_error(p: jax.Array, rot: jax.Array, p_goal: jax.Array, rot_goal: jax.Array) -> jax.Array:
     """[p_goal - p, Log(R_goal R^T)]: the velocity direction that closes a pose error (rotation matrices)."""
-    omega = jaxlie.SO3.from_matrix(rot_goal @ rot.T).log()
-    return jnp.concatenate([p_goal - p, omega])
+    return jnp.concatenate([p_goal - p, rotation_log(rot_goal, rot)])
 
 
 # -------------------------------------------------------------------- pose tasks (target_pose actions)
@@ -187,8 +187,9 @@ class MSVFBase:
 
 
 # -------------------------------------------------------------------- demonstrations and DMP fits
-def record_demo(env, expert, rng: jax.Array, n_steps: int) -> dict[str, np.ndarray]:
-    """One expert episode of a pose task: times, part positions (T, 3) and quaternions (T, 4), its success."""
+def expert_rollout(env, expert, rng: jax.Array, n_steps: int, pick: Callable[[Any], Any]) -> tuple[Any, Any]:
+    """`pick(state)` of the reset state and of each of `n_steps` expert steps (stacked, reset first), and
+    the per-step successes: one jitted scan."""
     k_env, k_expert = jax.random.split(rng)
 
     @jax.jit
@@ -199,37 +200,25 @@ def record_demo(env, expert, rng: jax.Array, n_steps: int) -> dict[str, np.ndarr
             s, es = carry
             es, action = expert.act(es, s)
             s = env.step(s, action)
-            return (s, es), (s.data.qpos[:3], s.data.qpos[3:7], s.metrics["success"])
+            return (s, es), (pick(s), s.metrics["success"])
 
-        first = (state.data.qpos[:3], state.data.qpos[3:7])
-        _, (pos, quat, success) = jax.lax.scan(body, (state, expert.init(k_expert)), None, length=n_steps)
-        return (jnp.concatenate([first[0][None], pos]), jnp.concatenate([first[1][None], quat]), success[-1])
+        _, (picked, success) = jax.lax.scan(body, (state, expert.init(k_expert)), None, length=n_steps)
+        return jax.tree.map(lambda a, b: jnp.concatenate([a[None], b]), pick(state), picked), success
 
-    pos, quat, success = jax.device_get(run(k_env, k_expert))
-    times = np.arange(n_steps + 1) * env.dt
-    return {"times": times, "positions": np.asarray(pos, np.float64), "quaternions": np.asarray(quat, np.float64),
-            "success": float(success)}
+    return jax.device_get(run(k_env, k_expert))
+
+
+def record_demo(env, expert, rng: jax.Array, n_steps: int) -> dict[str, np.ndarray]:
+    """One expert episode of a pose task: times, part positions (T, 3) and quaternions (T, 4), its success."""
+    (pos, quat), success = expert_rollout(env, expert, rng, n_steps, lambda s: (s.data.qpos[:3], s.data.qpos[3:7]))
+    return {"times": np.arange(n_steps + 1) * env.dt, "positions": np.asarray(pos, np.float64),
+            "quaternions": np.asarray(quat, np.float64), "success": float(success[-1])}
 
 
 def record_hole_frame_demo(env, expert, rng: jax.Array, max_steps: int) -> dict[str, np.ndarray]:
     """One expert episode of a velocity task as a pose demonstration in the hole frame (times, positions
     relative to the goal, quaternions wxyz), cut at the first success: what a DMP base is fit to."""
-    k_env, k_expert = jax.random.split(rng)
-
-    @jax.jit
-    def run(k_env, k_expert):
-        state = env.reset(k_env)
-
-        def body(carry, _):
-            s, es = carry
-            es, action = expert.act(es, s)
-            s = env.step(s, action)
-            return (s, es), (s.obs[:12], s.metrics["success"])
-
-        _, (x, success) = jax.lax.scan(body, (state, expert.init(k_expert)), None, length=max_steps)
-        return jnp.concatenate([state.obs[None, :12], x]), success
-
-    x, success = jax.device_get(run(k_env, k_expert))
+    x, success = expert_rollout(env, expert, rng, max_steps, lambda s: s.obs[:12])
     hits = np.flatnonzero(success > 0)
     n = int(hits[0]) + 2 if len(hits) else len(x)  # states 0 .. first success
     x = np.asarray(x[:n], np.float64)
