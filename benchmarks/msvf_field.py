@@ -156,7 +156,7 @@ def main(args: Args) -> dict:
     expert = envs.make_expert(args.env, env)
     key = jax.random.PRNGKey(args.seed)
     k_demo, k_msvf, k_mlp, k_eval, k_time = jax.random.split(key, 5)
-    num_demos = args.demos or bc.NUM_DEMOS[args.env]
+    num_demos = args.demos or envs.train_defaults(args.env)["num_demos"]
 
     t0 = time.perf_counter()
     demos = bc.collect_demonstrations(env, expert, k_demo, num_demos)

@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from typing import ClassVar
 
 import jax
 import jax.numpy as jnp
@@ -73,6 +74,8 @@ def default_config() -> BoxInsertion2DConfig:
 
 class BoxInsertion2D(SymmetricInsertion):
     """MJX 2-D box insertion. `step` takes a hole-frame Cartesian velocity `[v, omega]`."""
+
+    active_axes: ClassVar[tuple[float, ...]] = (1.0, 0.0, 1.0, 0.0, 1.0, 0.0)  # slides x, z; hinge about y
 
     def __init__(self, config: BoxInsertion2DConfig | None = None):
         self.config = config or default_config()

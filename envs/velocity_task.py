@@ -101,6 +101,9 @@ class VelocityTask(MjxEnv):
     # by about the learning rate per step needs ~10^4 steps to get there, and until then the value loss
     # swamps the one global-norm clip both networks share; scaled by 0.01 they train (docs/performance.md).
     train_defaults: ClassVar[dict] = {"base": "msvf", "num_demos": 10, "reward_scaling": 0.01}
+    # The hole-frame velocity axes [v, ω] the task moves the body along (1) or not (0): a field fit to it
+    # (rlfd.priors.msvf) acts on these alone.
+    active_axes: ClassVar[tuple[float, ...]] = (1.0,) * 6
 
     def __init__(self, mj_model: mujoco.MjModel, config: Any, body_name: str):
         c = config

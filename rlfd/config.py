@@ -13,6 +13,12 @@ from rlfd.residual import CORRECTIONS, STRATEGIES
 BASES = {"target_pose": ("none", "dmp"), "cartesian_velocity": ("none", "linear", "dmp", "msvf", "mlp"),
          "joint_delta": ("none",)}
 NORMALIZER_STARTS = ("prior", "empty")
+# Upper bounds of the count flags: beyond them a run cannot fit one device's memory (a million envs of the
+# lightest task hold ~10 GB of physics state) or a host's patience, and a typo is refused at once.
+COUNT_LIMITS = {"num_envs": 1 << 20, "seeds": 1024, "eval_episodes": 1 << 20, "episode_length": 100_000,
+                "unroll_length": 10_000, "num_timesteps": 10**12, "num_evals": 10_000, "num_minibatches": 1 << 20,
+                "num_updates_per_batch": 1000}
+MAX_ENVS_PER_RUN = 1 << 22  # num_envs x seeds
 # What resolve() fills in where a task states no preset of its own (envs.train_defaults).
 DEFAULTS = {"base": "none", "episode_length": 50, "reward_scaling": 1.0, "entropy_cost": 1e-3, "num_demos": 10}
 
@@ -210,6 +216,10 @@ def require_resolved(c: TrainConfig) -> None:
         raise TypeError(f"expected rlfd.config.resolve(config), got a {type(c).__name__}: pass the resolved config")
 
 
+def _tasks_of(kind: str) -> list[str]:
+    return [name for name in envs.names() if envs.action_kind(name) == kind]
+
+
 def validate(c: TrainConfig) -> None:
     """Raises ConfigError for the first bad value; runs before anything is compiled."""
     if c.env not in envs.names():
@@ -233,6 +243,10 @@ def validate(c: TrainConfig) -> None:
         raise ConfigError(f"--dense-reward: {c.env} has one reward, already dense (seed 002's terms); drop the flag")
     if c.corrections not in CORRECTIONS:
         raise ConfigError(f"--corrections {c.corrections!r} is not valid; valid: {', '.join(CORRECTIONS)}")
+    if c.corrections != TrainConfig.corrections and kind != "target_pose":
+        raise ConfigError(f"--corrections {c.corrections}: only the pose tasks ({', '.join(_tasks_of('target_pose'))}) "
+                          f"take pose corrections; {c.env} takes {kind} actions"
+                          + (" (see --strategy)" if kind == "cartesian_velocity" else ""))
     if c.normalizer_start not in NORMALIZER_STARTS:
         raise ConfigError(f"--normalizer-start {c.normalizer_start!r} is not valid; valid: {', '.join(NORMALIZER_STARTS)}")
     positive = ["num_envs", "num_timesteps", "seeds", "eval_episodes", "num_evals",
@@ -240,6 +254,12 @@ def validate(c: TrainConfig) -> None:
     for name in positive:
         if getattr(c, name) < 1:
             raise ConfigError(f"--{name.replace('_', '-')} {getattr(c, name)} must be a positive integer")
+    for name, limit in COUNT_LIMITS.items():
+        if getattr(c, name) > limit:
+            raise ConfigError(f"--{name.replace('_', '-')} {getattr(c, name)} is too large: at most {limit:,}")
+    if c.num_envs * c.seeds > MAX_ENVS_PER_RUN:
+        raise ConfigError(f"--num-envs {c.num_envs} x --seeds {c.seeds} = {c.num_envs * c.seeds:,} envs is more than one "
+                          f"run fits ({MAX_ENVS_PER_RUN:,}); train fewer seeds at once or fewer envs per seed")
     if c.seed < 0:
         raise ConfigError(f"--seed {c.seed} must be >= 0")
     if c.episode_length < 0:
@@ -282,6 +302,9 @@ def validate(c: TrainConfig) -> None:
         raise ConfigError(f"layer sizes must be positive: policy {c.policy_hidden}, value {c.value_hidden}")
     if c.base == "dmp" and not (0.1 <= c.demo_duration):
         raise ConfigError(f"--demo-duration {c.demo_duration} must be at least 0.1 s")
+    if c.demo_duration != TrainConfig.demo_duration and not (c.base == "dmp" and kind == "target_pose"):
+        raise ConfigError(f"--demo-duration {c.demo_duration}: only a pose task's DMP prior is fit to a timed "
+                          f"demonstration (a velocity task's DMP takes the expert's whole episode); drop the flag")
     if c.demo:
         if c.base != "dmp":
             raise ConfigError(f"--demo {c.demo} is only used by --base dmp, not --base {c.base}")

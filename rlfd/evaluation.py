@@ -52,7 +52,7 @@ def rollouts(env: Any, act: ActFn, keys: jax.Array, episode_length: int, zero_re
 
 
 def depend_on(tree: Any, witness: jax.Array) -> Any:
-    """`tree` unchanged, each leaf made to depend on `witness` (XLA folds it away). Under a vmap (train.py's
+    """`tree` unchanged, each leaf made to depend on `witness` (XLA folds it away). Under a vmap (the run's
     over seeds), a scan's carry leaf that does not depend on the vmapped input starts unbatched, becomes
     batched after a step, and the scan's batching rule re-batches the whole body once per round of that
     discovery: four times for peg's evaluation. Started from leaves that all depend on the seed's keys,

@@ -150,7 +150,7 @@ def _load_msvf(directory: pathlib.Path, meta: dict):
 
     if "msvf" not in meta or not (directory / "base.msgpack").is_file():
         raise PolicyError(f"{directory} lacks base.msgpack, the fitted MSVF its msvf base runs on "
-                          f"(exported by train.py from this version on); retrain or export it again")
+                          f"(a run with an msvf base exports it); retrain or export it again")
     sizes = meta["msvf"]
     template = msvf.init_msvf(jax.random.PRNGKey(0), sizes["hidden"], sizes["layers"],
                               softening=sizes["softening"], pullback=sizes["pullback"])

@@ -41,21 +41,19 @@ def over_seeds(fn, n_seeds: int, spmd_axis_name: str | None = None):
     return single
 
 
-
-
 PROGRAMS = ("train_updates", "evaluate", "init")  # the compiled programs, the longest compile first
 # XLA options per program on a GPU (absent: XLA's defaults). The evaluation's compile is the last to end
 # (it is lowered second and contends with the updates'); without autotuning and Triton GEMMs it compiles
 # faster (a PPO update compiled so: 26% less compile, 13% slower, H100), which costs little as the
-# evaluation is ~5% of a chunk. The updates keep XLA's defaults: their speed is the training throughput.
-# Measured in benchmarks/README.md ("Compile: pipelined threads, XLA options per program").
+# evaluation is ~5% of a chunk. The updates keep XLA's defaults: their speed is the training throughput
+# (docs/performance.md §5).
 _FAST_COMPILE = {"xla_gpu_autotune_level": 0, "xla_gpu_enable_triton_gemm": False}
 GPU_COMPILER_OPTIONS: dict[str, dict] = {"evaluate": _FAST_COMPILE, "init": _FAST_COMPILE}
 GPU_FAST_COMPILER_OPTIONS: dict[str, dict] = {name: _FAST_COMPILE for name in PROGRAMS}  # --fast-compile
 
 
 def program_compiler_options(backend: str, fast_compile: bool) -> dict[str, dict]:
-    """XLA options per program train.py compiles with on `backend` (absent: XLA's defaults)."""
+    """XLA options per program a run compiles with on `backend` (absent: XLA's defaults)."""
     if backend != "gpu":
         return {}
     return GPU_FAST_COMPILER_OPTIONS if fast_compile else GPU_COMPILER_OPTIONS
@@ -63,16 +61,15 @@ def program_compiler_options(backend: str, fast_compile: bool) -> dict[str, dict
 
 def compile_programs(ppo, n_seeds: int, mesh, keys, threads: bool | None = None,
                      compiler_options: dict[str, dict] | None = None) -> dict:
-    """train.py's three programs for `n_seeds` seeds on `mesh`, compiled ahead of time: `init` (keys ->
+    """A run's three programs for `n_seeds` seeds on `mesh`, compiled ahead of time: `init` (keys ->
     state; no physics but the envs' reset), `train_updates` (a chunk of updates) and `evaluate` ((state,
     zero_residual flags) -> (metrics, observation statistics); one program for the prior's row, whose
     statistics seed the normaliser (PPO.with_prior_statistics), and every chunk's evaluation). The
     physics is compiled into two of them. Each is traced and lowered in turn (Python, holding the GIL);
     XLA then compiles them one after another, or with `threads` each in its own thread as soon as it is
     lowered, so the longest compile (the updates, lowered first) overlaps the tracing of the other two
-    (None: threads on an accelerator, in turn on a CPU). `benchmarks/compile_time.py --compile-threads`
-    compares the two: on one H200 at 2048 envs threads took 0.47-0.69x the sequential time (peg, gear,
-    RJ-45); on a 2-core CPU, where XLA's compile already uses both cores, 1.02x.
+    (None: threads on an accelerator, where they took 0.47-0.69x the sequential time; in turn on a CPU, where
+    XLA's compile already uses every core; `benchmarks/compile_time.py --compile-threads`).
     `compiler_options`: program name -> XLA options (None: on a GPU GPU_COMPILER_OPTIONS, or with the
     config's fast_compile GPU_FAST_COMPILER_OPTIONS; none elsewhere).
     Also returns the state's shape and shardings and `timings` (s): lower, compile, total."""

@@ -54,16 +54,15 @@ def test_demonstrations_are_recorded_until_success(env, demos):
 def test_goal_pose_is_the_nearest_symmetry():
     r = jaxlie.SO3.from_y_radians(1.2).as_matrix()  # nearest quarter turn about y: +90°
     obs = jnp.concatenate([jnp.array([0.01, 0.0, 0.02]), r.reshape(9), jnp.zeros(6)])
-    p_goal, r_goal = bc.goal_pose(NAME, obs)
+    p_goal, r_goal = bc.goal_pose(envs.make(NAME), obs)
     np.testing.assert_allclose(p_goal, 0.0)
     np.testing.assert_allclose(r_goal, jaxlie.SO3.from_y_radians(jnp.pi / 2).as_matrix(), atol=1e-6)
     r3 = (jaxlie.SO3.from_x_radians(jnp.pi / 2) @ jaxlie.SO3.from_z_radians(0.3)).as_matrix()
-    _, r_goal3 = bc.goal_pose("cube_insertion_3d", obs.at[3:12].set(r3.reshape(9)))
+    _, r_goal3 = bc.goal_pose(envs.make("cube_insertion_3d"), obs.at[3:12].set(r3.reshape(9)))
     assert any(np.allclose(r_goal3, s, atol=1e-6) for s in cube_symmetries())
     np.testing.assert_allclose(r_goal3, jaxlie.SO3.from_x_radians(jnp.pi / 2).as_matrix(), atol=1e-6)
-    _, r_goal_lrot = bc.goal_pose("lrot", jnp.concatenate([obs, jnp.zeros(3)]))
+    _, r_goal_lrot = bc.goal_pose(envs.make("lrot"), jnp.concatenate([obs, jnp.zeros(3)]))
     np.testing.assert_allclose(r_goal_lrot, jnp.eye(3))
-    assert bc.env_name(envs.make(NAME)) == NAME
 
 
 def test_split_is_by_demonstration(demos):
@@ -76,10 +75,10 @@ def test_chart_targets_recover_the_actions(env, demos):
     from rlfd.priors import se3
 
     obs, actions = bc.flat_steps(demos, np.arange(5))
-    targets = bc.chart_targets(NAME, obs[:50], actions[:50])
+    targets = bc.chart_targets(env, obs[:50], actions[:50])
 
     def back(o, dx):
-        goal = se3.pose(*bc.goal_pose(NAME, o))
+        goal = se3.pose(*bc.goal_pose(env, o))
         return se3.chart_velocity_to_velocity(goal, se3.pose(*bc.observed_pose(o)), dx)
 
     recovered = jax.vmap(back)(jnp.asarray(obs[:50]), jnp.asarray(targets["dx_hat"]))

@@ -25,52 +25,21 @@ import optax
 from brax.training.acme import running_statistics
 from brax.training.agents.ppo import networks as ppo_networks
 
-from envs.velocity_task import OBS_ROT, cube_symmetries, nearest_symmetry, observed_pose, quarter_turns
+from envs.velocity_task import OBS_ROT, observed_pose
 from rlfd import evaluation
 from rlfd.priors import msvf, se3
 
-# Seed 002, Table 5.1: demonstrations per task.
-NUM_DEMOS = {"box_insertion_2d": 10, "cube_insertion_3d": 10, "lrot": 15}
-# The axes the task moves the body along (box_insertion_2d: slides x, z and a hinge about y).
-ACTIVE_AXES = {"box_insertion_2d": (1.0, 0.0, 1.0, 0.0, 1.0, 0.0)}
-
-
-def env_name(env: Any) -> str:
-    """The registered name of a velocity task (or the name itself)."""
-    if isinstance(env, str):
-        return env
-    names = {"BoxInsertion2D": "box_insertion_2d", "CubeInsertion3D": "cube_insertion_3d", "LRot": "lrot"}
-    for cls in type(env).__mro__:
-        if cls.__name__ in names:
-            return names[cls.__name__]
-    raise ValueError(f"{type(env).__name__} is not a velocity task (box_insertion_2d, cube_insertion_3d, lrot)")
-
-
-def _goal_symmetries(name: str) -> np.ndarray | None:
-    return {"box_insertion_2d": quarter_turns(axis=1), "cube_insertion_3d": cube_symmetries(), "lrot": None}[name]
-
-
 def goal_pose(env: Any, obs: jax.Array) -> tuple[jax.Array, jax.Array]:
-    """(p_goal (3,), R_goal (3, 3)) in the hole frame, goal-relative like the observation, from obs alone.
-
-    box / cube: the seated pose is the observation's origin, its rotation the symmetry nearest to the
-    body's (the env's success and reward use the same one). lrot: the final pose (origin, identity); the
-    expert passes through the phase goals on the way, and the field learns that path.
-    """
-    rotation = obs[OBS_ROT].reshape(3, 3)
-    if not isinstance(env, str):
-        return jnp.zeros(3), env.goal_rotation(rotation)
-    name = env_name(env)
-    symmetries = _goal_symmetries(name)
-    goal_rotation = jnp.eye(3) if symmetries is None else nearest_symmetry(rotation, jnp.asarray(symmetries))
-    return jnp.zeros(3), goal_rotation
+    """(p_goal (3,), R_goal (3, 3)) in the hole frame, goal-relative like the observation, from obs alone:
+    the origin, and the task's goal rotation for the body's (box / cube: the symmetry nearest to it, as the
+    env's success and reward use; lrot: the final pose, whose phase goals the expert passes through on the
+    way, and the field learns that path)."""
+    return jnp.zeros(3), env.goal_rotation(obs[OBS_ROT].reshape(3, 3))
 
 
 def velocity_limits(env: Any, action_limit: Sequence[float] | None = None) -> np.ndarray:
-    """The per-axis action limits: given, else the env's (`env.action_limit`), else the tasks' default."""
-    if action_limit is None:
-        action_limit = msvf.DEFAULT_ACTION_LIMIT if isinstance(env, str) else env.action_limit
-    return np.asarray(action_limit, np.float32)
+    """The per-axis action limits: given, else the env's (`env.action_limit`)."""
+    return np.asarray(env.action_limit if action_limit is None else action_limit, np.float32)
 
 
 
@@ -225,14 +194,13 @@ def fit_msvf(env: Any, demos: dict, key: jax.Array, epochs: int = 60, batch_size
     the chart velocity in physical units, |c(0)|, sizes, wall time (compile included).
     """
     t0 = time.perf_counter()
-    name = env_name(env)
     k_split, k_init, k_fit = jax.random.split(key, 3)
     train_idx, val_idx = split_demonstrations(demos, k_split)
     train = chart_targets(env, *flat_steps(demos, train_idx))
     val = chart_targets(env, *flat_steps(demos, val_idx))
     policy = msvf.init_msvf(k_init, hidden, layers, chart_scale=chart_scale_of(train["x_hat"]),
                             action_limit=velocity_limits(env, action_limit),
-                            active_axes=ACTIVE_AXES.get(name, (1.0,) * 6),
+                            active_axes=env.active_axes,
                             softening=softening)
     loss = functools.partial(msvf_loss, rotation_weight=rotation_weight)
     optimizer = _optimizer(learning_rate, max_grad_norm, epochs * _steps_per_epoch(train["x_hat"].shape[0], batch_size))
