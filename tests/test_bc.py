@@ -89,7 +89,7 @@ def test_fit_msvf_reduces_the_validation_loss(env, demos):
     policy, report = bc.fit_msvf(env, demos, jax.random.PRNGKey(2), epochs=30, hidden=32, layers=4)
     assert len(report["val_loss"]) == 30 and len(report["train_loss"]) == 30
     untrained = bc.msvf_loss(msvf.init_msvf(jax.random.PRNGKey(0), chart_scale=policy.chart_scale,
-                                            active_axes=policy.active_axes), _val_targets(demos, report))
+                                            active_axes=policy.active_axes), _val_targets(env, demos, report))
     assert report["val_loss"][-1] < 0.7 * float(untrained)
     assert report["train_loss"][-1] < report["train_loss"][0]
     assert report["origin_norm"] < 1e-3
@@ -98,8 +98,8 @@ def test_fit_msvf_reduces_the_validation_loss(env, demos):
     assert action.shape == (5, 6) and bool(jnp.all(jnp.abs(action) <= env.action_limit + 1e-6))
 
 
-def _val_targets(demos, report):
-    targets = bc.chart_targets(NAME, *bc.flat_steps(demos, np.asarray(report["val_demos"])))
+def _val_targets(env, demos, report):
+    targets = bc.chart_targets(env, *bc.flat_steps(demos, np.asarray(report["val_demos"])))
     return {k: jnp.asarray(v) for k, v in targets.items()}
 
 
