@@ -1,21 +1,29 @@
-"""Manifold stable vector field (MSVF) policy on SE(3) (Urain, Tateo, Peters, RA-L 2022; METHODS.md §4).
+"""Manifold stable vector field (MSVF) policy on SE(3) (Urain, Tateo, Peters, RA-L 2022; docs/methods.md, MSVF).
 
     pose H, goal H_goal ──Log──> x̂ = Log(H_goal⁻¹ H) ──/scale──> x ──φ──> z ──> ż = −s(z) z / √(‖z‖² + ε²)
     ż ──J_φ⁻¹──> dx ──·scale──> dx̂ ──J_r(x̂), Ad_H──> [ṗ, ω] ──normalise to the limits──> action
 
 - φ is a stack of affine couplings with tanh-bounded log-scales and shifts, zero-initialised (φ = id at
-  init), invertible in closed form. It is centred, φ(x) = c(x) − c(0), so the field's only equilibrium is
-  the goal whatever the weights; the loss still pulls c(0) to 0 (METHODS' SmoothL1(φ(0), 0)) so that the
-  raw stack agrees.
+  init), invertible in closed form. It is centred, φ(x) = c(x) − c(0), so the field's only equilibrium in
+  the chart is the goal whatever the weights; the loss still pulls c(0) to 0 (SmoothL1(φ(0), 0)) so that
+  the raw stack agrees.
 - ‖z‖ is a Lyapunov function: d‖z‖/dt = −s ‖z‖ / √(‖z‖² + ε²) < 0 away from the goal; ε (`softening`)
   turns the constant-speed field of the paper into a linear one near the goal (rate s/ε), so the
   velocity vanishes smoothly there instead of chattering.
 - The chart is divided by a fixed per-group scale (metres and radians are not comparable); a positive
   diagonal map is a diffeomorphism, so stability is unchanged.
+- Masked tasks (`active_axes`, 0/1; box_insertion_2d: x, z, ω_y): every coupling reads only the active
+  coordinates and moves only the active ones, so φ = φ_a × id with φ_a a diffeomorphism of the active
+  subspace. The task's planar poses form a subgroup; with the goal in it, its chart points lie in the
+  active subspace and J_r and Ad keep that subspace, so on planar states z is planar, the field is the
+  pullback of ż through φ_a, and the action mask removes nothing: the guarantee holds on the active
+  subspace. With every axis active the stack is the full SE(3) one.
 - "Normalised" output (seed 002): the velocity is divided by max(1, max_i |a_i| / limit_i), a positive
   scalar, so the direction (and the Lyapunov decrease) is kept and the env's per-axis clip never bites.
-- Chart points whose rotation angle is at π (Log's cut) keep their translation velocity and get no
-  rotation velocity (LieFlows masks them the same way).
+- The SO(3) log chart is cut at rotation angle π, so stability holds in the chart (R⁶), not on SE(3):
+  chart points at the cut keep their translation velocity and get no rotation velocity (LieFlows masks
+  them the same way), so a pose whose rotation reaches angle π stays there, and the cut holds spurious
+  equilibria of the field on SE(3).
 """
 
 from __future__ import annotations
@@ -34,7 +42,8 @@ from rlfd import se3
 # Coupling masks (True: the dimensions a layer conditions on and passes through; the rest it transforms).
 # Translation/rotation splits alternate with mixed ones: with only the former, the translation part is an
 # affine map of itself for a fixed rotation, and a path that curves in x-z (the lift position) could only
-# be shaped through the rotation coordinates.
+# be shaped through the rotation coordinates. Every split leaves box_insertion_2d's axes (x, z, ωy) on both
+# sides, so each layer still acts when the stack is restricted to them.
 COUPLING_MASKS = (
     (True, True, True, False, False, False),  # rotation | translation
     (False, False, False, True, True, True),  # translation | rotation
@@ -60,7 +69,11 @@ class Conditioner(nn.Module):
 
 
 class AffineCoupling(nn.Module):
-    """x_t -> x_t exp(a tanh(s(x_c))) + b tanh(t(x_c)), x_c unchanged: triangular, closed-form inverse."""
+    """x_t -> x_t exp(a tanh(s(x_c))) + b tanh(t(x_c)), x_c unchanged: triangular, closed-form inverse.
+
+    `active` (6,) of 0/1: the conditioner sees only the active coordinates of x_c and only the active ones
+    of x_t move, so the layer is a coupling of the active axes times the identity on the others.
+    """
 
     mask: tuple[bool, ...]
     hidden: int
@@ -72,16 +85,17 @@ class AffineCoupling(nn.Module):
         self._cond, self._trans = np.flatnonzero(mask), np.flatnonzero(~mask)
         self.conditioner = Conditioner(self.hidden, len(self._trans))
 
-    def _scale_shift(self, x_cond: jax.Array) -> tuple[jax.Array, jax.Array]:
-        s, t = self.conditioner(x_cond)
-        return self.log_scale_bound * jnp.tanh(s), self.shift_bound * jnp.tanh(t)
+    def _scale_shift(self, x_cond: jax.Array, active: jax.Array) -> tuple[jax.Array, jax.Array]:
+        s, t = self.conditioner(x_cond * active[self._cond])
+        gate = active[self._trans]
+        return gate * (self.log_scale_bound * jnp.tanh(s)), gate * (self.shift_bound * jnp.tanh(t))
 
-    def __call__(self, x: jax.Array) -> jax.Array:
-        log_scale, shift = self._scale_shift(x[self._cond])
+    def __call__(self, x: jax.Array, active: jax.Array) -> jax.Array:
+        log_scale, shift = self._scale_shift(x[self._cond], active)
         return x.at[self._trans].set(x[self._trans] * jnp.exp(log_scale) + shift)
 
-    def inverse(self, z: jax.Array) -> jax.Array:
-        log_scale, shift = self._scale_shift(z[self._cond])
+    def inverse(self, z: jax.Array, active: jax.Array) -> jax.Array:
+        log_scale, shift = self._scale_shift(z[self._cond], active)
         return z.at[self._trans].set((z[self._trans] - shift) * jnp.exp(-log_scale))
 
 
@@ -100,17 +114,17 @@ class MSVF(nn.Module):
         self.speed_layers = [nn.Dense(self.speed_hidden), nn.Dense(self.speed_hidden), nn.Dense(1)]
 
     def __call__(self, x: jax.Array) -> jax.Array:
-        """The raw coupling stack c(x) (init touches every parameter through `speed` too)."""
-        return self.coupling_stack(x) + 0.0 * self.speed(x)
+        """The raw coupling stack c(x) on all axes (init touches every parameter through `speed` too)."""
+        return self.coupling_stack(x, jnp.ones_like(x)) + 0.0 * self.speed(x)
 
-    def coupling_stack(self, x: jax.Array) -> jax.Array:
+    def coupling_stack(self, x: jax.Array, active: jax.Array) -> jax.Array:
         for layer in self.couplings:
-            x = layer(x)
+            x = layer(x, active)
         return x
 
-    def coupling_stack_inverse(self, z: jax.Array) -> jax.Array:
+    def coupling_stack_inverse(self, z: jax.Array, active: jax.Array) -> jax.Array:
         for layer in reversed(self.couplings):
-            z = layer.inverse(z)
+            z = layer.inverse(z, active)
         return z
 
     def speed(self, z: jax.Array) -> jax.Array:
@@ -127,7 +141,7 @@ class MSVFPolicy:
     net: Any  # flax params of MSVF
     chart_scale: jax.Array  # (6,), m and rad: x = x̂ / chart_scale
     action_limit: jax.Array  # (6,), m/s and rad/s
-    active_axes: jax.Array  # (6,), 1 where the task moves the body (box_insertion_2d: x, z, ωy)
+    active_axes: jax.Array  # (6,) of 0/1, 1 where the task moves the body (box_insertion_2d: x, z, ωy)
     hidden: int = struct.field(pytree_node=False, default=64)
     layers: int = struct.field(pytree_node=False, default=6)
     softening: float = struct.field(pytree_node=False, default=0.2)  # ε: ‖z‖ where the field turns linear
@@ -152,8 +166,9 @@ def init_msvf(key: jax.Array, hidden: int = 64, layers: int = 6, chart_scale: Se
 
 # -------------------------------------------------------------------- the field, pure functions of the policy
 def coupling_stack(policy: MSVFPolicy, x: jax.Array) -> jax.Array:
-    """The raw stack c(x) (c(0) is what the loss's SmoothL1(φ(0), 0) term pulls to zero)."""
-    return policy.module.apply(policy.net, x, method=MSVF.coupling_stack)
+    """The raw stack c(x) on the policy's active axes (c(0) is what the loss's SmoothL1(φ(0), 0) term pulls
+    to zero)."""
+    return policy.module.apply(policy.net, x, policy.active_axes, method=MSVF.coupling_stack)
 
 
 def latent(policy: MSVFPolicy, x: jax.Array) -> jax.Array:
@@ -164,7 +179,7 @@ def latent(policy: MSVFPolicy, x: jax.Array) -> jax.Array:
 def latent_inverse(policy: MSVFPolicy, z: jax.Array) -> jax.Array:
     """x = φ⁻¹(z) in closed form."""
     offset = coupling_stack(policy, jnp.zeros_like(z))
-    return policy.module.apply(policy.net, z + offset, method=MSVF.coupling_stack_inverse)
+    return policy.module.apply(policy.net, z + offset, policy.active_axes, method=MSVF.coupling_stack_inverse)
 
 
 def latent_velocity(policy: MSVFPolicy, z: jax.Array) -> jax.Array:

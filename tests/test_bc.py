@@ -87,8 +87,10 @@ def test_chart_targets_recover_the_actions(env, demos):
 
 
 def test_fit_msvf_reduces_the_validation_loss(env, demos):
-    policy, report = bc.fit_msvf(env, demos, jax.random.PRNGKey(2), epochs=30, hidden=32, layers=4)
-    assert len(report["val_loss"]) == 30 and len(report["train_loss"]) == 30
+    # Seed 002's 60 epochs: the planar field (a pullback through a diffeomorphism of the plane) is still at
+    # 0.8 of the untrained validation loss after 30, at 0.65 after 60.
+    policy, report = bc.fit_msvf(env, demos, jax.random.PRNGKey(2), epochs=60, hidden=32, layers=4)
+    assert len(report["val_loss"]) == 60 and len(report["train_loss"]) == 60
     untrained = bc.msvf_loss(msvf.init_msvf(jax.random.PRNGKey(0), chart_scale=policy.chart_scale,
                                             active_axes=policy.active_axes), _val_targets(demos, report))
     assert report["val_loss"][-1] < 0.7 * float(untrained)

@@ -1,6 +1,7 @@
 """rlfd.msvf: the coupling stack inverts and keeps det J > 0, the field is stable (‖φ‖ falls along every
 rollout and each reaches the goal), the exact pull-back matches finite differences, the output respects
-the limits. Random, non-trivial weights throughout (zero-init is the identity and proves little)."""
+the limits; with box_insertion_2d's axes masked, φ maps the plane to itself and every planar rollout at 25 Hz
+reaches the goal. Random, non-trivial weights throughout (zero-init is the identity and proves little)."""
 
 import math
 
@@ -119,6 +120,54 @@ def test_lyapunov_decrease_on_se3_from_100_poses(mild_policy):
     _assert_lyapunov(np.asarray(latent_norm), np.asarray(chart_norm))
 
 
+PLANAR_AXES = jnp.array([1.0, 0.0, 1.0, 0.0, 1.0, 0.0])  # box_insertion_2d's active axes: x, z, ωy
+
+
+def test_masked_stack_maps_the_active_subspace_to_itself(policy):
+    """With the box's axes φ = φ_a × id: planar chart points have planar latents, the inactive coordinates
+    pass through unchanged, and the pulled-back field has no inactive component on the plane."""
+    pol = policy.replace(active_axes=PLANAR_AXES)
+    inactive = np.flatnonzero(np.asarray(PLANAR_AXES) == 0)
+    x = 1.5 * jax.random.normal(jax.random.PRNGKey(8), (64, 6)) * PLANAR_AXES
+    z = jax.vmap(lambda u: msvf.latent(pol, u))(x)
+    assert float(jnp.max(jnp.abs(z - x))) > 0.3  # far from the identity on the plane
+    np.testing.assert_array_equal(z[:, inactive], 0.0)
+    off_plane = x + jax.random.normal(jax.random.PRNGKey(9), (64, 6)) * (1 - PLANAR_AXES)
+    z_off = jax.vmap(lambda u: msvf.latent(pol, u))(off_plane)
+    np.testing.assert_array_equal(z_off[:, inactive], off_plane[:, inactive])
+    np.testing.assert_array_equal(z_off * PLANAR_AXES, z)
+    dx = jax.vmap(lambda u: msvf.chart_velocity(pol, u))(x)
+    assert float(jnp.max(jnp.abs(dx[:, inactive]))) < 1e-6
+
+
+def test_masked_fields_reach_the_goal_from_planar_starts_at_the_control_rate():
+    """box_insertion_2d's setting: the masked action integrated at 25 Hz from the task's planar starts
+    (x ±0.1 m, 5-13 cm above the goal, ±π/4 about y), 4 draws of weights around the identity (std 0.1),
+    16 episodes each: all 64 end within 1 mm and 0.01 rad of the goal after 400 steps (16 s)."""
+    base = msvf.init_msvf(jax.random.PRNGKey(0), active_axes=PLANAR_AXES)
+    draws = [randomised(base, k) for k in jax.random.split(jax.random.PRNGKey(20), 4)]
+    policies = jax.tree.map(lambda *leaves: jnp.stack(leaves), *draws)
+    k1, k2, k3 = jax.random.split(jax.random.PRNGKey(21), 3)
+    shape = (4, 16)
+    p0 = jnp.stack([jax.random.uniform(k1, shape, minval=-0.1, maxval=0.1), jnp.zeros(shape),
+                    jax.random.uniform(k2, shape, minval=0.05, maxval=0.13)], axis=-1)
+    angle0 = jax.random.uniform(k3, shape, minval=-math.pi / 4, maxval=math.pi / 4)
+
+    def final_error(pol, p, angle, dt=0.04, steps=400):
+        def step(h, _):
+            velocity = msvf.msvf_velocity(pol, h.translation(), h.rotation().as_matrix(), jnp.zeros(3), jnp.eye(3))
+            return se3.integrate_velocity(h, velocity, dt), None
+
+        h0 = se3.pose(p, jaxlie.SO3.from_y_radians(angle).as_matrix())
+        x_hat = jax.lax.scan(step, h0, None, length=steps)[0].log()
+        return jnp.linalg.norm(x_hat[:3]), jnp.linalg.norm(x_hat[3:])
+
+    rollouts = jax.jit(jax.vmap(jax.vmap(final_error, in_axes=(None, 0, 0))))
+    position, rotation = (np.asarray(e) for e in rollouts(policies, p0, angle0))
+    assert np.all(position < 1e-3), (int(np.sum(position >= 1e-3)), float(position.max()))
+    assert np.all(rotation < 1e-2), (int(np.sum(rotation >= 1e-2)), float(rotation.max()))
+
+
 def test_exact_pullback_moves_the_chart_at_the_field_velocity(policy):
     """The action the policy sends changes the chart at the field's dx̂ (central differences, float64)."""
     with enable_x64():
@@ -163,6 +212,11 @@ def test_zero_velocity_at_the_goal_and_jit_vmap(policy):
 
 
 def test_rotation_velocity_is_masked_at_the_chart_cut(policy):
-    r = jaxlie.SO3.exp(jnp.array([0.0, 0.0, math.pi - 1e-5])).as_matrix()
-    action = msvf.msvf_velocity(policy, jnp.array([0.02, 0.0, 0.0]), r, jnp.zeros(3), jnp.eye(3))
-    assert bool(jnp.all(jnp.isfinite(action))) and float(jnp.abs(action[:3]).sum()) > 0
+    """At rotation angle π (π − 1e-5 rounds to π in float32) the action keeps its translation and has no
+    rotation, in full SE(3) (about z) and with the box's axes (about y)."""
+    p = jnp.array([0.02, 0.0, 0.01])
+    for pol, axis in ((policy, 2), (policy.replace(active_axes=PLANAR_AXES), 1)):
+        r = jaxlie.SO3.exp(jnp.zeros(3).at[axis].set(math.pi - 1e-5)).as_matrix()
+        action = msvf.msvf_velocity(pol, p, r, jnp.zeros(3), jnp.eye(3))
+        assert bool(jnp.all(jnp.isfinite(action))) and float(jnp.abs(action[:3]).sum()) > 0
+        np.testing.assert_array_equal(action[3:], 0.0)
