@@ -27,7 +27,7 @@ import numpy as np
 import common
 
 import envs
-from rlfd.priors import bc, msvf, se3
+from rlfd.priors import bases, bc, msvf, se3
 
 
 @dataclasses.dataclass(frozen=True)
@@ -132,7 +132,7 @@ def time_policies(policy: msvf.MSVFPolicy, batch: int, key: jax.Array, env=None)
         **env_step,
         "batch": batch,
         "device": str(jax.devices()[0]),
-        "linear_base_s": _time(vm(lambda a, b, c, d: msvf.linear_velocity(a, b, c, d, gains, policy.action_limit)),
+        "linear_base_s": _time(vm(lambda a, b, c, d: jnp.clip(gains * bases.pose_error(a, b, c, d), -policy.action_limit, policy.action_limit)),
                                p, rotation, p_goal, r_goal),
         "msvf_jacfwd_s": _time(vm(lambda a, b, c, d: msvf.msvf_velocity(policy, a, b, c, d)),
                                p, rotation, p_goal, r_goal),

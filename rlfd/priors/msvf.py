@@ -1,4 +1,4 @@
-"""Manifold stable vector field (MSVF) policy on SE(3) (Urain, Tateo, Peters, RA-L 2022; docs/methods.md, MSVF).
+"""Manifold stable vector field (MSVF) policy on SE(3) (Urain, Tateo, Peters, RA-L 2022; docs/methods.md §4, §5).
 
     pose H, goal H_goal ──Log──> x̂ = Log(H_goal⁻¹ H) ──/scale──> x ──φ──> z ──> ż = −s(z) z / √(‖z‖² + ε²)
     ż ──J_φ⁻¹──> dx ──·scale──> dx̂ ──J_r(x̂), Ad_H──> [ṗ, ω] ──normalise to the limits──> action
@@ -33,7 +33,6 @@ from typing import Any, Sequence
 import flax.linen as nn
 import jax
 import jax.numpy as jnp
-import jaxlie
 import numpy as np
 from flax import struct
 
@@ -220,10 +219,3 @@ def msvf_velocity(policy: MSVFPolicy, p: jax.Array, rotation: jax.Array, p_goal:
     dx_hat = jnp.where(se3.in_chart(x_hat, margin=1e-6), dx_hat, dx_hat.at[3:].set(0.0))
     velocity = se3.chart_velocity_to_velocity(goal, current, dx_hat)
     return normalise_to_limits(velocity, policy.action_limit, policy.active_axes)
-
-
-def linear_velocity(p: jax.Array, rotation: jax.Array, p_goal: jax.Array, rotation_goal: jax.Array,
-                    gains: jax.Array, limit: jax.Array) -> jax.Array:
-    """Seed 002's linear base, clip(K * error): [K_p (p_goal − p), K_r Log(R_goal Rᵀ)], clipped per axis."""
-    omega = jaxlie.SO3.from_matrix(rotation_goal @ rotation.T).log()
-    return jnp.clip(gains * jnp.concatenate([p_goal - p, omega]), -limit, limit)
