@@ -1,18 +1,26 @@
-"""Shared by the insertion task tests: one compiled batch of scripted episodes per task.
+"""Shared by the pose-insertion task tests (peg, gear, RJ-45) and tests/test_envs.py: one compiled batch of
+scripted episodes per task.
 
-MJX compiles slowly on a CPU, so each test module runs a single jitted, vmapped batch in which every
-episode is the task's expert with its own perturbation (a yaw offset, a lateral offset, a limited
-press), or random targets; the tests then check different episodes of the same batch.
+MJX compiles slowly on a CPU, so each task runs a single jitted, vmapped batch in which every episode is
+the task's expert with its own perturbation (a yaw offset, a lateral offset, a limited press), or random
+targets, or the first expert episode again (its key repeated); the tests then check different episodes
+of the same batch. `batch(name)` is cached per process: the modules that read a task's batch share its
+xdist group, so one worker compiles it once.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import functools
+import math
 
 import jax
 import jax.numpy as jnp
 import jaxlie
 import numpy as np
+import pytest
+
+import envs
 
 
 @dataclasses.dataclass(frozen=True)
@@ -25,13 +33,13 @@ class Case:
     press: float | None = None  # m: the target never goes further than this below the seat (None: expert's)
 
 
-def run_cases(env, expert, cases: list[Case], n_steps: int, seed: int = 0) -> dict[str, np.ndarray]:
-    """Runs the cases as one jitted vmapped batch; per-step arrays have shape (len(cases), n_steps)."""
+def run_cases(env, expert, cases: list[Case], n_steps: int, keys: jax.Array) -> dict[str, np.ndarray]:
+    """Runs the cases as one jitted vmapped batch, each from its key; per-step arrays have shape
+    (len(cases), n_steps), the metrics flattened in; "first" and "last" are the episodes' states."""
     is_random = jnp.array([c.random for c in cases])
     yaw = jnp.array([c.yaw_offset for c in cases], jnp.float32)
     xy = jnp.array([c.xy_offset for c in cases], jnp.float32)
     press = jnp.array([expert.press_depth if c.press is None else c.press for c in cases], jnp.float32)
-    keys = jax.random.split(jax.random.PRNGKey(seed), len(cases))
 
     def episode(key, is_random, yaw, xy, press):
         k_env, k_expert, k_random = jax.random.split(key, 3)
@@ -50,13 +58,11 @@ def run_cases(env, expert, cases: list[Case], n_steps: int, seed: int = 0) -> di
             action = jnp.where(is_random, jnp.concatenate([random_pos, random_quat]), jnp.concatenate([pos, quat]))
             s = env.step(s, action)
             out = {
-                "success": s.metrics["success"],
-                "distance": s.metrics["distance"],
-                "contact_force": s.metrics["contact_force"],
-                "nan_resets": s.metrics["nan_resets"],
+                **s.metrics,
+                "metrics": s.metrics,
+                "obs": s.obs,
                 "reward": s.reward,
                 "done": s.done,
-                "obs_finite": jnp.all(jnp.isfinite(s.obs)),
                 "dz": s.data.qpos[2] - s.info["goal_pos"][2],
                 "qpos": s.data.qpos,
             }
@@ -64,10 +70,51 @@ def run_cases(env, expert, cases: list[Case], n_steps: int, seed: int = 0) -> di
 
         (s, _), out = jax.lax.scan(body, (s0, expert.init(k_expert)), jnp.arange(n_steps))
         first = {f"info0_{k}": v for k, v in s0.info.items() if k != "rng"}
-        first.update(obs0=s0.obs, obs_final=s.obs, mocap_quat=s0.data.mocap_quat[0])
+        first.update(obs0=s0.obs, obs_final=s.obs, mocap_quat=s0.data.mocap_quat[0], first=s0, last=s)
         return {**out, **first}
 
     return jax.device_get(jax.jit(jax.vmap(episode))(keys, is_random, yaw, xy, press))
+
+
+TASKS = ("peg_insertion", "gear_insertion", "rj45_insertion")
+N_STEPS = 50  # 2.5 s, the training episode length
+# Every task's batch: the same perturbations of its expert, in groups of episodes.
+CASES = {
+    "expert": [Case()] * 6,
+    "no_press": [Case(press=0.0)] * 2,  # the target never goes below the seat
+    "yaw_90": [Case(yaw_offset=math.pi / 2)],  # turned a quarter
+    "yaw_6": [Case(yaw_offset=math.radians(6.0))],  # beyond what the wrist's compliance turns into the play
+    "yaw_10": [Case(yaw_offset=math.radians(-10.0))],
+    "yaw_180": [Case(yaw_offset=math.pi)],  # turned half
+    "off_axis": [Case(xy_offset=(0.0015, 0.0))],  # 1.5 mm off the receptacle's axis
+    "off_axis_3mm": [Case(xy_offset=(0.003, 0.0))],
+    "random": [Case(random=True)] * 4,
+    "repeat": [Case()],  # the first expert episode again: its key
+}
+
+
+def task_fixtures(name: str):
+    """A task module's module-scoped `env` and `batch` fixtures: bind them to those names."""
+    return (pytest.fixture(scope="module", name="env")(lambda: envs.make(name)),
+            pytest.fixture(scope="module", name="batch")(lambda: batch(name)))
+
+
+@functools.cache
+def batch(name: str) -> dict:
+    """{group: per-episode arrays (and "first"/"last" states)} of the task's CASES, from one jitted,
+    vmapped run; "keys" holds each group's keys."""
+    env = envs.make(name)
+    expert = envs.make_expert(name, env)
+    cases = [c for group in CASES.values() for c in group]
+    keys = np.asarray(jax.random.split(jax.random.PRNGKey(0), len(cases))).copy()
+    keys[-1] = keys[0]  # the repeat is the first expert episode
+    out = run_cases(env, expert, cases, N_STEPS, jnp.asarray(keys))
+    groups, start = {}, 0
+    for group_name, group in CASES.items():
+        rows = slice(start, start + len(group))
+        groups[group_name] = {**jax.tree.map(lambda v: v[rows], out), "keys": keys[rows]}
+        start += len(group)
+    return groups
 
 
 def yaw_of(quat: np.ndarray) -> np.ndarray:
@@ -77,3 +124,58 @@ def yaw_of(quat: np.ndarray) -> np.ndarray:
 
 def wrap(angle: np.ndarray) -> np.ndarray:
     return (angle + np.pi) % (2 * np.pi) - np.pi
+
+
+# ------------------------------------------------------------- checks that gear and RJ-45 share
+def goal_info(batch: dict) -> dict:
+    """Every episode's reset info (info0_*), over the groups."""
+    return {k: np.concatenate([g[k] for g in batch.values()]) for k in batch["expert"] if k.startswith("info0_")}
+
+
+def check_hidden_goal(env, batch: dict, goal_height: float) -> None:
+    """The receptacle is seen through an estimate that is off (within its bound, never exact), and the goal a
+    prior is given lies press_depth below the estimated seat: a target at the seat would not push."""
+    c = env.config
+    info = goal_info(batch)
+    goal, est = info["info0_goal_pos"], info["info0_goal_estimate_pos"]
+    error = np.linalg.norm(est[:, :2] - goal[:, :2], axis=-1)
+    assert error.max() <= c.estimate_xy_error + 1e-6 and error.min() > 0
+    np.testing.assert_allclose(goal[:, 2], goal_height, atol=1e-7)
+    np.testing.assert_allclose(est[:, 2] - goal[:, 2], -c.press_depth, atol=1e-6)
+
+
+def check_expert_seats(batch: dict) -> None:
+    """The expert's part ends on its seat, pressed onto the receptacle."""
+    b = batch["expert"]
+    assert np.abs(b["dz"][:, -1]).max() < 5e-4
+    assert b["contact_force"][:, -1].min() > 2.0
+
+
+def check_stall_without_press(env, batch: dict, stall_height: float) -> None:
+    """Driven to the seated pose but not below it, the part stops `stall_height` short of the seat."""
+    b = batch["no_press"]
+    assert b["success"].sum() == 0
+    np.testing.assert_allclose(b["dz"][:, -1], stall_height, atol=1e-3)
+    assert np.all(b["dz"][:, -1] > env.config.success_tolerance)
+
+
+def check_blocked_off_axis(batch: dict) -> None:
+    """Pushed down (about 10 N) 1.5 mm off the receptacle's axis, the part rests on its end or rim."""
+    b = batch["off_axis"]
+    assert b["success"].sum() == 0
+    assert b["dz"].min() > 0.012, f"the part sank to {b['dz'].min() * 1e3:.2f} mm above the seat"
+    assert b["contact_force"][:, -1].min() > 5.0
+
+
+def check_reward_terms(env, name: str, batch: dict) -> None:
+    """Success is the distance within tolerance; the sparse reward is its indicator alone, the dense one
+    adds the scaled distance."""
+    c = env.config
+    for b in batch.values():
+        np.testing.assert_array_equal(b["success"], (b["distance"] <= c.success_tolerance).astype(np.float32))
+        np.testing.assert_array_equal(b["reward"], b["success"])
+    dense = envs.make(name, dense_reward=True)
+    terms = dense.reward_terms(jnp.array(0.02), jnp.array(0.0))
+    assert set(terms) == {"success", "distance"}
+    np.testing.assert_allclose(float(terms["distance"]), -c.distance_reward_scale * 2.0, rtol=1e-6)
+    assert set(env.reward_terms(jnp.array(0.0), jnp.array(1.0))) == {"success"}

@@ -1,9 +1,10 @@
-"""The variable-friction hand: protocol and shapes in both action modes, the sliding kinematics against
-METHODS §7, friction switching, the expert, rewards on hand-built states, infeasible ends and faults,
-and the categorical PPO head on this env.
+"""The variable-friction hand: shapes in the other action and goal modes, the sliding kinematics against
+METHODS §7, friction switching, the expert in the workspace, rewards on hand-built states, infeasible ends
+and faults, and the categorical PPO head on this env.
 
-MJX compiles slowly on CPU, so every physics test reads the rows of one jitted batched rollout: expert
-and random episodes, hand-built constant-action slides, an infeasible start and a NaN-injected env.
+Shapes, jit, determinism, finiteness and the expert's success in the default modes are tests/test_envs.py's,
+on the same batch: every physics test here reads the rows of one jitted batched rollout
+(tests/finger_helpers.py).
 """
 
 import math
@@ -12,84 +13,31 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from finger_helpers import (EXPERT, INFEASIBLE_ROW, NAN_ROW, ROWS, SLIDE_DOWN_RIGHT, SLIDE_UP_LEFT, SLIDE_UP_RIGHT,
+                            task_fixtures)
 
 import envs
 from envs.friction_finger import (JOINTS, LEFT, RIGHT, FrictionFinger, contact_geometry, flat_configuration,
                                   wrap_quarter)
 
 NAME = "friction_finger"
-N_STEPS = 100
 KINEMATIC_STEPS = 8  # of a constant slide, well inside the workspace
-EXPERT, RANDOM, CONSTANT, NAN_FAULT, INFEASIBLE = 0, 1, 2, 3, 4
-# (mode, action index, flat finger, theta_flat deg, near-edge distance m)
-ROWS = ([(EXPERT, 0, 0, 0.0, 0.0)] * 6 + [(RANDOM, 0, 0, 0.0, 0.0)] * 3
-        + [(CONSTANT, 2, LEFT, 85.0, 0.055),   # left leads, turns up: slides up the right finger
-           (CONSTANT, 3, LEFT, 85.0, 0.055),   # left leads, turns down
-           (CONSTANT, 0, RIGHT, 95.0, 0.055),  # right leads, turns clockwise: slides up the left finger
-           (NAN_FAULT, 2, LEFT, 85.0, 0.055),
-           (INFEASIBLE, 2, LEFT, 85.0, 0.055)])  # the right finger opened 10 deg: no contact
-SLIDE_UP_RIGHT, SLIDE_DOWN_RIGHT, SLIDE_UP_LEFT, NAN_ROW, INFEASIBLE_ROW = range(9, 14)
 METRICS = ("success", "distance", "angle_error", "nan_resets", "infeasible")
 
 
-# The module's fixtures are built once: all its tests run on one xdist worker.
-pytestmark = pytest.mark.xdist_group("friction_finger")
-
-
-@pytest.fixture(scope="module")
-def env():
-    return envs.make(NAME)
-
-
-def hand_built(env, key, flat, theta_flat_deg, d, right_offset=0.0):
-    """A reset's episode (goal, friction) moved to the flat grip (flat, theta_flat, d), at rest."""
-    s = env.reset(key)
-    center, angle, theta_other, _ = flat_configuration(flat, jnp.deg2rad(theta_flat_deg), d)
-    theta = jnp.where(flat == LEFT, jnp.stack([jnp.deg2rad(theta_flat_deg), theta_other]),
-                      jnp.stack([theta_other, jnp.deg2rad(theta_flat_deg)]))
-    theta = theta + jnp.array([0.0, right_offset])
-    return env.state_at(theta, center, angle, {**s.info, "flat_finger": flat})
-
-
-@pytest.fixture(scope="module")
-def rollout(env):
-    expert = envs.make_expert(NAME, env)
-    mode, index, flat, theta_flat, d = (jnp.asarray(np.array(col)) for col in zip(*ROWS))
-
-    def episode(key, mode, index, flat, theta_flat, d):
-        k_act = jax.random.fold_in(key, 1)
-        offset = jnp.where(mode == INFEASIBLE, -math.radians(10.0), 0.0)
-        built = hand_built(env, key, flat, theta_flat, d, offset)
-        s = jax.tree.map(lambda a, b: jnp.where(mode >= CONSTANT, a, b), built, env.reset(key))
-        s = s.replace(data=s.data.replace(qvel=jnp.where(mode == NAN_FAULT, jnp.nan, s.data.qvel)))
-        first = s
-
-        def body(s, k):
-            _, expert_action = expert.act({}, s)
-            random_action = jax.nn.one_hot(jax.random.randint(k, (), 0, 4), 4)
-            action = jnp.select([mode == EXPERT, mode == RANDOM], [expert_action, random_action],
-                                jax.nn.one_hot(index, 4))
-            s = env.step(s, action)
-            return s, (s.data.qpos, s.obs, s.reward, s.done, {m: s.metrics[m] for m in METRICS})
-
-        _, trace = jax.lax.scan(body, s, jax.random.split(k_act, N_STEPS))
-        return first, trace
-
-    keys = jax.random.split(jax.random.PRNGKey(3), len(ROWS))
-    first, trace = jax.jit(jax.vmap(episode))(keys, mode, index, flat, theta_flat, d)
-    return jax.tree.map(np.asarray, first), jax.tree.map(np.asarray, trace)
+env, rollout = task_fixtures()
+pytestmark = pytest.mark.xdist_group(NAME)  # with test_envs.py's checks of the task: one worker builds its batch
 
 
 # -------------------------------------------------------------------- protocol and shapes
-def test_registered_and_kinds():
-    assert NAME in envs.names()
+def test_actions_are_joint_deltas():
     assert envs.action_kind(NAME) == "joint_delta"
-    assert hasattr(envs.default_config(NAME), "dense_reward")
 
 
-@pytest.mark.parametrize("discrete,goal,action_size,obs_size", [(True, "position", 4, 14), (False, "position", 2, 14),
-                                                                 (True, "pose", 4, 16), (False, "pose", 2, 16)])
-def test_shapes(discrete, goal, action_size, obs_size):
+# The default modes (discrete, position: 4 actions, 14 observations) are the conformance test's.
+@pytest.mark.parametrize("discrete,goal,action_size,obs_size", [(False, "position", 2, 14), (True, "pose", 4, 16),
+                                                                 (False, "pose", 2, 16)])
+def test_shapes_in_the_other_modes(discrete, goal, action_size, obs_size):
     env = envs.make(NAME, discrete=discrete, goal=goal)
     assert env.action_size == action_size and env.observation_size == obs_size
     s = jax.eval_shape(env.reset, jax.random.PRNGKey(0))
@@ -126,13 +74,6 @@ def test_reset_samples_valid_grips(env):
 
 
 # -------------------------------------------------------------------- physics
-def test_no_nan_under_random_actions(rollout):
-    _, (q, obs, reward, done, m) = rollout
-    rows = [i for i, r in enumerate(ROWS) if r[0] in (EXPERT, RANDOM)]
-    assert np.isfinite(q[rows]).all() and np.isfinite(obs).all() and np.isfinite(reward).all()
-    assert m["nan_resets"][rows].sum() == 0
-
-
 @pytest.mark.parametrize("row,leader", [(SLIDE_UP_RIGHT, LEFT), (SLIDE_DOWN_RIGHT, LEFT), (SLIDE_UP_LEFT, RIGHT)])
 def test_sliding_follows_the_kinematics(rollout, row, leader):
     """The object turns rigidly with the high-friction leader about its joint, METHODS §7's
@@ -191,11 +132,10 @@ def test_nan_fault_resets_to_last_good_state(rollout):
     np.testing.assert_array_equal(q[NAN_ROW, 0], first.data.qpos[NAN_ROW])
 
 
-def test_expert_reaches_the_goal(rollout):
-    _, (_, _, _, done, m) = rollout
+def test_expert_stays_in_the_workspace(rollout):
+    _, (_, _, _, done, _) = rollout
     rows = [i for i, r in enumerate(ROWS) if r[0] == EXPERT]
-    assert m["success"][rows, -1].sum() >= 5  # measured: 98% over 1000 episodes
-    assert done[rows].sum() == 0  # the expert never leaves the workspace here
+    assert done[rows].sum() == 0  # never driven into a joint limit or out of contact here
 
 
 @pytest.mark.parametrize("flat", [LEFT, RIGHT])
@@ -220,12 +160,6 @@ def test_pose_expert_hands_over_to_the_goal_finger_and_turns_to_the_angle(flat, 
     _, position_action = envs.make_expert(NAME, env).act({}, envs.make(NAME, discrete=discrete).state_at(
         theta, center, angle, {k: v for k, v in far.items()}))
     np.testing.assert_array_equal(np.asarray(action), np.asarray(position_action))
-
-
-def test_random_policy_rarely_succeeds(rollout):
-    _, (_, _, _, _, m) = rollout
-    rows = [i for i, r in enumerate(ROWS) if r[0] == RANDOM]
-    assert m["success"][rows, -1].sum() <= 1
 
 
 # -------------------------------------------------------------------- rewards on hand-built states

@@ -1,8 +1,9 @@
-"""The LRot task: protocol, the three phases (forward and back), the reward's formulas and its no-drop
-constants, the expert, the twist lock's physics, faults.
+"""The LRot task: the three phases (forward and back), the reward's formulas and its no-drop constants,
+the expert's way through the phases, the twist lock's physics, faults.
 
-One jitted batched rollout per module (MJX compiles slowly on CPU): its rows are expert episodes, random
-policies, hand-built constant-action cases and a faulty env, and every physics test reads its rows.
+The physics tests read the rows of the task's batch of episodes (tests/velocity_helpers.py: the expert,
+random policies, a faulty env, hand-built constant-action probes); tests/test_envs.py checks the same
+batch for shapes, jit, determinism, finiteness and the expert's success.
 """
 
 import itertools
@@ -13,98 +14,19 @@ import jax.numpy as jnp
 import jaxlie
 import numpy as np
 import pytest
+from velocity_helpers import check_fault_row, layout, starts, task_fixtures
 
 import envs
 from envs.lrot import (BASE_HEIGHT, CAVITY_X, CAVITY_Y, FOOT_HALF_HEIGHT, PUSH_DISTANCE, ROOF_BOTTOM,
                        SEATED_HEIGHT)
 
 NAME = "lrot"
-N_STEPS = 230
-EXPERT, RANDOM, CONSTANT, FAULT = 0, 1, 2, 3
-ROWS = [EXPERT] * 5 + [RANDOM] * 4 + [FAULT] + [CONSTANT] * 4
-FAULT_ROW, TWIST_AT_OPENING, LIFT_LOCKED, PUSH, ON_ROOF = 9, 10, 11, 12, 13
+ROWS = layout(NAME)[1]
+TWIST_AT_OPENING, LIFT_LOCKED, PUSH, ON_ROOF = (ROWS[k] for k in ("twist_at_opening", "lift_locked", "push",
+                                                                  "on_roof"))
 INSERT_HEIGHT = ROOF_BOTTOM - FOOT_HALF_HEIGHT + 0.001  # the default insert_height_margin
-
-
-# The module's fixtures are built once: all its tests run on one xdist worker.
-pytestmark = pytest.mark.xdist_group("lrot")
-
-
-@pytest.fixture(scope="module")
-def env():
-    return envs.make(NAME)
-
-
-@pytest.fixture(scope="module")
-def expert(env):
-    return envs.make_expert(NAME, env)
-
-
-def _rollout(env, expert, keys, qpos, use_qpos, mode, action):
-    """Batched episodes; each row: its own mode, optional start joint positions and constant action."""
-    limit = env.action_limit
-
-    def episode(key, q, use, md, const):
-        k_exp, k_act = jax.random.split(jax.random.fold_in(key, 1))
-        s = env.reset(key)
-        s = jax.tree.map(lambda a, b: jnp.where(use, a, b), env.with_qpos(s, q), s)
-        s = s.replace(data=s.data.replace(qvel=jnp.where(md == FAULT, jnp.nan, s.data.qvel)))
-        first = s
-
-        def body(carry, t):
-            s, es = carry
-            es, a_expert = expert.act(es, s)
-            a_random = jax.random.uniform(jax.random.fold_in(k_act, t), (6,), minval=-1.5, maxval=1.5) * limit
-            a = jnp.where(md == EXPERT, a_expert, jnp.where(md == RANDOM, a_random, const))
-            s = env.step(s, a)
-            return (s, es), (s.obs, s.reward, s.done, s.metrics, s.info["phase"])
-
-        _, trace = jax.lax.scan(body, (s, expert.init(k_exp)), jnp.arange(N_STEPS))
-        return first, trace
-
-    return jax.vmap(episode)(keys, qpos, use_qpos, mode, action)
-
-
-@pytest.fixture(scope="module")
-def starts(env):
-    """256 fresh episodes; the rollout's rows are the first of them."""
-    keys = jax.random.split(jax.random.PRNGKey(0), 256)
-    return keys, jax.jit(jax.vmap(env.reset))(keys)
-
-
-@pytest.fixture(scope="module")
-def results(env, expert, starts):
-    n = len(ROWS)
-    keys, starts = starts[0][:n], jax.tree.map(lambda v: v[:n], starts[1])
-    hole_pos, hole_quat = np.asarray(starts.info["hole_pos"]), np.asarray(starts.info["hole_quat"])
-    qpos = np.zeros((n, 7), np.float32)
-    qpos[:, 3] = 1.0
-    action = np.zeros((n, 6), np.float32)
-    use = np.zeros(n, bool)
-
-    def at(row, p_hole, yaw):  # hole-frame position (origin: insertion point on the plate) and yaw
-        hole = jaxlie.SO3(hole_quat[row])
-        qpos[row, :3] = hole_pos[row] + np.asarray(hole.apply(jnp.asarray(p_hole, jnp.float32)))
-        qpos[row, 3:] = np.asarray((hole @ jaxlie.SO3.from_z_radians(yaw)).wxyz)
-        use[row] = True
-
-    # Seated under the opening, pointing -y, told to turn +z at full speed: the channel blocks it.
-    at(TWIST_AT_OPENING, [0, 0, SEATED_HEIGHT], -math.pi / 2)
-    action[TWIST_AT_OPENING] = [0, 0, 0, 0, 0, 1.5]
-    # At the goal, turned: pulled straight up at full speed, layer 2 holds it.
-    at(LIFT_LOCKED, [0, PUSH_DISTANCE, SEATED_HEIGHT], 0.0)
-    action[LIFT_LOCKED] = [0, 0, 0.1, 0, 0, 0]
-    # Seated under the opening, pushed along +y at full speed: slides until the shaft meets the slot's end.
-    at(PUSH, [0, 0, SEATED_HEIGHT], -math.pi / 2)
-    action[PUSH] = [0, 0.1, 0, 0, 0, 0]
-    # Over layer 2 beside the opening, pushed down at full speed.
-    at(ON_ROOF, [0.05, 0.05, 0.02], -math.pi / 2)
-    action[ON_ROOF] = [0, 0, -0.1, 0, 0, 0]
-    run = jax.jit(lambda *a: _rollout(env, expert, *a))
-    first, trace = run(keys, jnp.asarray(qpos), jnp.asarray(use), jnp.asarray(ROWS), jnp.asarray(action))
-    return {"first": first, "obs": np.asarray(trace[0]), "reward": np.asarray(trace[1]),
-            "done": np.asarray(trace[2]), "metrics": {k: np.asarray(v) for k, v in trace[3].items()},
-            "phase": np.asarray(trace[4])}
+env, results = task_fixtures(NAME)
+pytestmark = pytest.mark.xdist_group(NAME)  # with test_envs.py's checks of the task: one worker builds its batch
 
 
 @pytest.fixture(scope="module")
@@ -115,10 +37,6 @@ def reward_fn(env):
 @pytest.fixture(scope="module")
 def terms_fn(env):
     return jax.jit(jax.vmap(env.reward_terms))
-
-
-def _rows(kind):
-    return np.array([i for i, m in enumerate(ROWS) if m == kind])
 
 
 def _x(p_hole, yaw, tilt=0.0):
@@ -141,30 +59,24 @@ def _funnel(e, u=10.0, v=1.0, alpha=1e-4):
     return u * e**2 + v * np.log(e**2 + alpha) - v * math.log(alpha)
 
 
-def test_registered_with_config_and_expert(env):
-    assert NAME in envs.names()
+def test_config_and_sizes_are_seed_002s(env, results):
     c = envs.default_config(NAME)
     assert (c.horizon, c.success_pos_tol, c.beta_pos, c.beta_rot, c.beta_joint) == (500, 0.01, 5.0, 10.0, 5.0)
     assert env.action_size == 6 and env.observation_size == 21
+    assert {"success", "distance", "rotation_error", "phase", "contact_force", "nan_resets", "reward_pos",
+            "reward_rot", "reward_joint", "reward_align", "reward_pos_progress", "reward_rot_progress",
+            "reward_phase_offset"} == set(results["first"].metrics)
 
 
-def test_reset_and_step_shapes_under_jit(results):
-    n = len(ROWS)
-    assert results["first"].obs.shape == (n, 21) and results["first"].obs.dtype == jnp.float32
-    assert results["obs"].shape == (n, N_STEPS, 21)
-    assert results["reward"].shape == results["done"].shape == results["phase"].shape == (n, N_STEPS)
-    for k in ["success", "distance", "rotation_error", "phase", "contact_force", "nan_resets", "reward_pos",
-              "reward_rot", "reward_joint", "reward_align", "reward_pos_progress", "reward_rot_progress",
-              "reward_phase_offset"]:
-        assert k in results["first"].metrics and results["metrics"][k].shape == (n, N_STEPS)
-    # The phase is in info, in metrics and, one-hot, at the end of the observation.
+def test_the_phase_is_in_info_metrics_and_obs(results):
+    """info["phase"] (what the rollout records), the phase metric and the observation's one-hot tail."""
     np.testing.assert_array_equal(results["metrics"]["phase"], results["phase"])
     np.testing.assert_array_equal(results["obs"][..., 18:].argmax(-1), results["phase"])
 
 
-def test_start_is_randomised_above_the_plate(env, starts):
+def test_start_is_randomised_above_the_plate(env):
     c = env.config
-    s = starts[1]
+    s = starts(NAME)[1]
     obs = np.asarray(s.obs)
     p = _hole_pos(obs)
     assert np.abs(p[:, :2]).max() <= c.start_xy_range + 1e-6 and p[:, :2].std() > 0.02
@@ -296,10 +208,9 @@ def test_reward_terms_match_their_formulas(env, terms_fn, reward_fn):
     assert bool(aux["success"][0]) and float(reward[0]) == 3.0
 
 
-def test_expert_solves_the_task_through_the_three_phases(results):
-    rows = _rows(EXPERT)
-    success, phase, reward = results["metrics"]["success"][rows], results["phase"][rows], results["reward"][rows]
-    assert success.max(axis=1).min() == 1.0 and (success[:, -1] == 1.0).all()
+def test_expert_goes_through_the_three_phases_in_order(results):
+    rows = ROWS["expert"]
+    phase, reward = results["phase"][rows], results["reward"][rows]
     for ph, r in zip(phase, reward):
         # Insertion, then push, then rotation, in that order ...
         firsts = [np.argmax(ph == k) for k in range(3)]
@@ -307,13 +218,6 @@ def test_expert_solves_the_task_through_the_three_phases(results):
         # ... and each forward switch along the way raises the reward.
         ups = np.nonzero(np.diff(ph) > 0)[0]
         assert (r[ups + 1] > r[ups]).all()
-
-
-def test_random_actions_stay_finite(results):
-    rows = _rows(RANDOM)
-    assert np.isfinite(results["obs"][rows]).all() and np.isfinite(results["reward"][rows]).all()
-    assert results["metrics"]["nan_resets"][rows].sum() == 0
-    assert results["metrics"]["success"][rows].sum() == 0
 
 
 def test_the_twist_lock(results):
@@ -333,9 +237,4 @@ def test_the_twist_lock(results):
 
 
 def test_physics_fault_keeps_the_state_and_ends_the_episode(results):
-    m = results["metrics"]
-    assert m["nan_resets"][FAULT_ROW, 0] == 1 and results["done"][FAULT_ROW, 0] == 1
-    assert np.isfinite(results["obs"][FAULT_ROW]).all() and results["reward"][FAULT_ROW, 0] == 0
-    assert all(np.isfinite(v[FAULT_ROW]).all() for v in m.values())
-    others = [i for i in range(len(ROWS)) if i != FAULT_ROW]
-    assert m["nan_resets"][others].sum() == 0
+    check_fault_row(results)

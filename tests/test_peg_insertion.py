@@ -1,9 +1,14 @@
-"""The peg task: protocol, physics sanity, the hidden hole, the expert, the fault guard, the prior."""
+"""The peg task: the hidden hole, the seated expert, stiff contacts, the fault guard, the prior.
+
+Shapes, jit, determinism, finiteness and the expert's success are tests/test_envs.py's, on the batch of
+scripted episodes (tests/insertion_helpers.py) that the expert and contact tests here read too.
+"""
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from insertion_helpers import task_fixtures
 
 import envs
 from envs.peg_insertion import GOAL_HEIGHT
@@ -11,13 +16,9 @@ from rlfd import priors
 from rlfd.residual import ResidualEnv
 
 
-# The module's fixtures are built once: all its tests run on one xdist worker.
+env, batch = task_fixtures("peg_insertion")
+# The module's fixtures are built once, and the task's batch (read by test_envs.py too) once per worker.
 pytestmark = pytest.mark.xdist_group("peg_insertion")
-
-
-@pytest.fixture(scope="module")
-def env():
-    return envs.make("peg_insertion")
 
 
 @pytest.fixture(scope="module")
@@ -25,36 +26,8 @@ def expert(env):
     return envs.make_expert("peg_insertion", env)
 
 
-def _rollout(env, policy, keys, n_steps):
-    """Batched episodes: policy(state, t, key) -> action. Returns final states and per-step metrics."""
-
-    def episode(key):
-        state = env.reset(key)
-
-        def body(s, t):
-            s = env.step(s, policy(s, t, jax.random.fold_in(key, t)))
-            return s, (s.metrics["success"], s.metrics["nan_resets"], jnp.all(jnp.isfinite(s.obs)))
-
-        return jax.lax.scan(body, state, jnp.arange(n_steps))
-
-    return jax.jit(jax.vmap(episode))(keys)
-
-
-def test_registry_lists_and_rejects_names():
-    assert "peg_insertion" in envs.names()
-    with pytest.raises(ValueError, match="unknown env 'peg'.*valid: .*peg_insertion"):
-        envs.make("peg")
-    with pytest.raises(ValueError, match="unknown config field.*'stifness'.*valid"):
-        envs.make("peg_insertion", stifness=1.0)
-
-
-def test_reset_and_step_shapes_and_hidden_hole(env):
-    state = jax.jit(env.reset)(jax.random.PRNGKey(0))
-    assert state.obs.shape == (env.observation_size,) and state.obs.dtype == jnp.float32
-    assert env.action_size == 7
-    for k in ["success", "distance", "contact_force", "nan_resets"]:
-        assert k in state.metrics
-    states = jax.vmap(env.reset)(jax.random.split(jax.random.PRNGKey(1), 512))
+def test_hidden_hole(env):
+    states = jax.jit(jax.vmap(env.reset))(jax.random.split(jax.random.PRNGKey(1), 512))
     error = np.linalg.norm(np.asarray(states.info["goal_estimate_pos"] - states.info["goal_pos"]), axis=-1)
     c = env.config
     # The estimate is off by up to its bound, and (almost surely) never exact.
@@ -63,59 +36,20 @@ def test_reset_and_step_shapes_and_hidden_hole(env):
     np.testing.assert_allclose(states.info["goal_pos"][:, 2], GOAL_HEIGHT, atol=1e-7)
 
 
-def test_random_actions_stay_finite(env):
-    def random_target(s, t, key):
-        k1, k2 = jax.random.split(key)
-        pos = s.info["goal_estimate_pos"] + jax.random.uniform(k1, (3,), minval=-0.03, maxval=0.05)
-        rot = jax.random.normal(k2, (3,)) * 0.3
-        import jaxlie
-        return jnp.concatenate([pos, jaxlie.SO3.exp(rot).wxyz])
-
-    final, (success, nan, finite) = _rollout(env, random_target, jax.random.split(jax.random.PRNGKey(2), 32), 30)
-    assert bool(jnp.all(finite))
-    assert float(nan.sum()) == 0
-    assert bool(jnp.all(jnp.isfinite(final.data.qpos)))
+def test_expert_seats_the_peg(batch):
+    b = batch["expert"]
+    assert np.abs(b["dz"][:, -1]).max() < 5e-4
+    assert b["contact_force"][:, -1].min() > 0.1  # seated: the peg presses on the bottom of the hole
 
 
-def test_expert_solves_the_task(env, expert):
-    keys = jax.random.split(jax.random.PRNGKey(3), 32)
-
-    def episode(key):
-        k1, k2 = jax.random.split(key)
-        s = env.reset(k1)
-
-        def body(carry, _):
-            s, es = carry
-            es, a = expert.act(es, s)
-            return (env.step(s, a), es), None
-
-        (s, _), _ = jax.lax.scan(body, (s, expert.init(k2)), None, length=60)
-        return s.metrics["success"], s.metrics["contact_force"]
-
-    success, force = jax.jit(jax.vmap(episode))(keys)
-    assert float(success.mean()) >= 0.95
-    assert float(force.mean()) > 0.1  # seated: the peg presses on the bottom of the hole
-
-
-def test_contacts_are_stiff_enough_to_block_a_misaligned_peg(env):
+def test_contacts_are_stiff_enough_to_block_a_misaligned_peg(batch):
     """A peg pushed down 3 mm off the hole's axis must rest on the rim, not sink in."""
-    import jaxlie
-
-    state = env.reset(jax.random.PRNGKey(4))
-    hole = state.data.mocap_pos[0]
-    yaw_quat = state.data.mocap_quat[0]
-    offset = jaxlie.SO3(yaw_quat).apply(jnp.array([0.003, 0.0, 0.0]))
-    start = hole + offset + jnp.array([0.0, 0.0, 0.04])
-    state = state.replace(data=state.data.replace(qpos=jnp.concatenate([start, state.info["goal_quat"]])))
-    target = jnp.concatenate([hole + offset + jnp.array([0.0, 0.0, GOAL_HEIGHT - 0.002]), state.info["goal_quat"]])
-    step = jax.jit(env.step)
-    for _ in range(30):
-        state = step(state, target)
+    b = batch["off_axis_3mm"]
     # Centre of the peg's bottom face; it sits a little low because the peg tilts on the rim's edge.
-    peg_bottom = float(state.data.qpos[2]) - 0.03
+    peg_bottom = b["qpos"][..., 2].min() - 0.03
     assert peg_bottom > -0.001, f"peg sank {peg_bottom * 1e3:.2f} mm past the rim"
-    assert float(state.metrics["success"]) == 0
-    assert float(state.metrics["contact_force"]) > 1.0  # it presses on the rim and the wrench shows it
+    assert b["success"].sum() == 0
+    assert b["contact_force"][:, -1].min() > 1.0  # it presses on the rim and the wrench shows it
 
 
 def test_physics_fault_resets_only_that_env(env):
