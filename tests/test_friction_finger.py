@@ -220,11 +220,15 @@ def test_categorical_distribution():
     np.testing.assert_array_equal(dist.postprocess(onehot), onehot)
 
 
-def test_ppo_update_with_the_categorical_head(env):
-    """Brax's generate_unroll and compute_ppo_loss run with the discrete networks on this env: finite
-    loss, gradients, and a near-uniform first policy (entropy ~ log 4)."""
+def test_ppo_updates_with_the_categorical_head_raise_the_rewarded_actions_probability(env):
+    """Brax's generate_unroll and compute_ppo_loss run with the discrete networks on this env: a near-uniform
+    first policy (entropy ~ log 4), finite loss and gradients, and a few Adam steps on the PPO loss learn
+    what the reward pays for. The rollout's reward is replaced by "took action 0" (discount 0, so each
+    step's advantage is its own reward less the value), a signal whose right update is known: the
+    probability of action 0 on the rollout's observations must rise and the other three fall."""
     import functools
 
+    import optax
     from brax.training import acting
     from brax.training.acme import running_statistics
     from brax.training.agents.ppo import losses as ppo_losses
@@ -240,25 +244,43 @@ def test_ppo_update_with_the_categorical_head(env):
     params = ppo_losses.PPONetworkParams(policy=networks.policy_network.init(k_policy),
                                          value=networks.value_network.init(k_value))
     train_env = VmapEnv(AutoResetEnv(env, 100))
+    optimizer = optax.adam(3e-3)
 
     @jax.jit
     def update():
         normalizer = running_statistics.init_state(jax.ShapeDtypeStruct((env.observation_size,), jnp.float32))
-        state = train_env.reset(jax.random.split(k_env, 8))
+        state = train_env.reset(jax.random.split(k_env, 16))
         normalizer = running_statistics.update(normalizer, state.obs)
         policy = ppo_networks.make_inference_fn(networks)((normalizer, params.policy))
-        _, data = acting.generate_unroll(train_env, state, policy, k_unroll, 6,
+        _, data = acting.generate_unroll(train_env, state, policy, k_unroll, 8,
                                          extra_fields=("truncation", "episode_end", "episode_success"))
+        data = jax.tree.map(lambda x: jnp.swapaxes(x, 0, 1), data)  # [envs, time], as rlfd/ppo.py passes it
+        data = data._replace(reward=data.action[..., 0])
         loss = functools.partial(ppo_losses.compute_ppo_loss, ppo_network=networks, entropy_cost=1e-2,
-                                 discounting=0.97, reward_scaling=1.0, gae_lambda=0.95, clipping_epsilon=0.2,
+                                 discounting=0.0, reward_scaling=1.0, gae_lambda=0.95, clipping_epsilon=0.2,
                                  normalize_advantage=True)
-        (total, metrics), grads = jax.value_and_grad(loss, has_aux=True)(params, normalizer, data, k_loss)
+
+        def sgd_step(carry, key):
+            p, opt_state = carry
+            (total, _), grads = jax.value_and_grad(loss, has_aux=True)(p, normalizer, data, key)
+            updates, opt_state = optimizer.update(grads, opt_state)
+            return (optax.apply_updates(p, updates), opt_state), (total, grads)
+
+        (trained, _), (totals, grads) = jax.lax.scan(sgd_step, (params, optimizer.init(params)),
+                                                     jax.random.split(k_loss, 10))
+
+        def probabilities(p):
+            return jax.nn.softmax(networks.policy_network.apply(normalizer, p.policy, data.observation)).mean((0, 1))
+
         logits = networks.policy_network.apply(normalizer, params.policy, data.observation)
         entropy = networks.parametric_action_distribution.entropy(logits, None).mean()
-        return total, grads, entropy, data.action
+        return totals, grads, entropy, data.action, probabilities(params), probabilities(trained)
 
-    total, grads, entropy, actions = update()
-    assert np.isfinite(float(total))
+    totals, grads, entropy, actions, before, after = update()
+    assert np.isfinite(np.asarray(totals)).all()
     assert all(np.isfinite(np.asarray(g)).all() for g in jax.tree.leaves(grads))
     assert abs(float(entropy) - math.log(4)) < 0.1
     assert set(np.unique(np.asarray(actions).sum(-1))) == {1.0}  # one-hot actions in the rollout
+    before, after = np.asarray(before), np.asarray(after)
+    assert after[0] > before[0] + 0.05, (before, after)
+    assert (after[1:] < before[1:]).all(), (before, after)
