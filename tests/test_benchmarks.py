@@ -1,12 +1,14 @@
 """Smoke test: every benchmark in benchmarks/ runs end to end at a tiny size in a subprocess and writes
-its JSON and PNG. The numbers are not checked (a loaded 2-core CPU makes them noise), only that each
-record holds what its plot and report read."""
+its JSON and PNG. The numbers' values are noise on a loaded 2-core CPU, so they are not compared with
+targets; each record must hold what its plot and report read, its derived numbers must follow from its
+own fields, and its times must fit in the run's."""
 
 import json
 import os
 import pathlib
 import subprocess
 import sys
+import time
 
 import numpy as np
 import pytest
@@ -36,33 +38,100 @@ SLOW = {"compile_time", "profile_iteration"}
 def test_benchmark_runs_and_writes_outputs(name, tmp_path):
     args, stem = CASES[name]
     cmd = [sys.executable, str(ROOT / "benchmarks" / f"{name}.py"), *args, "--out", str(tmp_path)]
+    started = time.perf_counter()
     p = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=600, env=dict(os.environ))
+    wall = time.perf_counter() - started
     assert p.returncode == 0, p.stderr[-3000:]
     record = json.loads((tmp_path / f"{stem}.json").read_text())
     assert (tmp_path / f"{stem}.png").stat().st_size > 0
     assert record["machine"]["device"]
+    # The numbers are noise on a loaded CPU, but they must agree with each other and with the run.
     if name == "scaling":
-        row = record["rows"][0]
-        assert row["raw_physics_steps_per_s"] > 0 and row["raw_compile_s"] > 0
+        _check_scaling(record, wall)
+    if name == "cpu_physics":
+        _check_cpu_physics(record, wall)
     if name == "brax_driver":
-        assert record["single"]["brax"]["final_success"] and record["single"]["ours"]["final_success"]
-        # Brax's compile counted both ways: its epoch alone, and with its evaluator (the same work as ours).
-        brax = record["single"]["brax"]
-        assert brax["compile_with_evaluator_estimate_s"] > brax["compile_estimate_s"]
-        assert record["single"]["targets"]["compile_ratio_with_brax_evaluator (<= 0.5)"] > 0
-        # Throughput counted both ways, each side: training alone (Brax's training/sps) and with evaluations.
-        ours = record["single"]["ours"]
-        assert 0 < ours["env_steps_per_s_with_eval"] < ours["env_steps_per_s"]
-        assert 0 < brax["env_steps_per_s_with_eval"] < brax["env_steps_per_s"]
-        assert record["single"]["targets"]["env_steps_per_s_ratio_with_eval"] > 0
-        # JAX's own compile events: our three programs (each over_seeds' `single`) and Brax's epoch and
-        # evaluator, each side's XLA seconds the sum of its compiles.
-        for side in (ours, brax):
-            events = side["compile_events"]
-            assert events["xla_compile_s"] >= sum(s for _, s in events["xla_compiles"]) > 0
-        assert [n for n, _ in ours["compile_events"]["xla_compiles"]].count("jit(single)") == 3
-        assert any("generate_eval_unroll" in n for n, _ in brax["compile_events"]["xla_compiles"])
-        assert record["single"]["targets"]["compile_ratio_to_brax_compile_events (<= 0.5)"] > 0
+        _check_brax_driver(record["single"], record["args"], wall)
+
+
+def _check_scaling(record: dict, wall: float) -> None:
+    import envs
+
+    (row,) = record["rows"]
+    # The one row asked for (raw column only), for lrot's substeps.
+    n_sub = envs.make("lrot").n_substeps
+    assert (row["env"], row["num_envs"], row["seeds"], row["n_substeps"]) == ("lrot", 4, 1, n_sub)
+    assert set(row) == {"env", "num_envs", "seeds", "n_substeps", "raw_physics_steps_per_s", "raw_compile_s",
+                        "peak_memory_bytes"}
+    # Compiled, then called twice (a warm-up and the 1 repeat), each call 4 envs x 1 control step x n_sub
+    # physics steps: all within the process's wall time.
+    call_s = 4 * n_sub / row["raw_physics_steps_per_s"]
+    assert 0 < row["raw_compile_s"] + 2 * call_s < wall
+
+
+def _check_cpu_physics(record: dict, wall: float) -> None:
+    (row,) = record["raw"]
+    steps = 4 * 4  # envs x physics steps per timed call
+    for physics in ("c", "mjx"):
+        t = row["timings"][physics]
+        assert len(t["times_s"]) == 1 and t["median_s"] == t["times_s"][0]  # one round
+        assert row[f"{physics}_physics_steps_per_s"] == pytest.approx(steps / t["median_s"], rel=1e-9)
+        assert 0 < t["first_call_s"] + t["median_s"] < wall
+    assert row["c_over_mjx"] == pytest.approx(row["c_physics_steps_per_s"] / row["mjx_physics_steps_per_s"], rel=1e-9)
+    # MJX's first call holds its compile: longer than its timed call, which C's (no compile) need not be.
+    assert row["timings"]["mjx"]["first_call_s"] > row["timings"]["mjx"]["median_s"]
+    assert record["env_train"] == [] and "why" not in record  # --no-env-step --no-why
+
+
+def _check_brax_driver(single: dict, args: dict, wall: float) -> None:
+    ours, brax, targets = single["ours"], single["brax"], single["targets"]
+    episodes, chunks = args["eval_episodes"], args["num_evals"]
+    assert ours["env_steps"] == brax["env_steps"] == args["num_timesteps"] == 64
+    # Success rates are whole numbers of the evaluation episodes; ours after each chunk is its seed's.
+    for rate in ours["final_success"] + brax["final_success"] + ours["train_eval_success"]:
+        assert rate * episodes == round(rate * episodes), rate
+    assert ours["train_eval_success"] == [float(np.mean(e)) for e in ours["train_eval_success_per_seed"]]
+    assert len(ours["chunk_s"]) == len(ours["train_s"]) == chunks
+    # Ours: the steady rates are a chunk's env steps over the chunks after the first (training alone, and
+    # with its evaluation); the evaluation is the rest of each chunk; the first evaluation follows the compile.
+    steps_per_chunk = ours["env_steps"] // chunks
+    assert ours["env_steps_per_s"] == pytest.approx(steps_per_chunk * (chunks - 1) / sum(ours["train_s"][1:]))
+    assert ours["env_steps_per_s_with_eval"] == pytest.approx(steps_per_chunk * (chunks - 1) / sum(ours["chunk_s"][1:]))
+    assert ours["eval_s"] == pytest.approx([c - t for c, t in zip(ours["chunk_s"], ours["train_s"])])
+    assert all(e > 0 for e in ours["eval_s"])  # so training alone is the faster rate
+    assert ours["time_to_first_eval_s"] == pytest.approx(ours["compile_s"] + ours["chunk_s"][0])
+    assert ours["compile_s"] + sum(ours["chunk_s"]) <= ours["wall_s"] + 1e-6
+    # Brax: its rate is the median of its epochs' after the first; its compile is counted both ways, its
+    # epoch alone and with its evaluator (the same work as ours), the first epoch less a steady one.
+    assert brax["env_steps_per_s"] == pytest.approx(float(np.median(brax["sps_per_epoch"][1:])))
+    assert brax["compile_estimate_s"] == pytest.approx(brax["epoch_s"][0] - float(np.median(brax["epoch_s"][1:])))
+    assert brax["compile_with_evaluator_estimate_s"] == pytest.approx(
+        brax["compile_estimate_s"] + brax["evaluator_compile_estimate_s"])
+    assert brax["evaluator_compile_estimate_s"] > 0
+    assert brax["time_to_initial_eval_s"] < brax["time_to_first_eval_s"] <= brax["wall_s"]
+    assert ours["wall_s"] + brax["wall_s"] < wall
+    # JAX's own compile events: our three programs (each over_seeds' `single`) and Brax's epoch and
+    # evaluator. Each side's total is its trace, lower and XLA seconds; the XLA seconds hold every compile
+    # listed; compiled in turn (no threads on a CPU), the events fit in the side's wall time.
+    assert ours["compile_threads"] is False
+    for side in (ours, brax):
+        events = side["compile_events"]
+        assert events["total_s"] == pytest.approx(events["trace_s"] + events["lower_s"] + events["xla_compile_s"])
+        assert events["xla_compile_s"] >= sum(s for _, s in events["xla_compiles"]) - 1e-6
+        assert events["total_s"] <= side["wall_s"]
+    assert [n for n, _ in ours["compile_events"]["xla_compiles"]].count("jit(single)") == 3
+    assert any("generate_eval_unroll" in n for n, _ in brax["compile_events"]["xla_compiles"])
+    # The targets are the ratios and differences of those numbers.
+    expected = {
+        "env_steps_per_s_ratio (>= 0.95)": ours["env_steps_per_s"] / brax["env_steps_per_s"],
+        "env_steps_per_s_ratio_with_eval": ours["env_steps_per_s_with_eval"] / brax["env_steps_per_s_with_eval"],
+        "success_ours_minus_brax (>= 0)": ours["final_success"][0] - brax["final_success"][0],
+        "compile_ratio (<= 0.5)": ours["compile_s"] / brax["compile_estimate_s"],
+        "compile_ratio_with_brax_evaluator (<= 0.5)": ours["compile_s"] / brax["compile_with_evaluator_estimate_s"],
+        "compile_ratio_to_brax_compile_events (<= 0.5)": ours["compile_s"] / brax["compile_events"]["total_s"],
+        "time_to_first_eval_ratio": ours["time_to_first_eval_s"] / brax["time_to_first_eval_s"],
+    }
+    assert targets == pytest.approx(expected)
 
 
 def test_task_suite_reads_the_ppo_column_from_a_stopped_run(tmp_path):
