@@ -1,9 +1,10 @@
-"""The variable-friction hand: protocol and shapes in both action modes, the sliding kinematics against
-docs/methods.md §7, friction switching, the expert, rewards on hand-built states, infeasible ends and faults,
-and the categorical PPO head on this env.
+"""The variable-friction hand: shapes in the other action and goal modes, the sliding kinematics against
+docs/methods.md §7, friction switching, the expert in the workspace, rewards on hand-built states,
+infeasible ends and faults, and the categorical PPO head on this env.
 
-MJX compiles slowly on CPU, so every physics test reads the rows of one jitted batched rollout: expert
-and random episodes, hand-built constant-action slides, an infeasible start and a NaN-injected env.
+Shapes, jit, determinism, finiteness and the expert's success in the default modes are tests/test_envs.py's,
+on the same batch: every physics test here reads the rows of one jitted batched rollout
+(tests/finger_helpers.py).
 """
 
 import math
@@ -12,84 +13,31 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from finger_helpers import (EXPERT, INFEASIBLE_ROW, NAN_ROW, ROWS, SLIDE_DOWN_RIGHT, SLIDE_UP_LEFT, SLIDE_UP_RIGHT,
+                            task_fixtures)
 
 import envs
 from envs.friction_finger import (JOINTS, LEFT, RIGHT, FrictionFinger, contact_geometry, flat_configuration,
                                   wrap_quarter)
 
 NAME = "friction_finger"
-N_STEPS = 100
 KINEMATIC_STEPS = 8  # of a constant slide, well inside the workspace
-EXPERT, RANDOM, CONSTANT, NAN_FAULT, INFEASIBLE = 0, 1, 2, 3, 4
-# (mode, action index, flat finger, theta_flat deg, near-edge distance m)
-ROWS = ([(EXPERT, 0, 0, 0.0, 0.0)] * 6 + [(RANDOM, 0, 0, 0.0, 0.0)] * 3
-        + [(CONSTANT, 2, LEFT, 85.0, 0.055),   # left leads, turns up: slides up the right finger
-           (CONSTANT, 3, LEFT, 85.0, 0.055),   # left leads, turns down
-           (CONSTANT, 0, RIGHT, 95.0, 0.055),  # right leads, turns clockwise: slides up the left finger
-           (NAN_FAULT, 2, LEFT, 85.0, 0.055),
-           (INFEASIBLE, 2, LEFT, 85.0, 0.055)])  # the right finger opened 10 deg: no contact
-SLIDE_UP_RIGHT, SLIDE_DOWN_RIGHT, SLIDE_UP_LEFT, NAN_ROW, INFEASIBLE_ROW = range(9, 14)
 METRICS = ("success", "distance", "angle_error", "nan_resets", "infeasible")
 
 
-# The module's fixtures are built once: all its tests run on one xdist worker.
-pytestmark = pytest.mark.xdist_group("friction_finger")
-
-
-@pytest.fixture(scope="module")
-def env():
-    return envs.make(NAME)
-
-
-def hand_built(env, key, flat, theta_flat_deg, d, right_offset=0.0):
-    """A reset's episode (goal, friction) moved to the flat grip (flat, theta_flat, d), at rest."""
-    s = env.reset(key)
-    center, angle, theta_other, _ = flat_configuration(flat, jnp.deg2rad(theta_flat_deg), d)
-    theta = jnp.where(flat == LEFT, jnp.stack([jnp.deg2rad(theta_flat_deg), theta_other]),
-                      jnp.stack([theta_other, jnp.deg2rad(theta_flat_deg)]))
-    theta = theta + jnp.array([0.0, right_offset])
-    return env.state_at(theta, center, angle, {**s.info, "flat_finger": flat})
-
-
-@pytest.fixture(scope="module")
-def rollout(env):
-    expert = envs.make_expert(NAME, env)
-    mode, index, flat, theta_flat, d = (jnp.asarray(np.array(col)) for col in zip(*ROWS))
-
-    def episode(key, mode, index, flat, theta_flat, d):
-        k_act = jax.random.fold_in(key, 1)
-        offset = jnp.where(mode == INFEASIBLE, -math.radians(10.0), 0.0)
-        built = hand_built(env, key, flat, theta_flat, d, offset)
-        s = jax.tree.map(lambda a, b: jnp.where(mode >= CONSTANT, a, b), built, env.reset(key))
-        s = s.replace(data=s.data.replace(qvel=jnp.where(mode == NAN_FAULT, jnp.nan, s.data.qvel)))
-        first = s
-
-        def body(s, k):
-            _, expert_action = expert.act({}, s)
-            random_action = jax.nn.one_hot(jax.random.randint(k, (), 0, 4), 4)
-            action = jnp.select([mode == EXPERT, mode == RANDOM], [expert_action, random_action],
-                                jax.nn.one_hot(index, 4))
-            s = env.step(s, action)
-            return s, (s.data.qpos, s.obs, s.reward, s.done, {m: s.metrics[m] for m in METRICS})
-
-        _, trace = jax.lax.scan(body, s, jax.random.split(k_act, N_STEPS))
-        return first, trace
-
-    keys = jax.random.split(jax.random.PRNGKey(3), len(ROWS))
-    first, trace = jax.jit(jax.vmap(episode))(keys, mode, index, flat, theta_flat, d)
-    return jax.tree.map(np.asarray, first), jax.tree.map(np.asarray, trace)
+env, rollout = task_fixtures()
+pytestmark = pytest.mark.xdist_group(NAME)  # with test_envs.py's checks of the task: one worker builds its batch
 
 
 # -------------------------------------------------------------------- protocol and shapes
-def test_registered_and_kinds():
-    assert NAME in envs.names()
+def test_actions_are_joint_deltas():
     assert envs.action_kind(NAME) == "joint_delta"
-    assert hasattr(envs.default_config(NAME), "dense_reward")
 
 
-@pytest.mark.parametrize("discrete,goal,action_size,obs_size", [(True, "position", 4, 14), (False, "position", 2, 14),
-                                                                 (True, "pose", 4, 16), (False, "pose", 2, 16)])
-def test_shapes(discrete, goal, action_size, obs_size):
+# The default modes (discrete, position: 4 actions, 14 observations) are the conformance test's.
+@pytest.mark.parametrize("discrete,goal,action_size,obs_size", [(False, "position", 2, 14), (True, "pose", 4, 16),
+                                                                 (False, "pose", 2, 16)])
+def test_shapes_in_the_other_modes(discrete, goal, action_size, obs_size):
     env = envs.make(NAME, discrete=discrete, goal=goal)
     assert env.action_size == action_size and env.observation_size == obs_size
     s = jax.eval_shape(env.reset, jax.random.PRNGKey(0))
@@ -126,13 +74,6 @@ def test_reset_samples_valid_grips(env):
 
 
 # -------------------------------------------------------------------- physics
-def test_no_nan_under_random_actions(rollout):
-    _, (q, obs, reward, done, m) = rollout
-    rows = [i for i, r in enumerate(ROWS) if r[0] in (EXPERT, RANDOM)]
-    assert np.isfinite(q[rows]).all() and np.isfinite(obs).all() and np.isfinite(reward).all()
-    assert m["nan_resets"][rows].sum() == 0
-
-
 @pytest.mark.parametrize("row,leader", [(SLIDE_UP_RIGHT, LEFT), (SLIDE_DOWN_RIGHT, LEFT), (SLIDE_UP_LEFT, RIGHT)])
 def test_sliding_follows_the_kinematics(rollout, row, leader):
     """The object turns rigidly with the high-friction leader about its joint, docs/methods.md §7's
@@ -191,11 +132,10 @@ def test_nan_fault_resets_to_last_good_state(rollout):
     np.testing.assert_array_equal(q[NAN_ROW, 0], first.data.qpos[NAN_ROW])
 
 
-def test_expert_reaches_the_goal(rollout):
-    _, (_, _, _, done, m) = rollout
+def test_expert_stays_in_the_workspace(rollout):
+    _, (_, _, _, done, _) = rollout
     rows = [i for i, r in enumerate(ROWS) if r[0] == EXPERT]
-    assert m["success"][rows, -1].sum() >= 5  # measured: 98% over 1000 episodes
-    assert done[rows].sum() == 0  # the expert never leaves the workspace here
+    assert done[rows].sum() == 0  # never driven into a joint limit or out of contact here
 
 
 @pytest.mark.parametrize("flat", [LEFT, RIGHT])
@@ -220,12 +160,6 @@ def test_pose_expert_hands_over_to_the_goal_finger_and_turns_to_the_angle(flat, 
     _, position_action = envs.make_expert(NAME, env).act({}, envs.make(NAME, discrete=discrete).state_at(
         theta, center, angle, {k: v for k, v in far.items()}))
     np.testing.assert_array_equal(np.asarray(action), np.asarray(position_action))
-
-
-def test_random_policy_rarely_succeeds(rollout):
-    _, (_, _, _, _, m) = rollout
-    rows = [i for i, r in enumerate(ROWS) if r[0] == RANDOM]
-    assert m["success"][rows, -1].sum() <= 1
 
 
 # -------------------------------------------------------------------- rewards on hand-built states
@@ -286,11 +220,15 @@ def test_categorical_distribution():
     np.testing.assert_array_equal(dist.postprocess(onehot), onehot)
 
 
-def test_ppo_update_with_the_categorical_head(env):
-    """Brax's generate_unroll and compute_ppo_loss run with the discrete networks on this env: finite
-    loss, gradients, and a near-uniform first policy (entropy ~ log 4)."""
+def test_ppo_updates_with_the_categorical_head_raise_the_rewarded_actions_probability(env):
+    """Brax's generate_unroll and compute_ppo_loss run with the discrete networks on this env: a near-uniform
+    first policy (entropy ~ log 4), finite loss and gradients, and a few Adam steps on the PPO loss learn
+    what the reward pays for. The rollout's reward is replaced by "took action 0" (discount 0, so each
+    step's advantage is its own reward less the value), a signal whose right update is known: the
+    probability of action 0 on the rollout's observations must rise and the other three fall."""
     import functools
 
+    import optax
     from brax.training import acting
     from brax.training.acme import running_statistics
     from brax.training.agents.ppo import losses as ppo_losses
@@ -306,25 +244,43 @@ def test_ppo_update_with_the_categorical_head(env):
     params = ppo_losses.PPONetworkParams(policy=networks.policy_network.init(k_policy),
                                          value=networks.value_network.init(k_value))
     train_env = VmapEnv(AutoResetEnv(env, 100))
+    optimizer = optax.adam(3e-3)
 
     @jax.jit
     def update():
         normalizer = running_statistics.init_state(jax.ShapeDtypeStruct((env.observation_size,), jnp.float32))
-        state = train_env.reset(jax.random.split(k_env, 8))
+        state = train_env.reset(jax.random.split(k_env, 16))
         normalizer = running_statistics.update(normalizer, state.obs)
         policy = ppo_networks.make_inference_fn(networks)((normalizer, params.policy))
-        _, data = acting.generate_unroll(train_env, state, policy, k_unroll, 6,
+        _, data = acting.generate_unroll(train_env, state, policy, k_unroll, 8,
                                          extra_fields=("truncation", "episode_end", "episode_success"))
+        data = jax.tree.map(lambda x: jnp.swapaxes(x, 0, 1), data)  # [envs, time], as rlfd/agents/ppo.py passes it
+        data = data._replace(reward=data.action[..., 0])
         loss = functools.partial(ppo_losses.compute_ppo_loss, ppo_network=networks, entropy_cost=1e-2,
-                                 discounting=0.97, reward_scaling=1.0, gae_lambda=0.95, clipping_epsilon=0.2,
+                                 discounting=0.0, reward_scaling=1.0, gae_lambda=0.95, clipping_epsilon=0.2,
                                  normalize_advantage=True)
-        (total, metrics), grads = jax.value_and_grad(loss, has_aux=True)(params, normalizer, data, k_loss)
+
+        def sgd_step(carry, key):
+            p, opt_state = carry
+            (total, _), grads = jax.value_and_grad(loss, has_aux=True)(p, normalizer, data, key)
+            updates, opt_state = optimizer.update(grads, opt_state)
+            return (optax.apply_updates(p, updates), opt_state), (total, grads)
+
+        (trained, _), (totals, grads) = jax.lax.scan(sgd_step, (params, optimizer.init(params)),
+                                                     jax.random.split(k_loss, 10))
+
+        def probabilities(p):
+            return jax.nn.softmax(networks.policy_network.apply(normalizer, p.policy, data.observation)).mean((0, 1))
+
         logits = networks.policy_network.apply(normalizer, params.policy, data.observation)
         entropy = networks.parametric_action_distribution.entropy(logits, None).mean()
-        return total, grads, entropy, data.action
+        return totals, grads, entropy, data.action, probabilities(params), probabilities(trained)
 
-    total, grads, entropy, actions = update()
-    assert np.isfinite(float(total))
+    totals, grads, entropy, actions, before, after = update()
+    assert np.isfinite(np.asarray(totals)).all()
     assert all(np.isfinite(np.asarray(g)).all() for g in jax.tree.leaves(grads))
     assert abs(float(entropy) - math.log(4)) < 0.1
     assert set(np.unique(np.asarray(actions).sum(-1))) == {1.0}  # one-hot actions in the rollout
+    before, after = np.asarray(before), np.asarray(after)
+    assert after[0] > before[0] + 0.05, (before, after)
+    assert (after[1:] < before[1:]).all(), (before, after)
