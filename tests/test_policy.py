@@ -25,6 +25,15 @@ pytestmark = pytest.mark.xdist_group("tiny_run")
 ROOT = Path(__file__).resolve().parents[1]
 
 
+def _evaluator(env, policy):
+    """`train.py eval`'s evaluation of an exported policy, written as it is there: one program per
+    zero_residual flag, the same compile (JAX's persistent cache) wherever it runs on the same shapes."""
+    from rlfd import evaluation
+
+    length = policy.config.episode_length
+    return jax.jit(lambda keys, zero: evaluation.evaluate(env, policy.act, keys, length, zero), static_argnums=1)
+
+
 def test_exported_policy_acts_exactly_as_the_trained_state(tiny_run):
     results = json.loads((tiny_run / "results.json").read_text())
     policy = load_policy(tiny_run)
@@ -41,6 +50,19 @@ def test_exported_policy_acts_exactly_as_the_trained_state(tiny_run):
     np.testing.assert_array_equal(np.asarray(policy.act(obs)), np.asarray(expected))
     assert np.any(np.asarray(expected) != 0)  # trained: not the zero residual of initialisation
 
+    # On the seed's own evaluation episodes, the exported policy scores what its run recorded for it, and
+    # its prior alone what the run's prior row did.
+    # (As a host array: the restored key is committed to its device, which would compile another program.)
+    keys = np.asarray(jax.random.split(state.eval_key[best], results["eval_episodes"]))
+    evaluate = _evaluator(env, policy)
+    residual, prior = jax.device_get(evaluate(keys, False)), jax.device_get(evaluate(keys, True))
+    last = [json.loads(line) for line in (tiny_run / "metrics.jsonl").read_text().splitlines()][-2:][best]
+    assert last["seed"] == policy.metadata["seed"] and last["chunk"] == policy.config.num_evals - 1
+    assert float(residual["success"]) == policy.metadata["success_rate"] == last["eval_success"]
+    for k, v in residual.items():
+        np.testing.assert_allclose(float(v), last[f"eval_{k}"], rtol=1e-4, atol=1e-6, err_msg=k)
+    assert float(prior["success"]) == results["base_success_rate"][best]
+
 
 def test_eval_command_evaluates_and_writes_a_video(tiny_run, tmp_path, capsys):
     import imageio.v3 as iio
@@ -49,9 +71,18 @@ def test_eval_command_evaluates_and_writes_a_video(tiny_run, tmp_path, capsys):
     args = ["eval", "--checkpoint", str(tiny_run), "--episodes", "8", "--video", str(video),
             "--video-episodes", "2", "--width", "160", "--height", "120", "--out", str(out)]
     assert train.main(args) == 0
-    assert "success" in capsys.readouterr().out
+    printed = capsys.readouterr().out
     r = json.loads(out.read_text())
-    assert r["episodes"] == 8 and 0 <= r["success_rate"] <= 1 and 0 <= r["base_success_rate"] <= 1
+    assert f"success {r['success_rate']:.3f} (prior alone {r['base_success_rate']:.3f}) over 8 episodes" in printed
+    assert r["episodes"] == 8 and r["seed"] == 1000  # the default --seed picks the episodes
+    assert r["success_rate"] == r["metrics"]["success"] and r["base_success_rate"] == r["base_metrics"]["success"]
+    # The numbers are the exported policy's, and its prior's, on the episodes of that seed.
+    policy = load_policy(tiny_run)
+    evaluate = _evaluator(policy.make_env(), policy)
+    keys = jax.random.split(jax.random.PRNGKey(1000), 8)
+    residual, prior = jax.device_get(evaluate(keys, False)), jax.device_get(evaluate(keys, True))
+    assert r["metrics"] == {k: float(v) for k, v in residual.items()}
+    assert r["base_metrics"] == {k: float(v) for k, v in prior.items()}
     frames = iio.imread(video)
     hold = round(0.5 / 0.05)
     assert frames.shape == (2 * (20 + 1 + hold), 120, 160, 3) == (r["video"]["frames"], 120, 160, 3)

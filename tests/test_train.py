@@ -23,8 +23,6 @@ def test_writes_valid_results(tiny_run):
         assert key in r, key
     assert r["env"] == "peg_insertion" and r["seeds"] == [0, 1]
     assert len(r["success_rate"]) == 2 and len(r["base_success_rate"]) == 2
-    assert all(0.0 <= x <= 1.0 for x in r["success_rate"] + r["base_success_rate"])
-    assert r["env_steps"] == 480 and r["env_steps_per_s"] > 0 and r["compile_time_s"] > 0
     assert r["config"]["num_envs"] == 16
     assert json.loads((tiny_run / "config.json").read_text()) == r["config"]  # written before training began
     rows = [json.loads(line) for line in (tiny_run / "metrics.jsonl").read_text().splitlines()]
@@ -34,6 +32,34 @@ def test_writes_valid_results(tiny_run):
     # run from scratch in another process and must end bitwise on these rows.)
     assert (tiny_run / "learning_curve.png").stat().st_size > 10_000
     assert any((tiny_run / "checkpoints").iterdir())
+
+
+def test_reported_numbers_agree_with_each_other_and_the_metrics(tiny_run):
+    """results.json's success is the last evaluation in metrics.jsonl, a count of the evaluation episodes;
+    its summaries, steps and rates follow from its own fields; the exported policy is the best seed's."""
+    r = json.loads((tiny_run / "results.json").read_text())
+    rows = [json.loads(line) for line in (tiny_run / "metrics.jsonl").read_text().splitlines()]
+    episodes, chunks = r["eval_episodes"], r["config"]["num_evals"]
+    assert episodes == 8 and chunks == 3
+    last = {row["seed"]: row for row in rows if row["chunk"] == chunks - 1}
+    assert r["success_rate"] == [last[s]["eval_success"] for s in r["seeds"]]
+    assert r["success_rate_mean"] == pytest.approx(sum(r["success_rate"]) / 2)
+    assert r["success_rate_std"] == pytest.approx(abs(r["success_rate"][0] - r["success_rate"][1]) / 2)
+    # Every evaluation's success rate is a whole number of its episodes.
+    for rate in r["success_rate"] + r["base_success_rate"] + [row["eval_success"] for row in rows]:
+        assert rate * episodes == pytest.approx(round(rate * episodes), abs=1e-6), rate
+    # Each chunk adds the same env steps, up to the run's total; the rates divide what was trained by the time.
+    assert [row["env_steps"] for row in rows] == [r["env_steps"] * (row["chunk"] + 1) // chunks for row in rows]
+    assert r["env_steps"] == 480 and r["env_steps_total"] == 480 * 2
+    assert r["env_steps_per_s"] == pytest.approx(r["env_steps_total"] / r["train_time_s"], rel=0.01)
+    assert r["physics_steps_per_s"] == pytest.approx(20 * r["env_steps_per_s"], rel=1e-3)  # peg: 20 substeps
+    # The wall time holds the compile and the training; the compile holds its programs' lowering and compile.
+    assert r["wall_time_s"] >= r["compile_time_s"] + r["train_time_s"]
+    assert r["compile_time_s"] >= r["compile_timings"]["total_s"] - 0.01
+    policy = json.loads((tiny_run / "policy" / "policy.json").read_text())
+    best = max(range(2), key=lambda j: (r["success_rate"][j], -j))  # ties: the first
+    assert r["policy"]["seed"] == policy["seed"] == r["seeds"][best]
+    assert policy["success_rate"] == r["success_rate"][best] and policy["eval_episodes"] == episodes
 
 
 @pytest.mark.parametrize("args, message", [
