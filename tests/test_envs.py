@@ -36,7 +36,7 @@ EXPERT_SUCCESS = {
 }
 # What the tasks' actions are, and what the code built on them reads of every state's info.
 ACTION_SIZES = {"target_pose": 7, "cartesian_velocity": 6}
-PRIOR_INFO = ("start_pos", "start_quat", "goal_estimate_pos", "goal_estimate_quat", "frame_quat")  # rlfd/priors.py
+PRIOR_INFO = ("start_pos", "start_quat", "goal_estimate_pos", "goal_estimate_quat", "frame_quat")  # rlfd/priors/bases.py
 
 
 def _take(tree, rows):
