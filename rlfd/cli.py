@@ -15,6 +15,8 @@ import os
 import pathlib
 import sys
 
+from rlfd import compile_cache
+
 TRAIN_DESCRIPTION = ("Train a residual policy by PPO on top of a behavioural prior, in one compiled loop. "
                      "Evaluate or film a trained policy with `train.py eval --checkpoint DIR` "
                      "(see `train.py eval --help`).")
@@ -73,6 +75,7 @@ def evaluate(argv: list[str]) -> int:
 
     config = parse(EvalConfig, argv, "train.py eval")
     validate_eval(config)
+    compile_cache.enable(config.compile_cache)  # before the first compile
     try:
         r = evaluate_exported(config)
     except RenderError as e:
@@ -89,9 +92,11 @@ def train(argv: list[str]) -> int:
     from rlfd.training import resumed_config
 
     config = parse(TrainConfig, argv, "train.py", TRAIN_DESCRIPTION)
+    compile_cache.enable(config.compile_cache)  # before the first compile
     resume = bool(config.resume)
-    if resume:  # the saved config, on the devices and processes of this launch
-        launch = {k: getattr(config, k) for k in ("devices", "coordinator", "num_processes", "process_id")}
+    if resume:  # the saved config, on the devices, processes and compile cache of this launch
+        launch = {k: getattr(config, k) for k in ("devices", "coordinator", "num_processes", "process_id",
+                                                  "compile_cache")}
         config = dataclasses.replace(resumed_config(config.resume), **launch)
     validate(config)  # a bad flag is named first, whatever --out holds
     if not resume and (pathlib.Path(config.out) / "checkpoints").is_dir():

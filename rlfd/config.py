@@ -75,6 +75,10 @@ class TrainConfig:
     fast_compile: bool = False
     """GPU: compile the training updates too without XLA's autotuning and Triton GEMMs (the evaluation
     always is): 15-30% less compile, 6-13% slower training (docs/performance.md §5); for short runs."""
+    compile_cache: bool = True
+    """Keep compiled programs in JAX's persistent compilation cache, $XDG_CACHE_HOME/rlfd/jax or
+    ~/.cache/rlfd/jax (JAX_COMPILATION_CACHE_DIR, where set, names another): a later launch of the same
+    config, any seed, loads them instead of compiling. --no-compile-cache: no cache read or written."""
     # PPO (Brax's names).
     unroll_length: int = 20
     num_minibatches: int = 8
@@ -310,6 +314,9 @@ class EvalConfig:
     """Video height, pixels."""
     out: str = ""
     """Write the evaluation as JSON here (default: eval.json in the policy directory)."""
+    compile_cache: bool = True
+    """Keep compiled programs in JAX's persistent compilation cache, as training does (--no-compile-cache:
+    none read or written)."""
 
 
 def validate_eval(c: EvalConfig) -> None:

@@ -23,7 +23,7 @@ import jax.numpy as jnp
 import numpy as np
 
 import envs
-from rlfd import sharding
+from rlfd import compile_cache, sharding
 from rlfd.config import ConfigError, ResolvedConfig, TrainConfig, require_resolved
 
 
@@ -297,6 +297,7 @@ def train(config: ResolvedConfig, progress: bool = True, resume: bool = False) -
         "compile_timings": {k: (round(v, 2) if isinstance(v, float) else {n: round(t, 2) for n, t in v.items()})
                             for k, v in programs["timings"].items()},
         "compiler_options": programs["compiler_options"],
+        "compile_cache": compile_cache.record(),  # on / dir / programs loaded from it and written to it
         "train_time_s": round(train_time, 2),
         "resumed_from_chunk": start if resume else None,
         "env_steps_per_s": round(trained * len(seeds) / max(train_time, 1e-9), 1),
