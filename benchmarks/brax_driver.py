@@ -31,8 +31,8 @@ adds it back in this process only (never in the library).
 from __future__ import annotations
 
 import contextlib
-import json
 import dataclasses
+import json
 import statistics
 import tempfile
 import threading
@@ -41,7 +41,6 @@ from pathlib import Path
 from typing import Literal
 
 import common  # noqa: E402
-
 import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
@@ -50,8 +49,8 @@ from brax.training.agents.ppo import networks as ppo_networks  # noqa: E402
 
 from envs.base import State  # noqa: E402
 from rlfd import evaluation  # noqa: E402
-from rlfd.config import TrainConfig  # noqa: E402
 from rlfd.agents.networks import make_networks  # noqa: E402
+from rlfd.config import TrainConfig  # noqa: E402
 from rlfd.training import Trainer  # noqa: E402
 
 EVAL_KEY = 10_000  # the fresh episodes both final policies are judged on
@@ -96,6 +95,7 @@ class Args:
 def install_jax_shims() -> None:
     """What brax 0.14.2's driver needs from jax that jax >= 0.10 removed (this process only)."""
     if not hasattr(jax, "device_put_replicated"):
+
         def device_put_replicated(x, devices):
             # One copy per device on a leading axis, placed by an identity pmap so it carries the sharding
             # pmap's own outputs have: a plain stacked array made Brax's epoch compile twice (measured).
@@ -125,14 +125,20 @@ class BraxEnv(brax_base.Env):
 
     def reset(self, rng: jax.Array) -> brax_base.State:
         s = self.env.reset(rng)
-        return brax_base.State(pipeline_state=(s.data, s.info), obs=s.obs, reward=s.reward, done=s.done,
-                               metrics=s.metrics, info={})
+        return brax_base.State(
+            pipeline_state=(s.data, s.info), obs=s.obs, reward=s.reward, done=s.done, metrics=s.metrics, info={}
+        )
 
     def step(self, state: brax_base.State, action: jax.Array) -> brax_base.State:
         data, info = state.pipeline_state
         s = self.env.step(State(data, state.obs, state.reward, state.done, state.metrics, info), action)
-        return state.replace(pipeline_state=(s.data, s.info), obs=s.obs, reward=s.reward, done=s.done,
-                             metrics={**state.metrics, **s.metrics})
+        return state.replace(
+            pipeline_state=(s.data, s.info),
+            obs=s.obs,
+            reward=s.reward,
+            done=s.done,
+            metrics={**state.metrics, **s.metrics},
+        )
 
     @property
     def observation_size(self) -> int:
@@ -148,11 +154,20 @@ class BraxEnv(brax_base.Env):
 
 
 def train_config(args: Args, num_timesteps: int, seeds: int = 1) -> TrainConfig:
-    return common.train_config(num_envs=args.num_envs, num_timesteps=num_timesteps, num_evals=args.num_evals,
-                       eval_episodes=args.eval_episodes, num_minibatches=args.num_minibatches,
-                       unroll_length=args.unroll_length, episode_length=args.episode_length, seeds=seeds,
-                       seed=args.seed, fast_compile=args.fast_compile, fixed_starts=args.fixed_starts,
-                       normalizer_start=args.ours_normalizer)
+    return common.train_config(
+        num_envs=args.num_envs,
+        num_timesteps=num_timesteps,
+        num_evals=args.num_evals,
+        eval_episodes=args.eval_episodes,
+        num_minibatches=args.num_minibatches,
+        unroll_length=args.unroll_length,
+        episode_length=args.episode_length,
+        seeds=seeds,
+        seed=args.seed,
+        fast_compile=args.fast_compile,
+        fixed_starts=args.fixed_starts,
+        normalizer_start=args.ours_normalizer,
+    )
 
 
 class CompileLog:
@@ -161,9 +176,11 @@ class CompileLog:
     driver's thread, one program after another, so its sum is a lower bound of its compile wall time;
     ours compiles its programs in parallel threads, so its sum exceeds its wall time."""
 
-    EVENTS = {"/jax/core/compile/jaxpr_trace_duration": "trace_s",
-              "/jax/core/compile/jaxpr_to_mlir_module_duration": "lower_s",
-              "/jax/core/compile/backend_compile_duration": "xla_compile_s"}
+    EVENTS = {
+        "/jax/core/compile/jaxpr_trace_duration": "trace_s",
+        "/jax/core/compile/jaxpr_to_mlir_module_duration": "lower_s",
+        "/jax/core/compile/backend_compile_duration": "xla_compile_s",
+    }
 
     def __init__(self):
         self.record: dict | None = None
@@ -215,8 +232,10 @@ def run_ours(config: TrainConfig, env) -> dict:
         ours = _train_ours(config, env)
     state, ppo = ours.pop("state"), ours.pop("ppo")
     pick = lambda tree, i: jax.tree.map(lambda x: x[i], tree)  # noqa: E731
-    success = [final_success(env, config, pick(state.normalizer, i), pick(state.params.policy, i), ppo.networks)
-               for i in range(config.seeds)]
+    success = [
+        final_success(env, config, pick(state.normalizer, i), pick(state.params.policy, i), ppo.networks)
+        for i in range(config.seeds)
+    ]
     return {**ours, "final_success": success, "compile_events": compiles}
 
 
@@ -244,17 +263,31 @@ def _train_ours(config: TrainConfig, env) -> dict:
         chunk_s.append(time.perf_counter() - t)
     wall = time.perf_counter() - t0
     steps_per_chunk = config.updates_per_eval * config.env_steps_per_update * config.seeds
-    steady = lambda seconds: (steps_per_chunk * (len(seconds) - 1) / sum(seconds[1:])  # noqa: E731
-                              if len(seconds) > 1 else None)
-    return {"state": state, "ppo": ppo, "env_steps": config.total_env_steps, "seeds": config.seeds,
-            "compile_s": compile_s,
-            "compile_threads": programs["threads"], "compile_timings": programs["timings"],
-            "compiler_options": programs["compiler_options"],
-            "time_to_first_eval_s": compile_s + chunk_s[0], "wall_s": wall, "chunk_s": chunk_s,
-            "train_s": train_s, "eval_s": [c - t for c, t in zip(chunk_s, train_s)],
-            "env_steps_per_s": steady(train_s), "env_steps_per_s_with_eval": steady(chunk_s),
-            # The mean over seeds after each chunk (on each seed's own evaluation episodes), and each seed's.
-            "train_eval_success": [float(np.mean(e)) for e in evals], "train_eval_success_per_seed": evals}
+    steady = lambda seconds: (
+        steps_per_chunk * (len(seconds) - 1) / sum(seconds[1:])  # noqa: E731
+        if len(seconds) > 1
+        else None
+    )
+    return {
+        "state": state,
+        "ppo": ppo,
+        "env_steps": config.total_env_steps,
+        "seeds": config.seeds,
+        "compile_s": compile_s,
+        "compile_threads": programs["threads"],
+        "compile_timings": programs["timings"],
+        "compiler_options": programs["compiler_options"],
+        "time_to_first_eval_s": compile_s + chunk_s[0],
+        "wall_s": wall,
+        "chunk_s": chunk_s,
+        "train_s": train_s,
+        "eval_s": [c - t for c, t in zip(chunk_s, train_s)],
+        "env_steps_per_s": steady(train_s),
+        "env_steps_per_s_with_eval": steady(chunk_s),
+        # The mean over seeds after each chunk (on each seed's own evaluation episodes), and each seed's.
+        "train_eval_success": [float(np.mean(e)) for e in evals],
+        "train_eval_success_per_seed": evals,
+    }
 
 
 # ---------------------------------------------------------------------------- Brax
@@ -274,14 +307,29 @@ def run_brax(config: TrainConfig, env, seed: int) -> dict:
     t0 = time.perf_counter()
     with COMPILE_LOG.measure() as compiles:
         _, params, _ = brax_ppo.train(
-            environment=BraxEnv(env), num_timesteps=c.total_env_steps, episode_length=c.episode_length,
-            num_envs=c.num_envs, batch_size=c.num_envs // c.num_minibatches, num_minibatches=c.num_minibatches,
-            unroll_length=c.unroll_length, num_updates_per_batch=c.num_updates_per_batch,
-            learning_rate=c.learning_rate, entropy_cost=c.entropy_cost, discounting=c.discounting,
-            gae_lambda=c.gae_lambda, clipping_epsilon=c.clipping_epsilon, max_grad_norm=c.max_grad_norm,
-            reward_scaling=c.reward_scaling, normalize_observations=True, network_factory=network_factory,
-            seed=seed, num_evals=c.num_evals + 1, num_eval_envs=c.eval_episodes, deterministic_eval=True,
-            progress_fn=lambda step, m: progress.append((time.perf_counter() - t0, int(step), dict(m))))
+            environment=BraxEnv(env),
+            num_timesteps=c.total_env_steps,
+            episode_length=c.episode_length,
+            num_envs=c.num_envs,
+            batch_size=c.num_envs // c.num_minibatches,
+            num_minibatches=c.num_minibatches,
+            unroll_length=c.unroll_length,
+            num_updates_per_batch=c.num_updates_per_batch,
+            learning_rate=c.learning_rate,
+            entropy_cost=c.entropy_cost,
+            discounting=c.discounting,
+            gae_lambda=c.gae_lambda,
+            clipping_epsilon=c.clipping_epsilon,
+            max_grad_norm=c.max_grad_norm,
+            reward_scaling=c.reward_scaling,
+            normalize_observations=True,
+            network_factory=network_factory,
+            seed=seed,
+            num_evals=c.num_evals + 1,
+            num_eval_envs=c.eval_episodes,
+            deterministic_eval=True,
+            progress_fn=lambda step, m: progress.append((time.perf_counter() - t0, int(step), dict(m))),
+        )
     wall = time.perf_counter() - t0
     times = [p[0] for p in progress]
     epochs = [float(p[2]["training/sps"]) for p in progress[1:] if "training/sps" in p[2]]
@@ -292,16 +340,24 @@ def run_brax(config: TrainConfig, env, seed: int) -> dict:
     evaluator_compile = float(times[0] - statistics.median(eval_s)) if eval_s else None
     # With its evaluations: epoch k's steps over the time between progress calls k-1 and k.
     with_eval = [(progress[k][1] - progress[k - 1][1]) / (times[k] - times[k - 1]) for k in range(2, len(times))]
-    return {"env_steps": progress[-1][1], "compile_estimate_s": compile_estimate,
-            "evaluator_compile_estimate_s": evaluator_compile, "eval_s": eval_s,
-            "compile_with_evaluator_estimate_s": (compile_estimate + evaluator_compile
-                                                  if compile_estimate is not None and eval_s else None),
-            "time_to_initial_eval_s": times[0], "time_to_first_eval_s": times[1] if len(times) > 1 else None,
-            "wall_s": wall, "epoch_s": epoch_s.tolist(), "sps_per_epoch": epochs,
-            "env_steps_per_s": statistics.median(epochs[1:]) if len(epochs) > 1 else (epochs or [None])[0],
-            "env_steps_per_s_with_eval": statistics.median(with_eval) if with_eval else None,
-            "final_success": [final_success(env, c, params[0], params[1], networks[-1])],
-            "compile_events": compiles}
+    return {
+        "env_steps": progress[-1][1],
+        "compile_estimate_s": compile_estimate,
+        "evaluator_compile_estimate_s": evaluator_compile,
+        "eval_s": eval_s,
+        "compile_with_evaluator_estimate_s": (
+            compile_estimate + evaluator_compile if compile_estimate is not None and eval_s else None
+        ),
+        "time_to_initial_eval_s": times[0],
+        "time_to_first_eval_s": times[1] if len(times) > 1 else None,
+        "wall_s": wall,
+        "epoch_s": epoch_s.tolist(),
+        "sps_per_epoch": epochs,
+        "env_steps_per_s": statistics.median(epochs[1:]) if len(epochs) > 1 else (epochs or [None])[0],
+        "env_steps_per_s_with_eval": statistics.median(with_eval) if with_eval else None,
+        "final_success": [final_success(env, c, params[0], params[1], networks[-1])],
+        "compile_events": compiles,
+    }
 
 
 # ---------------------------------------------------------------------------- parts
@@ -309,31 +365,52 @@ def part_single(args: Args) -> dict:
     config = train_config(args, args.num_timesteps)
     env = common.residual_env(config, args.physics)
     ours = run_ours(config, env)
-    print(f"ours: compile {ours['compile_s']:.1f} s (threads {ours['compile_threads']}), "
-          f"{ours['env_steps_per_s']:.0f} env steps/s, success {ours['final_success']}", flush=True)
+    print(
+        f"ours: compile {ours['compile_s']:.1f} s (threads {ours['compile_threads']}), "
+        f"{ours['env_steps_per_s']:.0f} env steps/s, success {ours['final_success']}",
+        flush=True,
+    )
     brax = run_brax(config, env, seed=config.seed)
-    print(f"Brax: epoch compile {brax['compile_estimate_s']}, with its evaluator "
-          f"{brax['compile_with_evaluator_estimate_s']}, {brax['env_steps_per_s']:.0f} env steps/s, "
-          f"success {brax['final_success']}", flush=True)
+    print(
+        f"Brax: epoch compile {brax['compile_estimate_s']}, with its evaluator "
+        f"{brax['compile_with_evaluator_estimate_s']}, {brax['env_steps_per_s']:.0f} env steps/s, "
+        f"success {brax['final_success']}",
+        flush=True,
+    )
     for name, d in (("ours", ours), ("Brax", brax)):
         e = d["compile_events"]
-        print(f"{name}'s compile events: trace {e['trace_s']:.1f} s, lower {e['lower_s']:.1f} s, "
-              f"XLA {e['xla_compile_s']:.1f} s; {e['xla_compiles']}", flush=True)
-    return {"ours": ours, "brax": brax, "targets": {
-        "env_steps_per_s_ratio (>= 0.95)": ours["env_steps_per_s"] / brax["env_steps_per_s"],
-        "env_steps_per_s_ratio_with_eval": (ours["env_steps_per_s_with_eval"] / brax["env_steps_per_s_with_eval"]
-                                            if ours["env_steps_per_s_with_eval"] and brax["env_steps_per_s_with_eval"]
-                                            else None),
-        "success_ours_minus_brax (>= 0)": ours["final_success"][0] - brax["final_success"][0],
-        "compile_ratio (<= 0.5)": (ours["compile_s"] / brax["compile_estimate_s"]
-                                   if brax["compile_estimate_s"] else None),
-        "compile_ratio_with_brax_evaluator (<= 0.5)": (ours["compile_s"] / brax["compile_with_evaluator_estimate_s"]
-                                                       if brax["compile_with_evaluator_estimate_s"] else None),
-        # Brax's compile as JAX itself timed it (trace + lower + XLA, every program of its run, its
-        # evaluator's second compile after its first epoch included): a lower bound of its compile wall time.
-        "compile_ratio_to_brax_compile_events (<= 0.5)": (ours["compile_s"] / brax["compile_events"]["total_s"]
-                                                          if brax["compile_events"]["total_s"] else None),
-        "time_to_first_eval_ratio": ours["time_to_first_eval_s"] / brax["time_to_first_eval_s"]}}
+        print(
+            f"{name}'s compile events: trace {e['trace_s']:.1f} s, lower {e['lower_s']:.1f} s, "
+            f"XLA {e['xla_compile_s']:.1f} s; {e['xla_compiles']}",
+            flush=True,
+        )
+    return {
+        "ours": ours,
+        "brax": brax,
+        "targets": {
+            "env_steps_per_s_ratio (>= 0.95)": ours["env_steps_per_s"] / brax["env_steps_per_s"],
+            "env_steps_per_s_ratio_with_eval": (
+                ours["env_steps_per_s_with_eval"] / brax["env_steps_per_s_with_eval"]
+                if ours["env_steps_per_s_with_eval"] and brax["env_steps_per_s_with_eval"]
+                else None
+            ),
+            "success_ours_minus_brax (>= 0)": ours["final_success"][0] - brax["final_success"][0],
+            "compile_ratio (<= 0.5)": (
+                ours["compile_s"] / brax["compile_estimate_s"] if brax["compile_estimate_s"] else None
+            ),
+            "compile_ratio_with_brax_evaluator (<= 0.5)": (
+                ours["compile_s"] / brax["compile_with_evaluator_estimate_s"]
+                if brax["compile_with_evaluator_estimate_s"]
+                else None
+            ),
+            # Brax's compile as JAX itself timed it (trace + lower + XLA, every program of its run, its
+            # evaluator's second compile after its first epoch included): a lower bound of its compile wall time.
+            "compile_ratio_to_brax_compile_events (<= 0.5)": (
+                ours["compile_s"] / brax["compile_events"]["total_s"] if brax["compile_events"]["total_s"] else None
+            ),
+            "time_to_first_eval_ratio": ours["time_to_first_eval_s"] / brax["time_to_first_eval_s"],
+        },
+    }
 
 
 def part_sweep(args: Args) -> dict:
@@ -345,15 +422,23 @@ def part_sweep(args: Args) -> dict:
     if args.sweep_drivers != "brax":
         ours = run_ours(config, env)
         ours["seed_list"] = seed_list
-        print(f"ours, {config.seeds} seeds in one vmap: wall {ours['wall_s']:.1f} s (compile {ours['compile_s']:.1f} s), "
-              f"success {ours['final_success']}", flush=True)
+        print(
+            f"ours, {config.seeds} seeds in one vmap: wall {ours['wall_s']:.1f} s (compile {ours['compile_s']:.1f} s), "
+            f"success {ours['final_success']}",
+            flush=True,
+        )
     single = dataclasses.replace(config, seeds=1)
     brax_runs = []
-    n_brax = 0 if args.sweep_drivers == "ours" else args.sweep_seeds if args.sweep_brax_runs < 0 else args.sweep_brax_runs
+    n_brax = (
+        0 if args.sweep_drivers == "ours" else args.sweep_seeds if args.sweep_brax_runs < 0 else args.sweep_brax_runs
+    )
     for s in (seed_list + [seed_list[-1] + 1 + i for i in range(max(0, n_brax - len(seed_list)))])[:n_brax]:
         brax_runs.append({**run_brax(single, env, seed=s), "seed": s})  # printed as they finish: a run
-        print(f"Brax run {s}: wall {brax_runs[-1]['wall_s']:.1f} s, "  # cut short still shows its part
-              f"success {brax_runs[-1]['final_success']}", flush=True)
+        print(
+            f"Brax run {s}: wall {brax_runs[-1]['wall_s']:.1f} s, "  # cut short still shows its part
+            f"success {brax_runs[-1]['final_success']}",
+            flush=True,
+        )
     # Both walls leave out the final-success evaluation on the shared episodes.
     brax_wall = sum(r["wall_s"] for r in brax_runs)
     targets = {}
@@ -367,14 +452,25 @@ def part_sweep(args: Args) -> dict:
 
 
 # What must match for two sweeps' seeds to pool (the seeds and ours' reset mode may differ).
-POOLED_SETTING = ("num_envs", "num_minibatches", "unroll_length", "episode_length", "eval_episodes", "num_evals",
-                  "physics", "fast_compile")
+POOLED_SETTING = (
+    "num_envs",
+    "num_minibatches",
+    "unroll_length",
+    "episode_length",
+    "eval_episodes",
+    "num_evals",
+    "physics",
+    "fast_compile",
+)
 
 
 def ours_group(args: dict) -> str:
     """Ours' pooled group: its reset mode and normaliser start, the two ways Brax's driver differs."""
-    return ("ours" + ("_fixed_starts" if args.get("fixed_starts") else "")
-            + ("_empty_normalizer" if args.get("ours_normalizer", "prior") == "empty" else ""))
+    return (
+        "ours"
+        + ("_fixed_starts" if args.get("fixed_starts") else "")
+        + ("_empty_normalizer" if args.get("ours_normalizer", "prior") == "empty" else "")
+    )
 
 
 def part_pool(paths: tuple[str, ...]) -> dict:
@@ -389,8 +485,10 @@ def part_pool(paths: tuple[str, ...]) -> dict:
         if "sweep" not in r:
             raise SystemExit(f"{p} has no sweep part (written by --part {r['args']['part']})")
         if setting(r["args"]) != setting(records[0]["args"]):
-            raise SystemExit(f"{p}'s setting {setting(r['args'])} differs from {paths[0]}'s "
-                             f"{setting(records[0]['args'])}: only sweeps of one setting pool")
+            raise SystemExit(
+                f"{p}'s setting {setting(r['args'])} differs from {paths[0]}'s "
+                f"{setting(records[0]['args'])}: only sweeps of one setting pool"
+            )
     groups: dict[str, dict[int, float]] = {"brax": {}}
 
     def add(group: str, seed: int, success: float, path: str) -> None:
@@ -407,16 +505,27 @@ def part_pool(paths: tuple[str, ...]) -> dict:
             add(mode, ours.get("seed_list", [first + j for j in range(len(ours["final_success"]))])[i], success, p)
         for i, run in enumerate(r["sweep"]["brax_runs"]):
             add("brax", run.get("seed", first + i), run["final_success"][0], p)
-    summary = {g: {"seeds": sorted(v), "success": [v[k] for k in sorted(v)],
-                   "mean": float(np.mean(list(v.values()))) if v else None} for g, v in groups.items()}
+    summary = {
+        g: {
+            "seeds": sorted(v),
+            "success": [v[k] for k in sorted(v)],
+            "mean": float(np.mean(list(v.values()))) if v else None,
+        }
+        for g, v in groups.items()
+    }
     targets = {}
     for g in sorted(summary):
         if g != "brax" and summary["brax"]["success"]:
             diff = success_difference(summary[g]["success"], summary["brax"]["success"])
             targets[g] = {k.replace("ours", g, 1): v for k, v in diff.items()}
     devices = sorted({r.get("machine", {}).get("device", "?") for r in records})
-    return {"sources": list(paths), "devices": devices, "env_steps": setting(records[0]["args"])[1], "groups": summary,
-            "targets": targets}
+    return {
+        "sources": list(paths),
+        "devices": devices,
+        "env_steps": setting(records[0]["args"])[1],
+        "groups": summary,
+        "targets": targets,
+    }
 
 
 def success_difference(ours: list[float], brax: list[float]) -> dict:
@@ -424,19 +533,24 @@ def success_difference(ours: list[float], brax: list[float]) -> dict:
     spread) and Welch's p: the success target is the difference at least 0, which one seed per side
     cannot show."""
     w = common.welch(ours, brax)
-    return {"success_mean_ours_minus_brax (>= 0)": w["difference"],
-            "success_difference_standard_error": w["standard_error"], "welch_p_value": w["p_value"]}
+    return {
+        "success_mean_ours_minus_brax (>= 0)": w["difference"],
+        "success_difference_standard_error": w["standard_error"],
+        "welch_p_value": w["p_value"],
+    }
 
 
 def plot_pool(record: dict, path: Path) -> None:
     """Every seed's final success by driver (dots), with each group's mean and its standard error."""
     plt = common.pyplot()
     names = sorted(g for g in record["groups"] if g != "brax") + ["brax"]
-    label = lambda g: "Brax" if g == "brax" else g.replace("ours_", "ours\n").replace("_", " ").replace(" empty", "\nempty")  # noqa: E731
+    label = lambda g: (
+        "Brax" if g == "brax" else g.replace("ours_", "ours\n").replace("_", " ").replace(" empty", "\nempty")
+    )  # noqa: E731
     groups = [(g, label(g)) for g in names if record["groups"][g]["success"]]
     fig, ax = plt.subplots(figsize=(2.2 * len(groups) + 1.5, 4))
     rng = np.random.default_rng(0)
-    for x, (g, label) in enumerate(groups):
+    for x, (g, _label) in enumerate(groups):
         y = np.asarray(record["groups"][g]["success"])
         ax.scatter(x + rng.uniform(-0.12, 0.12, y.size), y, s=18, alpha=0.6, color=f"C{x}")
         se = y.std(ddof=1) / np.sqrt(y.size) if y.size > 1 else 0.0
@@ -445,8 +559,10 @@ def plot_pool(record: dict, path: Path) -> None:
     ax.set_xticks(range(len(groups)), [label for _, label in groups])
     ax.set_xlim(-0.5, len(groups) - 0.2)
     ax.set_ylabel("final success (fresh episodes)")
-    ax.set_title(f"{', '.join(record['devices'])}: final success after {record['env_steps'] / 1e6:.1f}M env steps "
-                 f"per seed, mean ± standard error")
+    ax.set_title(
+        f"{', '.join(record['devices'])}: final success after {record['env_steps'] / 1e6:.1f}M env steps "
+        f"per seed, mean ± standard error"
+    )
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)
@@ -463,26 +579,52 @@ def plot(record: dict, path: Path) -> None:
         ax = axes[i]
         kinds = [("env_steps_per_s", "training alone"), ("env_steps_per_s_with_eval", "with evaluations")]
         for j, (key, label) in enumerate(kinds):
-            ax.bar(np.arange(2) + 0.4 * j - 0.2, [s["ours"].get(key) or 0, s["brax"].get(key) or 0], 0.4,
-                   label=label, color=["C0", "C1"], alpha=1.0 - 0.45 * j, hatch="//" if j else None)
+            ax.bar(
+                np.arange(2) + 0.4 * j - 0.2,
+                [s["ours"].get(key) or 0, s["brax"].get(key) or 0],
+                0.4,
+                label=label,
+                color=["C0", "C1"],
+                alpha=1.0 - 0.45 * j,
+                hatch="//" if j else None,
+            )
         ax.set_xticks(np.arange(2), ["ours", "Brax"])
         ax.legend(loc="lower center")
         ax.set_ylabel("env steps / s (steady)")
         ax.set_title("one seed")
         ax = axes[i + 1]
         x = np.arange(3)
-        ax.bar(x - 0.2, [s["ours"]["compile_s"], s["ours"]["time_to_first_eval_s"], s["ours"]["wall_s"]], 0.4,
-               label="ours")
-        ax.bar(x + 0.2, [s["brax"]["compile_estimate_s"] or 0, s["brax"]["time_to_first_eval_s"] or 0,
-                         s["brax"]["wall_s"]], 0.4, label="Brax")
+        ax.bar(
+            x - 0.2, [s["ours"]["compile_s"], s["ours"]["time_to_first_eval_s"], s["ours"]["wall_s"]], 0.4, label="ours"
+        )
+        ax.bar(
+            x + 0.2,
+            [s["brax"]["compile_estimate_s"] or 0, s["brax"]["time_to_first_eval_s"] or 0, s["brax"]["wall_s"]],
+            0.4,
+            label="Brax",
+        )
         if s["brax"].get("evaluator_compile_estimate_s"):  # stacked on its epoch's compile
-            ax.bar(x[:1] + 0.2, [s["brax"]["evaluator_compile_estimate_s"]], 0.4,
-                   bottom=[s["brax"]["compile_estimate_s"] or 0], color="C1", alpha=0.5, hatch="//",
-                   label="Brax's evaluator, env reset, init")
+            ax.bar(
+                x[:1] + 0.2,
+                [s["brax"]["evaluator_compile_estimate_s"]],
+                0.4,
+                bottom=[s["brax"]["compile_estimate_s"] or 0],
+                color="C1",
+                alpha=0.5,
+                hatch="//",
+                label="Brax's evaluator, env reset, init",
+            )
         events = s["brax"].get("compile_events")
         if events:  # what JAX itself timed compiling in Brax's run: trace + lower + XLA
-            ax.scatter(x[:1] + 0.2, [events["total_s"]], marker="_", s=900, color="k", zorder=3,
-                       label="Brax's compile events (JAX)")
+            ax.scatter(
+                x[:1] + 0.2,
+                [events["total_s"]],
+                marker="_",
+                s=900,
+                color="k",
+                zorder=3,
+                label="Brax's compile events (JAX)",
+            )
         ax.set_xticks(x, ["compile", "to first eval", "whole run"])
         ax.set_ylabel("s")
         ax.set_title(f"success ours {s['ours']['final_success'][0]:.2f}, Brax {s['brax']['final_success'][0]:.2f}")
@@ -494,8 +636,10 @@ def plot(record: dict, path: Path) -> None:
         # A one-driver sweep (--sweep-drivers) plots its driver alone.
         drivers = ([("ours (vmap)", s["ours"]["wall_s"], s["ours"]["final_success"])] if s["ours"] else []) + (
             [("Brax (sequential)", s["brax_wall_s"], [r["final_success"][0] for r in s["brax_runs"]])]
-            if s["brax_runs"] else [])
-        ax.bar([d[0] for d in drivers], [d[1] for d in drivers], color=["C0", "C1"][:len(drivers)])
+            if s["brax_runs"]
+            else []
+        )
+        ax.bar([d[0] for d in drivers], [d[1] for d in drivers], color=["C0", "C1"][: len(drivers)])
         ax.set_ylabel("s")
         ax.set_title(f"{s['ours']['seeds'] if s['ours'] else len(s['brax_runs'])} seeds, wall time")
         ax = axes[i + 1]
@@ -503,8 +647,10 @@ def plot(record: dict, path: Path) -> None:
         ax.set_ylabel("final success")
         ax.set_title("mean " + ", ".join(f"{d[0].split()[0]} {np.mean(d[2]):.3f}" for d in drivers))
     physics = record["args"].get("physics", "mjx")  # records before the flag existed ran MJX
-    fig.suptitle(f"{record['machine']['device']}: our loop vs Brax's ppo.train, {record['args']['num_envs']} envs, "
-                 f"{'MuJoCo C' if physics == 'c' else 'MJX'} physics")
+    fig.suptitle(
+        f"{record['machine']['device']}: our loop vs Brax's ppo.train, {record['args']['num_envs']} envs, "
+        f"{'MuJoCo C' if physics == 'c' else 'MJX'} physics"
+    )
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)
@@ -515,8 +661,12 @@ def main(args: Args) -> None:
     COMPILE_LOG = COMPILE_LOG or CompileLog()
     if args.part == "pool":  # no training: the sweeps' records only
         record = part_pool(args.pool)
-        print(json.dumps({"targets": record["targets"], "means": {g: v["mean"] for g, v in record["groups"].items()}},
-                         indent=1), flush=True)
+        print(
+            json.dumps(
+                {"targets": record["targets"], "means": {g: v["mean"] for g, v in record["groups"].items()}}, indent=1
+            ),
+            flush=True,
+        )
         common.write_json(Path(args.out), "brax_driver_pool", record)
         plot_pool(record, Path(args.out) / "brax_driver_pool.png")
         print(f"wrote {Path(args.out) / 'brax_driver_pool'}.json and .png")

@@ -10,7 +10,8 @@ import pathlib
 import statistics
 import time
 import warnings
-from typing import Any, Callable
+from collections.abc import Callable
+from typing import Any
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 
@@ -22,10 +23,15 @@ def machine() -> dict:
     device = jax.devices()[0]
     import mujoco
 
-    return {"device": f"{device.platform}:{device.device_kind}", "device_count": jax.device_count(),
-            "jax_version": jax.__version__, "mujoco_version": mujoco.__version__, "cpu_count": os.cpu_count(),
-            "load_average_1min": round(os.getloadavg()[0], 2),
-            "time_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())}
+    return {
+        "device": f"{device.platform}:{device.device_kind}",
+        "device_count": jax.device_count(),
+        "jax_version": jax.__version__,
+        "mujoco_version": mujoco.__version__,
+        "cpu_count": os.cpu_count(),
+        "load_average_1min": round(os.getloadavg()[0], 2),
+        "time_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+    }
 
 
 def peak_memory_bytes() -> int | None:
@@ -52,8 +58,10 @@ def interleaved(variants: dict[str, Callable[[], Any]], rounds: int) -> dict[str
     for _ in range(rounds):
         for name, f in variants.items():
             times[name].append(time_call(f))
-    return {name: {"first_call_s": first[name], "times_s": times[name], "median_s": statistics.median(times[name])}
-            for name in variants}
+    return {
+        name: {"first_call_s": first[name], "times_s": times[name], "median_s": statistics.median(times[name])}
+        for name in variants
+    }
 
 
 def welch(a, b) -> dict:

@@ -19,13 +19,23 @@ import json
 from pathlib import Path
 
 import common  # noqa: E402
-
 import numpy as np  # noqa: E402
 import tyro  # noqa: E402
 
 # Config fields that say where or how a run was launched, not what it trained.
-NOT_THE_SETTING = ("out", "resume", "coordinator", "num_processes", "process_id", "devices", "tensorboard",
-                   "seed", "seeds", "num_evals", "num_timesteps")
+NOT_THE_SETTING = (
+    "out",
+    "resume",
+    "coordinator",
+    "num_processes",
+    "process_id",
+    "devices",
+    "tensorboard",
+    "seed",
+    "seeds",
+    "num_evals",
+    "num_timesteps",
+)
 MUST_MATCH = ("env", "eval_episodes", "episode_length")
 
 
@@ -67,13 +77,21 @@ def load_run(path: Path) -> dict:
     complete = sorted(c for c, seen in by_chunk.items() if len(seen) == len(seeds))
     if not complete:
         raise SystemExit(f"{path}: no evaluation that every seed reached yet")
-    return {"path": str(path), "config": config, "seeds": seeds, "finished": results_path.is_file(),
-            "chunks": {c: by_chunk[c] for c in complete}, "base_success": base, "device": device}
+    return {
+        "path": str(path),
+        "config": config,
+        "seeds": seeds,
+        "finished": results_path.is_file(),
+        "chunks": {c: by_chunk[c] for c in complete},
+        "base_success": base,
+        "device": device,
+    }
 
 
 def default_label(run: dict, reference: dict) -> str:
-    differs = [f"{k}={v}" for k, v in run["config"].items()
-               if k not in NOT_THE_SETTING and reference["config"].get(k) != v]
+    differs = [
+        f"{k}={v}" for k, v in run["config"].items() if k not in NOT_THE_SETTING and reference["config"].get(k) != v
+    ]
     return ", ".join(differs) or "as the first"
 
 
@@ -90,29 +108,47 @@ def compare(paths: tuple[str, ...], labels: tuple[str, ...] = ()) -> dict:
     for run in runs[1:]:
         for key in MUST_MATCH:
             if run["config"].get(key) != reference["config"].get(key):
-                raise SystemExit(f"{run['path']} has {key}={run['config'].get(key)!r} but {reference['path']} has "
-                                 f"{reference['config'].get(key)!r}: only runs of one task and evaluation compare")
+                raise SystemExit(
+                    f"{run['path']} has {key}={run['config'].get(key)!r} but {reference['path']} has "
+                    f"{reference['config'].get(key)!r}: only runs of one task and evaluation compare"
+                )
     chunk = min(max(run["chunks"]) for run in runs)
     steps = {run["path"]: next(iter(run["chunks"][chunk].values()))["env_steps"] for run in runs}
     if len(set(steps.values())) > 1:
-        raise SystemExit(f"the runs reach different env steps at evaluation {chunk}: {steps}; compare runs of "
-                         f"one batch and evaluation schedule")
+        raise SystemExit(
+            f"the runs reach different env steps at evaluation {chunk}: {steps}; compare runs of "
+            f"one batch and evaluation schedule"
+        )
     names = list(labels) or ["reference"] + [default_label(r, reference) for r in runs[1:]]
-    record = {"reference": reference["path"], "env": reference["config"]["env"], "chunk": chunk,
-              "env_steps": steps[reference["path"]], "devices": sorted({r["device"] for r in runs}), "runs": []}
+    record = {
+        "reference": reference["path"],
+        "env": reference["config"]["env"],
+        "chunk": chunk,
+        "env_steps": steps[reference["path"]],
+        "devices": sorted({r["device"] for r in runs}),
+        "runs": [],
+    }
     for name, run in zip(names, runs):
         at = run["chunks"][chunk]
         success = np.asarray([at[s]["eval_success"] for s in run["seeds"]])
         curve_chunks = [c for c in run["chunks"] if c <= chunk]
-        entry = {"label": name, "path": run["path"], "finished": run["finished"], "seeds": run["seeds"],
-                 "success": success.tolist(), "mean": float(success.mean()), "median": float(np.median(success)),
-                 "standard_error": float(success.std(ddof=1) / np.sqrt(success.size)) if success.size > 1 else None,
-                 "base_success_mean": None if run["base_success"] is None else float(np.mean(run["base_success"])),
-                 "curve_env_steps": [next(iter(run["chunks"][c].values()))["env_steps"] for c in curve_chunks],
-                 "curve_success": [[run["chunks"][c][s]["eval_success"] for c in curve_chunks] for s in run["seeds"]]}
+        entry = {
+            "label": name,
+            "path": run["path"],
+            "finished": run["finished"],
+            "seeds": run["seeds"],
+            "success": success.tolist(),
+            "mean": float(success.mean()),
+            "median": float(np.median(success)),
+            "standard_error": float(success.std(ddof=1) / np.sqrt(success.size)) if success.size > 1 else None,
+            "base_success_mean": None if run["base_success"] is None else float(np.mean(run["base_success"])),
+            "curve_env_steps": [next(iter(run["chunks"][c].values()))["env_steps"] for c in curve_chunks],
+            "curve_success": [[run["chunks"][c][s]["eval_success"] for c in curve_chunks] for s in run["seeds"]],
+        }
         if run is not reference:
-            entry["minus_reference"] = common.welch(entry["success"], [
-                reference["chunks"][chunk][s]["eval_success"] for s in reference["seeds"]])
+            entry["minus_reference"] = common.welch(
+                entry["success"], [reference["chunks"][chunk][s]["eval_success"] for s in reference["seeds"]]
+            )
         record["runs"].append(entry)
     return record
 
@@ -128,12 +164,13 @@ def plot(record: dict, path: Path) -> None:
         text = f"{run['mean']:.3f} (n={y.size})"
         if "minus_reference" in run:
             d = run["minus_reference"]
-            text += f"\n{d['difference']:+.3f}" + (f" ± {d['standard_error']:.3f}, p={d['p_value']:.2f}"
-                                                   if d["standard_error"] is not None else "")
+            text += f"\n{d['difference']:+.3f}" + (
+                f" ± {d['standard_error']:.3f}, p={d['p_value']:.2f}" if d["standard_error"] is not None else ""
+            )
         ax_seeds.annotate(text, (i + 0.3, run["mean"]), fontsize=8, va="center")
         curves = np.asarray(run["curve_success"])
         n = curves.shape[0]  # seeds
-        steps = np.asarray(run["curve_env_steps"][:curves.shape[1]])
+        steps = np.asarray(run["curve_env_steps"][: curves.shape[1]])
         mean = curves.mean(0)
         se = curves.std(0, ddof=1) / np.sqrt(n) if n > 1 else np.zeros_like(mean)
         ax_curve.plot(steps, mean, marker="o", ms=3, color=f"C{i}", label=f"{run['label']} (n={n})")
@@ -150,8 +187,10 @@ def plot(record: dict, path: Path) -> None:
     ax_curve.set_title("mean over seeds ± standard error")
     ax_curve.legend(fontsize=8)
     devices = [d for d in record["devices"] if d != "?"]  # a stopped run has no results.json to name it
-    fig.suptitle(f"{record['env']}, success at {record['env_steps'] / 1e6:.2f}M env steps per seed"
-                 + (f", {', '.join(devices)}" if devices else ""))
+    fig.suptitle(
+        f"{record['env']}, success at {record['env_steps'] / 1e6:.2f}M env steps per seed"
+        + (f", {', '.join(devices)}" if devices else "")
+    )
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)
@@ -161,8 +200,10 @@ def main(args: Args) -> None:
     record = compare(args.runs, args.labels)
     print(f"{record['env']}: success at evaluation {record['chunk']} ({record['env_steps']:,} env steps per seed)")
     for run in record["runs"]:
-        line = (f"{run['label']}: {run['mean']:.3f} mean, {run['median']:.3f} median over {len(run['seeds'])} seeds"
-                f"{'' if run['finished'] else ' (stopped)'}")
+        line = (
+            f"{run['label']}: {run['mean']:.3f} mean, {run['median']:.3f} median over {len(run['seeds'])} seeds"
+            f"{'' if run['finished'] else ' (stopped)'}"
+        )
         if "minus_reference" in run:
             d = run["minus_reference"]
             line += f"; minus reference {d['difference']:+.3f}"

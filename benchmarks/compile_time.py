@@ -27,14 +27,13 @@ import time
 from pathlib import Path
 
 import common  # noqa: E402
-
 import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 from brax.training import acting  # noqa: E402
 
 from envs.base import mjx  # noqa: E402
-from rlfd.agents.ppo import PPO  # noqa: E402
 from rlfd import sharding  # noqa: E402
+from rlfd.agents.ppo import PPO  # noqa: E402
 from rlfd.training import compile_programs, over_seeds  # noqa: E402
 
 jax.config.update("jax_enable_compilation_cache", False)  # measure compiles, not cache loads
@@ -95,8 +94,10 @@ def options(args: Args) -> dict | None:
     except json.JSONDecodeError as e:
         raise SystemExit(f"--compiler-options {args.compiler_options!r}: not JSON ({e})") from None
     if not isinstance(parsed, dict) or not all(isinstance(v, dict) for v in parsed.values()):
-        raise SystemExit(f"--compiler-options {args.compiler_options!r}: must map program names to dicts "
-                         "of XLA options, e.g. '{\"evaluate\": {\"xla_gpu_autotune_level\": 0}}'")
+        raise SystemExit(
+            f"--compiler-options {args.compiler_options!r}: must map program names to dicts "
+            'of XLA options, e.g. \'{"evaluate": {"xla_gpu_autotune_level": 0}}\''
+        )
     return parsed
 
 
@@ -114,42 +115,63 @@ def measure(args: Args, env_name: str, physics: str) -> dict:
     mesh = sharding.make_mesh(1, args.seeds)  # what train.py builds on one device
     ppo = PPO(config, env, mesh)
     keys = jnp.stack([jax.random.PRNGKey(s) for s in range(args.seeds)])
-    row: dict = {"env": env_name, "base": config.base, "physics": physics, "seeds": args.seeds,
-                 "num_envs": args.num_envs, "pieces": {}}
+    row: dict = {
+        "env": env_name,
+        "base": config.base,
+        "physics": physics,
+        "seeds": args.seeds,
+        "num_envs": args.num_envs,
+        "pieces": {},
+    }
     if args.pieces:
         state = jax.jit(over_seeds(ppo.init, args.seeds))(keys)
         one = jax.tree.map(lambda x: x[0], state)  # one seed's state, for the pieces
         pieces = row["pieces"]
         if physics == "mjx":
-            pieces["mjx_step"] = lower_compile(jax.vmap(mjx.step, in_axes=(None, 0)), env.env.mjx_model,
-                                               one.env_state.data)
+            pieces["mjx_step"] = lower_compile(
+                jax.vmap(mjx.step, in_axes=(None, 0)), env.env.mjx_model, one.env_state.data
+            )
         zeros = jnp.zeros((args.num_envs, env.action_size))
         pieces["env_step"] = lower_compile(lambda s: ppo.train_env.step(s, zeros), one.env_state)
         policy = lambda s: ppo.make_policy((s.normalizer, s.params.policy))  # noqa: E731
         pieces["unroll"] = lower_compile(
-            lambda s: acting.generate_unroll(ppo.train_env, s.env_state, policy(s), s.key, config.unroll_length,
-                                             extra_fields=("truncation", "episode_end", "episode_success")), one)
+            lambda s: acting.generate_unroll(
+                ppo.train_env,
+                s.env_state,
+                policy(s),
+                s.key,
+                config.unroll_length,
+                extra_fields=("truncation", "episode_end", "episode_success"),
+            ),
+            one,
+        )
         pieces["update"] = lower_compile(ppo.update, one)
         pieces["evaluate"] = lower_compile(ppo.evaluate, one)
     # a run's own path (rlfd.training.compile_programs): the three programs traced and lowered in turn, then
     # compiled one after another; with --compile-threads also in parallel threads.
     if args.sequential:
-        sequential = compile_programs(ppo, args.seeds, mesh, keys, threads=False,
-                                      compiler_options=options(args))["timings"]
+        sequential = compile_programs(ppo, args.seeds, mesh, keys, threads=False, compiler_options=options(args))[
+            "timings"
+        ]
         row["train_py_lower_s"] = sequential["lower_s"]
-        row["train_py_programs"] = {name: {"compile_s": t}
-                                    for name, t in sequential["compile_s_per_program"].items()}
+        row["train_py_programs"] = {name: {"compile_s": t} for name, t in sequential["compile_s_per_program"].items()}
         row["train_py_compile_s"] = sequential["total_s"]
-        print(f"{env_name} ({physics}): train.py's programs one after another {sequential['total_s']:.1f} s "
-              f"(lower {sequential['lower_s']:.1f} s)", flush=True)
+        print(
+            f"{env_name} ({physics}): train.py's programs one after another {sequential['total_s']:.1f} s "
+            f"(lower {sequential['lower_s']:.1f} s)",
+            flush=True,
+        )
     if args.compile_threads:
         programs = compile_programs(ppo, args.seeds, mesh, keys, threads=True, compiler_options=options(args))
         threaded = programs["timings"]
         row["train_py_threads"] = threaded
         row["train_py_compiler_options"] = programs["compiler_options"]
         row["train_py_compile_threads_s"] = threaded["total_s"]
-        print(f"{env_name} ({physics}): train.py's programs in threads {threaded['total_s']:.1f} s "
-              f"(lower {threaded['lower_s']:.1f} s, {threaded['compile_s_per_program']})", flush=True)
+        print(
+            f"{env_name} ({physics}): train.py's programs in threads {threaded['total_s']:.1f} s "
+            f"(lower {threaded['lower_s']:.1f} s, {threaded['compile_s_per_program']})",
+            flush=True,
+        )
         if args.sequential:
             row["threads_over_sequential"] = threaded["total_s"] / sequential["total_s"]
     return row
@@ -182,11 +204,23 @@ def xla_flag_variants(args: Args) -> dict:
     out = {}
     for name in args.xla_variants:
         flags = XLA_FLAG_VARIANTS[name]
-        cmd = [sys.executable, __file__, "--update-only", "--envs", args.envs[0], "--physics", args.physics[0],
-               "--num-envs", str(args.num_envs)]
+        cmd = [
+            sys.executable,
+            __file__,
+            "--update-only",
+            "--envs",
+            args.envs[0],
+            "--physics",
+            args.physics[0],
+            "--num-envs",
+            str(args.num_envs),
+        ]
         p = subprocess.run(cmd, env={**os.environ, "XLA_FLAGS": flags}, capture_output=True, text=True)
-        out[name] = (json.loads(p.stdout.strip().splitlines()[-1]) if p.returncode == 0
-                     else {"failed": p.stderr.strip().splitlines()[-1][:300]})
+        out[name] = (
+            json.loads(p.stdout.strip().splitlines()[-1])
+            if p.returncode == 0
+            else {"failed": p.stderr.strip().splitlines()[-1][:300]}
+        )
         out[name]["flags"] = flags
         out[name]["load_average_1min"] = common.machine()["load_average_1min"]
         print(name, json.dumps(out[name]), flush=True)
@@ -231,8 +265,10 @@ def plot(record: dict, path: Path) -> None:
 def main(args: Args) -> None:
     unknown = sorted(set(args.xla_variants) - set(XLA_FLAG_VARIANTS))
     if unknown or "default" not in args.xla_variants:
-        raise SystemExit(f"--xla-variants {list(args.xla_variants)}: must include 'default' and name only "
-                         f"{sorted(XLA_FLAG_VARIANTS)} (unknown: {unknown})")
+        raise SystemExit(
+            f"--xla-variants {list(args.xla_variants)}: must include 'default' and name only "
+            f"{sorted(XLA_FLAG_VARIANTS)} (unknown: {unknown})"
+        )
     from rlfd.config import ConfigError, validate
 
     for env_name in args.envs:

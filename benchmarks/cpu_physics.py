@@ -24,7 +24,6 @@ import sys
 from pathlib import Path
 
 import common  # noqa: E402
-
 import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 import mujoco  # noqa: E402
@@ -64,9 +63,11 @@ class Args:
 def resting_states(env, num_envs: int, settle_steps: int = 200):
     """Reset states stepped open-loop until the peg rests (on the rim, a wall or in the hole)."""
     states = jax.jit(jax.vmap(env.reset))(jax.random.split(jax.random.PRNGKey(0), num_envs))
-    settle = jax.jit(lambda d: jax.lax.scan(
-        lambda d, _: (jax.vmap(mjx.step, in_axes=(None, 0))(env.mjx_model, d), None), d, None,
-        length=settle_steps)[0])
+    settle = jax.jit(
+        lambda d: jax.lax.scan(
+            lambda d, _: (jax.vmap(mjx.step, in_axes=(None, 0))(env.mjx_model, d), None), d, None, length=settle_steps
+        )[0]
+    )
     return settle(states.data)
 
 
@@ -81,13 +82,25 @@ def c_raw(mj_model: mujoco.MjModel, data, steps: int):
     runner = rollout.Rollout(nthread=nthread)
     datas = [mujoco.MjData(mj_model) for _ in range(nthread)]
     spec = mujoco.mjtState.mjSTATE_MOCAP_POS | mujoco.mjtState.mjSTATE_MOCAP_QUAT
-    state0 = np.concatenate([np.asarray(data.time, np.float64)[:, None], np.asarray(data.qpos, np.float64),
-                             np.asarray(data.qvel, np.float64)], axis=1)
-    control = np.concatenate([np.asarray(data.mocap_pos, np.float64).reshape(len(state0), -1),
-                              np.asarray(data.mocap_quat, np.float64).reshape(len(state0), -1)], axis=1)[:, None]
+    state0 = np.concatenate(
+        [
+            np.asarray(data.time, np.float64)[:, None],
+            np.asarray(data.qpos, np.float64),
+            np.asarray(data.qvel, np.float64),
+        ],
+        axis=1,
+    )
+    control = np.concatenate(
+        [
+            np.asarray(data.mocap_pos, np.float64).reshape(len(state0), -1),
+            np.asarray(data.mocap_quat, np.float64).reshape(len(state0), -1),
+        ],
+        axis=1,
+    )[:, None]
     out = np.zeros((len(state0), steps, state0.shape[1]))
-    return runner, lambda: runner.rollout(mj_model, datas, state0, control, control_spec=int(spec), nstep=steps,
-                                          state=out)
+    return runner, lambda: runner.rollout(
+        mj_model, datas, state0, control, control_spec=int(spec), nstep=steps, state=out
+    )
 
 
 def measure_raw(args: Args, env, num_envs: int) -> dict:
@@ -99,9 +112,13 @@ def measure_raw(args: Args, env, num_envs: int) -> dict:
     finally:
         runner.close()
     steps = num_envs * args.physics_steps
-    return {"num_envs": num_envs, "c_physics_steps_per_s": steps / t["c"]["median_s"],
-            "mjx_physics_steps_per_s": steps / t["mjx"]["median_s"],
-            "c_over_mjx": t["mjx"]["median_s"] / t["c"]["median_s"], "timings": t}
+    return {
+        "num_envs": num_envs,
+        "c_physics_steps_per_s": steps / t["c"]["median_s"],
+        "mjx_physics_steps_per_s": steps / t["mjx"]["median_s"],
+        "c_over_mjx": t["mjx"]["median_s"] / t["c"]["median_s"],
+        "timings": t,
+    }
 
 
 def measure_env_and_train(args: Args, num_envs: int) -> dict:
@@ -117,14 +134,17 @@ def measure_env_and_train(args: Args, num_envs: int) -> dict:
         train_env = VmapEnv(AutoResetEnv(env, config.episode_length))
         state = jax.jit(train_env.reset)(jax.random.split(jax.random.PRNGKey(1), num_envs))
         zeros = jnp.zeros((num_envs, env.action_size))
-        run = jax.jit(lambda s, e=train_env: jax.lax.scan(lambda s, _: (e.step(s, zeros), None), s, None,
-                                                          length=args.control_steps)[0])
-        env_calls[physics] = (lambda r=run, s=state: r(s))
+        run = jax.jit(
+            lambda s, e=train_env: jax.lax.scan(
+                lambda s, _: (e.step(s, zeros), None), s, None, length=args.control_steps
+            )[0]
+        )
+        env_calls[physics] = lambda r=run, s=state: r(s)
         if args.training:
             ppo = PPO(config, env)
             tstate = jax.jit(ppo.init)(jax.random.PRNGKey(2))
             update = jax.jit(ppo.update)
-            train_calls[physics] = (lambda u=update, s=tstate: u(s)[0].env_steps)
+            train_calls[physics] = lambda u=update, s=tstate: u(s)[0].env_steps
     t = common.interleaved(env_calls, args.rounds)
     for physics in env_calls:
         row[f"env_{physics}_physics_steps_per_s"] = num_envs * args.control_steps * n_sub / t[physics]["median_s"]
@@ -159,7 +179,7 @@ def mjx_breakdown(env, num_envs: int, rounds: int) -> dict:
         "forward (+velocity, solver)": lambda d: forward(m, d),
         "step (+implicit integrator)": lambda d: mjx.step(m, d),
     }
-    calls = {name: (lambda f=jax.jit(jax.vmap(fn)): f(data)) for name, fn in prefixes.items()}
+    calls = {name: (lambda f=jax.jit(jax.vmap(fn)): f(data)) for name, fn in prefixes.items()}  # noqa: B008 (one jit per prefix)
     t = common.interleaved(calls, rounds)
     cumulative = {name: t[name]["median_s"] for name in prefixes}
     names = list(prefixes)
@@ -175,12 +195,18 @@ def mjx_breakdown(env, num_envs: int, rounds: int) -> dict:
         mujoco.mj_forward(env.mj_model, cd)
         ncon_c.append(cd.ncon)
         nefc_c.append(cd.nefc)
-    return {"num_envs": num_envs, "seconds_per_call": cumulative, "stage_seconds": stages,
-            "stage_fraction": {k: v / cumulative[names[-1]] for k, v in stages.items()},
-            "mjx_contact_slots": int(d._impl.contact.dist.shape[0]) if hasattr(d, "_impl") else None,
-            "mjx_constraint_rows": int(d._impl.efc_J.shape[0]) if hasattr(d, "_impl") else None,
-            "c_active_contacts_mean": float(np.mean(ncon_c)), "c_active_contacts_max": int(np.max(ncon_c)),
-            "c_constraint_rows_mean": float(np.mean(nefc_c)), "c_constraint_rows_max": int(np.max(nefc_c))}
+    return {
+        "num_envs": num_envs,
+        "seconds_per_call": cumulative,
+        "stage_seconds": stages,
+        "stage_fraction": {k: v / cumulative[names[-1]] for k, v in stages.items()},
+        "mjx_contact_slots": int(d._impl.contact.dist.shape[0]) if hasattr(d, "_impl") else None,
+        "mjx_constraint_rows": int(d._impl.efc_J.shape[0]) if hasattr(d, "_impl") else None,
+        "c_active_contacts_mean": float(np.mean(ncon_c)),
+        "c_active_contacts_max": int(np.max(ncon_c)),
+        "c_constraint_rows_mean": float(np.mean(nefc_c)),
+        "c_constraint_rows_max": int(np.max(nefc_c)),
+    }
 
 
 def solver_settings(env, num_envs: int, steps: int, rounds: int) -> list[dict]:
@@ -191,7 +217,7 @@ def solver_settings(env, num_envs: int, steps: int, rounds: int) -> list[dict]:
         mj_model = _copy_model(env.mj_model)
         mj_model.opt.iterations, mj_model.opt.ls_iterations = iterations, ls_iterations
         f = mjx_raw(mjx.put_model(mj_model), steps)
-        calls[f"{iterations}/{ls_iterations}"] = (lambda f=f: f(data))
+        calls[f"{iterations}/{ls_iterations}"] = lambda f=f: f(data)
     t = common.interleaved(calls, rounds)
     for name, r in t.items():
         rows.append({"iterations/ls_iterations": name, "mjx_physics_steps_per_s": num_envs * steps / r["median_s"]})
@@ -210,8 +236,19 @@ def xla_flags(args: Args, num_envs: int, repeats: int = 1) -> dict:
     for _ in range(repeats):
         for name, flags in XLA_FLAG_VARIANTS.items():
             env = {**os.environ, "XLA_FLAGS": flags}
-            cmd = [sys.executable, __file__, "--raw-mjx-only", "--num-envs", str(num_envs), "--env", args.env,
-                   "--physics-steps", str(args.physics_steps), "--rounds", str(args.rounds)]
+            cmd = [
+                sys.executable,
+                __file__,
+                "--raw-mjx-only",
+                "--num-envs",
+                str(num_envs),
+                "--env",
+                args.env,
+                "--physics-steps",
+                str(args.physics_steps),
+                "--rounds",
+                str(args.rounds),
+            ]
             p = subprocess.run(cmd, env=env, capture_output=True, text=True)
             if p.returncode == 0:
                 results[name].append(json.loads(p.stdout.strip().splitlines()[-1])["mjx_physics_steps_per_s"])
@@ -231,14 +268,23 @@ def plot(record: dict, path: Path) -> None:
         for key, label in [("c_physics_steps_per_s", "C raw"), ("mjx_physics_steps_per_s", "MJX raw")]:
             labels.append(f"{label}\n{n}")
             values.append(raw[key])
-        for key, label in [("env_mjx_physics_steps_per_s", "env MJX"), ("env_c_physics_steps_per_s", "env C"),
-                           ("train_mjx_physics_steps_per_s", "train MJX"),
-                           ("train_c_physics_steps_per_s", "train C")]:
+        for key, label in [
+            ("env_mjx_physics_steps_per_s", "env MJX"),
+            ("env_c_physics_steps_per_s", "env C"),
+            ("train_mjx_physics_steps_per_s", "train MJX"),
+            ("train_c_physics_steps_per_s", "train C"),
+        ]:
             if key in rest:
                 labels.append(f"{label}\n{n}")
                 values.append(rest[key])
-    ax.bar(range(len(values)), values, color=["C0" if "C" in lab.split()[0] or lab.startswith("env C") or
-                                              lab.startswith("train C") else "C1" for lab in labels])
+    ax.bar(
+        range(len(values)),
+        values,
+        color=[
+            "C0" if "C" in lab.split()[0] or lab.startswith("env C") or lab.startswith("train C") else "C1"
+            for lab in labels
+        ],
+    )
     ax.set_xticks(range(len(values)), labels, fontsize=7)
     ax.set_ylabel("physics steps / s")
     ax.set_title(f"{record['env']} on {record['machine']['device']} ({record['machine']['cpu_count']} cores)")
@@ -261,8 +307,13 @@ def main(args: Args) -> None:
         t = common.interleaved({"mjx": lambda: f(data)}, args.rounds)
         print(json.dumps({"mjx_physics_steps_per_s": args.num_envs[0] * args.physics_steps / t["mjx"]["median_s"]}))
         return
-    record: dict = {"env": args.env, "args": dataclasses.asdict(args), "machine": common.machine(),
-                    "raw": [], "env_train": []}
+    record: dict = {
+        "env": args.env,
+        "args": dataclasses.asdict(args),
+        "machine": common.machine(),
+        "raw": [],
+        "env_train": [],
+    }
     for n in args.num_envs:
         row = measure_raw(args, env, n)
         record["raw"].append(row)
@@ -277,9 +328,11 @@ def main(args: Args) -> None:
         print(json.dumps({k: v for k, v in row.items() if not k.endswith("timings")}), flush=True)
     if args.why:
         n = args.num_envs[0]
-        record["why"] = {"breakdown": mjx_breakdown(env, n, args.rounds),
-                         "solver_settings": solver_settings(env, n, args.physics_steps, args.rounds),
-                         "xla_flags": xla_flags(args, n)}
+        record["why"] = {
+            "breakdown": mjx_breakdown(env, n, args.rounds),
+            "solver_settings": solver_settings(env, n, args.physics_steps, args.rounds),
+            "xla_flags": xla_flags(args, n),
+        }
         print(json.dumps(record["why"]), flush=True)
     record["machine_after"] = common.machine()
     out = Path(args.out)

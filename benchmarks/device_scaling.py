@@ -16,16 +16,14 @@ import json
 import time
 from pathlib import Path
 
-
+import common
 import jax
 import numpy as np
 
-import common
-
 from rlfd import sharding
+from rlfd.agents.ppo import PPO
 from rlfd.config import TrainConfig, resolve
 from rlfd.experiment import build_env
-from rlfd.agents.ppo import PPO
 from rlfd.training import over_seeds
 
 
@@ -51,15 +49,25 @@ class Args:
 
 def measure(args: Args, n_devices: int) -> dict:
     num_envs = args.num_envs * (n_devices if args.per_device else 1)
-    config = resolve(TrainConfig(env=args.env, num_envs=num_envs, seeds=args.seeds, devices=n_devices,
-                         num_minibatches=args.num_minibatches, unroll_length=args.unroll_length,
-                         episode_length=args.episode_length, num_timesteps=num_envs * args.unroll_length))
+    config = resolve(
+        TrainConfig(
+            env=args.env,
+            num_envs=num_envs,
+            seeds=args.seeds,
+            devices=n_devices,
+            num_minibatches=args.num_minibatches,
+            unroll_length=args.unroll_length,
+            episode_length=args.episode_length,
+            num_timesteps=num_envs * args.unroll_length,
+        )
+    )
     sharding.validate_devices(config, jax.device_count(), jax.process_count())
     env, _ = build_env(config)
     mesh = sharding.make_mesh(n_devices, args.seeds)
     ppo = PPO(config, env, mesh)
-    keys = sharding.put(np.stack([np.asarray(jax.random.PRNGKey(s)) for s in range(args.seeds)]),
-                        sharding.seed_sharding(mesh))
+    keys = sharding.put(
+        np.stack([np.asarray(jax.random.PRNGKey(s)) for s in range(args.seeds)]), sharding.seed_sharding(mesh)
+    )
     state_sharding = sharding.train_state_shardings(jax.eval_shape(over_seeds(ppo.init, args.seeds), keys), mesh)
     state = jax.jit(over_seeds(ppo.init, args.seeds, sharding.SEED_AXIS), out_shardings=state_sharding)(keys)
 
@@ -67,8 +75,16 @@ def measure(args: Args, n_devices: int) -> dict:
         return jax.lax.scan(lambda s, _: ppo.update(s), s, None, length=args.updates)[0]
 
     t = time.time()
-    step = jax.jit(over_seeds(updates, args.seeds, sharding.SEED_AXIS), in_shardings=(state_sharding,),
-                   out_shardings=state_sharding, donate_argnums=0).lower(state).compile()
+    step = (
+        jax.jit(
+            over_seeds(updates, args.seeds, sharding.SEED_AXIS),
+            in_shardings=(state_sharding,),
+            out_shardings=state_sharding,
+            donate_argnums=0,
+        )
+        .lower(state)
+        .compile()
+    )
     compile_s = time.time() - t
     state = jax.block_until_ready(step(state))  # warm
     times = []
@@ -78,14 +94,20 @@ def measure(args: Args, n_devices: int) -> dict:
         times.append(time.time() - t)
     seconds = min(times)
     env_steps = args.updates * config.env_steps_per_update * args.seeds
-    return {"devices": n_devices, "mesh": dict(mesh.shape), "num_envs_per_seed": num_envs, "seeds": args.seeds,
-            "compile_s": round(compile_s, 2), "seconds_per_update": seconds / args.updates,
-            "env_steps_per_s": env_steps / seconds}
+    return {
+        "devices": n_devices,
+        "mesh": dict(mesh.shape),
+        "num_envs_per_seed": num_envs,
+        "seeds": args.seeds,
+        "compile_s": round(compile_s, 2),
+        "seconds_per_update": seconds / args.updates,
+        "env_steps_per_s": env_steps / seconds,
+    }
 
 
 def main(args: Args) -> None:
     available = jax.device_count()
-    counts = args.devices or tuple(2 ** i for i in range(available.bit_length()) if 2 ** i <= available)
+    counts = args.devices or tuple(2**i for i in range(available.bit_length()) if 2**i <= available)
     device = jax.devices()[0]
     rows = []
     for n in counts:
@@ -96,9 +118,15 @@ def main(args: Args) -> None:
         row["efficiency"] = row["speedup"] / (n / base["devices"])
         rows.append(row)
         print(json.dumps(row), flush=True)
-    out = {"env": args.env, "device": f"{device.platform}:{device.device_kind}", "available_devices": available,
-           "jax_version": jax.__version__, "scaling": "weak" if args.per_device else "strong",
-           "args": dataclasses.asdict(args), "rows": rows}
+    out = {
+        "env": args.env,
+        "device": f"{device.platform}:{device.device_kind}",
+        "available_devices": available,
+        "jax_version": jax.__version__,
+        "scaling": "weak" if args.per_device else "strong",
+        "args": dataclasses.asdict(args),
+        "rows": rows,
+    }
     if jax.process_index() == 0:
         Path(args.out).write_text(json.dumps(out, indent=2))
 

@@ -18,13 +18,11 @@ import json
 import time
 from pathlib import Path
 
-
+import common
 import jax
 import jax.numpy as jnp
 import jaxlie
 import numpy as np
-
-import common
 
 import envs
 from rlfd.priors import bases, bc, msvf, se3
@@ -52,8 +50,13 @@ class Args:
 
 
 # -------------------------------------------------------------------- the stream plot
-def field_on_slice(policy: msvf.MSVFPolicy, rotation_goal: np.ndarray, axes: tuple[int, int],
-                   extent: tuple[float, float, float, float], n: int = 60) -> tuple[np.ndarray, ...]:
+def field_on_slice(
+    policy: msvf.MSVFPolicy,
+    rotation_goal: np.ndarray,
+    axes: tuple[int, int],
+    extent: tuple[float, float, float, float],
+    n: int = 60,
+) -> tuple[np.ndarray, ...]:
     """The translational velocity on a grid of positions in a plane through the goal (goal rotation)."""
     u = np.linspace(extent[0], extent[1], n)
     w = np.linspace(extent[2], extent[3], n)
@@ -77,8 +80,12 @@ def plot_field(path: Path, name: str, policy: msvf.MSVFPolicy, demos: dict, plan
     paths = [demos["obs"][i][valid[i]][:, :3] for i in range(len(valid))]
     pts = np.concatenate(paths)
     pad = 0.02
-    extent = (pts[:, axes[0]].min() - pad, pts[:, axes[0]].max() + pad,
-              min(pts[:, axes[1]].min(), 0.0) - pad, pts[:, axes[1]].max() + pad)
+    extent = (
+        pts[:, axes[0]].min() - pad,
+        pts[:, axes[0]].max() + pad,
+        min(pts[:, axes[1]].min(), 0.0) - pad,
+        pts[:, axes[1]].max() + pad,
+    )
     goal_rotation = np.eye(3)  # the goal symmetry of a body at the identity (box, cube) and lrot's final pose
     uu, ww, vu, vw = field_on_slice(policy, goal_rotation, axes, extent)
     speed = np.hypot(vu, vw)
@@ -86,8 +93,14 @@ def plot_field(path: Path, name: str, policy: msvf.MSVFPolicy, demos: dict, plan
     stream = ax.streamplot(uu, ww, vu, vw, color=speed, cmap="viridis", density=1.4, linewidth=0.9)
     fig.colorbar(stream.lines, ax=ax, label="speed in the plane (m/s)", shrink=0.8)
     for i, path_i in enumerate(paths):
-        ax.plot(path_i[:, axes[0]], path_i[:, axes[1]], color="tab:red", lw=1.2, alpha=0.8,
-                label="demonstrations" if i == 0 else None)
+        ax.plot(
+            path_i[:, axes[0]],
+            path_i[:, axes[1]],
+            color="tab:red",
+            lw=1.2,
+            alpha=0.8,
+            label="demonstrations" if i == 0 else None,
+        )
         ax.plot(path_i[0, axes[0]], path_i[0, axes[1]], "o", color="tab:red", ms=3)
     ax.plot(0.0, 0.0, "*", color="k", ms=12, label="goal")
     labels = "xyz"
@@ -132,19 +145,43 @@ def time_policies(policy: msvf.MSVFPolicy, batch: int, key: jax.Array, env=None)
         **env_step,
         "batch": batch,
         "device": str(jax.devices()[0]),
-        "linear_base_s": _time(vm(lambda a, b, c, d: jnp.clip(gains * bases.pose_error(a, b, c, d), -policy.action_limit, policy.action_limit)),
-                               p, rotation, p_goal, r_goal),
-        "msvf_jacfwd_s": _time(vm(lambda a, b, c, d: msvf.msvf_velocity(policy, a, b, c, d)),
-                               p, rotation, p_goal, r_goal),
-        "msvf_inverse_jvp_s": _time(vm(lambda a, b, c, d: msvf.msvf_velocity(policy.replace(pullback="inverse_jvp"),
-                                                                           a, b, c, d)), p, rotation, p_goal, r_goal),
+        "linear_base_s": _time(
+            vm(
+                lambda a, b, c, d: jnp.clip(
+                    gains * bases.pose_error(a, b, c, d), -policy.action_limit, policy.action_limit
+                )
+            ),
+            p,
+            rotation,
+            p_goal,
+            r_goal,
+        ),
+        "msvf_jacfwd_s": _time(
+            vm(lambda a, b, c, d: msvf.msvf_velocity(policy, a, b, c, d)), p, rotation, p_goal, r_goal
+        ),
+        "msvf_inverse_jvp_s": _time(
+            vm(lambda a, b, c, d: msvf.msvf_velocity(policy.replace(pullback="inverse_jvp"), a, b, c, d)),
+            p,
+            rotation,
+            p_goal,
+            r_goal,
+        ),
         # The stages of the jacfwd path, each alone.
         "stage_coupling_forward_s": _time(vm(lambda u: msvf.latent(policy, u)), x),
         "stage_latent_velocity_s": _time(vm(lambda u: msvf.latent_velocity(policy, u)), x),
         "stage_jacfwd_s": _time(vm(jax.jacfwd(lambda u: msvf.latent(policy, u))), x),
         "stage_jacfwd_and_solve_s": _time(vm(lambda u: msvf.chart_velocity(policy, u)), x),
-        "stage_chart_and_exact_pullback_s": _time(vm(lambda a, b, c, d: se3.chart_velocity_to_velocity(
-            se3.pose(c, d), se3.pose(a, b), se3.chart(se3.pose(c, d), se3.pose(a, b)))), p, rotation, p_goal, r_goal),
+        "stage_chart_and_exact_pullback_s": _time(
+            vm(
+                lambda a, b, c, d: se3.chart_velocity_to_velocity(
+                    se3.pose(c, d), se3.pose(a, b), se3.chart(se3.pose(c, d), se3.pose(a, b))
+                )
+            ),
+            p,
+            rotation,
+            p_goal,
+            r_goal,
+        ),
     }
 
 
@@ -160,24 +197,37 @@ def main(args: Args) -> dict:
 
     t0 = time.perf_counter()
     demos = bc.collect_demonstrations(env, expert, k_demo, num_demos)
-    report = {"env": args.env, "demos": num_demos, "demo_success": float(demos["success"].mean()),
-              "demo_steps": demos["valid"].sum(axis=1).tolist(), "collect_wall_time_s": time.perf_counter() - t0,
-              "device": str(jax.devices()[0])}
-    print(f"{args.env}: {num_demos} demos, expert success {report['demo_success']:.0%}, "
-          f"{report['collect_wall_time_s']:.0f} s", flush=True)
+    report = {
+        "env": args.env,
+        "demos": num_demos,
+        "demo_success": float(demos["success"].mean()),
+        "demo_steps": demos["valid"].sum(axis=1).tolist(),
+        "collect_wall_time_s": time.perf_counter() - t0,
+        "device": str(jax.devices()[0]),
+    }
+    print(
+        f"{args.env}: {num_demos} demos, expert success {report['demo_success']:.0%}, "
+        f"{report['collect_wall_time_s']:.0f} s",
+        flush=True,
+    )
 
     policy, report["msvf"] = bc.fit_msvf(env, demos, k_msvf, epochs=args.epochs)
     m = report["msvf"]
-    print(f"MSVF BC: {m['wall_time_s']:.0f} s, loss train {m['train_loss'][-1]:.4f} val {m['val_loss'][-1]:.4f}, "
-          f"val error {m['val_translation_velocity_error'] * 100:.2f} cm/s, "
-          f"{m['val_rotation_velocity_error']:.3f} rad/s, "
-          f"|c(0)| {m['origin_norm']:.1e}", flush=True)
+    print(
+        f"MSVF BC: {m['wall_time_s']:.0f} s, loss train {m['train_loss'][-1]:.4f} val {m['val_loss'][-1]:.4f}, "
+        f"val error {m['val_translation_velocity_error'] * 100:.2f} cm/s, "
+        f"{m['val_rotation_velocity_error']:.3f} rad/s, "
+        f"|c(0)| {m['origin_norm']:.1e}",
+        flush=True,
+    )
     if args.mlp:
         networks = bc.make_policy_networks(demos["obs"].shape[-1])
         normalizer, mlp_params, report["mlp"] = bc.fit_mlp(env, demos, k_mlp, epochs=args.epochs, networks=networks)
         r = report["mlp"]
-        print(f"MLP BC: {r['wall_time_s']:.0f} s, loss train {r['train_loss'][-1]:.4f} val {r['val_loss'][-1]:.4f}",
-              flush=True)
+        print(
+            f"MLP BC: {r['wall_time_s']:.0f} s, loss train {r['train_loss'][-1]:.4f} val {r['val_loss'][-1]:.4f}",
+            flush=True,
+        )
 
     plot_field(out, args.env, policy, demos, args.plane)
     print(f"wrote {out}", flush=True)

@@ -23,7 +23,6 @@ import json
 from pathlib import Path
 
 import common  # noqa: E402
-
 import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 from brax.training import acting  # noqa: E402
@@ -71,18 +70,34 @@ def profile(args: Args, physics: str) -> dict:
 
         return jax.lax.scan(body, s.key, None, length=T)[1]
 
-    programs = {"update": lambda s: ppo.update(s)[0].params, "unroll": unroll, "env": env_only,
-                "env_no_physics": env_no_physics, "policy": policy_only}
+    programs = {
+        "update": lambda s: ppo.update(s)[0].params,
+        "unroll": unroll,
+        "env": env_only,
+        "env_no_physics": env_no_physics,
+        "policy": policy_only,
+    }
     compiled = {name: jax.jit(fn).lower(state).compile() for name, fn in programs.items()}
     t = common.interleaved({name: (lambda c=c: c(state)) for name, c in compiled.items()}, args.rounds)
     s = {name: min(t[name]["times_s"]) for name in programs}
-    parts = {"physics": s["env"] - s["env_no_physics"], "policy inference": s["policy"],
-             "env logic (prior, residual, impedance, reset)": s["env_no_physics"],
-             "unroll overhead": s["unroll"] - s["env"] - s["policy"],
-             "PPO update (normaliser, GAE, SGD)": s["update"] - s["unroll"]}
-    return {"physics_backend": physics, "num_envs": args.num_envs, "unroll_length": T, "n_substeps": n_sub,
-            "seconds": s, "timings": t, "parts_s": parts, "parts_fraction": {k: v / s["update"] for k, v in parts.items()},
-            "iteration_physics_steps_per_s": args.num_envs * T * n_sub / s["update"]}
+    parts = {
+        "physics": s["env"] - s["env_no_physics"],
+        "policy inference": s["policy"],
+        "env logic (prior, residual, impedance, reset)": s["env_no_physics"],
+        "unroll overhead": s["unroll"] - s["env"] - s["policy"],
+        "PPO update (normaliser, GAE, SGD)": s["update"] - s["unroll"],
+    }
+    return {
+        "physics_backend": physics,
+        "num_envs": args.num_envs,
+        "unroll_length": T,
+        "n_substeps": n_sub,
+        "seconds": s,
+        "timings": t,
+        "parts_s": parts,
+        "parts_fraction": {k: v / s["update"] for k, v in parts.items()},
+        "iteration_physics_steps_per_s": args.num_envs * T * n_sub / s["update"],
+    }
 
 
 def plot(record: dict, path: Path) -> None:
@@ -96,11 +111,15 @@ def plot(record: dict, path: Path) -> None:
             v = row["parts_s"][name]
             ax.barh(i, v, left=left, color=f"C{j}", label=name if i == 0 else None)
             left += max(v, 0.0)
-    ax.set_yticks(range(len(rows)), [f"physics={r['physics_backend']}\n{r['iteration_physics_steps_per_s']:,.0f}"
-                                     " physics steps/s" for r in rows])
+    ax.set_yticks(
+        range(len(rows)),
+        [f"physics={r['physics_backend']}\n{r['iteration_physics_steps_per_s']:,.0f} physics steps/s" for r in rows],
+    )
     ax.set_xlabel("s per PPO update (one training iteration)")
-    ax.set_title(f"{record['args']['env']}, {record['args']['num_envs']} envs, {record['machine']['device']} "
-                 f"(load {record['machine']['load_average_1min']})")
+    ax.set_title(
+        f"{record['args']['env']}, {record['args']['num_envs']} envs, {record['machine']['device']} "
+        f"(load {record['machine']['load_average_1min']})"
+    )
     ax.legend(fontsize=7, loc="lower right")
     fig.tight_layout()
     fig.savefig(path, dpi=120)

@@ -28,7 +28,6 @@ import time
 from pathlib import Path
 
 import common  # noqa: E402
-
 import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 
@@ -108,8 +107,9 @@ def measure(args: Args, num_envs: int, seeds: int) -> dict:
         step = jax.vmap(mjx.step, in_axes=(None, 0))
 
         def raw(d):
-            return jax.lax.scan(lambda d, _: (step(task.mjx_model, d), None), d, None,
-                                length=args.control_steps * n_sub)[0]
+            return jax.lax.scan(
+                lambda d, _: (step(task.mjx_model, d), None), d, None, length=args.control_steps * n_sub
+            )[0]
 
         record("raw", _timed(over_seeds(raw, seeds), data, args.repeats), batch * args.control_steps * n_sub)
 
@@ -177,8 +177,9 @@ def finish(record: dict, out: Path) -> Path:
         base = record["rows"][0]
         for r in record["rows"]:  # time of an n-seed update over a 1-seed update (ideal 1, sequential n)
             if "train_physics_steps_per_s" in r and "train_physics_steps_per_s" in base:
-                r["train_time_over_one_seed"] = (base["train_physics_steps_per_s"] * r["seeds"]
-                                                 / r["train_physics_steps_per_s"] / base["seeds"])
+                r["train_time_over_one_seed"] = (
+                    base["train_physics_steps_per_s"] * r["seeds"] / r["train_physics_steps_per_s"] / base["seeds"]
+                )
     name = f"scaling_{record['args']['env']}_{record['args']['sweep']}"
     common.write_json(out, name, record)
     plot(record, out / f"{name}.png")
@@ -187,8 +188,11 @@ def finish(record: dict, out: Path) -> Path:
 
 def main(args: Args) -> None:
     record: dict = {"args": dataclasses.asdict(args), "machine": common.machine(), "rows": []}
-    points = ([(n, 1) for n in sorted(args.num_envs)] if args.sweep == "num_envs"
-              else [(args.seed_num_envs, s) for s in sorted(args.seeds)])
+    points = (
+        [(n, 1) for n in sorted(args.num_envs)]
+        if args.sweep == "num_envs"
+        else [(args.seed_num_envs, s) for s in sorted(args.seeds)]
+    )
     out = Path(args.out)
     for num_envs, seeds in points:
         row = measure(args, num_envs, seeds)

@@ -13,15 +13,13 @@ import json
 import time
 from pathlib import Path
 
-
+import common
 import jax
 import jax.numpy as jnp
 
-import common
-
+from rlfd.agents.ppo import PPO
 from rlfd.config import TrainConfig, resolve
 from rlfd.experiment import build_env
-from rlfd.agents.ppo import PPO
 from rlfd.training import over_seeds
 
 
@@ -55,8 +53,13 @@ def measure(args: Args, num_envs: int, n_seeds: int) -> dict:
     state = jax.block_until_ready(step(state))
     seconds = time.time() - t
     env_steps = args.updates * config.env_steps_per_update * n_seeds
-    return {"num_envs_per_seed": num_envs, "seeds": n_seeds, "compile_s": round(compile_s, 2),
-            "seconds_per_update": seconds / args.updates, "env_steps_per_s": env_steps / seconds}
+    return {
+        "num_envs_per_seed": num_envs,
+        "seeds": n_seeds,
+        "compile_s": round(compile_s, 2),
+        "seconds_per_update": seconds / args.updates,
+        "env_steps_per_s": env_steps / seconds,
+    }
 
 
 def main(args: Args) -> None:
@@ -70,8 +73,12 @@ def main(args: Args) -> None:
             row["time_over_one_seed"] = row["seconds_per_update"] / base
             rows.append(row)
             print(json.dumps(row), flush=True)
-    out = {"env": args.env, "device": f"{device.platform}:{device.device_kind}", "jax_version": jax.__version__,
-           "rows": rows}
+    out = {
+        "env": args.env,
+        "device": f"{device.platform}:{device.device_kind}",
+        "jax_version": jax.__version__,
+        "rows": rows,
+    }
     Path(args.out).write_text(json.dumps(out, indent=2))
 
 

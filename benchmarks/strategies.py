@@ -24,14 +24,12 @@ import dataclasses
 import json
 from pathlib import Path
 
-
+import common
 import numpy as np
 
-import common
-
-from rlfd.training import train
 from rlfd import results as results_lib
 from rlfd.config import TrainConfig, resolve, validate
+from rlfd.training import train
 
 # (name, base, strategy): seed 002's five configurations.
 CONFIGS = {
@@ -42,8 +40,13 @@ CONFIGS = {
     "msvf_combined": ("msvf", "combined"),
 }
 # Seed 002's LRot wall clock per configuration, minutes (its own hardware), for reference.
-SEED_LROT_MINUTES = {"refined_mlp": 57, "linear_additive": 65, "linear_combined": 106, "msvf_additive": 484,
-                     "msvf_combined": 779}
+SEED_LROT_MINUTES = {
+    "refined_mlp": 57,
+    "linear_additive": 65,
+    "linear_combined": 106,
+    "msvf_additive": 484,
+    "msvf_combined": 779,
+}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -66,10 +69,18 @@ class Args:
 
 def run_config(args: Args, env: str, name: str) -> dict:
     base, strategy = CONFIGS[name]
-    config = TrainConfig(env=env, base=base, strategy=strategy, seeds=args.seeds, num_envs=args.num_envs,
-                         num_timesteps=args.num_timesteps, num_minibatches=args.num_minibatches,
-                         num_evals=args.num_evals, eval_episodes=args.eval_episodes,
-                         out=str(Path(args.out) / env / name))
+    config = TrainConfig(
+        env=env,
+        base=base,
+        strategy=strategy,
+        seeds=args.seeds,
+        num_envs=args.num_envs,
+        num_timesteps=args.num_timesteps,
+        num_minibatches=args.num_minibatches,
+        num_evals=args.num_evals,
+        eval_episodes=args.eval_episodes,
+        out=str(Path(args.out) / env / name),
+    )
     validate(config)
     train(resolve(config))
     return row_from_run(env, name, Path(config.out))
@@ -89,24 +100,43 @@ def row_from_run(env: str, name: str, run_dir: Path, device: str = "") -> dict:
     if results.is_file():
         r = json.loads(results.read_text())
         success, il = r["success_rate"], np.mean(r["base_success_rate"])
-        timing = {"wall_time_s": r["wall_time_s"], "compile_time_s": r["compile_time_s"], "env_steps": r["env_steps"],
-                  "env_steps_per_s": r["env_steps_per_s"], "device": r["device"]}
+        timing = {
+            "wall_time_s": r["wall_time_s"],
+            "compile_time_s": r["compile_time_s"],
+            "env_steps": r["env_steps"],
+            "env_steps_per_s": r["env_steps_per_s"],
+            "device": r["device"],
+        }
     else:
         success, il = [row["eval_success"] for row in last], None
-        timing = {"wall_time_s": max(row["wall_time_s"] for row in last), "compile_time_s": None,
-                  "env_steps": last[0]["env_steps"], "env_steps_per_s": None, "device": device}
-    curve = {"env_steps": [next(row["env_steps"] for row in rows if row["chunk"] == c) for c in chunks],
-             "success": [[row["eval_success"] for row in rows if row["chunk"] == c] for c in chunks]}
+        timing = {
+            "wall_time_s": max(row["wall_time_s"] for row in last),
+            "compile_time_s": None,
+            "env_steps": last[0]["env_steps"],
+            "env_steps_per_s": None,
+            "device": device,
+        }
+    curve = {
+        "env_steps": [next(row["env_steps"] for row in rows if row["chunk"] == c) for c in chunks],
+        "success": [[row["eval_success"] for row in rows if row["chunk"] == c] for c in chunks],
+    }
     if results.is_file() and len(r["base_success_rate"]) == len(curve["success"][0]):
         # At 0 env steps the policy is the base alone (the residual starts at exactly zero; refined RL's
         # starting MLP is the clone), measured on the same episodes: where each curve starts from.
         curve = {"env_steps": [0, *curve["env_steps"]], "success": [list(r["base_success_rate"]), *curve["success"]]}
-    return {"env": env, "config": name, "success_mean": float(np.mean(success)), "success_std": float(np.std(success)),
-            "per_seed": [float(x) for x in success],
-            "steps_to_goal_mean": float(np.mean([row["eval_steps_to_goal"] for row in last])),
-            "steps_to_goal_std": float(np.std([row["eval_steps_to_goal"] for row in last])),
-            "il_alone": float(il) if il is not None and name in ("refined_mlp", "msvf_additive") else None,
-            **timing, "run": str(run_dir), "curve": curve}
+    return {
+        "env": env,
+        "config": name,
+        "success_mean": float(np.mean(success)),
+        "success_std": float(np.std(success)),
+        "per_seed": [float(x) for x in success],
+        "steps_to_goal_mean": float(np.mean([row["eval_steps_to_goal"] for row in last])),
+        "steps_to_goal_std": float(np.std([row["eval_steps_to_goal"] for row in last])),
+        "il_alone": float(il) if il is not None and name in ("refined_mlp", "msvf_additive") else None,
+        **timing,
+        "run": str(run_dir),
+        "curve": curve,
+    }
 
 
 def parse_run(spec: str) -> tuple[str, str, Path, str]:
@@ -115,8 +145,9 @@ def parse_run(spec: str) -> tuple[str, str, Path, str]:
     run_dir, _, device = rest.partition("@")
     env, colon, name = cell.partition(":")
     if not sep or not colon or not run_dir or name not in CONFIGS:
-        raise SystemExit(f"error: --runs {spec!r}: expected ENV:CONFIG=DIR[@DEVICE] with CONFIG one of "
-                         f"{', '.join(CONFIGS)}")
+        raise SystemExit(
+            f"error: --runs {spec!r}: expected ENV:CONFIG=DIR[@DEVICE] with CONFIG one of {', '.join(CONFIGS)}"
+        )
     return env, name, Path(run_dir), device
 
 
@@ -130,14 +161,19 @@ def _device_name(device: str) -> str:
 
 def write_table(out: Path, rows: list[dict]) -> str:
     (out / "table.json").write_text(json.dumps(rows, indent=2))
-    lines = ["| task | configuration | success (mean ± std) | steps to goal | env steps per seed | IL alone | wall clock "
-             "| device | seed 002 LRot |", "|---|---|---|---|---|---|---|---|---|"]
+    lines = [
+        "| task | configuration | success (mean ± std) | steps to goal | env steps per seed | IL alone | wall clock "
+        "| device | seed 002 LRot |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
     for r in rows:
         il = "" if r["il_alone"] is None else f"{100 * r['il_alone']:.1f}%"
         ref = f"{SEED_LROT_MINUTES[r['config']]} min" if r["env"] == "lrot" else ""
-        lines.append(f"| {r['env']} | {r['config']} | {100 * r['success_mean']:.1f}% ± {100 * r['success_std']:.1f} | "
-                     f"{r['steps_to_goal_mean']:.0f} ± {r['steps_to_goal_std']:.0f} | {r['env_steps'] / 1e6:.2f}M | "
-                     f"{il} | {r['wall_time_s'] / 60:.1f} min | {_device_name(r.get('device', ''))} | {ref} |")
+        lines.append(
+            f"| {r['env']} | {r['config']} | {100 * r['success_mean']:.1f}% ± {100 * r['success_std']:.1f} | "
+            f"{r['steps_to_goal_mean']:.0f} ± {r['steps_to_goal_std']:.0f} | {r['env_steps'] / 1e6:.2f}M | "
+            f"{il} | {r['wall_time_s'] / 60:.1f} min | {_device_name(r.get('device', ''))} | {ref} |"
+        )
     text = "\n".join(lines) + "\n"
     (out / "table.md").write_text(text)
     return text

@@ -16,7 +16,8 @@ the insertion family), as training's evaluations do:
   has no DMP base (n/a).
 - residual PPO: mean +- std over the seeds of the runs given with --ppo-results (their own evaluation
   episodes, deterministic policy): results.json files, ENV=run/metrics.jsonl for a run stopped before
-  it wrote one (its last evaluation; ENV=PATH@CARD names the card), or ENV=table.json of benchmarks/learning.py (its full-pose PPO row).
+  it wrote one (its last evaluation; ENV=PATH@CARD names the card), or ENV=table.json of
+  benchmarks/learning.py (its full-pose PPO row).
 
 Tables measured in parts (on different machines, say) are put together without measuring again; each row
 keeps its own episode count and device:
@@ -31,21 +32,26 @@ import json
 import time
 from pathlib import Path
 
-
+import common
 import jax
 import jax.numpy as jnp
 import jaxlie
 import numpy as np
-
-import common
 
 import envs
 from rlfd import evaluation
 from rlfd.config import BASES, TrainConfig, resolve
 from rlfd.experiment import build_env
 
-POSE_INFO_KEYS = ("start_pos", "start_quat", "goal_pos", "goal_quat", "goal_estimate_pos", "goal_estimate_quat",
-                  "frame_quat")
+POSE_INFO_KEYS = (
+    "start_pos",
+    "start_quat",
+    "goal_pos",
+    "goal_quat",
+    "goal_estimate_pos",
+    "goal_estimate_quat",
+    "frame_quat",
+)
 # The seeds' success for the same task, where they report one (rLfD Table 4.5, full-pose PPO/PPO; real robot).
 SEED_RESULTS = {"peg_insertion": "97.9% (rLfD)", "gear_insertion": "92.2% (rLfD)", "rj45_insertion": "70.6% (rLfD)"}
 
@@ -75,7 +81,7 @@ def _batched(fn, keys: jax.Array, batch: int) -> dict[str, np.ndarray]:
     n = keys.shape[0]
     pad = (-n) % batch
     keys = jnp.concatenate([keys, jnp.repeat(keys[:1], pad, axis=0)])
-    parts = [jax.device_get(fn(keys[i:i + batch])) for i in range(0, keys.shape[0], batch)]
+    parts = [jax.device_get(fn(keys[i : i + batch])) for i in range(0, keys.shape[0], batch)]
     return {k: np.concatenate([p[k] for p in parts])[:n] for k in parts[0]}
 
 
@@ -124,14 +130,20 @@ def measure_expert_and_random(name: str, keys: jax.Array, length: int, args: Arg
 
             (s_expert, _), _ = jax.lax.scan(expert_body, (s0, expert.init(k_expert)), None, length=length)
             s_random, _ = jax.lax.scan(random_body, s0, jnp.arange(length))
-            return {"expert": s_expert.metrics["success"], "random": s_random.metrics["success"],
-                    "expert_distance": s_expert.metrics["distance"]}
+            return {
+                "expert": s_expert.metrics["success"],
+                "random": s_random.metrics["success"],
+                "expert_distance": s_expert.metrics["distance"],
+            }
 
         return jax.vmap(episode)(keys)
 
     out = _batched(jax.jit(episodes), keys, args.batch)
-    return {"expert": float(out["expert"].mean()), "random": float(out["random"].mean()),
-            "expert_final_distance_mm": float(1e3 * np.median(out["expert_distance"]))}
+    return {
+        "expert": float(out["expert"].mean()),
+        "random": float(out["random"].mean()),
+        "expert_final_distance_mm": float(1e3 * np.median(out["expert_distance"])),
+    }
 
 
 def measure_dmp_only(name: str, keys: jax.Array, length: int, args: Args) -> dict[str, float]:
@@ -148,8 +160,11 @@ def measure_dmp_only(name: str, keys: jax.Array, length: int, args: Args) -> dic
         return jax.vmap(episode)(keys)
 
     out = _batched(jax.jit(episodes), keys, args.batch)
-    return {"dmp_only": float(out["success"].mean()), "dmp_only_nan_resets": int(out["nan_resets"].sum()),
-            "demo_steps": record.get("demo_steps")}
+    return {
+        "dmp_only": float(out["success"].mean()),
+        "dmp_only_nan_resets": int(out["nan_resets"].sum()),
+        "demo_steps": record.get("demo_steps"),
+    }
 
 
 def ppo_rows(paths: tuple[str, ...]) -> dict[str, dict]:
@@ -161,14 +176,22 @@ def ppo_rows(paths: tuple[str, ...]) -> dict[str, dict]:
             env, sep, file = path.partition("=")
             file, _, device = file.partition("@")  # ENV=PATH@CARD: a stopped run's metrics do not name it
             if not sep or env not in envs.names():
-                raise SystemExit(f"--ppo-results {path}: a metrics.jsonl needs its task, as ENV=PATH with ENV one of "
-                                 f"{', '.join(envs.names())}")
+                raise SystemExit(
+                    f"--ppo-results {path}: a metrics.jsonl needs its task, as ENV=PATH with ENV one of "
+                    f"{', '.join(envs.names())}"
+                )
             metrics = [json.loads(line) for line in Path(file).read_text().splitlines() if line.strip()]
             last = [m for m in metrics if m["chunk"] == max(m["chunk"] for m in metrics)]
             success = np.array([m["eval_success"] for m in last])
-            rows[env] = {"ppo_mean": float(success.mean()), "ppo_std": float(success.std()), "ppo_seeds": len(last),
-                         "ppo_env_steps": int(last[0]["env_steps"]), "ppo_device": device, "ppo_run": file,
-                         "ppo_policy": "last evaluation of a stopped run"}
+            rows[env] = {
+                "ppo_mean": float(success.mean()),
+                "ppo_std": float(success.std()),
+                "ppo_seeds": len(last),
+                "ppo_env_steps": int(last[0]["env_steps"]),
+                "ppo_device": device,
+                "ppo_run": file,
+                "ppo_policy": "last evaluation of a stopped run",
+            }
             continue
         env, sep, file = path.partition("=")
         if sep and file.endswith("table.json"):  # benchmarks/learning.py's table: its full-pose PPO row
@@ -179,14 +202,26 @@ def ppo_rows(paths: tuple[str, ...]) -> dict[str, dict]:
             if not full:
                 raise SystemExit(f"--ppo-results {path}: no full_pose PPO row in that learning.py table")
             t = full[0]
-            rows[env] = {"ppo_mean": t["success_mean"], "ppo_std": t["success_std"], "ppo_seeds": len(t["per_seed"]),
-                         "ppo_env_steps": t.get("env_steps_per_seed"), "ppo_device": t.get("device", ""),
-                         "ppo_run": file, "ppo_policy": "dmp, full-pose corrections (learning.py)"}
+            rows[env] = {
+                "ppo_mean": t["success_mean"],
+                "ppo_std": t["success_std"],
+                "ppo_seeds": len(t["per_seed"]),
+                "ppo_env_steps": t.get("env_steps_per_seed"),
+                "ppo_device": t.get("device", ""),
+                "ppo_run": file,
+                "ppo_policy": "dmp, full-pose corrections (learning.py)",
+            }
             continue
         r = json.loads(Path(path).read_text())
-        rows[r["env"]] = {"ppo_mean": r["success_rate_mean"], "ppo_std": r["success_rate_std"],
-                          "ppo_seeds": len(r["seeds"]), "ppo_env_steps": r["env_steps"], "ppo_device": r["device"],
-                          "ppo_run": str(path), "ppo_policy": r.get("prior", {}).get("base", "")}
+        rows[r["env"]] = {
+            "ppo_mean": r["success_rate_mean"],
+            "ppo_std": r["success_rate_std"],
+            "ppo_seeds": len(r["seeds"]),
+            "ppo_env_steps": r["env_steps"],
+            "ppo_device": r["device"],
+            "ppo_run": str(path),
+            "ppo_policy": r.get("prior", {}).get("base", ""),
+        }
     return rows
 
 
@@ -203,19 +238,31 @@ def _card(device: str) -> str:
 
 def markdown(table: dict) -> str:
     merged = "merged_from" in table
-    lines = ["| env | steps | expert | random | DMP only | residual PPO (mean ± std, seeds) | PPO env steps, card "
-             + ("| episodes, device " if merged else "") + "| the seed's |",
-             "|---|---|---|---|---|---|---|---|" + ("---|" if merged else "")]
+    lines = [
+        "| env | steps | expert | random | DMP only | residual PPO (mean ± std, seeds) | PPO env steps, card "
+        + ("| episodes, device " if merged else "")
+        + "| the seed's |",
+        "|---|---|---|---|---|---|---|---|" + ("---|" if merged else ""),
+    ]
     for name, row in table["envs"].items():
-        ppo = (f"{100 * row['ppo_mean']:.1f}% ± {100 * row['ppo_std']:.1f} ({row['ppo_seeds']})"
-               if "ppo_mean" in row else "not run")
-        ppo_at = (f"{row['ppo_env_steps'] / 1e6:.2f}M, {_card(row.get('ppo_device', ''))}"
-                  if row.get("ppo_env_steps") else "")
+        ppo = (
+            f"{100 * row['ppo_mean']:.1f}% ± {100 * row['ppo_std']:.1f} ({row['ppo_seeds']})"
+            if "ppo_mean" in row
+            else "not run"
+        )
+        ppo_at = (
+            f"{row['ppo_env_steps'] / 1e6:.2f}M, {_card(row.get('ppo_device', ''))}" if row.get("ppo_env_steps") else ""
+        )
         source = f"| {row['episodes']}, {row['device']} " if merged else ""
-        lines.append(f"| {name} | {row['episode_length']} | {_percent(row['expert'])} | {_percent(row['random'])} | "
-                     f"{_percent(row['dmp_only'])} | {ppo} | {ppo_at} {source}| {SEED_RESULTS.get(name, '—')} |")
-    head = ("episodes and device per row (tables merged)" if merged
-            else f"{table['episodes']} episodes per cell; device {table['device']}")
+        lines.append(
+            f"| {name} | {row['episode_length']} | {_percent(row['expert'])} | {_percent(row['random'])} | "
+            f"{_percent(row['dmp_only'])} | {ppo} | {ppo_at} {source}| {SEED_RESULTS.get(name, '—')} |"
+        )
+    head = (
+        "episodes and device per row (tables merged)"
+        if merged
+        else f"{table['episodes']} episodes per cell; device {table['device']}"
+    )
     return f"{head}; success at the episode's end\n\n" + "\n".join(lines) + "\n"
 
 
@@ -232,8 +279,9 @@ def merge(paths: tuple[str, ...], ppo: dict[str, dict]) -> dict:
         for name, row in part["envs"].items():
             row = {k: v for k, v in row.items() if not k.startswith("ppo_")}
             if "episode_length" not in row:  # tables from before it was recorded ran the task's own horizon
-                row["episode_length"] = part.get("args", {}).get("episode_length") or resolve(
-                    TrainConfig(env=name)).episode_length
+                row["episode_length"] = (
+                    part.get("args", {}).get("episode_length") or resolve(TrainConfig(env=name)).episode_length
+                )
             table["envs"][name] = {**row, "episodes": part["episodes"], "device": part["device"]}
         table["skipped"].update(part.get("skipped", {}))
     order = [n for n in envs.names() if n in table["envs"]]
@@ -253,8 +301,7 @@ def main(args: Args) -> dict:
     if unknown:
         raise SystemExit(f"error: unknown env(s) {unknown}; valid: {', '.join(envs.names())}")
     keys = jax.random.split(jax.random.PRNGKey(args.seed), args.episodes)
-    table = {"episodes": args.episodes, "seed": args.seed, "device": str(jax.devices()[0]), "envs": {},
-             "skipped": {}}
+    table = {"episodes": args.episodes, "seed": args.seed, "device": str(jax.devices()[0]), "envs": {}, "skipped": {}}
     ppo = ppo_rows(args.ppo_results)
     for name in names:
         reason = skip_reason(name)
@@ -269,8 +316,11 @@ def main(args: Args) -> dict:
         row.update(ppo.get(name, {}))
         row["wall_s"] = round(time.time() - t, 1)
         table["envs"][name] = row
-        print(f"{name}: expert {_percent(row['expert'])}  random {_percent(row['random'])}  "
-              f"dmp_only {_percent(row['dmp_only'])}  ({row['wall_s']:.0f} s)", flush=True)
+        print(
+            f"{name}: expert {_percent(row['expert'])}  random {_percent(row['random'])}  "
+            f"dmp_only {_percent(row['dmp_only'])}  ({row['wall_s']:.0f} s)",
+            flush=True,
+        )
         write(table, Path(args.out))  # after every env: a cut-off run keeps what it measured
     print(markdown(table))
     print(f"wrote {args.out} and {Path(args.out).with_suffix('.md')}")

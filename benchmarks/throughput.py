@@ -16,17 +16,15 @@ import json
 import time
 from pathlib import Path
 
-
+import common
 import jax
 import jax.numpy as jnp
 
-import common
-
 from envs.base import mjx
 from envs.wrappers import AutoResetEnv, VmapEnv
+from rlfd.agents.ppo import PPO
 from rlfd.config import TrainConfig, resolve
 from rlfd.experiment import build_env
-from rlfd.agents.ppo import PPO
 
 
 @dataclasses.dataclass(frozen=True)
@@ -82,17 +80,23 @@ def measure(args: Args, num_envs: int) -> dict:
     row = {"num_envs": num_envs, "n_substeps": n_sub}
 
     model = raw.mjx_model
-    physics = jax.jit(lambda d: jax.lax.scan(
-        lambda d, _: (jax.vmap(mjx.step, in_axes=(None, 0))(model, d), None), d, None,
-        length=args.control_steps * n_sub)[0])
+    physics = jax.jit(
+        lambda d: jax.lax.scan(
+            lambda d, _: (jax.vmap(mjx.step, in_axes=(None, 0))(model, d), None),
+            d,
+            None,
+            length=args.control_steps * n_sub,
+        )[0]
+    )
     _, t = _time(physics, states.data, repeats=args.repeats, lock=args.lock)
     row["physics_steps_per_s"] = num_envs * args.control_steps * n_sub / t
 
     train_env = VmapEnv(AutoResetEnv(env, config.episode_length))
     tstate = jax.jit(train_env.reset)(jax.random.split(jax.random.PRNGKey(1), num_envs))
     zeros = jnp.zeros((num_envs, env.action_size))
-    env_steps = jax.jit(lambda s: jax.lax.scan(lambda s, _: (train_env.step(s, zeros), None), s, None,
-                                               length=args.control_steps)[0])
+    env_steps = jax.jit(
+        lambda s: jax.lax.scan(lambda s, _: (train_env.step(s, zeros), None), s, None, length=args.control_steps)[0]
+    )
     _, t = _time(env_steps, tstate, repeats=args.repeats, lock=args.lock)
     row["env_steps_per_s"] = num_envs * args.control_steps / t
     row["env_physics_steps_per_s"] = row["env_steps_per_s"] * n_sub
@@ -115,8 +119,12 @@ def main(args: Args) -> None:
         row = measure(args, n)
         rows.append(row)
         print(json.dumps({k: round(v, 3) if isinstance(v, float) else v for k, v in row.items()}), flush=True)
-    out = {"env": args.env, "device": f"{device.platform}:{device.device_kind}", "jax_version": jax.__version__,
-           "rows": rows}
+    out = {
+        "env": args.env,
+        "device": f"{device.platform}:{device.device_kind}",
+        "jax_version": jax.__version__,
+        "rows": rows,
+    }
     Path(args.out).write_text(json.dumps(out, indent=2))
 
 

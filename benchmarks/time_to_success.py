@@ -108,8 +108,9 @@ def read_rows(path: Path) -> list[dict]:
     return [json.loads(line) for line in text.split("\n")[:-1] if line.strip()]
 
 
-def poll(args: Args, proc: subprocess.Popen, run_dir: Path, t0: float, seen: dict, rows: list,
-         detected: list) -> str | None:
+def poll(
+    args: Args, proc: subprocess.Popen, run_dir: Path, t0: float, seen: dict, rows: list, detected: list
+) -> str | None:
     """Watches a launch until it ends (None), or ends it at the threshold or its timeout (the reason):
     `seen` gets the seconds after launch each output file appeared, `rows` metrics.jsonl's rows and
     `detected` the seconds after launch each row was first read."""
@@ -120,13 +121,18 @@ def poll(args: Args, proc: subprocess.Popen, run_dir: Path, t0: float, seen: dic
             if name not in seen and (run_dir / name).exists():
                 seen[name] = now
         if "metrics.jsonl" in seen:
-            new = read_rows(run_dir / "metrics.jsonl")[len(rows):]
+            new = read_rows(run_dir / "metrics.jsonl")[len(rows) :]
             rows += new
             detected += [now] * len(new)
         if done:
             return None
-        stop = ("threshold" if args.stop_at_threshold and any(reaches(r, args.threshold) for r in rows)
-                else "timeout" if args.launch_timeout_s and now > args.launch_timeout_s else None)
+        stop = (
+            "threshold"
+            if args.stop_at_threshold and any(reaches(r, args.threshold) for r in rows)
+            else "timeout"
+            if args.launch_timeout_s and now > args.launch_timeout_s
+            else None
+        )
         if stop:
             proc.terminate()
             try:
@@ -147,8 +153,16 @@ def launch(args: Args, seed: int, run_dir: Path, cache_dir: Path | None, label: 
     flags = ["--no-compile-cache"] if args.cache == "off" else []
     if cache_dir is not None:
         env["JAX_COMPILATION_CACHE_DIR"] = str(cache_dir)
-    cmd = [sys.executable, str(common.ROOT / "train.py"), *args.train_args, *flags, "--seed", str(seed),
-           "--out", str(run_dir)]
+    cmd = [
+        sys.executable,
+        str(common.ROOT / "train.py"),
+        *args.train_args,
+        *flags,
+        "--seed",
+        str(seed),
+        "--out",
+        str(run_dir),
+    ]
     load = round(load_per_core(), 2)
     log = run_dir.parent / f"{run_dir.name}.log"
     seen: dict[str, float] = {}  # file -> seconds after launch it was first seen
@@ -171,12 +185,26 @@ def launch(args: Args, seed: int, run_dir: Path, cache_dir: Path | None, label: 
         error = log.read_text()[-2000:]
         print(f"{label}: train.py exited with status {proc.returncode}; its log ends:\n{error}", file=sys.stderr)
     hit = next((i for i, r in enumerate(rows) if reaches(r, args.threshold)), None)
-    curve = [{"chunk": r["chunk"], "env_steps": r["env_steps"], "eval_success": r["eval_success"],
-              "wall_time_s": r["wall_time_s"], "seen_s": round(t, 3)} for r, t in zip(rows, detected, strict=True)]
+    curve = [
+        {
+            "chunk": r["chunk"],
+            "env_steps": r["env_steps"],
+            "eval_success": r["eval_success"],
+            "wall_time_s": r["wall_time_s"],
+            "seen_s": round(t, 3),
+        }
+        for r, t in zip(rows, detected, strict=True)
+    ]
     record = {
-        "label": label, "seed": seed, "command": cmd, "cache_dir": str(cache_dir) if cache_dir else None,
-        "load_per_core_at_launch": load, "loaded": load > args.max_load_per_core,
-        "stopped": stopped, "returncode": proc.returncode, "error": error,
+        "label": label,
+        "seed": seed,
+        "command": cmd,
+        "cache_dir": str(cache_dir) if cache_dir else None,
+        "load_per_core_at_launch": load,
+        "loaded": load > args.max_load_per_core,
+        "stopped": stopped,
+        "returncode": proc.returncode,
+        "error": error,
         "launch_to_threshold_s": round(detected[hit], 2) if hit is not None else None,
         "threshold_wall_time_s": rows[hit]["wall_time_s"] if hit is not None else None,
         "env_steps_at_threshold": rows[hit]["env_steps"] if hit is not None else None,
@@ -187,7 +215,8 @@ def launch(args: Args, seed: int, run_dir: Path, cache_dir: Path | None, label: 
         # Seconds from config.json (written just before compiling) to metrics.jsonl (written after the prior's
         # evaluation): the compile and that evaluation, for a launch stopped before results.json.
         "compile_and_prior_evaluation_s": round(seen["metrics.jsonl"] - seen["config.json"], 2)
-        if {"config.json", "metrics.jsonl"} <= seen.keys() else None,
+        if {"config.json", "metrics.jsonl"} <= seen.keys()
+        else None,
         "compile_time_s": results["compile_time_s"] if results else None,
         "compile_cache": results.get("compile_cache") if results else None,
         "final_success": results["success_rate"][0] if results else None,
@@ -203,14 +232,17 @@ def launch(args: Args, seed: int, run_dir: Path, cache_dir: Path | None, label: 
 def summary(launches: list[dict], target: float) -> dict:
     times = [r["launch_to_threshold_s"] for r in launches]
     reached = [t for t in times if t is not None]
-    return {"launches": len(launches), "reached": len(reached),
-            "launch_to_threshold_s": times,
-            "median_s": statistics.median(reached) if reached else None,
-            "max_s": max(reached) if reached else None,
-            "target_s": target,
-            "all_within_target": bool(launches) and len(reached) == len(launches) and max(reached) <= target,
-            "compile_time_s": [r["compile_time_s"] for r in launches],
-            "final_success": [r["final_success"] for r in launches]}
+    return {
+        "launches": len(launches),
+        "reached": len(reached),
+        "launch_to_threshold_s": times,
+        "median_s": statistics.median(reached) if reached else None,
+        "max_s": max(reached) if reached else None,
+        "target_s": target,
+        "all_within_target": bool(launches) and len(reached) == len(launches) and max(reached) <= target,
+        "compile_time_s": [r["compile_time_s"] for r in launches],
+        "final_success": [r["final_success"] for r in launches],
+    }
 
 
 def _fmt(x, spec: str) -> str:
@@ -225,21 +257,27 @@ def compile_column(r: dict) -> str:
 
 
 def table(record: dict) -> str:
-    lines = [f"{'launch':<12} {'to threshold':>12} {'env steps':>10} {'success':>8} {'to config':>9} "
-             f"{'compile':>8} {'final':>7} {'wall':>7} {'cache hits/writes':>18} {'load/core':>9}",]
+    lines = [
+        f"{'launch':<12} {'to threshold':>12} {'env steps':>10} {'success':>8} {'to config':>9} "
+        f"{'compile':>8} {'final':>7} {'wall':>7} {'cache hits/writes':>18} {'load/core':>9}",
+    ]
     for r in record["launches"]:
         cache = r["compile_cache"]
         c = (f"{cache['hits']}/{cache['writes']}" if cache and cache.get("on") else "off") if cache else "-"
-        lines.append(f"{r['label']:<12} {_fmt(r['launch_to_threshold_s'], '.1f'):>12} "
-                     f"{_fmt(r['env_steps_at_threshold'], ','):>10} {_fmt(r['success_at_threshold'], '.3f'):>8} "
-                     f"{_fmt(r['launch_to_config_s'], '.1f'):>9} {compile_column(r):>8} "
-                     f"{_fmt(r['final_success'], '.3f'):>7} {_fmt(r['process_wall_s'], '.1f'):>7} {c:>18} "
-                     f"{r['load_per_core_at_launch']:>8.2f}{'!' if r['loaded'] else ' '}")
+        lines.append(
+            f"{r['label']:<12} {_fmt(r['launch_to_threshold_s'], '.1f'):>12} "
+            f"{_fmt(r['env_steps_at_threshold'], ','):>10} {_fmt(r['success_at_threshold'], '.3f'):>8} "
+            f"{_fmt(r['launch_to_config_s'], '.1f'):>9} {compile_column(r):>8} "
+            f"{_fmt(r['final_success'], '.3f'):>7} {_fmt(r['process_wall_s'], '.1f'):>7} {c:>18} "
+            f"{r['load_per_core_at_launch']:>8.2f}{'!' if r['loaded'] else ' '}"
+        )
     for name in ("seeds", "warm"):
         s = record["summary"].get(name)
         if s and s["launches"]:
-            lines.append(f"{name}: reached {s['reached']}/{s['launches']}, median {_fmt(s['median_s'], '.1f')} s, "
-                         f"max {_fmt(s['max_s'], '.1f')} s; all within {s['target_s']:.0f} s: {s['all_within_target']}")
+            lines.append(
+                f"{name}: reached {s['reached']}/{s['launches']}, median {_fmt(s['median_s'], '.1f')} s, "
+                f"max {_fmt(s['max_s'], '.1f')} s; all within {s['target_s']:.0f} s: {s['all_within_target']}"
+            )
     return "\n".join(lines)
 
 
@@ -248,14 +286,20 @@ def plot(record: dict, path: Path) -> None:
     fig, ax = plt.subplots(figsize=(7, 4))
     for r in record["launches"]:
         e = r["evaluations"]
-        ax.plot([x["seen_s"] for x in e], [x["eval_success"] for x in e], marker=".",
-                linestyle="--" if r["label"].startswith("warm") else "-", label=r["label"])
+        ax.plot(
+            [x["seen_s"] for x in e],
+            [x["eval_success"] for x in e],
+            marker=".",
+            linestyle="--" if r["label"].startswith("warm") else "-",
+            label=r["label"],
+        )
     ax.axhline(record["args"]["threshold"], color="k", linewidth=0.8)
     ax.set_xlabel("seconds after launch")
     ax.set_ylabel("evaluation success")
     ax.legend(fontsize=7)
-    ax.set_title(f"{record['machine']['device']}: {' '.join(record['args']['train_args']) or 'train.py defaults'}",
-                 fontsize=8)
+    ax.set_title(
+        f"{record['machine']['device']}: {' '.join(record['args']['train_args']) or 'train.py defaults'}", fontsize=8
+    )
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)
@@ -270,17 +314,25 @@ def main(args: Args) -> dict:
         raise SystemExit("error: --seeds must be >= 1 and --warm-launches >= 0")
     load = load_per_core()
     if load > args.max_load_per_core and not args.allow_loaded:
-        print(f"error: load average {os.getloadavg()[0]:.2f} over {os.cpu_count()} cores is {load:.2f} per core, "
-              f"above --max-load-per-core {args.max_load_per_core}: timings would measure the other jobs "
-              f"(--allow-loaded runs anyway and flags the record)", file=sys.stderr)
+        print(
+            f"error: load average {os.getloadavg()[0]:.2f} over {os.cpu_count()} cores is {load:.2f} per core, "
+            f"above --max-load-per-core {args.max_load_per_core}: timings would measure the other jobs "
+            f"(--allow-loaded runs anyway and flags the record)",
+            file=sys.stderr,
+        )
         raise SystemExit(2)
     out = Path(args.out)
     work = Path(args.work) if args.work else out / "launches"
     if work.exists():
         shutil.rmtree(work)
-    record = {"args": dataclasses.asdict(args), "machine": common.machine(),
-              "loaded_at_start": load > args.max_load_per_core, "load_per_core_at_start": round(load, 2),
-              "launches": [], "summary": {}}
+    record = {
+        "args": dataclasses.asdict(args),
+        "machine": common.machine(),
+        "loaded_at_start": load > args.max_load_per_core,
+        "load_per_core_at_start": round(load, 2),
+        "launches": [],
+        "summary": {},
+    }
     if args.cache == "shared":
         from rlfd.compile_cache import default_dir
 
@@ -304,12 +356,16 @@ def main(args: Args) -> dict:
         record["launches"].append(r)
         record["summary"] = {
             "seeds": summary([x for x in record["launches"] if x["label"].startswith("seed")], args.target_s),
-            "warm": summary([x for x in record["launches"] if x["label"].startswith("warm")], args.warm_target_s)}
+            "warm": summary([x for x in record["launches"] if x["label"].startswith("warm")], args.warm_target_s),
+        }
         record["machine_after"] = {"load_average_1min": round(os.getloadavg()[0], 2)}
         common.write_json(out, "time_to_success", record)
-        print(f"{label}: threshold {_fmt(r['launch_to_threshold_s'], '.1f')} s after launch "
-              f"({_fmt(r['env_steps_at_threshold'], ',')} env steps), compile {compile_column(r)} s, "
-              f"final {_fmt(r['final_success'], '.3f')}, process {r['process_wall_s']:.1f} s", flush=True)
+        print(
+            f"{label}: threshold {_fmt(r['launch_to_threshold_s'], '.1f')} s after launch "
+            f"({_fmt(r['env_steps_at_threshold'], ',')} env steps), compile {compile_column(r)} s, "
+            f"final {_fmt(r['final_success'], '.3f')}, process {r['process_wall_s']:.1f} s",
+            flush=True,
+        )
     plot(record, out / "time_to_success.png")
     print(table(record))
     print(f"wrote {out / 'time_to_success'}.json and .png")

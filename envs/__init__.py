@@ -2,15 +2,17 @@
 
 from __future__ import annotations
 
-from typing import Any, Callable
+from collections.abc import Callable
+from typing import Any
 
 from envs.base import MjxEnv, State, replace_config
 
 _REGISTRY: dict[str, tuple[Callable[..., MjxEnv], Callable[[], Any], Callable[..., Any]]] = {}
 
 
-def register(name: str, env_class: Callable[..., MjxEnv], default_config: Callable[[], Any],
-             expert: Callable[..., Any]) -> None:
+def register(
+    name: str, env_class: Callable[..., MjxEnv], default_config: Callable[[], Any], expert: Callable[..., Any]
+) -> None:
     """Adds a task, also one defined outside this package."""
     _REGISTRY[name] = (env_class, default_config, expert)
 
@@ -54,31 +56,61 @@ def make_expert(name: str, env: MjxEnv) -> Any:
 def _register_builtin() -> None:
     from envs import peg_insertion
 
-    register("peg_insertion", peg_insertion.PegInsertion, peg_insertion.default_config,
-             peg_insertion.PegInsertionExpert)
+    register(
+        "peg_insertion", peg_insertion.PegInsertion, peg_insertion.default_config, peg_insertion.PegInsertionExpert
+    )
 
     from envs import gear_insertion, rj45_insertion
 
-    register("gear_insertion", gear_insertion.GearInsertion, gear_insertion.default_config,
-             gear_insertion.GearInsertionExpert)
-    register("rj45_insertion", rj45_insertion.RJ45Insertion, rj45_insertion.default_config,
-             rj45_insertion.RJ45InsertionExpert)
+    register(
+        "gear_insertion",
+        gear_insertion.GearInsertion,
+        gear_insertion.default_config,
+        gear_insertion.GearInsertionExpert,
+    )
+    register(
+        "rj45_insertion",
+        rj45_insertion.RJ45Insertion,
+        rj45_insertion.default_config,
+        rj45_insertion.RJ45InsertionExpert,
+    )
 
     from envs import box_insertion_2d, cube_insertion_3d, lrot
 
-    register("box_insertion_2d", box_insertion_2d.BoxInsertion2D, box_insertion_2d.default_config,
-             box_insertion_2d.BoxInsertion2DExpert)
-    register("cube_insertion_3d", cube_insertion_3d.CubeInsertion3D, cube_insertion_3d.default_config,
-             cube_insertion_3d.CubeInsertion3DExpert)
+    register(
+        "box_insertion_2d",
+        box_insertion_2d.BoxInsertion2D,
+        box_insertion_2d.default_config,
+        box_insertion_2d.BoxInsertion2DExpert,
+    )
+    register(
+        "cube_insertion_3d",
+        cube_insertion_3d.CubeInsertion3D,
+        cube_insertion_3d.default_config,
+        cube_insertion_3d.CubeInsertion3DExpert,
+    )
     register("lrot", lrot.LRot, lrot.default_config, lrot.LRotExpert)
 
     from envs import friction_finger
 
-    register("friction_finger", friction_finger.FrictionFinger, friction_finger.default_config,
-             friction_finger.FrictionFingerExpert)
+    register(
+        "friction_finger",
+        friction_finger.FrictionFinger,
+        friction_finger.default_config,
+        friction_finger.FrictionFingerExpert,
+    )
 
 
 _register_builtin()
 
-__all__ = ["MjxEnv", "State", "action_kind", "default_config", "make", "make_expert", "names", "register",
-           "train_defaults"]
+__all__ = [
+    "MjxEnv",
+    "State",
+    "action_kind",
+    "default_config",
+    "make",
+    "make_expert",
+    "names",
+    "register",
+    "train_defaults",
+]

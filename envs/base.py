@@ -80,7 +80,7 @@ class MjxEnv(abc.ABC):
         self._data0 = mjx.make_data(self.mjx_model, device=device)
 
     @property
-    def unwrapped(self) -> "MjxEnv":
+    def unwrapped(self) -> MjxEnv:
         """The task itself (wrappers and residual envs return the task they wrap)."""
         return self
 

@@ -27,9 +27,17 @@ import jax.numpy as jnp
 import jaxlie
 
 from envs.base import ASSETS, State, load_model
-from envs.velocity_task import (SymmetricInsertion, cube_symmetries, init_waypoint_expert, initial_info,
-                                nearest_symmetry, quarter_turns, reset_state, start_pose_in_hole_frame,
-                                track_waypoints)
+from envs.velocity_task import (
+    SymmetricInsertion,
+    cube_symmetries,
+    init_waypoint_expert,
+    initial_info,
+    nearest_symmetry,
+    quarter_turns,
+    reset_state,
+    start_pose_in_hole_frame,
+    track_waypoints,
+)
 
 # Box centre above the hole frame when the box rests on the hole's bottom
 # (bottom at z = -30 mm, box half-size 20 mm).
@@ -95,11 +103,16 @@ class BoxInsertion2D(SymmetricInsertion):
         x = hole_pos[0] + jax.random.uniform(k1, (), minval=-c.start_x_range, maxval=c.start_x_range)
         z = jax.random.uniform(k2, (), minval=c.start_height[0], maxval=c.start_height[1])
         angle = jax.random.uniform(k3, (), minval=-c.start_angle_range, maxval=c.start_angle_range)
-        data = self._data0.replace(qpos=jnp.stack([x, z, angle]), qvel=jnp.zeros(3),
-                                   mocap_pos=hole_pos[None], mocap_quat=jnp.array([[1.0, 0.0, 0.0, 0.0]]))
+        data = self._data0.replace(
+            qpos=jnp.stack([x, z, angle]),
+            qvel=jnp.zeros(3),
+            mocap_pos=hole_pos[None],
+            mocap_quat=jnp.array([[1.0, 0.0, 0.0, 0.0]]),
+        )
         start_pos, start_rot = self._world_pose(data.qpos)
-        info = initial_info(rng, hole_pos, jaxlie.SO3.identity(), hole_pos + jnp.array([0.0, 0.0, GOAL_HEIGHT]),
-                             start_pos, start_rot)
+        info = initial_info(
+            rng, hole_pos, jaxlie.SO3.identity(), hole_pos + jnp.array([0.0, 0.0, GOAL_HEIGHT]), start_pos, start_rot
+        )
         return reset_state(self, data, info)
 
 

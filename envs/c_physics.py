@@ -28,8 +28,9 @@ from mujoco import rollout
 
 S = mujoco.mjtState
 # What rollout takes as per-step "control": every input of a step that is not state.
-CONTROL_SPEC = (S.mjSTATE_CTRL | S.mjSTATE_QFRC_APPLIED | S.mjSTATE_XFRC_APPLIED | S.mjSTATE_MOCAP_POS
-                | S.mjSTATE_MOCAP_QUAT)
+CONTROL_SPEC = (
+    S.mjSTATE_CTRL | S.mjSTATE_QFRC_APPLIED | S.mjSTATE_XFRC_APPLIED | S.mjSTATE_MOCAP_POS | S.mjSTATE_MOCAP_QUAT
+)
 CONTACT_DATA = ("found", "force", "torque", "pos", "normal", "tangent")  # the sensor's fields, in this order
 
 
@@ -38,8 +39,9 @@ def with_part_contact_sensor(xml_path: str, part_body: str) -> mujoco.MjModel:
     the dynamics)."""
     spec = mujoco.MjSpec.from_file(str(xml_path))
     bits = sum(1 << int(getattr(mujoco.mjtConDataField, f"mjCONDATA_{f.upper()}")) for f in CONTACT_DATA)
-    spec.add_sensor(type=mujoco.mjtSensor.mjSENS_CONTACT, objtype=mujoco.mjtObj.mjOBJ_BODY, objname=part_body,
-                    intprm=[bits, 3, 1])  # intprm: data fields, reduce=netforce, one slot
+    spec.add_sensor(
+        type=mujoco.mjtSensor.mjSENS_CONTACT, objtype=mujoco.mjtObj.mjOBJ_BODY, objname=part_body, intprm=[bits, 3, 1]
+    )  # intprm: data fields, reduce=netforce, one slot
     return spec.compile()
 
 
@@ -71,9 +73,13 @@ class CPhysics:
         if n not in self._buffer_cache:
             m = self.model
             nstate, ncontrol = 1 + m.nq + m.nv, mujoco.mj_stateSize(m, int(CONTROL_SPEC))
-            self._buffer_cache[n] = {"models": [m] * n, "state0": np.zeros((n, nstate)),
-                                     "control": np.zeros((n, 1, ncontrol)), "state": np.zeros((n, 1, nstate)),
-                                     "sensor": np.zeros((n, 1, m.nsensordata))}
+            self._buffer_cache[n] = {
+                "models": [m] * n,
+                "state0": np.zeros((n, nstate)),
+                "control": np.zeros((n, 1, ncontrol)),
+                "state": np.zeros((n, 1, nstate)),
+                "sensor": np.zeros((n, 1, m.nsensordata)),
+            }
         return self._buffer_cache[n]
 
     def step_batch(self, time, qpos, qvel, ctrl, qfrc_applied, xfrc_applied, mocap_pos, mocap_quat):
@@ -84,20 +90,29 @@ class CPhysics:
         b = self._buffers(n)
         state0, control = b["state0"], b["control"][:, 0]
         state0[:, 0] = time.reshape(n)
-        state0[:, 1:1 + m.nq] = qpos.reshape(n, m.nq)
-        state0[:, 1 + m.nq:] = qvel.reshape(n, m.nv)
+        state0[:, 1 : 1 + m.nq] = qpos.reshape(n, m.nq)
+        state0[:, 1 + m.nq :] = qvel.reshape(n, m.nv)
         column = 0
         for a in (ctrl, qfrc_applied, xfrc_applied, mocap_pos, mocap_quat):  # CONTROL_SPEC's order
             width = a.size // n if n else 0
-            control[:, column:column + width] = a.reshape(n, width)
+            control[:, column : column + width] = a.reshape(n, width)
             column += width
         with self._lock:
-            self._rollout.rollout(b["models"], self._datas, state0, b["control"], control_spec=int(CONTROL_SPEC),
-                                  nstep=1, state=b["state"], sensordata=b["sensor"], skip_checks=True)
+            self._rollout.rollout(
+                b["models"],
+                self._datas,
+                state0,
+                b["control"],
+                control_spec=int(CONTROL_SPEC),
+                nstep=1,
+                state=b["state"],
+                sensordata=b["sensor"],
+                skip_checks=True,
+            )
         state = b["state"][:, 0]
         qfrc = constraint_force_from_sensor(b["sensor"][:, 0], state0[:, 1:4], state0[:, 4:8])
         as_out = lambda a: a.astype(np.float32).reshape(lead + a.shape[1:])  # noqa: E731
-        return as_out(state[:, 0]), as_out(state[:, 1:1 + m.nq]), as_out(state[:, 1 + m.nq:]), as_out(qfrc)
+        return as_out(state[:, 0]), as_out(state[:, 1 : 1 + m.nq]), as_out(state[:, 1 + m.nq :]), as_out(qfrc)
 
     # ------------------------------------------------------------ traced side
     def step(self, data):
@@ -105,8 +120,18 @@ class CPhysics:
         f32 = lambda *shape: jax.ShapeDtypeStruct(shape, jnp.float32)  # noqa: E731
         out_shapes = (f32(), f32(self.model.nq), f32(self.model.nv), f32(self.model.nv))
         time, qpos, qvel, qfrc = jax.pure_callback(
-            self.step_batch, out_shapes, data.time, data.qpos, data.qvel, data.ctrl, data.qfrc_applied,
-            data.xfrc_applied, data.mocap_pos, data.mocap_quat, vmap_method="broadcast_all")
+            self.step_batch,
+            out_shapes,
+            data.time,
+            data.qpos,
+            data.qvel,
+            data.ctrl,
+            data.qfrc_applied,
+            data.xfrc_applied,
+            data.mocap_pos,
+            data.mocap_quat,
+            vmap_method="broadcast_all",
+        )
         return data.replace(time=time, qpos=qpos, qvel=qvel, qfrc_constraint=qfrc)
 
 

@@ -81,13 +81,18 @@ class CubeInsertion3D(SymmetricInsertion):
         hole_xy = jax.random.uniform(k[0], (2,), minval=-c.hole_xy_range, maxval=c.hole_xy_range)
         hole_pos = jnp.concatenate([hole_xy, jnp.zeros(1)])
         hole_rot = jaxlie.SO3.from_z_radians(
-            jax.random.uniform(k[1], (), minval=-c.hole_yaw_range, maxval=c.hole_yaw_range))
+            jax.random.uniform(k[1], (), minval=-c.hole_yaw_range, maxval=c.hole_yaw_range)
+        )
         start_xy = jax.random.uniform(k[2], (2,), minval=-c.start_xy_range, maxval=c.start_xy_range)
         start_z = jax.random.uniform(k[3], (), minval=c.start_height[0], maxval=c.start_height[1])
         start_pos = hole_pos + hole_rot.apply(jnp.concatenate([start_xy, start_z[None]]))
         start_rot = hole_rot @ jaxlie.SO3.sample_uniform(k[4])
-        data = self._data0.replace(qpos=jnp.concatenate([start_pos, start_rot.wxyz]), qvel=jnp.zeros(6),
-                                   mocap_pos=hole_pos[None], mocap_quat=hole_rot.wxyz[None])
+        data = self._data0.replace(
+            qpos=jnp.concatenate([start_pos, start_rot.wxyz]),
+            qvel=jnp.zeros(6),
+            mocap_pos=hole_pos[None],
+            mocap_quat=hole_rot.wxyz[None],
+        )
         goal_pos = hole_pos + hole_rot.apply(jnp.array([0.0, 0.0, GOAL_HEIGHT]))
         info = initial_info(rng, hole_pos, hole_rot, goal_pos, start_pos, start_rot)
         return reset_state(self, data, info)

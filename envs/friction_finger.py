@@ -159,8 +159,11 @@ def flat_configuration(flat, theta_flat, d):
     theta = phi -+ asin((f_w + r) / rho).
     """
     joints = jnp.asarray(JOINTS)
-    center = (joints[flat] + (d + OBJECT_SIZE / 2) * _unit(theta_flat)
-              + (FINGER_OFFSET + OBJECT_SIZE / 2) * face_normal(theta_flat, flat))
+    center = (
+        joints[flat]
+        + (d + OBJECT_SIZE / 2) * _unit(theta_flat)
+        + (FINGER_OFFSET + OBJECT_SIZE / 2) * face_normal(theta_flat, flat)
+    )
     angle = theta_flat - math.pi / 2
     other = 1 - flat
     rel = corner_positions(center, angle) - joints[other]
@@ -236,12 +239,18 @@ class FrictionFinger(MjxEnv):
         theta_flat = jax.random.uniform(k_theta, (n,), minval=c.flat_angle_range[0], maxval=c.flat_angle_range[1])
         d = jax.random.uniform(k_d, (n,), minval=c.flat_contact_range[0], maxval=c.flat_contact_range[1])
         center, angle, theta_other, contact = jax.vmap(flat_configuration)(flat, theta_flat, d)
-        theta = jnp.where((flat == LEFT)[:, None], jnp.stack([theta_flat, theta_other], -1),
-                          jnp.stack([theta_other, theta_flat], -1))
-        valid = ((theta_other >= c.joint_range[0]) & (theta_other <= c.joint_range[1])
-                 & (contact >= c.corner_contact_range[0]) & (contact <= c.corner_contact_range[1])
-                 & (theta[:, RIGHT] - theta[:, LEFT] >= 2 * c.min_convergence)
-                 & (theta[:, RIGHT] - theta[:, LEFT] <= c.max_convergence) & jnp.isfinite(theta_other))
+        theta = jnp.where(
+            (flat == LEFT)[:, None], jnp.stack([theta_flat, theta_other], -1), jnp.stack([theta_other, theta_flat], -1)
+        )
+        valid = (
+            (theta_other >= c.joint_range[0])
+            & (theta_other <= c.joint_range[1])
+            & (contact >= c.corner_contact_range[0])
+            & (contact <= c.corner_contact_range[1])
+            & (theta[:, RIGHT] - theta[:, LEFT] >= 2 * c.min_convergence)
+            & (theta[:, RIGHT] - theta[:, LEFT] <= c.max_convergence)
+            & jnp.isfinite(theta_other)
+        )
         return {"flat": flat, "theta": theta, "center": center, "angle": angle, "valid": valid}
 
     def reset(self, rng: jax.Array) -> State:
@@ -274,8 +283,11 @@ class FrictionFinger(MjxEnv):
         """The state at rest at finger angles `theta` and object pose (center, angle), for `info`'s episode:
         what reset returns, and how tests build states by hand."""
         qpos = jnp.concatenate([theta, center, angle[None]])
-        data = self._data0.replace(qpos=qpos, qvel=jnp.zeros(self.mj_model.nv),
-                                   mocap_pos=self._data0.mocap_pos.at[self._goal_mocap, :2].set(info["goal_pos"]))
+        data = self._data0.replace(
+            qpos=qpos,
+            qvel=jnp.zeros(self.mj_model.nv),
+            mocap_pos=self._data0.mocap_pos.at[self._goal_mocap, :2].set(info["goal_pos"]),
+        )
         s = self._evaluate(data, info, jnp.zeros((), bool))
         # No reward yet; done only where the state is infeasible already (never for a sampled start).
         return s.replace(reward=jnp.zeros(()))
@@ -364,11 +376,18 @@ class FrictionFinger(MjxEnv):
 
     def _obs(self, theta, center, angle, info, distance, success):
         goal_angle = [jnp.sin(4 * info["goal_angle"]), jnp.cos(4 * info["goal_angle"])] if self.pose_goal else []
-        return jnp.concatenate([
-            theta, center, jnp.stack([jnp.sin(4 * angle), jnp.cos(4 * angle)]), info["goal_pos"],
-            jnp.stack(goal_angle) if goal_angle else jnp.zeros(0), info["goal_pos"] - center,
-            info["friction_high"], jnp.stack([distance, success.astype(jnp.float32)]),
-        ])
+        return jnp.concatenate(
+            [
+                theta,
+                center,
+                jnp.stack([jnp.sin(4 * angle), jnp.cos(4 * angle)]),
+                info["goal_pos"],
+                jnp.stack(goal_angle) if goal_angle else jnp.zeros(0),
+                info["goal_pos"] - center,
+                info["friction_high"],
+                jnp.stack([distance, success.astype(jnp.float32)]),
+            ]
+        )
 
     def _evaluate(self, data: mjx.Data, info: dict, fault: jax.Array) -> State:
         c = self.config
@@ -376,8 +395,14 @@ class FrictionFinger(MjxEnv):
         theta, center, angle = qpos[:2], qpos[2:4], qpos[4]
         distance, angle_error = self.goal_errors(center, angle, info)
         reasons = self.infeasible(theta, center, angle)
-        failed = info["failed"] | fault | reasons["contact_lost"] | reasons["off_finger"] | \
-            reasons["joint_limit"] | reasons["parallel"]
+        failed = (
+            info["failed"]
+            | fault
+            | reasons["contact_lost"]
+            | reasons["off_finger"]
+            | reasons["joint_limit"]
+            | reasons["parallel"]
+        )
         newly_failed = failed & ~info["failed"]
         success = self.is_success(distance, angle_error) & ~failed
         terms = self.reward_terms(distance, angle_error, success)
@@ -448,8 +473,11 @@ class FrictionFingerExpert:
         # (an L-shaped path would swing the object out to the near-parallel edges), never on the goal.
         pose = obs.shape[-1] == OBS_SIZE["pose"]  # a static shape
         on_goal = jnp.linalg.norm(goal - p) <= self.hold_radius
-        keep = (leader >= 0) & (((own > self.switch_tolerance) & (own >= self.switch_ratio * other))
-                                | (other <= self.switch_tolerance) | on_goal)
+        keep = (leader >= 0) & (
+            ((own > self.switch_tolerance) & (own >= self.switch_ratio * other))
+            | (other <= self.switch_tolerance)
+            | on_goal
+        )
         leader = jnp.where(keep, leader, jnp.argmax(jnp.abs(finger_error)))
         turn = finger_error[leader] / gain[leader]  # rad
         settled = jnp.abs(finger_error[leader]) < self.deadband
@@ -462,8 +490,9 @@ class FrictionFingerExpert:
             angle_error = wrap_quarter(info["goal_angle"] - jnp.arctan2(obs[4], obs[5]) / 4)  # obs: sin, cos 4a
             rotate = on_goal & (leader == flat)
             turn = jnp.where(rotate, angle_error, finger_error[leader] / gain[leader])
-            settled = jnp.where(rotate, jnp.abs(angle_error) < self.angle_deadband,
-                                jnp.abs(finger_error[leader]) < self.deadband)
+            settled = jnp.where(
+                rotate, jnp.abs(angle_error) < self.angle_deadband, jnp.abs(finger_error[leader]) < self.deadband
+            )
         discrete = info["last_action"].shape[-1] == 4  # a static shape
         if discrete:
             up = turn > 0  # counter-clockwise
@@ -472,6 +501,9 @@ class FrictionFingerExpert:
         turn = jnp.where(settled, 0.0, turn / self.step_angle)
         # Magnitude picks the leader: the other finger gets a smaller value of the same kind (here 0, and
         # a tie goes to the left, so a zero turn of the right finger is sent as a tiny one).
-        action = jnp.where(leader == LEFT, jnp.stack([jnp.clip(turn, -1, 1), 0.0]),
-                           jnp.stack([0.0, jnp.clip(turn, -1, 1) + jnp.where(turn == 0, 1e-4, 0.0)]))
+        action = jnp.where(
+            leader == LEFT,
+            jnp.stack([jnp.clip(turn, -1, 1), 0.0]),
+            jnp.stack([0.0, jnp.clip(turn, -1, 1) + jnp.where(turn == 0, 1e-4, 0.0)]),
+        )
         return expert_state, action

@@ -28,8 +28,7 @@ import jaxlie
 import mujoco
 from mujoco import mjx
 
-from envs.base import GRAVITY, ASSETS, AssetError, MjxEnv, State, load_model, min_jerk, physics_fault
-
+from envs.base import ASSETS, GRAVITY, AssetError, MjxEnv, State, load_model, min_jerk, physics_fault
 
 
 @dataclasses.dataclass(frozen=True)
@@ -180,8 +179,11 @@ class InsertionEnv(MjxEnv):
         target_rot = jaxlie.SO3(action[3:7] / jnp.linalg.norm(action[3:7]))
 
         def substep(data, _):
-            data = data.replace(xfrc_applied=data.xfrc_applied.at[self._part_body].set(
-                self._impedance_wrench(data, target_pos, target_rot)))
+            data = data.replace(
+                xfrc_applied=data.xfrc_applied.at[self._part_body].set(
+                    self._impedance_wrench(data, target_pos, target_rot)
+                )
+            )
             data = self._physics_step(data)
             return data, data.qfrc_constraint[:6]
 
@@ -209,10 +211,17 @@ class InsertionEnv(MjxEnv):
             "contact_force": jnp.linalg.norm(wrench[:3]),
             "nan_resets": fault.astype(jnp.float32),
         }
-        obs = jnp.where(fault, jnp.nan_to_num(self._obs(data, info), nan=0.0, posinf=0.0, neginf=0.0),
-                        self._obs(data, info))
-        return state.replace(data=data, obs=obs, reward=jnp.where(fault, 0.0, reward),
-                             done=fault.astype(jnp.float32), metrics=metrics, info=info)
+        obs = jnp.where(
+            fault, jnp.nan_to_num(self._obs(data, info), nan=0.0, posinf=0.0, neginf=0.0), self._obs(data, info)
+        )
+        return state.replace(
+            data=data,
+            obs=obs,
+            reward=jnp.where(fault, 0.0, reward),
+            done=fault.astype(jnp.float32),
+            metrics=metrics,
+            info=info,
+        )
 
     def success(self, data: mjx.Data, info: dict, distance: jax.Array) -> jax.Array:
         """The rLfD success indicator 1[L2 <= kappa] on the part's position (float32)."""

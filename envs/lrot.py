@@ -34,9 +34,18 @@ import numpy as np
 from mujoco import mjx
 
 from envs.base import ASSETS, State, load_model
-from envs.velocity_task import (VelocityTask, finite_obs, funnel, init_waypoint_expert, joint_reward,
-                                position_reward, rotation_error_mean, rotation_log, start_pose_in_hole_frame,
-                                track_waypoints)
+from envs.velocity_task import (
+    VelocityTask,
+    finite_obs,
+    funnel,
+    init_waypoint_expert,
+    joint_reward,
+    position_reward,
+    rotation_error_mean,
+    rotation_log,
+    start_pose_in_hole_frame,
+    track_waypoints,
+)
 
 # Geometry of envs/assets/lrot.xml, hole frame (m).
 PUSH_DISTANCE = 0.08  # goal y of the shaft: the end of the slot (y = 86 mm) less the shaft radius
@@ -136,8 +145,14 @@ class LRot(VelocityTask):
         c = self.config
         x, y = p_h[0], p_h[1] + PUSH_DISTANCE  # relative to the insertion point
         z = p_h[2] + SEATED_HEIGHT
-        inserted = ((z < self._insert_height) & (z >= BASE_HEIGHT) & (x >= CAVITY_X[0]) & (x <= CAVITY_X[1])
-                    & (y >= CAVITY_Y[0]) & (y <= CAVITY_Y[1]))
+        inserted = (
+            (z < self._insert_height)
+            & (z >= BASE_HEIGHT)
+            & (x >= CAVITY_X[0])
+            & (x <= CAVITY_X[1])
+            & (y >= CAVITY_Y[0])
+            & (y <= CAVITY_Y[1])
+        )
         at_goal_y = jnp.abs(p_h[1]) <= c.push_y_tolerance
         return jnp.where(inserted, jnp.where(at_goal_y, 2, 1), 0)
 
@@ -193,10 +208,12 @@ class LRot(VelocityTask):
             "align": -c.beta_align * jnp.linalg.norm(r[:, 2] - goal_r[:, 2]),
             # Seed: -beta_pos (|e_prev| - |e_cur|); the sign is flipped so that progress is rewarded, as the
             # seed intends (and as its rotation progress term does), and it is clipped like that one.
-            "pos_progress": jnp.clip(c.beta_pos * (jnp.linalg.norm(goal_p - p0) - jnp.linalg.norm(goal_p - p)),
-                                     -clip, clip),
-            "rot_progress": jnp.clip(rotation_error_mean(omega0, w_rot) - rotation_error_mean(omega, w_rot),
-                                     -clip, clip),
+            "pos_progress": jnp.clip(
+                c.beta_pos * (jnp.linalg.norm(goal_p - p0) - jnp.linalg.norm(goal_p - p)), -clip, clip
+            ),
+            "rot_progress": jnp.clip(
+                rotation_error_mean(omega0, w_rot) - rotation_error_mean(omega, w_rot), -clip, clip
+            ),
         }
 
     def reward(self, x: jax.Array, prev_x: jax.Array, qvel: jax.Array) -> tuple[jax.Array, dict]:
@@ -210,8 +227,14 @@ class LRot(VelocityTask):
         success = (phase == 2) & (distance <= c.success_pos_tol) & (rotation_error <= c.success_rot_tol)
         shaped = jnp.minimum(sum(terms.values()), 0.0) + offset
         reward = jnp.where(success, c.absorbing_reward, shaped)
-        aux = {"phase": phase, "terms": terms, "offset": offset, "success": success, "distance": distance,
-               "rotation_error": rotation_error}
+        aux = {
+            "phase": phase,
+            "terms": terms,
+            "offset": offset,
+            "success": success,
+            "distance": distance,
+            "rotation_error": rotation_error,
+        }
         return reward, aux
 
     # ---------------------------------------------------------------- reset and step
@@ -221,16 +244,25 @@ class LRot(VelocityTask):
         hole_xy = jax.random.uniform(k[0], (2,), minval=-c.hole_xy_range, maxval=c.hole_xy_range)
         hole_pos = jnp.concatenate([hole_xy, jnp.zeros(1)])
         hole_rot = jaxlie.SO3.from_z_radians(
-            jax.random.uniform(k[1], (), minval=-c.hole_yaw_range, maxval=c.hole_yaw_range))
+            jax.random.uniform(k[1], (), minval=-c.hole_yaw_range, maxval=c.hole_yaw_range)
+        )
         start_xy = jax.random.uniform(k[2], (2,), minval=-c.start_xy_range, maxval=c.start_xy_range)
         start_z = jax.random.uniform(k[3], (), minval=c.start_height[0], maxval=c.start_height[1])
         start_pos = hole_pos + hole_rot.apply(jnp.concatenate([start_xy, start_z[None]]))
         yaw = INSERT_ROTATION + jax.random.uniform(k[4], (), minval=-c.start_yaw_range, maxval=c.start_yaw_range)
         tilt = jax.random.uniform(k[5], (2,), minval=-c.start_tilt_range, maxval=c.start_tilt_range)
-        start_rot = (hole_rot @ jaxlie.SO3.from_z_radians(yaw) @ jaxlie.SO3.from_x_radians(tilt[0])
-                     @ jaxlie.SO3.from_y_radians(tilt[1]))
-        data = self._data0.replace(qpos=jnp.concatenate([start_pos, start_rot.wxyz]), qvel=jnp.zeros(6),
-                                   mocap_pos=hole_pos[None], mocap_quat=hole_rot.wxyz[None])
+        start_rot = (
+            hole_rot
+            @ jaxlie.SO3.from_z_radians(yaw)
+            @ jaxlie.SO3.from_x_radians(tilt[0])
+            @ jaxlie.SO3.from_y_radians(tilt[1])
+        )
+        data = self._data0.replace(
+            qpos=jnp.concatenate([start_pos, start_rot.wxyz]),
+            qvel=jnp.zeros(6),
+            mocap_pos=hole_pos[None],
+            mocap_quat=hole_rot.wxyz[None],
+        )
         goal_pos = hole_pos + hole_rot.apply(jnp.array([0.0, PUSH_DISTANCE, SEATED_HEIGHT]))
         info = {
             "rng": rng,
@@ -277,7 +309,9 @@ class LRot(VelocityTask):
             **{f"reward_{k}": v for k, v in aux["terms"].items()},
         }
         # A faulty env's metrics come from its last good state; never let a NaN into the batch's means.
-        metrics = {k: jnp.where(fault, jnp.nan_to_num(v, nan=0.0, posinf=0.0, neginf=0.0), v) for k, v in metrics.items()}
+        metrics = {
+            k: jnp.where(fault, jnp.nan_to_num(v, nan=0.0, posinf=0.0, neginf=0.0), v) for k, v in metrics.items()
+        }
         done = fault | (aux["success"] & c.terminate_on_success)
         obs = finite_obs(self._obs(data, info), fault)
         return State(data, obs, jnp.where(fault, 0.0, reward), done.astype(jnp.float32), metrics, info)
@@ -325,7 +359,13 @@ class LRotExpert:
         pushed = jnp.array([0.0, self.push_overshoot, 0.0])
         waypoints_p = jnp.stack([p0, lift, down, pushed, pushed])
         waypoints_q = jnp.stack([r0.wxyz, insert.wxyz, insert.wxyz, insert.wxyz, jaxlie.SO3.identity().wxyz])
-        tol_p = jnp.array([self.lift_tolerance[0], self.press_depth + self.inserted_tolerance,
-                           self.push_overshoot + self.pushed_tolerance, 1.0])
+        tol_p = jnp.array(
+            [
+                self.lift_tolerance[0],
+                self.press_depth + self.inserted_tolerance,
+                self.push_overshoot + self.pushed_tolerance,
+                1.0,
+            ]
+        )
         tol_r = jnp.array([self.lift_tolerance[1], 0.05, 0.05, 1.0])
         return track_waypoints(self, expert_state, state.obs, waypoints_p, waypoints_q, tol_p, tol_r)

@@ -161,8 +161,9 @@ class VelocityTask(MjxEnv):
         hole = jaxlie.SO3(hole_quat)
         action = self.clip_action(action)
         v_des, w_des = hole.apply(action[:3]), hole.apply(action[3:])  # hole frame -> world
-        wrench = jnp.concatenate([self._damping_lin * v_des + jnp.array([0.0, 0.0, self._mass * GRAVITY]),
-                                  self._damping_rot * w_des])
+        wrench = jnp.concatenate(
+            [self._damping_lin * v_des + jnp.array([0.0, 0.0, self._mass * GRAVITY]), self._damping_rot * w_des]
+        )
         new = data.replace(xfrc_applied=data.xfrc_applied.at[self._body].set(wrench))
         new = jax.lax.fori_loop(0, self.n_substeps, lambda _, d: mjx.step(self.mjx_model, d), new)
         fault = physics_fault(new)
@@ -231,7 +232,9 @@ class SymmetricInsertion(VelocityTask):
             **{f"reward_{k}": v for k, v in terms.items()},
         }
         # A faulty env's metrics come from its last good state; never let a NaN into the batch's means.
-        metrics = {k: jnp.where(fault, jnp.nan_to_num(v, nan=0.0, posinf=0.0, neginf=0.0), v) for k, v in metrics.items()}
+        metrics = {
+            k: jnp.where(fault, jnp.nan_to_num(v, nan=0.0, posinf=0.0, neginf=0.0), v) for k, v in metrics.items()
+        }
         done = fault | (success & c.terminate_on_success)
         obs = finite_obs(self._obs(data, info), fault)
         return State(data, obs, jnp.where(fault, 0.0, reward), done.astype(jnp.float32), metrics, info)
@@ -276,8 +279,15 @@ def start_pose_in_hole_frame(info: dict) -> tuple[jax.Array, jaxlie.SO3]:
     return hole_inv.apply(info["start_pos"] - info["goal_pos"]), hole_inv @ jaxlie.SO3(info["start_quat"])
 
 
-def track_waypoints(expert: Any, es: dict, obs: jax.Array, waypoints_p: jax.Array, waypoints_q: jax.Array,
-                    tol_p: jax.Array, tol_r: jax.Array) -> tuple[dict, jax.Array]:
+def track_waypoints(
+    expert: Any,
+    es: dict,
+    obs: jax.Array,
+    waypoints_p: jax.Array,
+    waypoints_q: jax.Array,
+    tol_p: jax.Array,
+    tol_r: jax.Array,
+) -> tuple[dict, jax.Array]:
     """Closed-loop tracking of minimum-jerk segments between hole-frame waypoints.
 
     Segment k runs from waypoint k to k+1 over es["durations"][k] seconds; the first carries a smooth
@@ -295,9 +305,14 @@ def track_waypoints(expert: Any, es: dict, obs: jax.Array, waypoints_p: jax.Arra
     qa, qb = jaxlie.SO3(waypoints_q[seg]), jaxlie.SO3(waypoints_q[seg + 1])
     p_ref = pa + s * (pb - pa) + jnp.where(seg == 0, jnp.sin(math.pi * u), 0.0) * es["wobble"]
     r_ref = qa @ jaxlie.SO3.exp(s * (qa.inverse() @ qb).log())
-    command = jnp.concatenate([expert.position_gain * (p_ref - p), expert.rotation_gain * (r_ref @ rot.inverse()).log()])
-    reached = ((u >= 1.0) & (jnp.linalg.norm(p - pb) <= tol_p[seg])
-               & (jnp.linalg.norm((rot.inverse() @ qb).log()) <= tol_r[seg]))
+    command = jnp.concatenate(
+        [expert.position_gain * (p_ref - p), expert.rotation_gain * (r_ref @ rot.inverse()).log()]
+    )
+    reached = (
+        (u >= 1.0)
+        & (jnp.linalg.norm(p - pb) <= tol_p[seg])
+        & (jnp.linalg.norm((rot.inverse() @ qb).log()) <= tol_r[seg])
+    )
     advance = reached & (seg < n_seg - 1)
     action = es["action"] + es["smoothing"] * (command - es["action"])
     limit = jnp.array([expert.max_linear_velocity] * 3 + [expert.max_angular_velocity] * 3)

@@ -80,11 +80,20 @@ class AutoResetEnv:
             key = state.info["start_key"]
         fresh = self._reset(key, observed=not two_phase)
         info = _select(done > 0, fresh.info, {**nstate.info, "steps": steps})
-        info = {**info, "rng": rng, "truncation": truncation, "episode_end": done,
-                "episode_success": done * nstate.metrics["success"]}
+        info = {
+            **info,
+            "rng": rng,
+            "truncation": truncation,
+            "episode_end": done,
+            "episode_success": done * nstate.metrics["success"],
+        }
         # Reward, done and metrics describe the transition just taken; obs and data the next episode's start.
-        out = nstate.replace(data=_select(done > 0, fresh.data, nstate.data),
-                             obs=jnp.where(done > 0, fresh.obs, nstate.obs), done=done, info=info)
+        out = nstate.replace(
+            data=_select(done > 0, fresh.data, nstate.data),
+            obs=jnp.where(done > 0, fresh.obs, nstate.obs),
+            done=done,
+            info=info,
+        )
         return self.env.observe(out) if two_phase else out
 
 

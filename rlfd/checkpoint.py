@@ -34,7 +34,8 @@ class Checkpointer:
     def __init__(self, directory: str | pathlib.Path, max_to_keep: int = 2):
         self.directory = pathlib.Path(directory).absolute()
         self._manager = ocp.CheckpointManager(
-            self.directory, options=ocp.CheckpointManagerOptions(max_to_keep=max_to_keep, create=True))
+            self.directory, options=ocp.CheckpointManagerOptions(max_to_keep=max_to_keep, create=True)
+        )
 
     def save(self, step: int, state: Any, metadata: dict | None = None) -> None:
         args = {"state": ocp.args.StandardSave(_nonempty_leaves(state))}
@@ -52,8 +53,9 @@ class Checkpointer:
         if step is None:
             raise FileNotFoundError(f"no checkpoint in {self.directory}")
         abstract = jax.tree.map(ocp.utils.to_shape_dtype_struct, _nonempty_leaves(like))
-        restored = self._manager.restore(step, args=ocp.args.Composite(
-            state=ocp.args.StandardRestore(abstract), metadata=ocp.args.JsonRestore()))
+        restored = self._manager.restore(
+            step, args=ocp.args.Composite(state=ocp.args.StandardRestore(abstract), metadata=ocp.args.JsonRestore())
+        )
         leaves, treedef = jax.tree.flatten(like)
         saved = restored["state"]
         leaves = [saved[str(i)] if str(i) in saved else _zeros_like(leaf) for i, leaf in enumerate(leaves)]
@@ -63,8 +65,7 @@ class Checkpointer:
         """The JSON metadata (config, chunk) of the newest checkpoint whose metadata reads."""
         for step in reversed(self.all_steps()):
             try:
-                return self._manager.restore(step, args=ocp.args.Composite(metadata=ocp.args.JsonRestore()))[
-                    "metadata"]
+                return self._manager.restore(step, args=ocp.args.Composite(metadata=ocp.args.JsonRestore()))["metadata"]
             except Exception:  # a damaged checkpoint: the one before may be whole
                 continue
         raise FileNotFoundError(f"no readable checkpoint metadata in {self.directory}")
@@ -82,9 +83,11 @@ class Checkpointer:
                 state, metadata = self.restore(like, step)
                 return state, metadata, step
             except Exception as e:  # orbax raises many types for a damaged directory
-                print(f"warning: checkpoint {step} in {self.directory} is unreadable "
-                      f"({type(e).__name__}: {str(e).splitlines()[0][:200]}); trying the previous one",
-                      file=sys.stderr)
+                print(
+                    f"warning: checkpoint {step} in {self.directory} is unreadable "
+                    f"({type(e).__name__}: {str(e).splitlines()[0][:200]}); trying the previous one",
+                    file=sys.stderr,
+                )
         raise FileNotFoundError(f"no readable checkpoint in {self.directory} (tried steps {steps})")
 
     def close(self) -> None:

@@ -17,9 +17,11 @@ import sys
 
 from rlfd import compile_cache
 
-TRAIN_DESCRIPTION = ("Train a residual policy by PPO on top of a behavioural prior, in one compiled loop. "
-                     "Evaluate or film a trained policy with `train.py eval --checkpoint DIR` "
-                     "(see `train.py eval --help`).")
+TRAIN_DESCRIPTION = (
+    "Train a residual policy by PPO on top of a behavioural prior, in one compiled loop. "
+    "Evaluate or film a trained policy with `train.py eval --checkpoint DIR` "
+    "(see `train.py eval --help`)."
+)
 EXIT_USER_ERROR = 2
 EXIT_NAN = 3
 CPU_SCHEDULER_FLAG = "--xla_cpu_enable_concurrency_optimized_scheduler"
@@ -31,7 +33,8 @@ def avoid_xla_cpu_scheduler_hang() -> None:
     speed. Set before JAX starts its CPU backend; a flag the user gave wins; CUDA machines are untouched."""
     flags = os.environ.get("XLA_FLAGS", "")
     cuda = importlib.util.find_spec("jax_plugins") and any(
-        importlib.util.find_spec(f"jax_plugins.xla_cuda{v}") for v in (12, 13))
+        importlib.util.find_spec(f"jax_plugins.xla_cuda{v}") for v in (12, 13)
+    )
     if CPU_SCHEDULER_FLAG not in flags and not cuda:
         os.environ["XLA_FLAGS"] = f"{flags} {CPU_SCHEDULER_FLAG}=false".strip()
 
@@ -81,8 +84,10 @@ def evaluate(argv: list[str]) -> int:
     except RenderError as e:
         raise ConfigError(str(e)) from None
     video = f"; video {r['video']['path']} ({r['video']['frames']} frames)" if "video" in r else ""
-    print(f"{r['env']}: success {r['success_rate']:.3f} (prior alone {r['base_success_rate']:.3f}) over "
-          f"{r['episodes']} episodes{video}; written to {r['json']}")
+    print(
+        f"{r['env']}: success {r['success_rate']:.3f} (prior alone {r['base_success_rate']:.3f}) over "
+        f"{r['episodes']} episodes{video}; written to {r['json']}"
+    )
     return 0
 
 
@@ -95,13 +100,16 @@ def train(argv: list[str]) -> int:
     compile_cache.enable(config.compile_cache)  # before the first compile
     resume = bool(config.resume)
     if resume:  # the saved config, on the devices, processes and compile cache of this launch
-        launch = {k: getattr(config, k) for k in ("devices", "coordinator", "num_processes", "process_id",
-                                                  "compile_cache")}
+        launch = {
+            k: getattr(config, k) for k in ("devices", "coordinator", "num_processes", "process_id", "compile_cache")
+        }
         config = dataclasses.replace(resumed_config(config.resume), **launch)
     validate(config)  # a bad flag is named first, whatever --out holds
     if not resume and (pathlib.Path(config.out) / "checkpoints").is_dir():
-        raise ConfigError(f"--out {config.out} already holds a run; continue it with --resume {config.out} "
-                          f"or choose another --out (nothing is overwritten)")
+        raise ConfigError(
+            f"--out {config.out} already holds a run; continue it with --resume {config.out} "
+            f"or choose another --out (nothing is overwritten)"
+        )
     import jax
 
     from rlfd import sharding
@@ -112,10 +120,12 @@ def train(argv: list[str]) -> int:
     from rlfd.training import train as run
 
     r = run(resolve(config), resume=resume)
-    print(f"success {r['success_rate_mean']:.3f} +- {r['success_rate_std']:.3f} over {len(r['seeds'])} seed(s) "
-          f"(prior alone {sum(r['base_success_rate']) / len(r['base_success_rate']):.3f}); "
-          f"{r['env_steps_per_s']:,.0f} env steps/s, compile {r['compile_time_s']:.0f} s, "
-          f"wall {r['wall_time_s']:.0f} s on {r['device']}; outputs in {config.out}")
+    print(
+        f"success {r['success_rate_mean']:.3f} +- {r['success_rate_std']:.3f} over {len(r['seeds'])} seed(s) "
+        f"(prior alone {sum(r['base_success_rate']) / len(r['base_success_rate']):.3f}); "
+        f"{r['env_steps_per_s']:,.0f} env steps/s, compile {r['compile_time_s']:.0f} s, "
+        f"wall {r['wall_time_s']:.0f} s on {r['device']}; outputs in {config.out}"
+    )
     return 0
 
 

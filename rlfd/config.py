@@ -10,14 +10,25 @@ from rlfd.residual import CORRECTIONS, STRATEGIES
 
 # Base policies per kind of task action (envs.action_kind): the pose tasks' priors make a target pose,
 # the velocity tasks' a hole-frame velocity; "joint_delta" tasks (friction_finger) have none.
-BASES = {"target_pose": ("none", "dmp"), "cartesian_velocity": ("none", "linear", "dmp", "msvf", "mlp"),
-         "joint_delta": ("none",)}
+BASES = {
+    "target_pose": ("none", "dmp"),
+    "cartesian_velocity": ("none", "linear", "dmp", "msvf", "mlp"),
+    "joint_delta": ("none",),
+}
 NORMALIZER_STARTS = ("prior", "empty")
 # Upper bounds of the count flags: beyond them a run cannot fit one device's memory (a million envs of the
 # lightest task hold ~10 GB of physics state) or a host's patience, and a typo is refused at once.
-COUNT_LIMITS = {"num_envs": 1 << 20, "seeds": 1024, "eval_episodes": 1 << 20, "episode_length": 100_000,
-                "unroll_length": 10_000, "num_timesteps": 10**12, "num_evals": 10_000, "num_minibatches": 1 << 20,
-                "num_updates_per_batch": 1000}
+COUNT_LIMITS = {
+    "num_envs": 1 << 20,
+    "seeds": 1024,
+    "eval_episodes": 1 << 20,
+    "episode_length": 100_000,
+    "unroll_length": 10_000,
+    "num_timesteps": 10**12,
+    "num_evals": 10_000,
+    "num_minibatches": 1 << 20,
+    "num_updates_per_batch": 1000,
+}
 MAX_ENVS_PER_RUN = 1 << 22  # num_envs x seeds
 # What resolve() fills in where a task states no preset of its own (envs.train_defaults).
 DEFAULTS = {"base": "none", "episode_length": 50, "reward_scaling": 1.0, "entropy_cost": 1e-3, "num_demos": 10}
@@ -30,7 +41,8 @@ class TrainConfig:
     env: str = "peg_insertion"
     """Task name (envs.names())."""
     base: str = ""
-    """Base policy ("": the task's default, dmp / msvf / none by kind). Pose tasks: none (the target holds the start pose) or dmp (fit to one expert demo).
+    """Base policy ("": the task's own, its train_defaults). Pose tasks: none (the target holds the start pose)
+    or dmp (fit to one expert demo).
     Velocity tasks (box_insertion_2d, cube_insertion_3d, lrot): none, linear (clipped error to the goal),
     dmp, msvf (stable vector field on SE(3), fit to expert demos), mlp (behaviour-cloned, for refined)."""
     strategy: str = "additive"
@@ -168,7 +180,9 @@ def env_overrides(c: TrainConfig) -> dict:
     for item in c.env_config:
         name, sep, text = item.partition("=")
         if not sep:
-            raise ConfigError(f"--env-config {item!r}: write NAME=VALUE, e.g. {next(iter(fields))}={fields[next(iter(fields))]}")
+            raise ConfigError(
+                f"--env-config {item!r}: write NAME=VALUE, e.g. {next(iter(fields))}={fields[next(iter(fields))]}"
+            )
         if name not in fields:
             raise ConfigError(f"--env-config {name}: {c.env} has no such setting; valid: {', '.join(sorted(fields))}")
         if name == "dense_reward":
@@ -176,8 +190,9 @@ def env_overrides(c: TrainConfig) -> dict:
         try:
             out[name] = _parse_value(text, fields[name])
         except (ValueError, TypeError) as e:
-            raise ConfigError(f"--env-config {name}={text}: not a valid {type(fields[name]).__name__} "
-                              f"(default {fields[name]!r}; {e})") from None
+            raise ConfigError(
+                f"--env-config {name}={text}: not a valid {type(fields[name]).__name__} (default {fields[name]!r}; {e})"
+            ) from None
     return out
 
 
@@ -232,29 +247,46 @@ def validate(c: TrainConfig) -> None:
     bases = BASES.get(kind, ("none",))
     c = resolve(c)
     if c.base not in bases:
-        raise ConfigError(f"--base {c.base!r} is not a base policy for {c.env} ({kind} actions); valid: "
-                          f"{', '.join(bases)}")
+        raise ConfigError(
+            f"--base {c.base!r} is not a base policy for {c.env} ({kind} actions); valid: {', '.join(bases)}"
+        )
     if c.strategy not in STRATEGIES:
         raise ConfigError(f"--strategy {c.strategy!r} is not valid; valid: {', '.join(STRATEGIES)}")
     if (c.strategy == "refined") != (c.base == "mlp"):
-        raise ConfigError(f"--strategy {c.strategy} with --base {c.base}: refined RL fine-tunes the behaviour-cloned "
-                          f"MLP, so use --strategy refined together with --base mlp (and only then)")
+        raise ConfigError(
+            f"--strategy {c.strategy} with --base {c.base}: refined RL fine-tunes the behaviour-cloned "
+            f"MLP, so use --strategy refined together with --base mlp (and only then)"
+        )
     if c.strategy == "combined" and kind != "cartesian_velocity":
-        raise ConfigError(f"--strategy combined needs a velocity task (box_insertion_2d, cube_insertion_3d, lrot); "
-                          f"{c.env} composes poses additively: use --strategy additive")
+        raise ConfigError(
+            f"--strategy combined needs a velocity task (box_insertion_2d, cube_insertion_3d, lrot); "
+            f"{c.env} composes poses additively: use --strategy additive"
+        )
     env_overrides(c)  # raises naming a bad NAME=VALUE
     if c.dense_reward and not hasattr(envs.default_config(c.env), "dense_reward"):
         raise ConfigError(f"--dense-reward: {c.env} has one reward, already dense (seed 002's terms); drop the flag")
     if c.corrections not in CORRECTIONS:
         raise ConfigError(f"--corrections {c.corrections!r} is not valid; valid: {', '.join(CORRECTIONS)}")
     if c.corrections != TrainConfig.corrections and kind != "target_pose":
-        raise ConfigError(f"--corrections {c.corrections}: only the pose tasks ({', '.join(_tasks_of('target_pose'))}) "
-                          f"take pose corrections; {c.env} takes {kind} actions"
-                          + (" (see --strategy)" if kind == "cartesian_velocity" else ""))
+        raise ConfigError(
+            f"--corrections {c.corrections}: only the pose tasks ({', '.join(_tasks_of('target_pose'))}) "
+            f"take pose corrections; {c.env} takes {kind} actions"
+            + (" (see --strategy)" if kind == "cartesian_velocity" else "")
+        )
     if c.normalizer_start not in NORMALIZER_STARTS:
-        raise ConfigError(f"--normalizer-start {c.normalizer_start!r} is not valid; valid: {', '.join(NORMALIZER_STARTS)}")
-    positive = ["num_envs", "num_timesteps", "seeds", "eval_episodes", "num_evals",
-                "unroll_length", "num_minibatches", "num_updates_per_batch"]
+        raise ConfigError(
+            f"--normalizer-start {c.normalizer_start!r} is not valid; valid: {', '.join(NORMALIZER_STARTS)}"
+        )
+    positive = [
+        "num_envs",
+        "num_timesteps",
+        "seeds",
+        "eval_episodes",
+        "num_evals",
+        "unroll_length",
+        "num_minibatches",
+        "num_updates_per_batch",
+    ]
     for name in positive:
         if getattr(c, name) < 1:
             raise ConfigError(f"--{name.replace('_', '-')} {getattr(c, name)} must be a positive integer")
@@ -262,8 +294,10 @@ def validate(c: TrainConfig) -> None:
         if getattr(c, name) > limit:
             raise ConfigError(f"--{name.replace('_', '-')} {getattr(c, name)} is too large: at most {limit:,}")
     if c.num_envs * c.seeds > MAX_ENVS_PER_RUN:
-        raise ConfigError(f"--num-envs {c.num_envs} x --seeds {c.seeds} = {c.num_envs * c.seeds:,} envs is more than one "
-                          f"run fits ({MAX_ENVS_PER_RUN:,}); train fewer seeds at once or fewer envs per seed")
+        raise ConfigError(
+            f"--num-envs {c.num_envs} x --seeds {c.seeds} = {c.num_envs * c.seeds:,} envs is more than one "
+            f"run fits ({MAX_ENVS_PER_RUN:,}); train fewer seeds at once or fewer envs per seed"
+        )
     if c.seed < 0:
         raise ConfigError(f"--seed {c.seed} must be >= 0")
     if c.episode_length < 0:
@@ -271,27 +305,42 @@ def validate(c: TrainConfig) -> None:
     if c.num_demos < 0 or c.bc_epochs < 1:
         raise ConfigError(f"--num-demos {c.num_demos} must be >= 0 and --bc-epochs {c.bc_epochs} >= 1")
     if not (0.0 < c.residual_scale <= 2.0) or not (0.0 < c.linear_gain <= 100.0):
-        raise ConfigError(f"--residual-scale {c.residual_scale} must be in (0, 2] and --linear-gain {c.linear_gain} "
-                          f"in (0, 100]")
+        raise ConfigError(
+            f"--residual-scale {c.residual_scale} must be in (0, 2] and --linear-gain {c.linear_gain} in (0, 100]"
+        )
     if c.devices < 0:
         raise ConfigError(f"--devices {c.devices} must be >= 0 (0: all devices)")
     if c.num_processes < 1 or not (0 <= c.process_id < c.num_processes):
-        raise ConfigError(f"--process-id {c.process_id} / --num-processes {c.num_processes}: need "
-                          f"--num-processes >= 1 and 0 <= --process-id < --num-processes")
+        raise ConfigError(
+            f"--process-id {c.process_id} / --num-processes {c.num_processes}: need "
+            f"--num-processes >= 1 and 0 <= --process-id < --num-processes"
+        )
     host, _, port = c.coordinator.rpartition(":")
     if c.num_processes > 1 and not (host and port.isdigit()):
-        raise ConfigError(f"--coordinator {c.coordinator!r}: with --num-processes {c.num_processes} give process "
-                          f"0's address as HOST:PORT, e.g. 10.0.0.1:1234")
+        raise ConfigError(
+            f"--coordinator {c.coordinator!r}: with --num-processes {c.num_processes} give process "
+            f"0's address as HOST:PORT, e.g. 10.0.0.1:1234"
+        )
     if c.num_envs % c.num_minibatches:
         divisors = [d for d in range(1, c.num_envs + 1) if c.num_envs % d == 0]
-        raise ConfigError(f"--num-envs {c.num_envs} must be divisible by --num-minibatches {c.num_minibatches} "
-                          f"(each minibatch takes whole envs); divisors of {c.num_envs}: {divisors[:12]}")
+        raise ConfigError(
+            f"--num-envs {c.num_envs} must be divisible by --num-minibatches {c.num_minibatches} "
+            f"(each minibatch takes whole envs); divisors of {c.num_envs}: {divisors[:12]}"
+        )
     if c.num_timesteps < c.env_steps_per_update * c.num_evals:
-        raise ConfigError(f"--num-timesteps {c.num_timesteps} is below one update per evaluation: need at least "
-                          f"num_envs x unroll_length x num_evals = {c.env_steps_per_update * c.num_evals}")
-    for name, lo, hi in [("learning_rate", 0.0, 1.0), ("discounting", 0.0, 1.0), ("gae_lambda", 0.0, 1.0),
-                         ("clipping_epsilon", 0.0, 1.0), ("init_noise_std", 0.0, 10.0),
-                         ("max_translation", 0.0, 0.1), ("max_rotation", 0.0, math.pi)]:
+        raise ConfigError(
+            f"--num-timesteps {c.num_timesteps} is below one update per evaluation: need at least "
+            f"num_envs x unroll_length x num_evals = {c.env_steps_per_update * c.num_evals}"
+        )
+    for name, lo, hi in [
+        ("learning_rate", 0.0, 1.0),
+        ("discounting", 0.0, 1.0),
+        ("gae_lambda", 0.0, 1.0),
+        ("clipping_epsilon", 0.0, 1.0),
+        ("init_noise_std", 0.0, 10.0),
+        ("max_translation", 0.0, 0.1),
+        ("max_rotation", 0.0, math.pi),
+    ]:
         v = getattr(c, name)
         if not (lo < v <= hi):
             raise ConfigError(f"--{name.replace('_', '-')} {v} must be in ({lo}, {hi}]")
@@ -307,8 +356,10 @@ def validate(c: TrainConfig) -> None:
     if c.base == "dmp" and not (0.1 <= c.demo_duration):
         raise ConfigError(f"--demo-duration {c.demo_duration} must be at least 0.1 s")
     if c.demo_duration != TrainConfig.demo_duration and not (c.base == "dmp" and kind == "target_pose"):
-        raise ConfigError(f"--demo-duration {c.demo_duration}: only a pose task's DMP prior is fit to a timed "
-                          f"demonstration (a velocity task's DMP takes the expert's whole episode); drop the flag")
+        raise ConfigError(
+            f"--demo-duration {c.demo_duration}: only a pose task's DMP prior is fit to a timed "
+            f"demonstration (a velocity task's DMP takes the expert's whole episode); drop the flag"
+        )
     if c.demo:
         if c.base != "dmp":
             raise ConfigError(f"--demo {c.demo} is only used by --base dmp, not --base {c.base}")

@@ -5,7 +5,8 @@ metric means count the steps up to it."""
 
 from __future__ import annotations
 
-from typing import Any, Callable
+from collections.abc import Callable
+from typing import Any
 
 import jax
 import jax.numpy as jnp
@@ -14,8 +15,15 @@ import jax.numpy as jnp
 ActFn = Callable[[jax.Array], jax.Array]
 
 
-def rollout(env: Any, act: ActFn, key: jax.Array, episode_length: int, zero_residual: bool = False,
-            keep: Callable[[Any], Any] = lambda s: None, observe: bool = False):
+def rollout(
+    env: Any,
+    act: ActFn,
+    key: jax.Array,
+    episode_length: int,
+    zero_residual: bool = False,
+    keep: Callable[[Any], Any] = lambda s: None,
+    observe: bool = False,
+):
     """One episode from `env.reset(key)`: (final state, per-step (reward, metrics, keep(state))).
     `keep` picks what of each step's state to return (for a video: poses); nothing by default.
     `observe` appends the observation each step's action was computed from."""
@@ -31,8 +39,15 @@ def rollout(env: Any, act: ActFn, key: jax.Array, episode_length: int, zero_resi
     return jax.lax.scan(body, s, None, length=episode_length)
 
 
-def rollouts(env: Any, act: ActFn, keys: jax.Array, episode_length: int, zero_residual: bool = False,
-             keep: Callable[[Any], Any] = lambda s: None, observe: bool = False):
+def rollouts(
+    env: Any,
+    act: ActFn,
+    keys: jax.Array,
+    episode_length: int,
+    zero_residual: bool = False,
+    keep: Callable[[Any], Any] = lambda s: None,
+    observe: bool = False,
+):
     """`rollout` of every key's episode, stepped together: (final states [E], per-step outputs [E, T]).
     The episodes are vmapped inside one scan over time rather than the scan vmapped over episodes: the
     batching rule of a vmapped scan re-batches the body (the whole physics step) until the carry's
@@ -69,8 +84,11 @@ def _summary(reward, metrics, done, episode_length: int):
     ended = jnp.cumsum(done > 0) > 0
     alive = jnp.concatenate([jnp.ones((1,), bool), ~ended[:-1]]).astype(jnp.float32)
     last = jnp.where(jnp.any(done > 0), jnp.argmax(done > 0), episode_length - 1)
-    out = {f"mean_{k}": jnp.sum(v * alive) / jnp.sum(alive) for k, v in metrics.items()
-           if k not in ("success", "nan_resets")}
+    out = {
+        f"mean_{k}": jnp.sum(v * alive) / jnp.sum(alive)
+        for k, v in metrics.items()
+        if k not in ("success", "nan_resets")
+    }
     out.update(success=metrics["success"][last], **{"return": jnp.sum(reward * alive)})
     # Control steps until the goal was first reached (the episode's length if never): seed 002's
     # "steps to goal".
@@ -81,34 +99,37 @@ def _summary(reward, metrics, done, episode_length: int):
     return out, alive
 
 
-def episode_result(env: Any, act: ActFn, key: jax.Array, episode_length: int,
-                   zero_residual: bool = False, observe: bool = False):
+def episode_result(
+    env: Any, act: ActFn, key: jax.Array, episode_length: int, zero_residual: bool = False, observe: bool = False
+):
     """One episode's success (where it ended), return, per-step metric means and, where the env counts
     them, `nan_resets` (a total). With `observe`, also (observations the policy acted on [T, obs],
     their weights [T]: 1 up to and including the first done, 0 after)."""
-    _, (reward, metrics, done, *acted_on) = rollout(env, act, key, episode_length, zero_residual,
-                                                    keep=lambda s: s.done, observe=observe)
+    _, (reward, metrics, done, *acted_on) = rollout(
+        env, act, key, episode_length, zero_residual, keep=lambda s: s.done, observe=observe
+    )
     out, alive = _summary(reward, metrics, done, episode_length)
     return (out, (acted_on[0], alive)) if observe else out
 
 
 def _episode_results(env, act, keys, episode_length, zero_residual, observe):
     """`episode_result` of every key's episode, from one `rollouts`: ([E] results, ([E, T, obs], [E, T]))."""
-    _, (reward, metrics, done, *acted_on) = rollouts(env, act, keys, episode_length, zero_residual,
-                                                     keep=lambda s: s.done, observe=observe)
+    _, (reward, metrics, done, *acted_on) = rollouts(
+        env, act, keys, episode_length, zero_residual, keep=lambda s: s.done, observe=observe
+    )
     out, alive = jax.vmap(lambda r, m, d: _summary(r, m, d, episode_length))(reward, metrics, done)
     return out, ((acted_on[0], alive) if observe else None)
 
 
-def evaluate(env: Any, act: ActFn, keys: jax.Array, episode_length: int,
-             zero_residual: bool = False) -> dict[str, jax.Array]:
+def evaluate(
+    env: Any, act: ActFn, keys: jax.Array, episode_length: int, zero_residual: bool = False
+) -> dict[str, jax.Array]:
     """Means over the episodes of `keys` of `episode_result`; `nan_resets` is a total."""
     out, _ = _episode_results(env, act, keys, episode_length, zero_residual, observe=False)
     return _means(out)
 
 
-def evaluate_and_observe(env: Any, act: ActFn, keys: jax.Array, episode_length: int,
-                         zero_residual: bool = False):
+def evaluate_and_observe(env: Any, act: ActFn, keys: jax.Array, episode_length: int, zero_residual: bool = False):
     """`evaluate`, and the observations its episodes acted on with their weights ([episodes, T, obs],
     [episodes, T]): what a normaliser can be seeded from."""
     out, observed = _episode_results(env, act, keys, episode_length, zero_residual, observe=True)

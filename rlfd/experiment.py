@@ -78,8 +78,12 @@ def _build_pose(config: ResolvedConfig, env) -> Experiment:
             expert = envs.make_expert(config.env, env)
             prior, demo = bases.fit_dmp_prior(env, expert, jax.random.PRNGKey(DEMO_KEY), config.demo_duration)
             source = f"scripted expert, key {DEMO_KEY}"
-        record = {"base": "dmp", "demo": source, "demo_steps": int(len(demo["times"])),
-                  "demo_duration_s": float(demo["times"][-1] - demo["times"][0])}
+        record = {
+            "base": "dmp",
+            "demo": source,
+            "demo_steps": int(len(demo["times"])),
+            "demo_duration_s": float(demo["times"][-1] - demo["times"][0]),
+        }
     else:
         prior = bases.HoldPrior(control_dt=env.dt, horizon=config.episode_length * env.dt)
         record = {"base": "none"}
@@ -101,14 +105,14 @@ def _build_velocity(config: ResolvedConfig, env, msvf_policy: Any = None) -> Exp
             demo, source = load_demo(config.demo), str(config.demo)
         else:
             expert = envs.make_expert(config.env, env)
-            demo = bases.record_hole_frame_demo(env, expert, jax.random.PRNGKey(DEMO_KEY),
-                                                         config.episode_length)
+            demo = bases.record_hole_frame_demo(env, expert, jax.random.PRNGKey(DEMO_KEY), config.episode_length)
             if demo["success"] < 1:
                 raise RuntimeError(f"the {config.env} expert demonstration failed; cannot fit a DMP to it")
             source = f"scripted expert, key {DEMO_KEY}"
         base = bases.DMPVelocityBase(bases.fit_dmp(demo), limit, goal_rotation, env.dt)
-        record.update(demo=source, demo_steps=int(len(demo["times"])),
-                      demo_duration_s=float(demo["times"][-1] - demo["times"][0]))
+        record.update(
+            demo=source, demo_steps=int(len(demo["times"])), demo_duration_s=float(demo["times"][-1] - demo["times"][0])
+        )
     elif config.base == "msvf" and msvf_policy is not None:
         base = bases.MSVFBase(msvf_policy, limit, goal_rotation, msvf.msvf_velocity)
         record["bc"] = "loaded"
@@ -116,14 +120,15 @@ def _build_velocity(config: ResolvedConfig, env, msvf_policy: Any = None) -> Exp
         from rlfd.priors import bc
 
         expert = envs.make_expert(config.env, env)
-        demos = bc.collect_demonstrations(env, expert, jax.random.PRNGKey(DEMO_KEY), config.num_demos,
-                                          config.episode_length)
-        record.update(num_demos=config.num_demos, demo_successes=int(demos["success"].sum()),
-                      bc_epochs=config.bc_epochs)
+        demos = bc.collect_demonstrations(
+            env, expert, jax.random.PRNGKey(DEMO_KEY), config.num_demos, config.episode_length
+        )
+        record.update(
+            num_demos=config.num_demos, demo_successes=int(demos["success"].sum()), bc_epochs=config.bc_epochs
+        )
         k_fit = jax.random.PRNGKey(DEMO_KEY + 1)
         if config.base == "msvf":
-            policy, report = bc.fit_msvf(env, demos, k_fit, epochs=config.bc_epochs,
-                                         action_limit=np.asarray(limit))
+            policy, report = bc.fit_msvf(env, demos, k_fit, epochs=config.bc_epochs, action_limit=np.asarray(limit))
             # The same field as jacfwd + solve (tests/test_msvf.py), 4.6x cheaper per step on CPU: one
             # forward-mode pass through the closed-form inverse, no 6x6 Jacobian to build and solve.
             policy = policy.replace(pullback="inverse_jvp")
@@ -136,17 +141,24 @@ def _build_velocity(config: ResolvedConfig, env, msvf_policy: Any = None) -> Exp
             from rlfd.agents.networks import make_networks
 
             networks = make_networks(config, demos["obs"].shape[-1], 6)
-            normalizer, params, report = bc.fit_mlp(env, demos, k_fit, epochs=config.bc_epochs,
-                                                    hidden=config.bc_hidden, networks=networks,
-                                                    action_limit=np.asarray(limit))
+            normalizer, params, report = bc.fit_mlp(
+                env,
+                demos,
+                k_fit,
+                epochs=config.bc_epochs,
+                hidden=config.bc_hidden,
+                networks=networks,
+                action_limit=np.asarray(limit),
+            )
             initial_policy = (normalizer, params)
         record["bc"] = {k: v for k, v in report.items() if not isinstance(v, (list, dict)) or k.endswith("loss")}
     has_base = base is not None
     composer = VelocityComposer(limit, config.strategy, config.residual_scale)
     residual_env = ResidualEnv(env, base if has_base else bases.ZeroBase(), composer, config.episode_length)
     base_params = base.params if isinstance(base, bases.MSVFBase) else None
-    return Experiment(residual_env, record, demo, initial_policy=initial_policy, has_base=has_base,
-                      base_params=base_params)
+    return Experiment(
+        residual_env, record, demo, initial_policy=initial_policy, has_base=has_base, base_params=base_params
+    )
 
 
 def build_env(config: ResolvedConfig) -> tuple[Any, dict]:

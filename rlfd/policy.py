@@ -20,7 +20,8 @@ import dataclasses
 import json
 import pathlib
 import shutil
-from typing import Any, Callable
+from collections.abc import Callable
+from typing import Any
 
 import flax.serialization
 import jax
@@ -30,7 +31,6 @@ from brax.training.acme import running_statistics
 from brax.training.agents.ppo import networks as ppo_networks
 
 import envs
-
 from rlfd.config import ConfigError, EvalConfig, ResolvedConfig, TrainConfig, discrete_actions, resolve
 from rlfd.priors.demos import save_demo
 
@@ -56,9 +56,17 @@ class LoadedPolicy:
         return build(self.config, msvf_policy=self.msvf_policy).env
 
 
-def export_policy(directory: str | pathlib.Path, config: TrainConfig, normalizer: Any, policy_params: Any,
-                  observation_size: int, action_size: int, demo: dict | None, info: dict,
-                  msvf_policy: Any = None) -> pathlib.Path:
+def export_policy(
+    directory: str | pathlib.Path,
+    config: TrainConfig,
+    normalizer: Any,
+    policy_params: Any,
+    observation_size: int,
+    action_size: int,
+    demo: dict | None,
+    info: dict,
+    msvf_policy: Any = None,
+) -> pathlib.Path:
     """Writes `directory` whole or not at all (built beside it, then swapped in). `msvf_policy`: the
     fitted MSVF of an msvf base, saved beside the residual (base.msgpack)."""
     directory = pathlib.Path(directory)
@@ -69,13 +77,22 @@ def export_policy(directory: str | pathlib.Path, config: TrainConfig, normalizer
     (tmp / "params.msgpack").write_bytes(flax.serialization.msgpack_serialize(params))
     if demo is not None:
         save_demo(tmp / "demo.npz", demo)
-    meta = {"format_version": FORMAT_VERSION, "config": dataclasses.asdict(config),
-            "observation_size": int(observation_size), "action_size": int(action_size), **info}
+    meta = {
+        "format_version": FORMAT_VERSION,
+        "config": dataclasses.asdict(config),
+        "observation_size": int(observation_size),
+        "action_size": int(action_size),
+        **info,
+    }
     if msvf_policy is not None:
         base = jax.device_get(flax.serialization.to_state_dict(msvf_policy))
         (tmp / "base.msgpack").write_bytes(flax.serialization.msgpack_serialize(base))
-        meta["msvf"] = {"hidden": msvf_policy.hidden, "layers": msvf_policy.layers,
-                        "softening": msvf_policy.softening, "pullback": msvf_policy.pullback}
+        meta["msvf"] = {
+            "hidden": msvf_policy.hidden,
+            "layers": msvf_policy.layers,
+            "softening": msvf_policy.softening,
+            "pullback": msvf_policy.pullback,
+        }
     (tmp / "policy.json").write_text(json.dumps(meta, indent=2))
     old = directory.with_name(f".{directory.name}.old")
     if directory.exists():
@@ -93,8 +110,10 @@ def _policy_dir(path: str | pathlib.Path) -> pathlib.Path:
         return path / "policy"
     if not path.exists():
         raise PolicyError(f"--checkpoint {path} does not exist")
-    raise PolicyError(f"--checkpoint {path} holds no exported policy (policy.json or policy/policy.json); "
-                      f"a run writes one when it finishes: give its --out directory")
+    raise PolicyError(
+        f"--checkpoint {path} holds no exported policy (policy.json or policy/policy.json); "
+        f"a run writes one when it finishes: give its --out directory"
+    )
 
 
 def load_policy(path: str | pathlib.Path) -> LoadedPolicy:
@@ -107,8 +126,9 @@ def load_policy(path: str | pathlib.Path) -> LoadedPolicy:
     except json.JSONDecodeError as e:
         raise PolicyError(f"{directory / 'policy.json'} is not valid JSON ({e})") from None
     if meta.get("format_version") != FORMAT_VERSION:
-        raise PolicyError(f"{directory}: policy format {meta.get('format_version')!r}, this code reads "
-                          f"{FORMAT_VERSION}")
+        raise PolicyError(
+            f"{directory}: policy format {meta.get('format_version')!r}, this code reads {FORMAT_VERSION}"
+        )
     fields = {f.name for f in dataclasses.fields(TrainConfig)}
     values = {k: tuple(v) if isinstance(v, list) else v for k, v in meta["config"].items() if k in fields}
     config = TrainConfig(**values)
@@ -120,22 +140,26 @@ def load_policy(path: str | pathlib.Path) -> LoadedPolicy:
 
     networks = make_networks(config, meta["observation_size"], meta["action_size"], discrete_actions(config))
     template = {
-        "normalizer": flax.serialization.to_state_dict(running_statistics.init_state(
-            jax.ShapeDtypeStruct((meta["observation_size"],), jnp.float32))),
+        "normalizer": flax.serialization.to_state_dict(
+            running_statistics.init_state(jax.ShapeDtypeStruct((meta["observation_size"],), jnp.float32))
+        ),
         "policy": networks.policy_network.init(jax.random.PRNGKey(0)),
     }
     try:
         raw = flax.serialization.msgpack_restore((directory / "params.msgpack").read_bytes())
         params = flax.serialization.from_state_dict(template, raw)
     except (OSError, ValueError, KeyError, TypeError) as e:
-        raise PolicyError(f"{directory / 'params.msgpack'} is unreadable or does not match policy.json "
-                          f"({type(e).__name__}: {str(e)[:200]})") from None
+        raise PolicyError(
+            f"{directory / 'params.msgpack'} is unreadable or does not match policy.json "
+            f"({type(e).__name__}: {str(e)[:200]})"
+        ) from None
     shapes_ok = jax.tree.map(lambda a, b: np.shape(a) == np.shape(b), params, template)
     if not all(jax.tree.leaves(shapes_ok)):
         raise PolicyError(f"{directory / 'params.msgpack'}: parameter shapes do not match policy.json's sizes")
     normalizer = flax.serialization.from_state_dict(
         running_statistics.init_state(jax.ShapeDtypeStruct((meta["observation_size"],), jnp.float32)),
-        params["normalizer"])
+        params["normalizer"],
+    )
     normalizer = jax.tree.map(jnp.asarray, normalizer)
     policy_params = jax.tree.map(jnp.asarray, params["policy"])
     inference = ppo_networks.make_inference_fn(networks)((normalizer, policy_params), deterministic=True)
@@ -149,17 +173,26 @@ def _load_msvf(directory: pathlib.Path, meta: dict):
     from rlfd.priors import msvf
 
     if "msvf" not in meta or not (directory / "base.msgpack").is_file():
-        raise PolicyError(f"{directory} lacks base.msgpack, the fitted MSVF its msvf base runs on "
-                          f"(a run with an msvf base exports it); retrain or export it again")
+        raise PolicyError(
+            f"{directory} lacks base.msgpack, the fitted MSVF its msvf base runs on "
+            f"(a run with an msvf base exports it); retrain or export it again"
+        )
     sizes = meta["msvf"]
-    template = msvf.init_msvf(jax.random.PRNGKey(0), sizes["hidden"], sizes["layers"],
-                              softening=sizes["softening"], pullback=sizes["pullback"])
+    template = msvf.init_msvf(
+        jax.random.PRNGKey(0),
+        sizes["hidden"],
+        sizes["layers"],
+        softening=sizes["softening"],
+        pullback=sizes["pullback"],
+    )
     try:
         raw = flax.serialization.msgpack_restore((directory / "base.msgpack").read_bytes())
         policy = flax.serialization.from_state_dict(template, raw)
     except (OSError, ValueError, KeyError, TypeError) as e:
-        raise PolicyError(f"{directory / 'base.msgpack'} is unreadable or does not match policy.json "
-                          f"({type(e).__name__}: {str(e)[:200]})") from None
+        raise PolicyError(
+            f"{directory / 'base.msgpack'} is unreadable or does not match policy.json "
+            f"({type(e).__name__}: {str(e)[:200]})"
+        ) from None
     shapes_ok = jax.tree.map(lambda a, b: np.shape(a) == np.shape(b), policy, template)
     if not all(jax.tree.leaves(shapes_ok)):
         raise PolicyError(f"{directory / 'base.msgpack'}: MSVF shapes do not match policy.json's sizes")
@@ -177,7 +210,8 @@ def evaluate_exported(config: EvalConfig) -> dict:
     """
     import time
 
-    from rlfd import evaluation, results as results_lib
+    from rlfd import evaluation
+    from rlfd import results as results_lib
 
     t_start = time.time()
     policy = load_policy(config.checkpoint)
@@ -188,15 +222,19 @@ def evaluate_exported(config: EvalConfig) -> dict:
 
         make_renderer(env.unwrapped.mj_model, config.width, config.height).close()
     keys = jax.random.split(jax.random.PRNGKey(config.seed), config.episodes)
-    run_eval = jax.jit(lambda keys, zero: evaluation.evaluate(env, policy.act, keys, length, zero),
-                       static_argnums=1)
+    run_eval = jax.jit(lambda keys, zero: evaluation.evaluate(env, policy.act, keys, length, zero), static_argnums=1)
     residual = jax.device_get(run_eval(keys, False))
     prior = jax.device_get(run_eval(keys, True))
-    out = {"policy": str(policy.directory), "env": policy.config.env, "episodes": config.episodes,
-           "seed": config.seed, "success_rate": float(residual["success"]),
-           "base_success_rate": float(prior["success"]),
-           "metrics": {k: float(v) for k, v in residual.items()},
-           "base_metrics": {k: float(v) for k, v in prior.items()}}
+    out = {
+        "policy": str(policy.directory),
+        "env": policy.config.env,
+        "episodes": config.episodes,
+        "seed": config.seed,
+        "success_rate": float(residual["success"]),
+        "base_success_rate": float(prior["success"]),
+        "metrics": {k: float(v) for k, v in residual.items()},
+        "base_metrics": {k: float(v) for k, v in prior.items()},
+    }
     if config.video:
         from rlfd.render import render_frames, write_video
 
@@ -206,9 +244,14 @@ def evaluate_exported(config: EvalConfig) -> dict:
             # Markers: the estimated goal and the base's target (pose tasks); the goal itself otherwise.
             goal = s.info.get("goal_pos", jnp.zeros(3))
             goal = jnp.zeros(3).at[: goal.shape[-1]].set(goal)
-            return {"qpos": s.data.qpos, "mocap_pos": s.data.mocap_pos, "mocap_quat": s.data.mocap_quat,
-                    "estimate": s.info.get("goal_estimate_pos", goal), "target": (s.info["applied_base_action"][:3] if pose else goal),
-                    "success": s.metrics["success"]}
+            return {
+                "qpos": s.data.qpos,
+                "mocap_pos": s.data.mocap_pos,
+                "mocap_quat": s.data.mocap_quat,
+                "estimate": s.info.get("goal_estimate_pos", goal),
+                "target": (s.info["applied_base_action"][:3] if pose else goal),
+                "success": s.metrics["success"],
+            }
 
         def episode(key):  # the reset state, then every control step
             _, (_, _, kept) = evaluation.rollout(env, policy.act, key, length, keep=keep)
@@ -217,16 +260,23 @@ def evaluate_exported(config: EvalConfig) -> dict:
         n = min(config.video_episodes, config.episodes)
         frames = jax.device_get(jax.jit(jax.vmap(episode))(keys[:n]))
         hold = int(round(0.5 / env.dt))  # half a second on each episode's last frame
-        frames = {k: np.concatenate([np.concatenate([v[e], np.repeat(v[e][-1:], hold, 0)]) for e in range(n)])
-                  for k, v in frames.items()}
+        frames = {
+            k: np.concatenate([np.concatenate([v[e], np.repeat(v[e][-1:], hold, 0)]) for e in range(n)])
+            for k, v in frames.items()
+        }
         images = render_frames(env.unwrapped.mj_model, frames, config.width, config.height)
         write_video(config.video, images, fps=1.0 / env.dt)
         import imageio.v2 as imageio
 
         still = pathlib.Path(config.video).with_suffix(".png")
         imageio.imwrite(still, images[len(images) // (2 * n)])  # mid-first-episode frame, for reports
-        out["video"] = {"path": str(config.video), "frames": int(len(images)), "fps": 1.0 / env.dt,
-                        "episodes": n, "still": str(still)}
+        out["video"] = {
+            "path": str(config.video),
+            "frames": int(len(images)),
+            "fps": 1.0 / env.dt,
+            "episodes": n,
+            "still": str(still),
+        }
     out["wall_time_s"] = round(time.time() - t_start, 2)
     path = pathlib.Path(config.out) if config.out else policy.directory / "eval.json"
     results_lib.write_json_atomic(path, out)

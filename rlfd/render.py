@@ -31,9 +31,11 @@ def import_mujoco_for_rendering():
     try:
         import mujoco
     except Exception as e:  # mujoco loads the backend's library on import
-        raise RenderError(f"importing mujoco with MUJOCO_GL={backend} failed ({type(e).__name__}: "
-                          f"{str(e).splitlines()[0][:120]}); on Debian/Ubuntu: apt-get install "
-                          f"{_PACKAGES.get(backend, _PACKAGES['egl'])}, or set MUJOCO_GL=egl / osmesa") from None
+        raise RenderError(
+            f"importing mujoco with MUJOCO_GL={backend} failed ({type(e).__name__}: "
+            f"{str(e).splitlines()[0][:120]}); on Debian/Ubuntu: apt-get install "
+            f"{_PACKAGES.get(backend, _PACKAGES['egl'])}, or set MUJOCO_GL=egl / osmesa"
+        ) from None
     return mujoco
 
 
@@ -47,9 +49,11 @@ def make_renderer(mj_model, width: int, height: int):
         return mujoco.Renderer(mj_model, height=height, width=width)
     except Exception as e:  # each backend fails differently when its library is missing
         package = _PACKAGES.get(backend, "libegl1 libgl1-mesa-dri")
-        raise RenderError(f"offscreen rendering with MUJOCO_GL={backend} failed ({type(e).__name__}: "
-                          f"{str(e).splitlines()[0][:120] if str(e) else 'no message'}); on Debian/Ubuntu: "
-                          f"apt-get install {package}, or set MUJOCO_GL=egl / osmesa") from None
+        raise RenderError(
+            f"offscreen rendering with MUJOCO_GL={backend} failed ({type(e).__name__}: "
+            f"{str(e).splitlines()[0][:120] if str(e) else 'no message'}); on Debian/Ubuntu: "
+            f"apt-get install {package}, or set MUJOCO_GL=egl / osmesa"
+        ) from None
 
 
 def _marker(scene, pos, rgba, size):
@@ -58,13 +62,20 @@ def _marker(scene, pos, rgba, size):
 
     if scene.ngeom >= scene.maxgeom:
         return
-    mujoco.mjv_initGeom(scene.geoms[scene.ngeom], mujoco.mjtGeom.mjGEOM_SPHERE, np.array([size, 0, 0]),
-                        np.asarray(pos, np.float64), np.eye(3).ravel(), np.asarray(rgba, np.float32))
+    mujoco.mjv_initGeom(
+        scene.geoms[scene.ngeom],
+        mujoco.mjtGeom.mjGEOM_SPHERE,
+        np.array([size, 0, 0]),
+        np.asarray(pos, np.float64),
+        np.eye(3).ravel(),
+        np.asarray(rgba, np.float32),
+    )
     scene.ngeom += 1
 
 
-def render_frames(mj_model, frames: dict[str, np.ndarray], width: int, height: int,
-                  lookat: np.ndarray | None = None) -> np.ndarray:
+def render_frames(
+    mj_model, frames: dict[str, np.ndarray], width: int, height: int, lookat: np.ndarray | None = None
+) -> np.ndarray:
     """Images (N, H, W, 3) of the states in `frames`: `qpos` (N, nq), `mocap_pos` (N, nmocap, 3),
     `mocap_quat` (N, nmocap, 4), optional `target` (N, 3) (the commanded pose, drawn green),
     `estimate` (N, 3) (where the prior aims, drawn blue) and `success` (N,) (a bar at the top:

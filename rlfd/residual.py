@@ -51,8 +51,15 @@ class Composer(Protocol):
     def features(self, info: dict, clock: jax.Array) -> list[jax.Array]: ...
 
 
-def compose_pose(base_pos: jax.Array, base_quat: jax.Array, action: jax.Array, corrections: Corrections,
-                 max_translation: float, max_rotation: float, frame_quat: jax.Array) -> tuple[jax.Array, jax.Array]:
+def compose_pose(
+    base_pos: jax.Array,
+    base_quat: jax.Array,
+    action: jax.Array,
+    corrections: Corrections,
+    max_translation: float,
+    max_rotation: float,
+    frame_quat: jax.Array,
+) -> tuple[jax.Array, jax.Array]:
     """The final target pose from the base pose and a residual action in [-1, 1]^k (clipped)."""
     frame = jaxlie.SO3(frame_quat)
     a = jnp.clip(action, -1.0, 1.0)
@@ -83,8 +90,15 @@ class PoseComposer:
         return jnp.concatenate([info["start_pos"], info["start_quat"]])
 
     def compose(self, base_action: jax.Array, action: jax.Array, info: dict) -> jax.Array:
-        pos, quat = compose_pose(base_action[:3], base_action[3:7], action, self.corrections,
-                                 self.max_translation, self.max_rotation, info["frame_quat"])
+        pos, quat = compose_pose(
+            base_action[:3],
+            base_action[3:7],
+            action,
+            self.corrections,
+            self.max_translation,
+            self.max_rotation,
+            info["frame_quat"],
+        )
         return jnp.concatenate([pos, quat])
 
     def features(self, info: dict, clock: jax.Array) -> list[jax.Array]:
@@ -159,18 +173,28 @@ class ResidualEnv:
         """The task's fresh state with the base's initial state; `observe` makes it the policy's."""
         state = self.env.reset(rng)
         base_state = self.base.init(state.obs, state.info)
-        info = {**state.info, "base": base_state, "base_next": base_state,
-                "base_action": jnp.zeros(self.env.action_size),
-                "applied_base_action": self.composer.initial_base_action(state.info), "base_steps": jnp.zeros(())}
+        info = {
+            **state.info,
+            "base": base_state,
+            "base_next": base_state,
+            "base_action": jnp.zeros(self.env.action_size),
+            "applied_base_action": self.composer.initial_base_action(state.info),
+            "base_steps": jnp.zeros(()),
+        }
         return state.replace(info=info)
 
     def step_unobserved(self, state: State, action: jax.Array) -> State:
         """The task's next state under the base's pending action and the residual (its own observation)."""
         info = state.info
         nstate = self.env.step(state, self.composer.compose(info["base_action"], action, info))
-        info = {**nstate.info, "base": info["base_next"], "base_next": info["base_next"],
-                "base_action": info["base_action"], "applied_base_action": info["base_action"],
-                "base_steps": info["base_steps"] + 1}
+        info = {
+            **nstate.info,
+            "base": info["base_next"],
+            "base_next": info["base_next"],
+            "base_action": info["base_action"],
+            "applied_base_action": info["base_action"],
+            "base_steps": info["base_steps"] + 1,
+        }
         return nstate.replace(info=info)
 
     def observe(self, state: State) -> State:

@@ -62,9 +62,15 @@ def log_tensorboard(writers: dict, rows: list[dict]) -> None:
         writer.flush()
 
 
-def plot_learning_curves(rows: list[dict], base_success: list[float], path: pathlib.Path, title: str,
-                         base_return: list[float] | None = None, policy_label: str = "residual",
-                         base_label: str = "prior alone") -> None:
+def plot_learning_curves(
+    rows: list[dict],
+    base_success: list[float],
+    path: pathlib.Path,
+    title: str,
+    base_return: list[float] | None = None,
+    policy_label: str = "residual",
+    base_label: str = "prior alone",
+) -> None:
     """Success rate (top) and evaluation return (bottom) against env steps (left) and wall time
     including compile (right): mean over seeds, band min-max, the prior alone dashed."""
     import matplotlib
@@ -79,9 +85,11 @@ def plot_learning_curves(rows: list[dict], base_success: list[float], path: path
     steps = np.array([r["env_steps"] for r in by_seed[seeds[0]][:n]])
     wall = np.array([r["wall_time_s"] for r in by_seed[seeds[0]][:n]])
     fig, axes = plt.subplots(2, 2, figsize=(11, 7), sharex="col")
-    panels = [(0, "eval_success", f"{policy_label} (deterministic eval)", "C0"),
-              (0, "train_success", "training episodes (stochastic)", "C1"),
-              (1, "eval_return", f"{policy_label} (deterministic eval)", "C0")]
+    panels = [
+        (0, "eval_success", f"{policy_label} (deterministic eval)", "C0"),
+        (0, "train_success", "training episodes (stochastic)", "C1"),
+        (1, "eval_return", f"{policy_label} (deterministic eval)", "C0"),
+    ]
     for row_i, key, label, color in panels:
         if key not in rows[0]:
             continue

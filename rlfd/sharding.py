@@ -56,30 +56,38 @@ def validate_devices(config: TrainConfig, available: int, process_count: int = 1
     seed's batch and every minibatch into whole envs per device."""
     n = config.devices or available
     if config.devices > available:
-        raise ConfigError(f"--devices {config.devices}: only {available} available; "
-                          f"valid: 1 to {available}, or 0 for all")
+        raise ConfigError(
+            f"--devices {config.devices}: only {available} available; valid: 1 to {available}, or 0 for all"
+        )
     if process_count > 1 and n != available:
-        raise ConfigError(f"--devices {config.devices}: with {process_count} processes a run uses every "
-                          f"process's devices; valid: 0 or {available}")
+        raise ConfigError(
+            f"--devices {config.devices}: with {process_count} processes a run uses every "
+            f"process's devices; valid: 0 or {available}"
+        )
     seed_devices, env_devices = mesh_shape(n, config.seeds)
     layout = f"(mesh seed x env = {seed_devices} x {env_devices} for --seeds {config.seeds} on {n} devices)"
     if config.num_envs % env_devices:
-        raise ConfigError(f"--num-envs {config.num_envs} does not split over the {env_devices} devices of the env "
-                          f"axis {layout}; use a multiple of {env_devices}, or other --devices / --seeds")
+        raise ConfigError(
+            f"--num-envs {config.num_envs} does not split over the {env_devices} devices of the env "
+            f"axis {layout}; use a multiple of {env_devices}, or other --devices / --seeds"
+        )
     minibatch = config.num_envs // config.num_minibatches
     if minibatch % env_devices:
-        raise ConfigError(f"--num-envs {config.num_envs} / --num-minibatches {config.num_minibatches} = {minibatch} "
-                          f"envs per minibatch do not split over the {env_devices} devices of the env axis "
-                          f"{layout}; use a --num-envs that is a multiple of "
-                          f"{config.num_minibatches * env_devices}, fewer --num-minibatches, or other --devices")
+        raise ConfigError(
+            f"--num-envs {config.num_envs} / --num-minibatches {config.num_minibatches} = {minibatch} "
+            f"envs per minibatch do not split over the {env_devices} devices of the env axis "
+            f"{layout}; use a --num-envs that is a multiple of "
+            f"{config.num_minibatches * env_devices}, fewer --num-minibatches, or other --devices"
+        )
 
 
 def initialize_distributed(config: TrainConfig) -> None:
     """`jax.distributed.initialize` for a run over several processes (hosts); nothing for one process.
     It returns once every process has connected, so all have passed their command-line checks."""
     if config.num_processes > 1:
-        jax.distributed.initialize(coordinator_address=config.coordinator, num_processes=config.num_processes,
-                                   process_id=config.process_id)
+        jax.distributed.initialize(
+            coordinator_address=config.coordinator, num_processes=config.num_processes, process_id=config.process_id
+        )
 
 
 def replicated(mesh: Mesh) -> NamedSharding:

@@ -59,8 +59,9 @@ def program_compiler_options(backend: str, fast_compile: bool) -> dict[str, dict
     return GPU_FAST_COMPILER_OPTIONS if fast_compile else GPU_COMPILER_OPTIONS
 
 
-def compile_programs(ppo, n_seeds: int, mesh, keys, threads: bool | None = None,
-                     compiler_options: dict[str, dict] | None = None) -> dict:
+def compile_programs(
+    ppo, n_seeds: int, mesh, keys, threads: bool | None = None, compiler_options: dict[str, dict] | None = None
+) -> dict:
     """A run's three programs for `n_seeds` seeds on `mesh`, compiled ahead of time: `init` (keys ->
     state; no physics but the envs' reset), `train_updates` (a chunk of updates) and `evaluate` ((state,
     zero_residual flags) -> (metrics, observation statistics); one program for the prior's row, whose
@@ -89,13 +90,16 @@ def compile_programs(ppo, n_seeds: int, mesh, keys, threads: bool | None = None,
     replicated = sharding.replicated(mesh)
     flag_sharding = sharding.seed_sharding(mesh)
     lowerings = {  # the longest compile first
-        "train_updates": lambda: jax.jit(over_seeds(ppo.train_updates, n_seeds, axis),
-                                         in_shardings=(state_sharding,),
-                                         out_shardings=(state_sharding, replicated)).lower(state_shape),
-        "evaluate": lambda: jax.jit(over_seeds(lambda s_z: ppo.evaluate_and_observe(*s_z), n_seeds, axis),
-                                    in_shardings=((state_sharding, flag_sharding),),
-                                    out_shardings=(replicated, state_sharding.normalizer)).lower(
-            (state_shape, jax.ShapeDtypeStruct((n_seeds,), jnp.bool_))),
+        "train_updates": lambda: jax.jit(
+            over_seeds(ppo.train_updates, n_seeds, axis),
+            in_shardings=(state_sharding,),
+            out_shardings=(state_sharding, replicated),
+        ).lower(state_shape),
+        "evaluate": lambda: jax.jit(
+            over_seeds(lambda s_z: ppo.evaluate_and_observe(*s_z), n_seeds, axis),
+            in_shardings=((state_sharding, flag_sharding),),
+            out_shardings=(replicated, state_sharding.normalizer),
+        ).lower((state_shape, jax.ShapeDtypeStruct((n_seeds,), jnp.bool_))),
         "init": lambda: jax.jit(init_fn, out_shardings=state_sharding).lower(keys),
     }
 
@@ -115,12 +119,21 @@ def compile_programs(ppo, n_seeds: int, mesh, keys, threads: bool | None = None,
         if threads:
             compiled = {name: future.result() for name, future in compiled.items()}
     t_done = time.perf_counter()
-    return {**{name: c for name, (c, _) in compiled.items()}, "state_shape": state_shape,
-            "state_sharding": state_sharding, "flag_sharding": flag_sharding, "threads": threads,
-            "compiler_options": compiler_options,
-            "timings": {"lower_s": sum(lower_s.values()), "compile_s": t_done - t0 - sum(lower_s.values()),
-                        "total_s": t_done - t0, "lower_s_per_program": lower_s,
-                        "compile_s_per_program": {name: s for name, (_, s) in compiled.items()}}}
+    return {
+        **{name: c for name, (c, _) in compiled.items()},
+        "state_shape": state_shape,
+        "state_sharding": state_sharding,
+        "flag_sharding": flag_sharding,
+        "threads": threads,
+        "compiler_options": compiler_options,
+        "timings": {
+            "lower_s": sum(lower_s.values()),
+            "compile_s": t_done - t0 - sum(lower_s.values()),
+            "total_s": t_done - t0,
+            "lower_s_per_program": lower_s,
+            "compile_s_per_program": {name: s for name, (_, s) in compiled.items()},
+        },
+    }
 
 
 class Trainer:
@@ -146,8 +159,9 @@ class Trainer:
         # over both axes, the rest over seeds; metrics come back replicated so every process can read them.
         self.mesh = sharding.make_mesh(sharding.num_devices(config), len(self.seeds))
         self.ppo = PPO(config, self.env, self.mesh, self.experiment.initial_policy)
-        self.keys = sharding.put(np.stack([np.asarray(jax.random.PRNGKey(s)) for s in self.seeds]),
-                                 sharding.seed_sharding(self.mesh))
+        self.keys = sharding.put(
+            np.stack([np.asarray(jax.random.PRNGKey(s)) for s in self.seeds]), sharding.seed_sharding(self.mesh)
+        )
         self.programs: dict | None = None
 
     def compile(self) -> dict:
@@ -228,9 +242,15 @@ def train(config: ResolvedConfig, progress: bool = True, resume: bool = False) -
         results_lib.write_jsonl_atomic(metrics_path, rows)  # the rows of the chunks kept, never half of them
     writers = tensorboard_writers(out, seeds) if config.tensorboard and writes else None
     train_time = 0.0
-    bar = tqdm(range(start, config.num_evals), desc=f"{config.env} {run_label(config)}",
-               unit="chunk", disable=not (progress and writes), dynamic_ncols=True, initial=start,
-               total=config.num_evals)
+    bar = tqdm(
+        range(start, config.num_evals),
+        desc=f"{config.env} {run_label(config)}",
+        unit="chunk",
+        disable=not (progress and writes),
+        dynamic_ncols=True,
+        initial=start,
+        total=config.num_evals,
+    )
     for i in bar:
         t0 = time.time()
         state, metrics = trainer.chunk(state)
@@ -246,11 +266,22 @@ def train(config: ResolvedConfig, progress: bool = True, resume: bool = False) -
             raise FloatingPointError(
                 f"the PPO loss became NaN/Inf at update {update} of {config.num_evals * config.updates_per_eval} "
                 f"(chunk {i}, seeds {bad}); training stopped, nothing of that chunk was saved; "
-                + (f"the last good checkpoint (chunk {kept}) is kept in {checkpointer.directory}" if kept
-                   else "no checkpoint had been written yet"))
+                + (
+                    f"the last good checkpoint (chunk {kept}) is kept in {checkpointer.directory}"
+                    if kept
+                    else "no checkpoint had been written yet"
+                )
+            )
         wall = time.time() - t_start
-        chunk_rows = [{"seed": s, "chunk": i, "wall_time_s": round(wall, 3),
-                       **{k: float(np.asarray(v)[j]) for k, v in sorted(metrics.items())}} for j, s in enumerate(seeds)]
+        chunk_rows = [
+            {
+                "seed": s,
+                "chunk": i,
+                "wall_time_s": round(wall, 3),
+                **{k: float(np.asarray(v)[j]) for k, v in sorted(metrics.items())},
+            }
+            for j, s in enumerate(seeds)
+        ]
         for r in chunk_rows:
             r["env_steps"] = int(r["env_steps"])
         if writes:
@@ -260,9 +291,11 @@ def train(config: ResolvedConfig, progress: bool = True, resume: bool = False) -
         rows += chunk_rows
         checkpointer.save(i + 1, state, {"config": dataclasses.asdict(config), "chunk": i})
         steps_done = (i + 1 - start) * config.updates_per_eval * config.env_steps_per_update * len(seeds)
-        bar.set_postfix(success=f"{np.mean(metrics['eval_success']):.2f}",
-                        train=f"{np.mean(metrics['train_success']):.2f}",
-                        steps_s=f"{steps_done / train_time:,.0f}")
+        bar.set_postfix(
+            success=f"{np.mean(metrics['eval_success']):.2f}",
+            train=f"{np.mean(metrics['train_success']):.2f}",
+            steps_s=f"{steps_done / train_time:,.0f}",
+        )
     bar.close()
     checkpointer.close()
     if writers is not None:
@@ -291,15 +324,16 @@ def train(config: ResolvedConfig, progress: bool = True, resume: bool = False) -
         "compile_time_s": round(compile_time, 2),
         "compile_threads": programs["threads"],
         # Tracing and lowering against XLA's compile (s): a persistent-cache hit saves only the latter.
-        "compile_timings": {k: (round(v, 2) if isinstance(v, float) else {n: round(t, 2) for n, t in v.items()})
-                            for k, v in programs["timings"].items()},
+        "compile_timings": {
+            k: (round(v, 2) if isinstance(v, float) else {n: round(t, 2) for n, t in v.items()})
+            for k, v in programs["timings"].items()
+        },
         "compiler_options": programs["compiler_options"],
         "compile_cache": compile_cache.record(),  # on / dir / programs loaded from it and written to it
         "train_time_s": round(train_time, 2),
         "resumed_from_chunk": start if resume else None,
         "env_steps_per_s": round(trained * len(seeds) / max(train_time, 1e-9), 1),
-        "physics_steps_per_s": round(trained * len(seeds) * env.unwrapped.n_substeps
-                                     / max(train_time, 1e-9), 1),
+        "physics_steps_per_s": round(trained * len(seeds) * env.unwrapped.n_substeps / max(train_time, 1e-9), 1),
         "device": f"{device.platform}:{device.device_kind}",
         "devices": mesh.size,
         "mesh": dict(mesh.shape),
@@ -313,18 +347,35 @@ def train(config: ResolvedConfig, progress: bool = True, resume: bool = False) -
     results["policy"] = {"directory": str(out / "policy"), "seed": seeds[best]}
     if not writes:
         return results
-    export_policy(out / "policy", config, normalizer, policy_params, env.observation_size,
-                  env.action_size, experiment.demo,
-                  {"seed": seeds[best], "success_rate": success[best], "eval_episodes": config.eval_episodes,
-                   "env_steps": env_steps, "prior": prior_record},
-                  msvf_policy=experiment.base_params)
+    export_policy(
+        out / "policy",
+        config,
+        normalizer,
+        policy_params,
+        env.observation_size,
+        env.action_size,
+        experiment.demo,
+        {
+            "seed": seeds[best],
+            "success_rate": success[best],
+            "eval_episodes": config.eval_episodes,
+            "env_steps": env_steps,
+            "prior": prior_record,
+        },
+        msvf_policy=experiment.base_params,
+    )
     results_lib.write_json_atomic(out / "results.json", results)
-    results_lib.plot_learning_curves(rows, results["base_success_rate"], out / "learning_curve.png",
-                                     f"{config.env}: {run_label(config)}",
-                                     base_return=[float(x) for x in base["return"]],
-                                     policy_label="residual" if experiment.has_base else "policy",
-                                     base_label=("cloned MLP before PPO" if refined else "prior alone")
-                                     if experiment.has_base or refined else "zero action")
+    results_lib.plot_learning_curves(
+        rows,
+        results["base_success_rate"],
+        out / "learning_curve.png",
+        f"{config.env}: {run_label(config)}",
+        base_return=[float(x) for x in base["return"]],
+        policy_label="residual" if experiment.has_base else "policy",
+        base_label=("cloned MLP before PPO" if refined else "prior alone")
+        if experiment.has_base or refined
+        else "zero action",
+    )
     return results
 
 
@@ -338,12 +389,10 @@ def run_label(config) -> str:
     return "policy alone (no base)"
 
 
-
 def tensorboard_writers(out: pathlib.Path, seeds: list[int]) -> dict:
     from tensorboardX import SummaryWriter
 
     return {s: SummaryWriter(str(out / "tensorboard" / f"seed_{s}")) for s in seeds}
-
 
 
 def resumed_config(directory: str) -> TrainConfig:
@@ -352,8 +401,9 @@ def resumed_config(directory: str) -> TrainConfig:
 
     ckpt = pathlib.Path(directory) / "checkpoints"
     if not ckpt.is_dir() or not any(p.name.isdigit() for p in ckpt.iterdir()):
-        raise ConfigError(f"--resume {directory}: no checkpoints/ with a saved chunk in it; "
-                          f"start a run with --out {directory} first")
+        raise ConfigError(
+            f"--resume {directory}: no checkpoints/ with a saved chunk in it; start a run with --out {directory} first"
+        )
     try:
         meta = Checkpointer(ckpt).latest_metadata()
     except FileNotFoundError as e:
@@ -361,5 +411,3 @@ def resumed_config(directory: str) -> TrainConfig:
     fields = {f.name for f in dataclasses.fields(TrainConfig)}
     values = {k: tuple(v) if isinstance(v, list) else v for k, v in meta["config"].items() if k in fields}
     return dataclasses.replace(TrainConfig(**values), out=str(directory), resume="")
-
-

@@ -1,9 +1,8 @@
-import os
-import tempfile
-
 # Offscreen rendering (train.py eval --video) needs a headless GL backend, fixed when mujoco is imported;
 # where libEGL is missing, mujoco would fail to import with it, so the render tests then report that.
 import ctypes.util  # noqa: E402
+import os
+import tempfile
 
 if ctypes.util.find_library("EGL"):
     os.environ.setdefault("MUJOCO_GL", "egl")
@@ -21,8 +20,9 @@ os.environ.setdefault("JAX_COMPILATION_CACHE_DIR", _cache)
 # Unoptimised XLA code: the suite's programs are compiled far more than they run (compiling about a
 # quarter faster, measured on two of its files). Every process the tests start inherits the flags, so
 # runs compared bitwise are compiled alike.
-os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "")
-                           + " --xla_backend_optimization_level=0 --xla_llvm_disable_expensive_passes=true").strip()
+os.environ["XLA_FLAGS"] = (
+    os.environ.get("XLA_FLAGS", "") + " --xla_backend_optimization_level=0 --xla_llvm_disable_expensive_passes=true"
+).strip()
 # The CLI's own XLA CPU setting (rlfd.cli.avoid_xla_cpu_scheduler_hang), so that runs in this process and
 # the train.py processes the tests start compile alike.
 from rlfd.cli import avoid_xla_cpu_scheduler_hang  # noqa: E402
@@ -32,8 +32,24 @@ avoid_xla_cpu_scheduler_hang()
 import pytest  # noqa: E402
 
 # A real peg-insertion run with a budget of seconds: 2 seeds x 3 chunks.
-TINY = ["--num-envs", "16", "--num-minibatches", "4", "--unroll-length", "10", "--episode-length", "20",
-        "--num-timesteps", "480", "--num-evals", "3", "--eval-episodes", "8", "--demo-duration", "2.2"]
+TINY = [
+    "--num-envs",
+    "16",
+    "--num-minibatches",
+    "4",
+    "--unroll-length",
+    "10",
+    "--episode-length",
+    "20",
+    "--num-timesteps",
+    "480",
+    "--num-evals",
+    "3",
+    "--eval-episodes",
+    "8",
+    "--demo-duration",
+    "2.2",
+]
 
 
 @pytest.fixture(autouse=True)

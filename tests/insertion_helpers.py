@@ -95,8 +95,10 @@ CASES = {
 
 def task_fixtures(name: str):
     """A task module's module-scoped `env` and `batch` fixtures: bind them to those names."""
-    return (pytest.fixture(scope="module", name="env")(lambda: envs.make(name)),
-            pytest.fixture(scope="module", name="batch")(lambda: batch(name)))
+    return (
+        pytest.fixture(scope="module", name="env")(lambda: envs.make(name)),
+        pytest.fixture(scope="module", name="batch")(lambda: batch(name)),
+    )
 
 
 @functools.cache

@@ -31,6 +31,11 @@ class PointReach:
     def _state(self, pos, goal, rng, _):
         distance = jnp.linalg.norm(pos - goal)
         success = (distance < 0.1).astype(jnp.float32)
-        return State(data={"pos": pos, "goal": goal}, obs=jnp.concatenate([pos, goal - pos]),
-                     reward=-distance, done=jnp.zeros(()), metrics={"success": success, "distance": distance},
-                     info={"rng": rng})
+        return State(
+            data={"pos": pos, "goal": goal},
+            obs=jnp.concatenate([pos, goal - pos]),
+            reward=-distance,
+            done=jnp.zeros(()),
+            metrics={"success": success, "distance": distance},
+            info={"rng": rng},
+        )

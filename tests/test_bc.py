@@ -30,8 +30,9 @@ def env():
 
 @pytest.fixture(scope="module")
 def demos(env):
-    return bc.collect_demonstrations(env, envs.make_expert(NAME, env), jax.random.PRNGKey(0), 5,
-                                     episode_length=EPISODE_LENGTH)
+    return bc.collect_demonstrations(
+        env, envs.make_expert(NAME, env), jax.random.PRNGKey(0), 5, episode_length=EPISODE_LENGTH
+    )
 
 
 def test_demonstrations_are_recorded_until_success(env, demos):
@@ -90,8 +91,10 @@ def test_fit_msvf_reduces_the_validation_loss(env, demos):
     # 0.8 of the untrained validation loss after 30, at 0.65 after 60.
     policy, report = bc.fit_msvf(env, demos, jax.random.PRNGKey(2), epochs=60, hidden=32, layers=4)
     assert len(report["val_loss"]) == 60 and len(report["train_loss"]) == 60
-    untrained = bc.msvf_loss(msvf.init_msvf(jax.random.PRNGKey(0), chart_scale=policy.chart_scale,
-                                            active_axes=policy.active_axes), _val_targets(env, demos, report))
+    untrained = bc.msvf_loss(
+        msvf.init_msvf(jax.random.PRNGKey(0), chart_scale=policy.chart_scale, active_axes=policy.active_axes),
+        _val_targets(env, demos, report),
+    )
     assert report["val_loss"][-1] < 0.7 * float(untrained)
     assert report["train_loss"][-1] < report["train_loss"][0]
     assert report["origin_norm"] < 1e-3
@@ -110,9 +113,13 @@ def test_fit_mlp_loads_into_brax_ppo_networks(env, demos):
     assert report["val_loss"][-1] < report["val_loss"][0]
     # The lead's networks: same architecture, built independently, take the cloned parameters as they are.
     networks = ppo_networks.make_ppo_networks(
-        env.observation_size, 6, policy_hidden_layer_sizes=(64, 64), distribution_type="normal",
-        noise_std_type="log", preprocess_observations_fn=functools.partial(running_statistics.normalize,
-                                                                            max_abs_value=10.0))
+        env.observation_size,
+        6,
+        policy_hidden_layer_sizes=(64, 64),
+        distribution_type="normal",
+        noise_std_type="log",
+        preprocess_observations_fn=functools.partial(running_statistics.normalize, max_abs_value=10.0),
+    )
     assert jax.tree.structure(networks.policy_network.init(jax.random.PRNGKey(0))) == jax.tree.structure(params)
     obs, actions = bc.flat_steps(demos, np.asarray(report["train_demos"]))
     mean, std = networks.policy_network.apply(normalizer, params, jnp.asarray(obs))

@@ -18,15 +18,44 @@ TINY_TRAIN = ["--num-envs", "8", "--num-minibatches", "2", "--unroll-length", "4
 
 CASES = {
     # raw only: the env and train columns build the run's prior (an expert rollout to compile), too slow here.
-    "scaling": (["--env", "lrot", "--columns", "raw", "--num-envs", "4", "--control-steps", "1",
-                 "--repeats", "1"], "scaling_lrot_num_envs"),
-    "cpu_physics": (["--num-envs", "4", "--physics-steps", "4", "--control-steps", "1", "--rounds", "1",
-                     "--no-env-step", "--no-why"], "cpu_physics"),
+    "scaling": (
+        ["--env", "lrot", "--columns", "raw", "--num-envs", "4", "--control-steps", "1", "--repeats", "1"],
+        "scaling_lrot_num_envs",
+    ),
+    "cpu_physics": (
+        [
+            "--num-envs",
+            "4",
+            "--physics-steps",
+            "4",
+            "--control-steps",
+            "1",
+            "--rounds",
+            "1",
+            "--no-env-step",
+            "--no-why",
+        ],
+        "cpu_physics",
+    ),
     "profile_iteration": (["--num-envs", "4", "--physics", "c", "--rounds", "1"], "profile_iteration"),
     "compile_time": (["--num-envs", "4", "--physics", "c", "--no-pieces"], "compile_time"),
     # The C backend keeps the compiles small; the sweep part reuses run_ours / run_brax and is left out.
-    "brax_driver": (["--part", "single", *TINY_TRAIN, "--num-timesteps", "64", "--num-evals", "2",
-                     "--eval-episodes", "4", "--physics", "c"], "brax_driver_single"),
+    "brax_driver": (
+        [
+            "--part",
+            "single",
+            *TINY_TRAIN,
+            "--num-timesteps",
+            "64",
+            "--num-evals",
+            "2",
+            "--eval-episodes",
+            "4",
+            "--physics",
+            "c",
+        ],
+        "brax_driver_single",
+    ),
 }
 
 
@@ -61,8 +90,15 @@ def _check_scaling(record: dict, wall: float) -> None:
     # The one row asked for (raw column only), for lrot's substeps.
     n_sub = envs.make("lrot").n_substeps
     assert (row["env"], row["num_envs"], row["seeds"], row["n_substeps"]) == ("lrot", 4, 1, n_sub)
-    assert set(row) == {"env", "num_envs", "seeds", "n_substeps", "raw_physics_steps_per_s", "raw_compile_s",
-                        "peak_memory_bytes"}
+    assert set(row) == {
+        "env",
+        "num_envs",
+        "seeds",
+        "n_substeps",
+        "raw_physics_steps_per_s",
+        "raw_compile_s",
+        "peak_memory_bytes",
+    }
     # Compiled, then called twice (a warm-up and the 1 repeat), each call 4 envs x 1 control step x n_sub
     # physics steps: all within the process's wall time.
     call_s = 4 * n_sub / row["raw_physics_steps_per_s"]
@@ -106,7 +142,8 @@ def _check_brax_driver(single: dict, args: dict, wall: float) -> None:
     assert brax["env_steps_per_s"] == pytest.approx(float(np.median(brax["sps_per_epoch"][1:])))
     assert brax["compile_estimate_s"] == pytest.approx(brax["epoch_s"][0] - float(np.median(brax["epoch_s"][1:])))
     assert brax["compile_with_evaluator_estimate_s"] == pytest.approx(
-        brax["compile_estimate_s"] + brax["evaluator_compile_estimate_s"])
+        brax["compile_estimate_s"] + brax["evaluator_compile_estimate_s"]
+    )
     assert brax["evaluator_compile_estimate_s"] > 0
     assert brax["time_to_initial_eval_s"] < brax["time_to_first_eval_s"] <= brax["wall_s"]
     assert ours["wall_s"] + brax["wall_s"] < wall
@@ -137,8 +174,11 @@ def _check_brax_driver(single: dict, args: dict, wall: float) -> None:
 def test_task_suite_reads_the_ppo_column_from_a_stopped_run(tmp_path):
     import task_suite
 
-    rows = [{"seed": s, "chunk": c, "env_steps": 512 * (c + 1), "eval_success": v}
-            for c, values in enumerate([(0.1, 0.3), (1.0, 0.5)]) for s, v in zip((0, 1), values)]
+    rows = [
+        {"seed": s, "chunk": c, "env_steps": 512 * (c + 1), "eval_success": v}
+        for c, values in enumerate([(0.1, 0.3), (1.0, 0.5)])
+        for s, v in zip((0, 1), values)
+    ]
     metrics = tmp_path / "metrics.jsonl"
     metrics.write_text("\n".join(json.dumps(r) for r in rows) + "\n")
     row = task_suite.ppo_rows((f"lrot={metrics}",))["lrot"]
@@ -169,8 +209,9 @@ def test_strategies_grid_takes_a_cell_from_a_train_py_run_finished_or_stopped(ti
     stopped_dir = tmp_path / "stopped"
     stopped_dir.mkdir()
     shutil.copy(tiny_run / "metrics.jsonl", stopped_dir / "metrics.jsonl")  # no results.json: cut off
-    rows = strategies.main(strategies.Args(runs=(f"peg_insertion:linear_additive={stopped_dir}@H200",),
-                                           out=str(tmp_path / "grid")))
+    rows = strategies.main(
+        strategies.Args(runs=(f"peg_insertion:linear_additive={stopped_dir}@H200",), out=str(tmp_path / "grid"))
+    )
     assert rows[0]["per_seed"] == pytest.approx(results["success_rate"])  # the last chunk is the last eval
     assert rows[0]["device"] == "H200" and rows[0]["compile_time_s"] is None
     assert rows[0]["curve"]["env_steps"] == finished["curve"]["env_steps"][1:]  # no base row without results.json
@@ -194,12 +235,31 @@ def test_task_suite_merges_tables_measured_apart_with_their_episodes_and_devices
     a = table(tmp_path / "a.json", 1000, "cuda:0", {"peg_insertion": row(0.9), "gear_insertion": row(1.0)})
     b = table(tmp_path / "b.json", 100, "cpu:0", {"peg_insertion": {**row(1.0), "ppo_mean": 0.1}})
     learning = tmp_path / "table.json"  # benchmarks/learning.py's table: the full-pose PPO row is the column
-    learning.write_text(json.dumps([
-        {"corrections": "none", "policy": "DMP alone", "success_mean": 0.4, "success_std": 0.0, "per_seed": [0.4]},
-        {"corrections": "full_pose", "policy": "PPO", "success_mean": 0.97, "success_std": 0.03,
-         "per_seed": [0.94, 1.0], "env_steps_per_seed": 5120000, "device": "gpu:NVIDIA H100 80GB HBM3"}]))
-    out = task_suite.main(task_suite.Args(merge=(a, b), ppo_results=(f"peg_insertion={learning}",),
-                                          out=str(tmp_path / "all.json")))
+    learning.write_text(
+        json.dumps(
+            [
+                {
+                    "corrections": "none",
+                    "policy": "DMP alone",
+                    "success_mean": 0.4,
+                    "success_std": 0.0,
+                    "per_seed": [0.4],
+                },
+                {
+                    "corrections": "full_pose",
+                    "policy": "PPO",
+                    "success_mean": 0.97,
+                    "success_std": 0.03,
+                    "per_seed": [0.94, 1.0],
+                    "env_steps_per_seed": 5120000,
+                    "device": "gpu:NVIDIA H100 80GB HBM3",
+                },
+            ]
+        )
+    )
+    out = task_suite.main(
+        task_suite.Args(merge=(a, b), ppo_results=(f"peg_insertion={learning}",), out=str(tmp_path / "all.json"))
+    )
     assert list(out["envs"]) == ["gear_insertion", "peg_insertion"]  # the registry's order
     peg = out["envs"]["peg_insertion"]
     assert peg["expert"] == 1.0 and peg["episodes"] == 100 and peg["device"] == "cpu:0"  # the later table wins
@@ -215,8 +275,10 @@ def test_task_suite_merges_tables_measured_apart_with_their_episodes_and_devices
 def test_compile_time_refuses_unknown_xla_variants_and_runs_none_without_default(tmp_path):
     import compile_time
 
-    for bad, hint in [(("default", "gpu_autotune_9"), "unknown: \\['gpu_autotune_9'\\]"),
-                      (("gpu_autotune_0",), "must include 'default'")]:
+    for bad, hint in [
+        (("default", "gpu_autotune_9"), "unknown: \\['gpu_autotune_9'\\]"),
+        (("gpu_autotune_0",), "must include 'default'"),
+    ]:
         with pytest.raises(SystemExit, match=hint):
             compile_time.main(compile_time.Args(xla_variants=bad, out=str(tmp_path)))
     assert not any(tmp_path.iterdir())  # refused before anything was compiled or written
@@ -242,7 +304,7 @@ def test_welch_difference_uses_each_groups_own_spread():
     a, b = [0.2, 0.4, 0.9, 0.7, 0.8], [0.5, 0.55, 0.6]
     va, vb = np.var(a, ddof=1) / 5, np.var(b, ddof=1) / 3
     t = (np.mean(a) - np.mean(b)) / np.sqrt(va + vb)
-    df = (va + vb) ** 2 / (va ** 2 / 4 + vb ** 2 / 2)
+    df = (va + vb) ** 2 / (va**2 / 4 + vb**2 / 2)
     w = common.welch(a, b)
     assert w["difference"] == pytest.approx(np.mean(a) - np.mean(b))
     assert w["standard_error"] == pytest.approx(np.sqrt(va + vb))
@@ -265,8 +327,9 @@ def test_compare_runs_sets_each_run_against_the_first(tiny_run, tmp_path):
     other = tmp_path / "empty"
     other.mkdir()
     # The same run relabelled and 0.25 better at every evaluation.
-    (other / "metrics.jsonl").write_text("".join(json.dumps({**r, "eval_success": r["eval_success"] + 0.25}) + "\n"
-                                                 for r in rows))
+    (other / "metrics.jsonl").write_text(
+        "".join(json.dumps({**r, "eval_success": r["eval_success"] + 0.25}) + "\n" for r in rows)
+    )
     changed = {**results, "config": {**results["config"], "normalizer_start": "empty", "out": "elsewhere"}}
     (other / "results.json").write_text(json.dumps(changed))
     record = compare_runs.compare((str(tiny_run), str(other)))
@@ -277,9 +340,11 @@ def test_compare_runs_sets_each_run_against_the_first(tiny_run, tmp_path):
     assert len(first["curve_success"]) == 2 and len(first["curve_success"][0]) == 3
     assert second["minus_reference"]["difference"] == pytest.approx(0.25)
     assert second["minus_reference"]["standard_error"] == pytest.approx(
-        np.sqrt(2 * np.var(results["success_rate"], ddof=1) / 2))
-    compare_runs.main(compare_runs.Args(runs=(str(tiny_run), str(other)), out=str(tmp_path / "out"),
-                                        labels=("prior", "empty")))
+        np.sqrt(2 * np.var(results["success_rate"], ddof=1) / 2)
+    )
+    compare_runs.main(
+        compare_runs.Args(runs=(str(tiny_run), str(other)), out=str(tmp_path / "out"), labels=("prior", "empty"))
+    )
     written = json.loads((tmp_path / "out" / "compare_runs.json").read_text())
     assert [r["label"] for r in written["runs"]] == ["prior", "empty"]
     assert (tmp_path / "out" / "compare_runs.png").stat().st_size > 10_000
@@ -316,12 +381,31 @@ def test_compare_runs_sets_each_run_against_the_first(tiny_run, tmp_path):
 def _sweep_record(seed: int, ours: list[float] | None, brax: list[float], **args) -> dict:
     """A sweep's record as brax_driver's --part sweep writes it (the fields --part pool reads); `ours`
     None: a Brax-only sweep (--sweep-drivers brax)."""
-    setting = dict(part="sweep", num_envs=2048, num_minibatches=16, unroll_length=20, episode_length=50,
-                   eval_episodes=256, num_evals=3, physics="mjx", fast_compile=False, num_timesteps=640_000,
-                   sweep_timesteps=3_000_000, seed=seed, fixed_starts=False, ours_normalizer="prior")
-    return {"args": {**setting, **args}, "sweep": {
-        "ours": None if ours is None else {"final_success": ours, "seed_list": [seed + i for i in range(len(ours))]},
-        "brax_runs": [{"final_success": [b], "seed": seed + i} for i, b in enumerate(brax)]}}
+    setting = dict(
+        part="sweep",
+        num_envs=2048,
+        num_minibatches=16,
+        unroll_length=20,
+        episode_length=50,
+        eval_episodes=256,
+        num_evals=3,
+        physics="mjx",
+        fast_compile=False,
+        num_timesteps=640_000,
+        sweep_timesteps=3_000_000,
+        seed=seed,
+        fixed_starts=False,
+        ours_normalizer="prior",
+    )
+    return {
+        "args": {**setting, **args},
+        "sweep": {
+            "ours": None
+            if ours is None
+            else {"final_success": ours, "seed_list": [seed + i for i in range(len(ours))]},
+            "brax_runs": [{"final_success": [b], "seed": seed + i} for i, b in enumerate(brax)],
+        },
+    }
 
 
 def test_pooled_sweeps_group_ours_by_setting_and_refuse_a_seed_twice(tmp_path):
@@ -344,7 +428,8 @@ def test_pooled_sweeps_group_ours_by_setting_and_refuse_a_seed_twice(tmp_path):
     assert groups["ours_fixed_starts_empty_normalizer"]["seeds"] == [0, 1]
     assert record["targets"]["ours"]["success_mean_ours_minus_brax (>= 0)"] == pytest.approx(0.05)
     assert record["targets"]["ours_fixed_starts_empty_normalizer"][
-        "success_mean_ours_fixed_starts_empty_normalizer_minus_brax (>= 0)"] == pytest.approx(0.1)
+        "success_mean_ours_fixed_starts_empty_normalizer_minus_brax (>= 0)"
+    ] == pytest.approx(0.1)
     brax_driver.plot_pool(record, tmp_path / "pool.png")
     assert (tmp_path / "pool.png").stat().st_size > 10_000
     with pytest.raises(SystemExit, match="seed 0 of ours appears twice"):

@@ -57,8 +57,10 @@ def _funnel(e, u=10.0, v=1.0, alpha=1e-4):
     return u * e**2 + v * math.log(e**2 + alpha) - v * math.log(alpha)
 
 
-@pytest.mark.parametrize("angle, nearest", [(0.3, 0.0), (math.radians(80), math.pi / 2),
-                                            (math.radians(-50), -math.pi / 2), (math.radians(-170), -math.pi)])
+@pytest.mark.parametrize(
+    "angle, nearest",
+    [(0.3, 0.0), (math.radians(80), math.pi / 2), (math.radians(-50), -math.pi / 2), (math.radians(-170), -math.pi)],
+)
 def test_reward_terms_match_their_formulas(env, angle, nearest):
     p = np.array([0.03, 0.0, 0.04], np.float32)
     qvel = np.array([0.1, -0.05, 0.8], np.float32)

@@ -19,8 +19,9 @@ def without_cache_variable(**extra) -> dict:
 
 
 def train_py(args, env) -> dict:
-    p = subprocess.run([sys.executable, str(ROOT / "train.py"), *args], cwd=ROOT, env=env, capture_output=True,
-                       text=True, timeout=900)
+    p = subprocess.run(
+        [sys.executable, str(ROOT / "train.py"), *args], cwd=ROOT, env=env, capture_output=True, text=True, timeout=900
+    )
     assert p.returncode == 0, p.stderr[-3000:]
     out = pathlib.Path(args[args.index("--out") + 1])
     return json.loads((out / "results.json").read_text())
@@ -50,17 +51,21 @@ print(json.dumps(compile_cache.enable(config.compile_cache)))
 """
 
 
-@pytest.mark.parametrize("flags, variable, expect", [
-    ([], None, "xdg"),                              # the default: the user's cache directory
-    ([], "given", "given"),                         # JAX_COMPILATION_CACHE_DIR already set: kept
-    (["--no-compile-cache"], "given", None),        # off, even where the environment names one
-])
+@pytest.mark.parametrize(
+    "flags, variable, expect",
+    [
+        ([], None, "xdg"),  # the default: the user's cache directory
+        ([], "given", "given"),  # JAX_COMPILATION_CACHE_DIR already set: kept
+        (["--no-compile-cache"], "given", None),  # off, even where the environment names one
+    ],
+)
 def test_the_flag_and_the_environment_choose_the_cache(flags, variable, expect, tmp_path):
     env = without_cache_variable(XDG_CACHE_HOME=str(tmp_path / "xdg"))
     if variable:
         env["JAX_COMPILATION_CACHE_DIR"] = str(tmp_path / variable)
-    p = subprocess.run([sys.executable, "-c", PROBE, *flags], cwd=ROOT, env=env, capture_output=True, text=True,
-                       timeout=300)
+    p = subprocess.run(
+        [sys.executable, "-c", PROBE, *flags], cwd=ROOT, env=env, capture_output=True, text=True, timeout=300
+    )
     assert p.returncode == 0, p.stderr[-3000:]
     record = json.loads(p.stdout.strip().splitlines()[-1])
     want = {"xdg": str(tmp_path / "xdg" / "rlfd" / "jax"), "given": str(tmp_path / "given"), None: None}[expect]
@@ -82,8 +87,9 @@ def test_a_second_launch_loads_the_programs_the_first_wrote(cold_run, tmp_path):
     written = entries(cache)
     assert first["compile_cache"] == {"on": True, "dir": str(cache), "hits": 0, "writes": len(written)}
     assert len(written) >= 3  # at least train.py's three programs (init, updates, evaluation)
-    second = train_py(TINY + ["--out", str(tmp_path / "again")],
-                      without_cache_variable(XDG_CACHE_HOME=str(cache.parents[1])))
+    second = train_py(
+        TINY + ["--out", str(tmp_path / "again")], without_cache_variable(XDG_CACHE_HOME=str(cache.parents[1]))
+    )
     # Every program the first launch wrote is loaded, none compiled again: the cache is as it was.
     assert second["compile_cache"] == {"on": True, "dir": str(cache), "hits": len(written), "writes": 0}
     assert entries(cache) == written
@@ -97,9 +103,25 @@ def test_time_to_success_reports_what_the_run_logged(cold_run, tmp_path):
     success it reports are those of the run's own metrics.jsonl and results.json."""
     _, cache = cold_run
     out = tmp_path / "tts"
-    cmd = [sys.executable, str(ROOT / "benchmarks" / "time_to_success.py"), "--seeds", "1", "--first-seed", "3",
-           "--threshold", "0.0", "--cache", "shared", "--cache-dir", str(cache), "--allow-loaded",
-           "--out", str(out), "--", *TINY]
+    cmd = [
+        sys.executable,
+        str(ROOT / "benchmarks" / "time_to_success.py"),
+        "--seeds",
+        "1",
+        "--first-seed",
+        "3",
+        "--threshold",
+        "0.0",
+        "--cache",
+        "shared",
+        "--cache-dir",
+        str(cache),
+        "--allow-loaded",
+        "--out",
+        str(out),
+        "--",
+        *TINY,
+    ]
     p = subprocess.run(cmd, cwd=ROOT, env=dict(os.environ), capture_output=True, text=True, timeout=900)
     assert p.returncode == 0, p.stderr[-3000:]
     record = json.loads((out / "time_to_success.json").read_text())

@@ -22,6 +22,7 @@ pytestmark = pytest.mark.xdist_group(NAME)  # with test_envs.py's checks of the 
 
 def _cube_group():
     """The 24 cube rotations, built independently of the env: products of quarter turns about x, y, z."""
+
     def quarter(axis):
         m = np.eye(3)
         i, j = [(1, 2), (2, 0), (0, 1)][axis]
@@ -68,8 +69,9 @@ def test_start_and_hole_are_randomised_within_their_ranges(env):
 def test_nearest_symmetry_is_the_closest_of_24(env):
     group = _cube_group()
     assert len(group) == 24
-    rots = np.asarray(jax.vmap(lambda k: jaxlie.SO3.sample_uniform(k).as_matrix())(
-        jax.random.split(jax.random.PRNGKey(2), 64)))
+    rots = np.asarray(
+        jax.vmap(lambda k: jaxlie.SO3.sample_uniform(k).as_matrix())(jax.random.split(jax.random.PRNGKey(2), 64))
+    )
     terms = jax.jit(jax.vmap(env.reward_terms))
     zeros = jnp.zeros((len(rots), 3))
     _, err = terms(zeros, jnp.asarray(rots), jnp.zeros((len(rots), 6)))

@@ -19,8 +19,7 @@ def make_demo():
     rotation from 0.25 pi about y to 0.25 pi about z."""
     times = np.linspace(0.0, 1.0, 1001)
     sigmoid = 0.5 * (np.tanh(1.5 * np.pi * (times - 0.5)) + 1.0)
-    pos = np.stack([np.full_like(times, 0.6), -0.2 + 0.4 * sigmoid,
-                    np.full_like(times, 0.45)], axis=1)
+    pos = np.stack([np.full_like(times, 0.6), -0.2 + 0.4 * sigmoid, np.full_like(times, 0.45)], axis=1)
     start_aa = np.array([0.0, 1.0, 0.0, 0.25 * np.pi])
     goal_aa = np.array([0.0, 0.0, 1.0, 0.25 * np.pi])
     quat = np.empty((len(times), 4))
@@ -45,8 +44,7 @@ def rot_dist(q_a, q_b):
 def oracle_rollout():
     """movement_primitives rollout with its Euler steps (its default RK4
     position step evaluates the forcing term one dt late)."""
-    oracle = mp_dmp.CartesianDMP(execution_time=1.0, dt=0.01, n_weights_per_dim=10,
-                                 int_dt=0.001)
+    oracle = mp_dmp.CartesianDMP(execution_time=1.0, dt=0.01, n_weights_per_dim=10, int_dt=0.001)
     demo = np.hstack([POS, QUAT])
     oracle.imitate(TIMES, demo, regularization_coefficient=1e-10)
     oracle.configure(start_y=demo[0], goal_y=demo[-1])
@@ -77,8 +75,7 @@ def reproduce(dtype_x64):
     with jax.enable_x64(dtype_x64):
         dmp = D.fit(TIMES, POS, QUAT)
         states = D.rollout(dmp, POS[0], QUAT[0], POS[-1], QUAT[-1], n_steps=100)
-        return (np.asarray(states.position, np.float64),
-                np.asarray(states.quaternion, np.float64))
+        return (np.asarray(states.position, np.float64), np.asarray(states.quaternion, np.float64))
 
 
 @pytest.mark.parametrize("x64", [True, False], ids=["float64", "float32"])
@@ -108,8 +105,7 @@ def test_reproduces_demo_and_matches_oracle(x64, oracle_traj):
 def test_forcing_term_matters(oracle_traj):
     """Guards the oracle comparison against being vacuous."""
     dmp = D.fit(TIMES, POS, QUAT)
-    flat = dmp.replace(weights_pos=jnp.zeros_like(dmp.weights_pos),
-                       weights_rot=jnp.zeros_like(dmp.weights_rot))
+    flat = dmp.replace(weights_pos=jnp.zeros_like(dmp.weights_pos), weights_rot=jnp.zeros_like(dmp.weights_rot))
     states = D.rollout(flat, POS[0], QUAT[0], POS[-1], QUAT[-1], n_steps=100)
     assert np.abs(np.asarray(states.position) - oracle_traj[:, :3]).max() > 1e-2
     assert rot_dist(states.quaternion, oracle_traj[:, 3:]).max() > 1e-2
@@ -147,8 +143,7 @@ def test_tau_rescales_time_exactly():
     dmp = D.fit(TIMES, POS, QUAT)
     start_p, start_q, goal_p, goal_q = new_start_goal()
     ref = D.rollout(dmp, start_p, start_q, goal_p, goal_q, n_steps=60)
-    slow = D.rollout(dmp, start_p, start_q, goal_p, goal_q, n_steps=60,
-                     tau=2.0 * dmp.tau, dt=0.02, inner_dt=0.002)
+    slow = D.rollout(dmp, start_p, start_q, goal_p, goal_q, n_steps=60, tau=2.0 * dmp.tau, dt=0.02, inner_dt=0.002)
     np.testing.assert_allclose(slow.position, ref.position, atol=1e-6)
     np.testing.assert_allclose(slow.quaternion, ref.quaternion, atol=1e-6)
     np.testing.assert_allclose(2.0 * slow.velocity, ref.velocity, atol=1e-5)
@@ -183,8 +178,7 @@ def test_vmap_and_jit_match_unbatched():
     for i in range(n):
         single = D.rollout(dmp, start_p[i], start_q[i], goal_p[i], goal_q[i], n_steps=50)
         for name in ("position", "velocity", "quaternion", "angular_velocity", "time"):
-            np.testing.assert_allclose(getattr(out, name)[i], getattr(single, name),
-                                       atol=1e-5, err_msg=name)
+            np.testing.assert_allclose(getattr(out, name)[i], getattr(single, name), atol=1e-5, err_msg=name)
         np.testing.assert_allclose(state.position[i], single.position[3], atol=1e-6)
         np.testing.assert_allclose(state.quaternion[i], single.quaternion[3], atol=1e-6)
 
@@ -194,8 +188,7 @@ def test_zero_weights_is_critically_damped_attractor():
     alpha / 4: e(t) = e0 (1 + w t) exp(-w t), w = alpha / (2 tau), for the
     position error and (a single-axis geodesic) for the rotation vector."""
     dmp = D.fit(TIMES, POS, QUAT)
-    flat = dmp.replace(weights_pos=jnp.zeros_like(dmp.weights_pos),
-                       weights_rot=jnp.zeros_like(dmp.weights_rot))
+    flat = dmp.replace(weights_pos=jnp.zeros_like(dmp.weights_pos), weights_rot=jnp.zeros_like(dmp.weights_rot))
     start_p, start_q, goal_p, goal_q = new_start_goal()
     tau = 0.7
     states = D.rollout(flat, start_p, start_q, goal_p, goal_q, n_steps=150, tau=tau)

@@ -36,7 +36,13 @@ EXPERT_SUCCESS = {
 }
 # What the tasks' actions are, and what the code built on them reads of every state's info.
 ACTION_SIZES = {"target_pose": 7, "cartesian_velocity": 6}
-PRIOR_INFO = ("start_pos", "start_quat", "goal_estimate_pos", "goal_estimate_quat", "frame_quat")  # rlfd/priors/bases.py
+PRIOR_INFO = (
+    "start_pos",
+    "start_quat",
+    "goal_estimate_pos",
+    "goal_estimate_quat",
+    "frame_quat",
+)  # rlfd/priors/bases.py
 
 
 def _take(tree, rows):
@@ -51,9 +57,10 @@ def episodes(name: str) -> dict:
     if name in insertion_helpers.TASKS:
         b = insertion_helpers.batch(name)
         groups = [b["expert"], b["random"], b["repeat"]]
-        out = jax.tree.map(lambda *v: np.concatenate(v), *[{k: g[k] for k in ("first", "last", "obs", "reward",
-                                                                               "done", "metrics", "keys")}
-                                                           for g in groups])
+        out = jax.tree.map(
+            lambda *v: np.concatenate(v),
+            *[{k: g[k] for k in ("first", "last", "obs", "reward", "done", "metrics", "keys")} for g in groups],
+        )
         n_expert, n_random = len(b["expert"]["keys"]), len(b["random"]["keys"])
         # run_cases' episodes reset from the first of their key's three splits.
         out["reset_keys"] = np.asarray(jax.vmap(lambda k: jax.random.split(k, 3)[0])(out.pop("keys")))
@@ -70,9 +77,15 @@ def episodes(name: str) -> dict:
         expert = np.flatnonzero(modes == finger_helpers.EXPERT)[:-1]  # the last is the repeat
         take = np.concatenate([expert, np.flatnonzero(modes == finger_helpers.RANDOM), [finger_helpers.REPEAT_ROW]])
         _, obs, reward, done, metrics = b["trace"]
-        out = {"first": _take(b["first"], take), "last": _take(b["last"], take), "obs": obs[take],
-               "reward": reward[take], "done": done[take], "metrics": _take(metrics, take),
-               "reset_keys": b["keys"][take]}
+        out = {
+            "first": _take(b["first"], take),
+            "last": _take(b["last"], take),
+            "obs": obs[take],
+            "reward": reward[take],
+            "done": done[take],
+            "metrics": _take(metrics, take),
+            "reset_keys": b["keys"][take],
+        }
         n_expert, n_random = len(expert), len(take) - len(expert) - 1
     else:
         raise AssertionError(f"{name} is registered but has no batch of episodes in the tests' helpers")
@@ -164,8 +177,11 @@ def test_jitted_reset_is_deterministic_and_matches_the_batch(env, batch):
     a, b = reset(key), reset(key)
     jax.tree.map(np.testing.assert_array_equal, a, b)
     # The same state as the batch's (vmapped, in another program) from that key ...
-    jax.tree.map(lambda x, y: np.testing.assert_allclose(x, y, rtol=1e-6, atol=1e-6), a,
-                 jax.tree.map(lambda v: v[0], batch["first"]))
+    jax.tree.map(
+        lambda x, y: np.testing.assert_allclose(x, y, rtol=1e-6, atol=1e-6),
+        a,
+        jax.tree.map(lambda v: v[0], batch["first"]),
+    )
     # ... and another key gives another episode.
     other = reset(jnp.asarray(batch["reset_keys"][1]))
     assert np.abs(np.asarray(other.obs) - np.asarray(a.obs)).max() > 1e-4

@@ -4,8 +4,8 @@ vmap over seeds its scan starts with every carry leaf batched (one batching pass
 import jax
 import jax.numpy as jnp
 import numpy as np
-
 from point_reach import PointReach
+
 from rlfd import evaluation
 
 
@@ -55,6 +55,7 @@ def test_depend_on_batches_a_scans_carry_from_the_start_under_vmap(monkeypatch):
     unbatched, so the scan's batching rule batches the body a second time once it finds the leaf batched
     after a step (for peg's evaluation, a pass over the whole physics step each time). `depend_on` ties
     every leaf to the input: one pass, and the values are unchanged."""
+
     def run(key, tie):
         carry = {"x": jax.random.normal(key, (3,)), "total": jnp.zeros(())}
         if tie:

@@ -13,12 +13,19 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from finger_helpers import (EXPERT, INFEASIBLE_ROW, NAN_ROW, ROWS, SLIDE_DOWN_RIGHT, SLIDE_UP_LEFT, SLIDE_UP_RIGHT,
-                            task_fixtures)
+from finger_helpers import (
+    EXPERT,
+    INFEASIBLE_ROW,
+    NAN_ROW,
+    ROWS,
+    SLIDE_DOWN_RIGHT,
+    SLIDE_UP_LEFT,
+    SLIDE_UP_RIGHT,
+    task_fixtures,
+)
 
 import envs
-from envs.friction_finger import (JOINTS, LEFT, RIGHT, FrictionFinger, contact_geometry, flat_configuration,
-                                  wrap_quarter)
+from envs.friction_finger import JOINTS, LEFT, RIGHT, FrictionFinger, contact_geometry, flat_configuration, wrap_quarter
 
 NAME = "friction_finger"
 KINEMATIC_STEPS = 8  # of a constant slide, well inside the workspace
@@ -35,8 +42,9 @@ def test_actions_are_joint_deltas():
 
 
 # The default modes (discrete, position: 4 actions, 14 observations) are the conformance test's.
-@pytest.mark.parametrize("discrete,goal,action_size,obs_size", [(False, "position", 2, 14), (True, "pose", 4, 16),
-                                                                 (False, "pose", 2, 16)])
+@pytest.mark.parametrize(
+    "discrete,goal,action_size,obs_size", [(False, "position", 2, 14), (True, "pose", 4, 16), (False, "pose", 2, 16)]
+)
 def test_shapes_in_the_other_modes(discrete, goal, action_size, obs_size):
     env = envs.make(NAME, discrete=discrete, goal=goal)
     assert env.action_size == action_size and env.observation_size == obs_size
@@ -91,6 +99,7 @@ def test_sliding_follows_the_kinematics(rollout, row, leader):
         predicted = joint + np.array([[c, -s], [s, c]]) @ (q[t, 2:4] - joint)
         assert np.linalg.norm(q[t + 1, 2:4] - predicted) < 2.5e-4, t
         assert abs((q[t + 1, 4] - q[t, 4]) - dtheta) < math.radians(0.5)  # the object turns with the leader
+
     # Where the object lies along each finger (its centre, in the finger's frame): fixed on the leader,
     # sliding along the follower.
     def along(qpos):
@@ -113,7 +122,7 @@ def test_driving_into_the_joint_limit_ends_cleanly(rollout):
         assert done[row].any(), row
         t = int(np.argmax(done[row]))
         assert done[row, t:].all() and m["infeasible"][row].sum() == 1 and m["infeasible"][row, t] == 1
-        assert reward[row, t] == envs.default_config(NAME).failure_reward and (reward[row, t + 1:] == 0).all()
+        assert reward[row, t] == envs.default_config(NAME).failure_reward and (reward[row, t + 1 :] == 0).all()
         assert (q[row, t:] == q[row, t]).all()  # frozen after the end
         assert np.isfinite(obs[row]).all()
 
@@ -150,15 +159,21 @@ def test_pose_expert_hands_over_to_the_goal_finger_and_turns_to_the_angle(flat, 
     theta = jnp.stack([jnp.deg2rad(90.0), theta_other] if flat == LEFT else [theta_other, jnp.deg2rad(90.0)])
     s = env.reset(jax.random.PRNGKey(0))
     for goal_offset, turn_sign in ((math.radians(3.0), 1.0), (-math.radians(3.0), -1.0)):
-        info = {**s.info, "goal_pos": center, "goal_angle": angle + goal_offset, "flat_finger": jnp.asarray(flat),
-                "leader": jnp.asarray(1 - flat)}  # the other finger led up to here
+        info = {
+            **s.info,
+            "goal_pos": center,
+            "goal_angle": angle + goal_offset,
+            "flat_finger": jnp.asarray(flat),
+            "leader": jnp.asarray(1 - flat),
+        }  # the other finger led up to here
         _, action = expert.act({}, env.state_at(theta, center, angle, info))
         leader, turn = env.decode_action(action)
         assert int(leader) == flat and float(turn) * turn_sign > 0, (goal_offset, action)
     far = {**info, "goal_pos": center + jnp.array([0.0, 0.03])}  # 30 mm away: the position plan's leader
     _, action = expert.act({}, env.state_at(theta, center, angle, far))
-    _, position_action = envs.make_expert(NAME, env).act({}, envs.make(NAME, discrete=discrete).state_at(
-        theta, center, angle, {k: v for k, v in far.items()}))
+    _, position_action = envs.make_expert(NAME, env).act(
+        {}, envs.make(NAME, discrete=discrete).state_at(theta, center, angle, {k: v for k, v in far.items()})
+    )
     np.testing.assert_array_equal(np.asarray(action), np.asarray(position_action))
 
 
@@ -174,8 +189,9 @@ def _at_goal_offset(env, offset_m, angle_offset_rad):
 @pytest.mark.parametrize("goal", ["position", "pose"])
 @pytest.mark.parametrize("offset,angle_deg", [(0.007, 3.0), (0.012, 3.0), (0.007, 7.0), (0.0, 44.0)])
 def test_reward_formulas(goal, offset, angle_deg):
-    sparse, dense = (FrictionFinger(envs.default_config(NAME).__class__(goal=goal, dense_reward=dr))
-                     for dr in (False, True))
+    sparse, dense = (
+        FrictionFinger(envs.default_config(NAME).__class__(goal=goal, dense_reward=dr)) for dr in (False, True)
+    )
     a = math.radians(angle_deg)
     error = abs(math.remainder(a, math.pi / 2))  # the square repeats every quarter turn
     success = offset <= 0.01 and (goal == "position" or error <= math.radians(5.0))
@@ -208,8 +224,9 @@ def test_categorical_distribution():
     dist = CategoricalDistribution(4)
     logits = jnp.array([[0.0, 1.0, -1.0, 2.0], [0.0, 0.0, 0.0, 0.0]])
     onehot = jax.nn.one_hot(jnp.array([3, 1]), 4)
-    np.testing.assert_allclose(dist.log_prob(logits, onehot), jax.nn.log_softmax(logits)[jnp.arange(2), jnp.array([3, 1])],
-                               rtol=1e-6)
+    np.testing.assert_allclose(
+        dist.log_prob(logits, onehot), jax.nn.log_softmax(logits)[jnp.arange(2), jnp.array([3, 1])], rtol=1e-6
+    )
     p = jax.nn.softmax(logits)
     np.testing.assert_allclose(dist.entropy(logits, None), -(p * jnp.log(p)).sum(-1), rtol=1e-6)
     assert float(dist.entropy(logits, None)[1]) == pytest.approx(math.log(4))
@@ -235,14 +252,15 @@ def test_ppo_updates_with_the_categorical_head_raise_the_rewarded_actions_probab
     from brax.training.agents.ppo import networks as ppo_networks
 
     from envs.wrappers import AutoResetEnv, VmapEnv
-    from rlfd.config import TrainConfig
     from rlfd.agents.networks import make_networks
+    from rlfd.config import TrainConfig
 
     config = TrainConfig(env="friction_finger", policy_hidden=(32, 32), value_hidden=(32, 32))
     networks = make_networks(config, env.observation_size, env.action_size, discrete=True)
     k_policy, k_value, k_env, k_unroll, k_loss = jax.random.split(jax.random.PRNGKey(0), 5)
-    params = ppo_losses.PPONetworkParams(policy=networks.policy_network.init(k_policy),
-                                         value=networks.value_network.init(k_value))
+    params = ppo_losses.PPONetworkParams(
+        policy=networks.policy_network.init(k_policy), value=networks.value_network.init(k_value)
+    )
     train_env = VmapEnv(AutoResetEnv(env, 100))
     optimizer = optax.adam(3e-3)
 
@@ -252,13 +270,21 @@ def test_ppo_updates_with_the_categorical_head_raise_the_rewarded_actions_probab
         state = train_env.reset(jax.random.split(k_env, 16))
         normalizer = running_statistics.update(normalizer, state.obs)
         policy = ppo_networks.make_inference_fn(networks)((normalizer, params.policy))
-        _, data = acting.generate_unroll(train_env, state, policy, k_unroll, 8,
-                                         extra_fields=("truncation", "episode_end", "episode_success"))
+        _, data = acting.generate_unroll(
+            train_env, state, policy, k_unroll, 8, extra_fields=("truncation", "episode_end", "episode_success")
+        )
         data = jax.tree.map(lambda x: jnp.swapaxes(x, 0, 1), data)  # [envs, time], as rlfd/agents/ppo.py passes it
         data = data._replace(reward=data.action[..., 0])
-        loss = functools.partial(ppo_losses.compute_ppo_loss, ppo_network=networks, entropy_cost=1e-2,
-                                 discounting=0.0, reward_scaling=1.0, gae_lambda=0.95, clipping_epsilon=0.2,
-                                 normalize_advantage=True)
+        loss = functools.partial(
+            ppo_losses.compute_ppo_loss,
+            ppo_network=networks,
+            entropy_cost=1e-2,
+            discounting=0.0,
+            reward_scaling=1.0,
+            gae_lambda=0.95,
+            clipping_epsilon=0.2,
+            normalize_advantage=True,
+        )
 
         def sgd_step(carry, key):
             p, opt_state = carry
@@ -266,8 +292,9 @@ def test_ppo_updates_with_the_categorical_head_raise_the_rewarded_actions_probab
             updates, opt_state = optimizer.update(grads, opt_state)
             return (optax.apply_updates(p, updates), opt_state), (total, grads)
 
-        (trained, _), (totals, grads) = jax.lax.scan(sgd_step, (params, optimizer.init(params)),
-                                                     jax.random.split(k_loss, 10))
+        (trained, _), (totals, grads) = jax.lax.scan(
+            sgd_step, (params, optimizer.init(params)), jax.random.split(k_loss, 10)
+        )
 
         def probabilities(p):
             return jax.nn.softmax(networks.policy_network.apply(normalizer, p.policy, data.observation)).mean((0, 1))

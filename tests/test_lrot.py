@@ -17,13 +17,11 @@ import pytest
 from velocity_helpers import check_fault_row, layout, starts, task_fixtures
 
 import envs
-from envs.lrot import (BASE_HEIGHT, CAVITY_X, CAVITY_Y, FOOT_HALF_HEIGHT, PUSH_DISTANCE, ROOF_BOTTOM,
-                       SEATED_HEIGHT)
+from envs.lrot import BASE_HEIGHT, CAVITY_X, CAVITY_Y, FOOT_HALF_HEIGHT, PUSH_DISTANCE, ROOF_BOTTOM, SEATED_HEIGHT
 
 NAME = "lrot"
 ROWS = layout(NAME)[1]
-TWIST_AT_OPENING, LIFT_LOCKED, PUSH, ON_ROOF = (ROWS[k] for k in ("twist_at_opening", "lift_locked", "push",
-                                                                  "on_roof"))
+TWIST_AT_OPENING, LIFT_LOCKED, PUSH, ON_ROOF = (ROWS[k] for k in ("twist_at_opening", "lift_locked", "push", "on_roof"))
 INSERT_HEIGHT = ROOF_BOTTOM - FOOT_HALF_HEIGHT + 0.001  # the default insert_height_margin
 env, results = task_fixtures(NAME)
 pytestmark = pytest.mark.xdist_group(NAME)  # with test_envs.py's checks of the task: one worker builds its batch
@@ -63,9 +61,21 @@ def test_config_and_sizes_are_seed_002s(env, results):
     c = envs.default_config(NAME)
     assert (c.horizon, c.success_pos_tol, c.beta_pos, c.beta_rot, c.beta_joint) == (500, 0.01, 5.0, 10.0, 5.0)
     assert env.action_size == 6 and env.observation_size == 21
-    assert {"success", "distance", "rotation_error", "phase", "contact_force", "nan_resets", "reward_pos",
-            "reward_rot", "reward_joint", "reward_align", "reward_pos_progress", "reward_rot_progress",
-            "reward_phase_offset"} == set(results["first"].metrics)
+    assert {
+        "success",
+        "distance",
+        "rotation_error",
+        "phase",
+        "contact_force",
+        "nan_resets",
+        "reward_pos",
+        "reward_rot",
+        "reward_joint",
+        "reward_align",
+        "reward_pos_progress",
+        "reward_rot_progress",
+        "reward_phase_offset",
+    } == set(results["first"].metrics)
 
 
 def test_the_phase_is_in_info_metrics_and_obs(results):
@@ -82,7 +92,9 @@ def test_start_is_randomised_above_the_plate(env):
     assert np.abs(p[:, :2]).max() <= c.start_xy_range + 1e-6 and p[:, :2].std() > 0.02
     assert p[:, 2].min() >= c.start_height[0] - 1e-6 and p[:, 2].max() <= c.start_height[1] + 1e-6
     yaw = _yaw(obs) + math.pi / 2
-    assert np.abs(yaw).max() <= c.start_yaw_range + 0.01 and yaw.std() > 0.2  # the tilt shifts the read-off yaw a little
+    assert (
+        np.abs(yaw).max() <= c.start_yaw_range + 0.01 and yaw.std() > 0.2
+    )  # the tilt shifts the read-off yaw a little
     assert (np.asarray(s.info["phase"]) == 0).all()
     hole = np.asarray(s.info["hole_pos"])
     assert np.abs(hole[:, :2]).max() <= c.hole_xy_range and hole[:, :2].std() > 0.2 * c.hole_xy_range
@@ -93,14 +105,16 @@ def test_phases_switch_forward_and_back(env, reward_fn):
     tol = env.config.push_y_tolerance
     eps = 5e-4
     pointing = -math.pi / 2
-    states = np.stack([
-        _x([0, 0, INSERT_HEIGHT + eps], pointing),  # 0: above the height threshold at the opening
-        _x([0, 0, INSERT_HEIGHT - eps], pointing),  # 1: below it: inserted
-        _x([0, PUSH_DISTANCE - tol - eps, SEATED_HEIGHT], pointing),  # 2: pushed, not yet far enough
-        _x([0, PUSH_DISTANCE - tol + eps, SEATED_HEIGHT], pointing),  # 3: within the y tolerance
-        _x([0, PUSH_DISTANCE + tol - eps, SEATED_HEIGHT], 0.0),  # 4: rotated at the goal
-        _x([0.12, 0.02, SEATED_HEIGHT], pointing),  # 5: low enough, but outside the cavity
-    ])
+    states = np.stack(
+        [
+            _x([0, 0, INSERT_HEIGHT + eps], pointing),  # 0: above the height threshold at the opening
+            _x([0, 0, INSERT_HEIGHT - eps], pointing),  # 1: below it: inserted
+            _x([0, PUSH_DISTANCE - tol - eps, SEATED_HEIGHT], pointing),  # 2: pushed, not yet far enough
+            _x([0, PUSH_DISTANCE - tol + eps, SEATED_HEIGHT], pointing),  # 3: within the y tolerance
+            _x([0, PUSH_DISTANCE + tol - eps, SEATED_HEIGHT], 0.0),  # 4: rotated at the goal
+            _x([0.12, 0.02, SEATED_HEIGHT], pointing),  # 5: low enough, but outside the cavity
+        ]
+    )
     reward, aux = reward_fn(jnp.asarray(states), jnp.asarray(states), jnp.zeros((len(states), 6)))
     phase, reward = np.asarray(aux["phase"]), np.asarray(reward)
     np.testing.assert_array_equal(phase, [0, 1, 1, 2, 2, 0])
@@ -108,8 +122,7 @@ def test_phases_switch_forward_and_back(env, reward_fn):
     # Forward switches (0 -> 1, 2 -> 3) jump the reward up; going back (1 -> 0, 3 -> 2) is the reverse.
     assert reward[1] > reward[0] + 1.0 and reward[3] > reward[2] + 1.0
     # Regress: the same states visited in reverse order give the earlier phases again.
-    back, aux_back = reward_fn(jnp.asarray(states[[3, 2, 1, 0]]), jnp.asarray(states[[3, 2, 1, 0]]),
-                               jnp.zeros((4, 6)))
+    back, aux_back = reward_fn(jnp.asarray(states[[3, 2, 1, 0]]), jnp.asarray(states[[3, 2, 1, 0]]), jnp.zeros((4, 6)))
     np.testing.assert_array_equal(np.asarray(aux_back["phase"]), [2, 1, 1, 0])
     np.testing.assert_allclose(np.asarray(back), reward[[3, 2, 1, 0]], rtol=1e-6)
 
@@ -120,24 +133,27 @@ def _adversarial_states(env, region, n, rng):
     zero or random."""
     tol = env.config.push_y_tolerance
     y_range = CAVITY_Y if region == "cavity" else (PUSH_DISTANCE - tol, PUSH_DISTANCE + tol)
-    p = np.stack([rng.uniform(*CAVITY_X, n), rng.uniform(*y_range, n),
-                  rng.uniform(BASE_HEIGHT, INSERT_HEIGHT, n)], -1)
+    p = np.stack([rng.uniform(*CAVITY_X, n), rng.uniform(*y_range, n), rng.uniform(BASE_HEIGHT, INSERT_HEIGHT, n)], -1)
     keys = jax.random.split(jax.random.PRNGKey(len(region)), 2)
     rot = np.array(jax.vmap(lambda k: jaxlie.SO3.sample_uniform(k).as_matrix())(jax.random.split(keys[0], n)))
     axes = rng.normal(size=(n, 3))
-    half_turns = np.asarray(jax.vmap(lambda a: jaxlie.SO3.exp(a).as_matrix())(
-        jnp.asarray(math.pi * axes / np.linalg.norm(axes, axis=-1, keepdims=True), jnp.float32)))
+    half_turns = np.asarray(
+        jax.vmap(lambda a: jaxlie.SO3.exp(a).as_matrix())(
+            jnp.asarray(math.pi * axes / np.linalg.norm(axes, axis=-1, keepdims=True), jnp.float32)
+        )
+    )
     q = n // 4
     # The earlier phase's goal: seated under the opening (insertion) or at the end of the channel (push).
-    p[q:2 * q] = [0.0, 0.0 if region == "cavity" else PUSH_DISTANCE, SEATED_HEIGHT]
-    p[q:2 * q, :2] += rng.normal(0, 0.0005, (q, 2))
-    rot[q:2 * q] = np.asarray(jaxlie.SO3.from_z_radians(-math.pi / 2).as_matrix())
-    rot[2 * q:3 * q] = half_turns[2 * q:3 * q]
+    p[q : 2 * q] = [0.0, 0.0 if region == "cavity" else PUSH_DISTANCE, SEATED_HEIGHT]
+    p[q : 2 * q, :2] += rng.normal(0, 0.0005, (q, 2))
+    rot[q : 2 * q] = np.asarray(jaxlie.SO3.from_z_radians(-math.pi / 2).as_matrix())
+    rot[2 * q : 3 * q] = half_turns[2 * q : 3 * q]
     x = np.concatenate([p - [0, PUSH_DISTANCE, SEATED_HEIGHT], rot.reshape(n, 9)], -1).astype(np.float32)
     near = x[:, :3] + rng.normal(0, 0.005, (n, 3))
     far = rng.uniform(-0.2, 0.2, (n, 3))
-    prev_rot = np.array(jax.vmap(lambda k: jaxlie.SO3.sample_uniform(k).as_matrix())(
-        jax.random.split(keys[1], n))).reshape(n, 9)
+    prev_rot = np.array(
+        jax.vmap(lambda k: jaxlie.SO3.sample_uniform(k).as_matrix())(jax.random.split(keys[1], n))
+    ).reshape(n, 9)
     prev_rot[::2] = x[::2, 3:]
     prev = np.concatenate([np.where(rng.random((n, 1)) < 0.5, near, far), prev_rot], -1).astype(np.float32)
     qvel = np.where(rng.random((n, 1)) < 0.5, 0.0, rng.normal(0, 1.0, (n, 6))).astype(np.float32)

@@ -91,8 +91,11 @@ def test_lyapunov_decrease_in_the_chart_from_100_points(mild_policy):
 
     def rollout(x0, dt=0.02, steps=3000):
         def step(x, _):
-            return x + dt * msvf.chart_velocity(pol, x), (jnp.linalg.norm(msvf.latent(pol, x)),
-                                                          jnp.linalg.norm(x * pol.chart_scale))
+            return x + dt * msvf.chart_velocity(pol, x), (
+                jnp.linalg.norm(msvf.latent(pol, x)),
+                jnp.linalg.norm(x * pol.chart_scale),
+            )
+
         return jax.lax.scan(step, x0, None, length=steps)[1]
 
     x0 = 2.0 * jax.random.normal(jax.random.PRNGKey(7), (100, 6))
@@ -109,8 +112,11 @@ def test_lyapunov_decrease_on_se3_from_100_poses(mild_policy):
         def step(h, _):
             x_hat = se3.chart(goal, h)
             velocity = msvf.msvf_velocity(pol, h.translation(), h.rotation().as_matrix(), jnp.zeros(3), jnp.eye(3))
-            return se3.integrate_velocity(h, velocity, dt), (jnp.linalg.norm(msvf.latent(pol, x_hat / pol.chart_scale)),
-                                                             jnp.linalg.norm(x_hat))
+            return se3.integrate_velocity(h, velocity, dt), (
+                jnp.linalg.norm(msvf.latent(pol, x_hat / pol.chart_scale)),
+                jnp.linalg.norm(x_hat),
+            )
+
         return jax.lax.scan(step, se3.pose(p0, r0), None, length=steps)[1]
 
     k1, k2 = jax.random.split(jax.random.PRNGKey(5))
@@ -149,8 +155,14 @@ def test_masked_fields_reach_the_goal_from_planar_starts_at_the_control_rate():
     policies = jax.tree.map(lambda *leaves: jnp.stack(leaves), *draws)
     k1, k2, k3 = jax.random.split(jax.random.PRNGKey(21), 3)
     shape = (4, 16)
-    p0 = jnp.stack([jax.random.uniform(k1, shape, minval=-0.1, maxval=0.1), jnp.zeros(shape),
-                    jax.random.uniform(k2, shape, minval=0.05, maxval=0.13)], axis=-1)
+    p0 = jnp.stack(
+        [
+            jax.random.uniform(k1, shape, minval=-0.1, maxval=0.1),
+            jnp.zeros(shape),
+            jax.random.uniform(k2, shape, minval=0.05, maxval=0.13),
+        ],
+        axis=-1,
+    )
     angle0 = jax.random.uniform(k3, shape, minval=-math.pi / 4, maxval=math.pi / 4)
 
     def final_error(pol, p, angle, dt=0.04, steps=400):
@@ -182,8 +194,10 @@ def test_exact_pullback_moves_the_chart_at_the_field_velocity(policy):
             x_hat = se3.chart(goal, current)
             dx_hat = msvf.chart_velocity(pol, x_hat / pol.chart_scale) * pol.chart_scale
             velocity = se3.chart_velocity_to_velocity(goal, current, dx_hat)
-            fd = (se3.chart(goal, se3.integrate_velocity(current, velocity, dt))
-                  - se3.chart(goal, se3.integrate_velocity(current, velocity, -dt))) / (2 * dt)
+            fd = (
+                se3.chart(goal, se3.integrate_velocity(current, velocity, dt))
+                - se3.chart(goal, se3.integrate_velocity(current, velocity, -dt))
+            ) / (2 * dt)
             return jnp.max(jnp.abs(fd - dx_hat))
 
         assert float(jnp.max(jax.jit(jax.vmap(error))(keys))) < 1e-6

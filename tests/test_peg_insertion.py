@@ -15,7 +15,6 @@ from envs.peg_insertion import GOAL_HEIGHT
 from rlfd.priors import bases
 from rlfd.residual import PoseComposer, ResidualEnv
 
-
 env, batch = task_fixtures("peg_insertion")
 # The module's fixtures are built once, and the task's batch (read by test_envs.py too) once per worker.
 pytestmark = pytest.mark.xdist_group("peg_insertion")
@@ -112,6 +111,5 @@ def test_a_4096_env_cpu_batch_steps_without_hanging():
     import sys
 
     env = {k: v for k, v in os.environ.items() if k != "XLA_FLAGS"}
-    out = subprocess.run([sys.executable, "-c", _LARGE_BATCH], env=env, capture_output=True, text=True,
-                         timeout=300)
+    out = subprocess.run([sys.executable, "-c", _LARGE_BATCH], env=env, capture_output=True, text=True, timeout=300)
     assert out.returncode == 0 and "stepped" in out.stdout, out.stderr[-2000:]

@@ -12,12 +12,12 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from rlfd import cli
 from envs.base import AssetError, load_model
-from rlfd.checkpoint import Checkpointer
-from rlfd.priors.demos import DemoError, load_demo
-from rlfd.policy import PolicyError, load_policy
+from rlfd import cli
 from rlfd.agents.ppo import PPO
+from rlfd.checkpoint import Checkpointer
+from rlfd.policy import PolicyError, load_policy
+from rlfd.priors.demos import DemoError, load_demo
 
 # These read the shared tiny run: one xdist worker runs them all, so it is trained once.
 pytestmark = pytest.mark.xdist_group("tiny_run")
@@ -43,8 +43,10 @@ def test_exported_policy_acts_exactly_as_the_trained_state(tiny_run):
     like = jax.eval_shape(jax.vmap(ppo.init), jnp.stack([jax.random.PRNGKey(s) for s in results["seeds"]]))
     state, _ = Checkpointer(tiny_run / "checkpoints").restore(like)
     best = results["seeds"].index(policy.metadata["seed"])
-    trained = ppo.make_policy((jax.tree.map(lambda x: x[best], state.normalizer),
-                               jax.tree.map(lambda x: x[best], state.params.policy)), deterministic=True)
+    trained = ppo.make_policy(
+        (jax.tree.map(lambda x: x[best], state.normalizer), jax.tree.map(lambda x: x[best], state.params.policy)),
+        deterministic=True,
+    )
     obs = jax.vmap(env.reset)(jax.random.split(jax.random.PRNGKey(7), 5)).obs
     expected, _ = trained(obs, jax.random.PRNGKey(0))
     np.testing.assert_array_equal(np.asarray(policy.act(obs)), np.asarray(expected))
@@ -68,8 +70,23 @@ def test_eval_command_evaluates_and_writes_a_video(tiny_run, tmp_path, capsys):
     import imageio.v3 as iio
 
     video, out = tmp_path / "rollout.mp4", tmp_path / "eval.json"
-    args = ["eval", "--checkpoint", str(tiny_run), "--episodes", "8", "--video", str(video),
-            "--video-episodes", "2", "--width", "160", "--height", "120", "--out", str(out)]
+    args = [
+        "eval",
+        "--checkpoint",
+        str(tiny_run),
+        "--episodes",
+        "8",
+        "--video",
+        str(video),
+        "--video-episodes",
+        "2",
+        "--width",
+        "160",
+        "--height",
+        "120",
+        "--out",
+        str(out),
+    ]
     assert cli.main(args) == 0
     printed = capsys.readouterr().out
     r = json.loads(out.read_text())
@@ -107,9 +124,14 @@ def test_missing_gl_library_names_the_debian_package(tiny_run):
             pytest.skip("libOSMesa is installed here")
     except Exception:
         pass
-    p = subprocess.run([sys.executable, "train.py", "eval", "--checkpoint", str(tiny_run), "--video",
-                        "/tmp/never.mp4"], cwd=ROOT, capture_output=True, text=True, timeout=300,
-                       env={**os.environ, "MUJOCO_GL": "osmesa"})
+    p = subprocess.run(
+        [sys.executable, "train.py", "eval", "--checkpoint", str(tiny_run), "--video", "/tmp/never.mp4"],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=300,
+        env={**os.environ, "MUJOCO_GL": "osmesa"},
+    )
     assert p.returncode == 2, p.stderr[-2000:]
     last = p.stderr.strip().splitlines()[-1]
     assert last.startswith("error: ") and "MUJOCO_GL=osmesa failed" in last and "libosmesa6" in last
@@ -118,8 +140,7 @@ def test_missing_gl_library_names_the_debian_package(tiny_run):
 
 def _write_demo(path, **overrides):
     t = np.linspace(0, 2, 41)
-    demo = {"times": t, "positions": np.stack([t, t, t], 1) * 0.01,
-            "quaternions": np.tile([1.0, 0, 0, 0], (41, 1))}
+    demo = {"times": t, "positions": np.stack([t, t, t], 1) * 0.01, "quaternions": np.tile([1.0, 0, 0, 0], (41, 1))}
     demo.update(overrides)
     np.savez(path, **{k: v for k, v in demo.items() if v is not None})
     return path

@@ -5,17 +5,29 @@ import dataclasses
 import jax
 import jax.numpy as jnp
 import numpy as np
+from point_reach import PointReach
 
 from envs.base import State
-from point_reach import PointReach
-from rlfd.config import TrainConfig, resolve
 from rlfd.agents.ppo import PPO
+from rlfd.config import TrainConfig, resolve
 
 
 def _config(**kw):
-    base = dict(num_envs=64, num_timesteps=64 * 10 * 4 * 12, episode_length=20, unroll_length=10, num_evals=4,
-                num_minibatches=4, num_updates_per_batch=4, eval_episodes=64, learning_rate=1e-3,
-                policy_hidden=(32, 32), value_hidden=(32, 32), discounting=0.9, init_noise_std=0.5)
+    base = dict(
+        num_envs=64,
+        num_timesteps=64 * 10 * 4 * 12,
+        episode_length=20,
+        unroll_length=10,
+        num_evals=4,
+        num_minibatches=4,
+        num_updates_per_batch=4,
+        eval_episodes=64,
+        learning_rate=1e-3,
+        policy_hidden=(32, 32),
+        value_hidden=(32, 32),
+        discounting=0.9,
+        init_noise_std=0.5,
+    )
     base.update(kw)
     return resolve(TrainConfig(**base))
 
@@ -122,8 +134,9 @@ def test_each_task_gets_its_own_entropy_cost_unless_one_is_given():
     assert resolve(TrainConfig(env="lrot", entropy_cost=0.0)).entropy_cost == 0.0  # no bonus is a choice
     # PPO given an unresolved config (None) uses the task's own cost: the loss is the explicit 1e-3's.
     state = PPO(_config(), PointReach()).init(jax.random.PRNGKey(0))
-    losses = [jax.jit(PPO(_config(entropy_cost=c), PointReach()).update)(state)[1]["entropy_loss"]
-              for c in (None, 1e-3, 1e-2)]
+    losses = [
+        jax.jit(PPO(_config(entropy_cost=c), PointReach()).update)(state)[1]["entropy_loss"] for c in (None, 1e-3, 1e-2)
+    ]
     np.testing.assert_array_equal(losses[0], losses[1])
     np.testing.assert_allclose(losses[2], 10 * losses[1], rtol=1e-2)  # the weight, not the entropy, is 10x
 
@@ -137,8 +150,14 @@ class Countdown:
     traced_steps: list = dataclasses.field(default_factory=list)
 
     def reset(self, rng):
-        return State(data={"t": jnp.zeros(())}, obs=jnp.zeros((1,)), reward=jnp.zeros(()), done=jnp.zeros(()),
-                     metrics={"success": jnp.zeros(())}, info={"rng": rng})
+        return State(
+            data={"t": jnp.zeros(())},
+            obs=jnp.zeros((1,)),
+            reward=jnp.zeros(()),
+            done=jnp.zeros(()),
+            metrics={"success": jnp.zeros(())},
+            info={"rng": rng},
+        )
 
     def step(self, state, action):
         self.traced_steps.append(1)
@@ -167,8 +186,9 @@ def test_training_starts_from_the_normaliser_the_priors_evaluation_seeds():
     np.testing.assert_allclose(state.normalizer.mean, [1.0], rtol=1e-6)
     np.testing.assert_allclose(state.normalizer.std, [np.sqrt(2 / 3)], rtol=1e-5)
     # normalizer_start empty (Brax's): the same evaluation runs, the normaliser stays as init made it.
-    empty_ppo = PPO(_config(episode_length=6, eval_episodes=8, num_envs=4, num_minibatches=2,
-                            normalizer_start="empty"), env)
+    empty_ppo = PPO(
+        _config(episode_length=6, eval_episodes=8, num_envs=4, num_minibatches=2, normalizer_start="empty"), env
+    )
     empty = jax.jit(lambda k: _start(empty_ppo, k))(jax.random.PRNGKey(0))
     assert int(empty.normalizer.count) == 0
     np.testing.assert_array_equal(empty.normalizer.mean, [0.0])

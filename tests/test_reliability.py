@@ -12,9 +12,9 @@ from pathlib import Path
 import jax
 import jax.numpy as jnp
 import pytest
+from conftest import TINY
 
 from rlfd import cli
-from conftest import TINY
 
 # These read the shared tiny run: one xdist worker runs them all, so it is trained once.
 pytestmark = pytest.mark.xdist_group("tiny_run")
@@ -23,8 +23,10 @@ ROOT = Path(__file__).resolve().parents[1]
 
 
 def _rows(path):
-    return [{k: v for k, v in json.loads(line).items() if k != "wall_time_s"}
-            for line in (path / "metrics.jsonl").read_text().splitlines()]
+    return [
+        {k: v for k, v in json.loads(line).items() if k != "wall_time_s"}
+        for line in (path / "metrics.jsonl").read_text().splitlines()
+    ]
 
 
 def test_kill_9_mid_run_then_resume_gives_the_uninterrupted_numbers(tiny_run, tmp_path):
@@ -50,8 +52,7 @@ def test_kill_9_mid_run_then_resume_gives_the_uninterrupted_numbers(tiny_run, tm
     assert done["base_success_rate"] == reference["base_success_rate"]
 
 
-def test_nan_loss_stops_naming_the_update_and_keeps_the_last_good_checkpoint(tiny_args, tmp_path, monkeypatch,
-                                                                              capsys):
+def test_nan_loss_stops_naming_the_update_and_keeps_the_last_good_checkpoint(tiny_args, tmp_path, monkeypatch, capsys):
     """Poison the policy's parameters from the 5th update on (of 3 chunks x 3 updates): chunk 0 is good
     and checkpointed, chunk 1 goes NaN at its 2nd update (update 5), and the run stops there."""
     import rlfd.agents.ppo

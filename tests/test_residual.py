@@ -21,8 +21,9 @@ def _quat(rotvec):
 @given(vec3, vec3, st.floats(-3.0, 3.0))
 def test_zero_residual_is_the_base(p, r, yaw):
     base_q = _quat(r)
-    pos, quat = compose_pose(jnp.asarray(p), base_q, jnp.zeros(6), "full_pose", 0.01, 0.2,
-                        jaxlie.SO3.from_z_radians(yaw).wxyz)
+    pos, quat = compose_pose(
+        jnp.asarray(p), base_q, jnp.zeros(6), "full_pose", 0.01, 0.2, jaxlie.SO3.from_z_radians(yaw).wxyz
+    )
     np.testing.assert_allclose(pos, p, atol=1e-7)
     np.testing.assert_allclose(jaxlie.SO3(quat).as_matrix(), jaxlie.SO3(base_q).as_matrix(), atol=1e-6)
 
@@ -43,22 +44,35 @@ def test_rotation_residual_is_unit_and_logs_back_to_rho(r, a, yaw):
 def test_translation_only_keeps_orientation_and_adds_position_in_frame():
     base_q = _quat([0.1, -0.2, 0.3])
     frame = jaxlie.SO3.from_z_radians(jnp.pi / 2)
-    pos, quat = compose_pose(jnp.array([1.0, 2.0, 3.0]), base_q, jnp.array([1.0, 0.0, -0.5]), "translation",
-                        0.01, 0.2, frame.wxyz)
+    pos, quat = compose_pose(
+        jnp.array([1.0, 2.0, 3.0]), base_q, jnp.array([1.0, 0.0, -0.5]), "translation", 0.01, 0.2, frame.wxyz
+    )
     np.testing.assert_allclose(quat, base_q)
     # +x of the frame is world +y after a 90 degree yaw.
     np.testing.assert_allclose(pos, [1.0, 2.01, 2.995], atol=1e-6)
 
 
 def test_actions_are_clipped_to_the_bounds():
-    pos, quat = compose_pose(jnp.zeros(3), jnp.array([1.0, 0, 0, 0]), jnp.array([5.0, -5.0, 0, 0, 0, 9.0]),
-                        "full_pose", 0.006, 0.1, jnp.array([1.0, 0, 0, 0]))
+    pos, quat = compose_pose(
+        jnp.zeros(3),
+        jnp.array([1.0, 0, 0, 0]),
+        jnp.array([5.0, -5.0, 0, 0, 0, 9.0]),
+        "full_pose",
+        0.006,
+        0.1,
+        jnp.array([1.0, 0, 0, 0]),
+    )
     np.testing.assert_allclose(pos, [0.006, -0.006, 0.0], atol=1e-7)
     np.testing.assert_allclose(jaxlie.SO3(quat).log(), [0, 0, 0.1], atol=1e-6)
 
 
 def test_compose_is_jittable_and_vmappable():
-    f = jax.jit(jax.vmap(lambda a: compose_pose(jnp.zeros(3), jnp.array([1.0, 0, 0, 0]), a, "full_pose", 0.01, 0.1,
-                                           jnp.array([1.0, 0, 0, 0]))))
+    f = jax.jit(
+        jax.vmap(
+            lambda a: compose_pose(
+                jnp.zeros(3), jnp.array([1.0, 0, 0, 0]), a, "full_pose", 0.01, 0.1, jnp.array([1.0, 0, 0, 0])
+            )
+        )
+    )
     pos, quat = f(jnp.ones((4, 6)) * 0.5)
     assert pos.shape == (4, 3) and quat.shape == (4, 4)

@@ -4,8 +4,17 @@ read the task's batch of scripted episodes (tests/insertion_helpers.py); its con
 
 import numpy as np
 import pytest
-from insertion_helpers import (check_blocked_off_axis, check_expert_seats, check_hidden_goal, check_reward_terms,
-                               check_stall_without_press, goal_info, task_fixtures, wrap, yaw_of)
+from insertion_helpers import (
+    check_blocked_off_axis,
+    check_expert_seats,
+    check_hidden_goal,
+    check_reward_terms,
+    check_stall_without_press,
+    goal_info,
+    task_fixtures,
+    wrap,
+    yaw_of,
+)
 
 from envs.rj45_insertion import GOAL_HEIGHT, STALL_HEIGHT
 

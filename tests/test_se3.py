@@ -97,8 +97,8 @@ def test_jlog_is_the_derivative_of_log_under_right_perturbation(seed):
 
 def test_jlog_is_accurate_in_float32_where_jaxlies_closed_form_is_not():
     """se3.jlog (autodiff of jaxlie's Log) against the float64 derivative, over rotation angles 1e-6 to
-    3 rad in float32 (training's dtype): within 1e-5 everywhere (measured 4e-6 at worst). jaxlie 1.5's closed-form SE3.jlog() is
-    off by more than 0.05 just above its small-angle switch (measured: 0.16 at 3.5e-3 rad), which is why
+    3 rad in float32 (training's dtype): within 1e-5 everywhere (measured 4e-6 at worst). jaxlie 1.5's
+    closed-form SE3.jlog() is off by more than 0.05 just above its small-angle switch (measured: 0.16 at 3.5e-3 rad), which is why
     the pull-back does not use it."""
     angles = np.logspace(-6, math.log10(3.0), 200)
     axis = np.array([0.3, -0.5, 0.8]) / np.linalg.norm([0.3, -0.5, 0.8])
@@ -106,9 +106,11 @@ def test_jlog_is_accurate_in_float32_where_jaxlies_closed_form_is_not():
 
     def errors(dtype):
         def one(angle):
-            t = jaxlie.SE3.from_rotation_and_translation(jaxlie.SO3.exp(jnp.asarray(axis * angle, dtype)),
-                                                         jnp.asarray(p, dtype))
+            t = jaxlie.SE3.from_rotation_and_translation(
+                jaxlie.SO3.exp(jnp.asarray(axis * angle, dtype)), jnp.asarray(p, dtype)
+            )
             return se3.jlog(t), t.jlog()
+
         return jax.jit(jax.vmap(one))(jnp.asarray(angles, dtype))
 
     with enable_x64():
@@ -119,7 +121,6 @@ def test_jlog_is_accurate_in_float32_where_jaxlies_closed_form_is_not():
     closed_error = np.abs(closed_form - truth).max(axis=(1, 2))
     assert ours_error.max() < 1e-5, (ours_error.max(), angles[ours_error.argmax()])
     assert closed_error.max() > 0.05  # the reason for se3.jlog; if jaxlie fixes it, this says so
-
 
 
 @SETTINGS
@@ -141,8 +142,10 @@ def _pullback_fd_error(key, dt=1e-4):
     moved = lambda t: jaxlie.SE3.exp(twist * t) @ h
     fd_twist = (se3.chart(goal, moved(dt)) - se3.chart(goal, moved(-dt))) / (2 * dt)
     velocity = se3.chart_velocity_to_velocity(goal, h, dx)
-    fd_velocity = (se3.chart(goal, se3.integrate_velocity(h, velocity, dt))
-                   - se3.chart(goal, se3.integrate_velocity(h, velocity, -dt))) / (2 * dt)
+    fd_velocity = (
+        se3.chart(goal, se3.integrate_velocity(h, velocity, dt))
+        - se3.chart(goal, se3.integrate_velocity(h, velocity, -dt))
+    ) / (2 * dt)
     return jnp.max(jnp.abs(fd_twist - dx)), jnp.max(jnp.abs(fd_velocity - dx))
 
 

@@ -13,9 +13,9 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import TINY
 
 from rlfd import cli
-from conftest import TINY
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -47,8 +47,12 @@ def test_device_errors_name_the_value_and_what_is_valid():
     cases = [
         (TrainConfig(devices=8), 4, 1, "--devices 8: only 4 available; valid: 1 to 4, or 0 for all"),
         (TrainConfig(num_envs=6, num_minibatches=1), 4, 1, "--num-envs 6 does not split over the 4 devices"),
-        (TrainConfig(num_envs=16, num_minibatches=8), 4, 1,
-         "--num-envs 16 / --num-minibatches 8 = 2 envs per minibatch do not split over the 4 devices"),
+        (
+            TrainConfig(num_envs=16, num_minibatches=8),
+            4,
+            1,
+            "--num-envs 16 / --num-minibatches 8 = 2 envs per minibatch do not split over the 4 devices",
+        ),
         (TrainConfig(devices=2), 4, 2, "--devices 2: with 2 processes a run uses every process's devices"),
     ]
     for config, available, processes, message in cases:
@@ -57,12 +61,21 @@ def test_device_errors_name_the_value_and_what_is_valid():
         assert "\n" not in str(e.value)
 
 
-@pytest.mark.parametrize("args, message", [
-    (["--devices", "2"], "error: --devices 2: only 1 available; valid: 1 to 1, or 0 for all"),
-    (["--devices", "-1"], "error: --devices -1 must be >= 0 (0: all devices)"),
-    (["--num-processes", "2"], "error: --coordinator '': with --num-processes 2 give process 0's address as HOST:PORT"),
-    (["--num-processes", "2", "--process-id", "2", "--coordinator", "h:1"], "error: --process-id 2 / --num-processes 2"),
-])
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (["--devices", "2"], "error: --devices 2: only 1 available; valid: 1 to 1, or 0 for all"),
+        (["--devices", "-1"], "error: --devices -1 must be >= 0 (0: all devices)"),
+        (
+            ["--num-processes", "2"],
+            "error: --coordinator '': with --num-processes 2 give process 0's address as HOST:PORT",
+        ),
+        (
+            ["--num-processes", "2", "--process-id", "2", "--coordinator", "h:1"],
+            "error: --process-id 2 / --num-processes 2",
+        ),
+    ],
+)
 def test_bad_device_flags_exit_2_with_one_line(args, message, tmp_path, capsys):
     assert cli.main(TINY + args + ["--out", str(tmp_path / "run")]) == cli.EXIT_USER_ERROR
     err = capsys.readouterr().err.strip()
@@ -78,17 +91,24 @@ def _four_device_child(out_path: str, env_name: str) -> None:
     import dataclasses
 
     import jax
-
     from point_reach import PointReach
+
     from rlfd import sharding
+    from rlfd.agents.ppo import PPO
     from rlfd.config import TrainConfig, resolve
     from rlfd.experiment import build
-    from rlfd.agents.ppo import PPO
     from rlfd.training import over_seeds
 
     assert jax.device_count() == 4
-    config = TrainConfig(num_envs=16, num_minibatches=4, unroll_length=10, episode_length=20, num_timesteps=480,
-                         num_evals=3, eval_episodes=8)
+    config = TrainConfig(
+        num_envs=16,
+        num_minibatches=4,
+        unroll_length=10,
+        episode_length=20,
+        num_timesteps=480,
+        num_evals=3,
+        eval_episodes=8,
+    )
     if env_name == "point_reach":
         env = PointReach()
     else:
@@ -100,15 +120,19 @@ def _four_device_child(out_path: str, env_name: str) -> None:
     def programs(n_devices, n_seeds):
         mesh = sharding.make_mesh(n_devices, n_seeds)
         ppo = PPO(config, env, mesh)
-        keys = sharding.put(np.stack([np.asarray(jax.random.PRNGKey(s)) for s in range(n_seeds)]),
-                            sharding.seed_sharding(mesh))
+        keys = sharding.put(
+            np.stack([np.asarray(jax.random.PRNGKey(s)) for s in range(n_seeds)]), sharding.seed_sharding(mesh)
+        )
         # train.py's start (init, the prior's evaluation seeding the normaliser) as one program; one
         # function object, so it is traced once.
         init_fn = over_seeds(ppo.start, n_seeds, "seed")
         shardings = sharding.train_state_shardings(jax.eval_shape(init_fn, keys), mesh)
         init = jax.jit(init_fn, out_shardings=shardings)
-        update = jax.jit(over_seeds(ppo.update, n_seeds, "seed"), in_shardings=(shardings,),
-                         out_shardings=(shardings, sharding.replicated(mesh)))
+        update = jax.jit(
+            over_seeds(ppo.update, n_seeds, "seed"),
+            in_shardings=(shardings,),
+            out_shardings=(shardings, sharding.replicated(mesh)),
+        )
         return mesh, init, update, keys
 
     def leaves(tree):
@@ -118,19 +142,26 @@ def _four_device_child(out_path: str, env_name: str) -> None:
         return all(np.array_equal(x, y) for x, y in zip(leaves(a), leaves(b)))
 
     def max_rel(a, b):  # largest difference per leaf, relative to the leaf's scale
-        return max(float(np.max(np.abs(x.astype(np.float64) - y) / (np.max(np.abs(x)) + 1e-12)))
-                   for x, y in zip(leaves(a), leaves(b)) if x.size and np.issubdtype(x.dtype, np.floating))
+        return max(
+            float(np.max(np.abs(x.astype(np.float64) - y) / (np.max(np.abs(x)) + 1e-12)))
+            for x, y in zip(leaves(a), leaves(b))
+            if x.size and np.issubdtype(x.dtype, np.floating)
+        )
 
     _, init_1, update_1, _ = programs(1, 1)
     # One seed's envs over the 4 devices (gradients and statistics averaged across them) against 1 device.
     env_mesh, init_env, update_env, env_keys = programs(4, 1)
     (env_next, env_metrics) = update_env(init_env(env_keys))
     (one_next, one_metrics) = update_1(init_1(np.asarray(jax.random.PRNGKey(0))[None]))
-    env_sharded = {"mesh": dict(env_mesh.shape), "obs_sharding": list(env_next.env_state.obs.sharding.spec),
-                   "params_max_rel": max_rel(one_next.params, env_next.params),
-                   "env_state_max_rel": max_rel(one_next.env_state, env_next.env_state),
-                   "metrics": {k: [float(np.asarray(one_metrics[k])[0]), float(np.asarray(env_metrics[k])[0])]
-                               for k in one_metrics}}
+    env_sharded = {
+        "mesh": dict(env_mesh.shape),
+        "obs_sharding": list(env_next.env_state.obs.sharding.spec),
+        "params_max_rel": max_rel(one_next.params, env_next.params),
+        "env_state_max_rel": max_rel(one_next.env_state, env_next.env_state),
+        "metrics": {
+            k: [float(np.asarray(one_metrics[k])[0]), float(np.asarray(env_metrics[k])[0])] for k in one_metrics
+        },
+    }
     mesh, init_sweep, update_sweep, keys = programs(4, 4)
     sweep = init_sweep(keys)
     (sweep_next, sweep_metrics) = update_sweep(sweep)
@@ -138,12 +169,18 @@ def _four_device_child(out_path: str, env_name: str) -> None:
     for seed in range(4):
         alone = init_1(np.asarray(jax.random.PRNGKey(seed))[None])
         (alone_next, alone_metrics) = update_1(alone)
-        pick = lambda tree: jax.tree.map(lambda x: x[seed:seed + 1], jax.device_get(tree))  # noqa: E731
-        seeds.append({"init_max_rel": max_rel(alone, pick(sweep)),
-                      "env_state_bitwise": bitwise(alone_next.env_state, pick(sweep_next.env_state)),
-                      "params_max_rel": max_rel(alone_next.params, pick(sweep_next.params)),
-                      "metrics": {k: [float(np.asarray(alone_metrics[k])[0]), float(np.asarray(sweep_metrics[k])[seed])]
-                                  for k in alone_metrics}})
+        pick = lambda tree: jax.tree.map(lambda x: x[seed : seed + 1], jax.device_get(tree))  # noqa: E731
+        seeds.append(
+            {
+                "init_max_rel": max_rel(alone, pick(sweep)),
+                "env_state_bitwise": bitwise(alone_next.env_state, pick(sweep_next.env_state)),
+                "params_max_rel": max_rel(alone_next.params, pick(sweep_next.params)),
+                "metrics": {
+                    k: [float(np.asarray(alone_metrics[k])[0]), float(np.asarray(sweep_metrics[k])[seed])]
+                    for k in alone_metrics
+                },
+            }
+        )
     # The sweep's state, saved sharded over the 4 devices, restores bitwise onto one device.
     import tempfile
 
@@ -156,19 +193,33 @@ def _four_device_child(out_path: str, env_name: str) -> None:
         like = jax.tree.map(lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=one), sweep_next)
         restored, metadata = checkpointer.restore(like)
         checkpointer.close()
-    restore = {"bitwise": bitwise(restored, sweep_next), "metadata": metadata,
-               "one_device": all(len(x.sharding.device_set) == 1 for x in jax.tree.leaves(restored))}
-    Path(out_path).write_text(json.dumps({"mesh": dict(mesh.shape), "seeds": seeds, "restore": restore,
-                                          "env_sharded": env_sharded,
-                                          "env_state_sharding": list(sweep.env_state.obs.sharding.spec)}))
+    restore = {
+        "bitwise": bitwise(restored, sweep_next),
+        "metadata": metadata,
+        "one_device": all(len(x.sharding.device_set) == 1 for x in jax.tree.leaves(restored)),
+    }
+    Path(out_path).write_text(
+        json.dumps(
+            {
+                "mesh": dict(mesh.shape),
+                "seeds": seeds,
+                "restore": restore,
+                "env_sharded": env_sharded,
+                "env_state_sharding": list(sweep.env_state.obs.sharding.spec),
+            }
+        )
+    )
 
 
-@pytest.mark.parametrize("env_name", [
-    "point_reach",  # the sharding rules on a small pytree, in seconds
-    # The same on peg's MJX state (every leaf of mjx.Data split over seeds), 5 minutes of compile on 2
-    # cores; peg's envs split over devices stay in the default run (test_two_seeds_over_two_processes).
-    pytest.param("peg_insertion", marks=pytest.mark.slow),
-])
+@pytest.mark.parametrize(
+    "env_name",
+    [
+        "point_reach",  # the sharding rules on a small pytree, in seconds
+        # The same on peg's MJX state (every leaf of mjx.Data split over seeds), 5 minutes of compile on 2
+        # cores; peg's envs split over devices stay in the default run (test_two_seeds_over_two_processes).
+        pytest.param("peg_insertion", marks=pytest.mark.slow),
+    ],
+)
 def test_four_seeds_over_4_devices_match_each_seed_alone(env_name, tmp_path):
     """... one seed's envs over the 4 devices match that seed on one device up to float sums, and the
     sweep's checkpoint, saved sharded over 4 devices, restores bitwise onto 1."""
@@ -221,10 +272,31 @@ def test_two_seeds_over_two_processes(tmp_path):
     checkpoint restoring onto another device count: test_four_seeds_over_4_devices_match_each_seed_alone.)"""
     out = tmp_path / "two"
     address = f"127.0.0.1:{_free_port()}"
-    procs = [subprocess.Popen([sys.executable, "train.py", *TINY, "--out", str(out), "--seeds", "2",
-                               "--coordinator", address, "--num-processes", "2", "--process-id", str(i)],
-                              cwd=ROOT, env=_env(2), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-             for i in range(2)]
+    procs = [
+        subprocess.Popen(
+            [
+                sys.executable,
+                "train.py",
+                *TINY,
+                "--out",
+                str(out),
+                "--seeds",
+                "2",
+                "--coordinator",
+                address,
+                "--num-processes",
+                "2",
+                "--process-id",
+                str(i),
+            ],
+            cwd=ROOT,
+            env=_env(2),
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+        )
+        for i in range(2)
+    ]
     try:
         outputs = [p.communicate(timeout=1800) for p in procs]  # compiles take minutes on a busy CPU
     finally:

@@ -10,12 +10,11 @@ import pytest
 
 import envs
 from envs.velocity_task import observed_pose
+from rlfd.agents.ppo import PPO
 from rlfd.config import ConfigError, TrainConfig, resolve, validate
 from rlfd.experiment import build
-from rlfd.agents.ppo import PPO
 from rlfd.priors import bases
 from rlfd.residual import ResidualEnv, VelocityComposer
-
 
 # The module's fixtures are built once: all its tests run on one xdist worker.
 pytestmark = pytest.mark.xdist_group("strategies")
@@ -27,8 +26,18 @@ def box():
 
 
 def _config(**kw) -> TrainConfig:
-    c = resolve(TrainConfig(env="box_insertion_2d", num_envs=8, num_minibatches=2, unroll_length=4,
-                            num_timesteps=64, num_evals=2, eval_episodes=4, **kw))
+    c = resolve(
+        TrainConfig(
+            env="box_insertion_2d",
+            num_envs=8,
+            num_minibatches=2,
+            unroll_length=4,
+            num_timesteps=64,
+            num_evals=2,
+            eval_episodes=4,
+            **kw,
+        )
+    )
     validate(c)
     return c
 
@@ -73,7 +82,7 @@ def test_compose_and_observation(box):
     s_comb = ResidualEnv(box, base, VelocityComposer(box.action_limit, "combined")).reset(jax.random.PRNGKey(0))
     n = box.observation_size
     assert s_add.obs.shape == (n + 1,) and s_comb.obs.shape == (n + 7,)
-    np.testing.assert_allclose(s_comb.obs[n + 1:], s_comb.info["base_action"] / box.action_limit, rtol=1e-6)
+    np.testing.assert_allclose(s_comb.obs[n + 1 :], s_comb.info["base_action"] / box.action_limit, rtol=1e-6)
     assert float(s_add.obs[n]) == 1.0  # the clock starts full
 
 
@@ -119,12 +128,14 @@ def test_dmp_base_reproduces_its_demonstration(box):
 
 
 def test_strategy_flags_are_checked():
-    for kw, words in [({"env": "box_insertion_2d", "strategy": "refined", "base": "linear"}, "--base mlp"),
-                      ({"env": "box_insertion_2d", "base": "mlp"}, "--strategy refined"),
-                      ({"env": "peg_insertion", "strategy": "combined"}, "velocity task"),
-                      ({"env": "peg_insertion", "base": "msvf"}, "valid: none, dmp"),
-                      ({"env": "lrot", "env_config": ("horizn=3",)}, "horizon"),
-                      ({"env": "lrot", "env_config": ("horizon=abc",)}, "not a valid int")]:
+    for kw, words in [
+        ({"env": "box_insertion_2d", "strategy": "refined", "base": "linear"}, "--base mlp"),
+        ({"env": "box_insertion_2d", "base": "mlp"}, "--strategy refined"),
+        ({"env": "peg_insertion", "strategy": "combined"}, "velocity task"),
+        ({"env": "peg_insertion", "base": "msvf"}, "valid: none, dmp"),
+        ({"env": "lrot", "env_config": ("horizn=3",)}, "horizon"),
+        ({"env": "lrot", "env_config": ("horizon=abc",)}, "not a valid int"),
+    ]:
         with pytest.raises(ConfigError, match=words):
             validate(TrainConfig(**kw))
     c = resolve(TrainConfig(env="lrot", env_config=("horizon=40",)))
@@ -142,9 +153,17 @@ def test_exported_msvf_policy_runs_on_the_field_it_was_trained_on(tmp_path):
     experiment = build(config)
     ppo = PPO(config, experiment.env)
     state = ppo.init(jax.random.PRNGKey(0))
-    export_policy(tmp_path / "policy", config, state.normalizer, state.params.policy,
-                  experiment.env.observation_size, experiment.env.action_size, None, {},
-                  msvf_policy=experiment.base_params)
+    export_policy(
+        tmp_path / "policy",
+        config,
+        state.normalizer,
+        state.params.policy,
+        experiment.env.observation_size,
+        experiment.env.action_size,
+        None,
+        {},
+        msvf_policy=experiment.base_params,
+    )
     loaded = load_policy(tmp_path / "policy")
     env = loaded.make_env()
     assert env.base.params.pullback == experiment.base_params.pullback == "inverse_jvp"
@@ -222,4 +241,3 @@ def test_auto_reset_runs_the_base_once_with_the_same_states(box):
     assert not np.allclose(want[0][2], want[0][1])  # the DMP's clock moves the observation step to step
     for g, w in zip(jax.tree.leaves(got), jax.tree.leaves(want)):
         np.testing.assert_allclose(np.asarray(g), np.asarray(w), rtol=1e-5, atol=1e-6)
-

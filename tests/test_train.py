@@ -6,9 +6,9 @@ import sys
 from pathlib import Path
 
 import pytest
+from conftest import TINY
 
 from rlfd import cli, training
-from conftest import TINY
 
 # These read the shared tiny run: one xdist worker runs them all, so it is trained once.
 pytestmark = pytest.mark.xdist_group("tiny_run")
@@ -18,8 +18,20 @@ ROOT = Path(__file__).resolve().parents[1]
 
 def test_writes_valid_results(tiny_run):
     r = json.loads((tiny_run / "results.json").read_text())
-    for key in ["env", "config", "seeds", "success_rate", "success_rate_mean", "success_rate_std",
-                "base_success_rate", "env_steps", "wall_time_s", "compile_time_s", "env_steps_per_s", "device"]:
+    for key in [
+        "env",
+        "config",
+        "seeds",
+        "success_rate",
+        "success_rate_mean",
+        "success_rate_std",
+        "base_success_rate",
+        "env_steps",
+        "wall_time_s",
+        "compile_time_s",
+        "env_steps_per_s",
+        "device",
+    ]:
         assert key in r, key
     assert r["env"] == "peg_insertion" and r["seeds"] == [0, 1]
     assert len(r["success_rate"]) == 2 and len(r["base_success_rate"]) == 2
@@ -62,34 +74,49 @@ def test_reported_numbers_agree_with_each_other_and_the_metrics(tiny_run):
     assert policy["success_rate"] == r["success_rate"][best] and policy["eval_episodes"] == episodes
 
 
-@pytest.mark.parametrize("args, message", [
-    (["--env", "pegg"], "--env 'pegg' is not a task; valid: "),
-    (["--env", "lrot", "--base", "mlp"], "use --strategy refined together with --base mlp"),
-    (["--env", "lrot", "--base", "pid"], "--base 'pid' is not a base policy for lrot (cartesian_velocity actions); "
-                                         "valid: none, linear, dmp, msvf, mlp"),
-    (["--base", "msvf"], "--base 'msvf' is not a base policy for peg_insertion (target_pose actions); valid: none, dmp"),
-    (["--env", "lrot", "--strategy", "stacked"], "--strategy 'stacked' is not valid; valid: additive, combined, refined"),
-    (["--env", "lrot", "--env-config", "horizon"], "--env-config 'horizon': write NAME=VALUE"),
-    (["--env-config", "physics=gpu", "--out", "/tmp/rlfd-test-bad-physics"], "--env-config: physics 'gpu': valid are"),
-    (["--env", "lrot", "--dense-reward"], "--dense-reward: lrot has one reward, already dense"),
-    (["--corrections", "rotation"], "--corrections 'rotation' is not valid; valid: translation, full_pose"),
-    (["--normalizer-start", "zero"], "--normalizer-start 'zero' is not valid; valid: prior, empty"),
-    (["--num-envs", "100", "--num-minibatches", "8"], "--num-envs 100 must be divisible by --num-minibatches 8"),
-    (["--num-envs", "0"], "--num-envs 0 must be a positive integer"),
-    (["--learning-rate", "-1"], "--learning-rate -1.0 must be in (0.0, 1.0]"),
-    (["--num-timesteps", "10"], "--num-timesteps 10 is below one update per evaluation"),
-    (["--resume", "/nonexistent/run"], "--resume /nonexistent/run: no checkpoints/ with a saved chunk in it"),
-    (["--reward-scaling", "nan"], "--reward-scaling nan must be a finite number"),
-    (["--num-envs", "abc"], "Error parsing --num-envs: invalid literal for int() with base 10: 'abc'"),
-    (["--num-evals"], "Missing value for argument '--num-evals'"),
-    (["--fooo", "3"], "Unrecognized options: --fooo"),
-    (["--demo", "/nonexistent/demo.npz"], "demo file /nonexistent/demo.npz does not exist"),
-    (["--base", "none", "--demo", "d.npz"], "--demo d.npz is only used by --base dmp"),
-    (["eval"], "Missing from train.py eval: --checkpoint STR"),
-    (["eval", "--checkpoint", "/nonexistent/run"], "--checkpoint /nonexistent/run does not exist"),
-    (["eval", "--checkpoint", ".", "--video", "out.avi"], "--video out.avi: the file must end in .mp4 or .gif"),
-    (["eval", "--checkpoint", ".", "--episodes", "0"], "--episodes 0 must be a positive integer"),
-])
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (["--env", "pegg"], "--env 'pegg' is not a task; valid: "),
+        (["--env", "lrot", "--base", "mlp"], "use --strategy refined together with --base mlp"),
+        (
+            ["--env", "lrot", "--base", "pid"],
+            "--base 'pid' is not a base policy for lrot (cartesian_velocity actions); "
+            "valid: none, linear, dmp, msvf, mlp",
+        ),
+        (
+            ["--base", "msvf"],
+            "--base 'msvf' is not a base policy for peg_insertion (target_pose actions); valid: none, dmp",
+        ),
+        (
+            ["--env", "lrot", "--strategy", "stacked"],
+            "--strategy 'stacked' is not valid; valid: additive, combined, refined",
+        ),
+        (["--env", "lrot", "--env-config", "horizon"], "--env-config 'horizon': write NAME=VALUE"),
+        (
+            ["--env-config", "physics=gpu", "--out", "/tmp/rlfd-test-bad-physics"],
+            "--env-config: physics 'gpu': valid are",
+        ),
+        (["--env", "lrot", "--dense-reward"], "--dense-reward: lrot has one reward, already dense"),
+        (["--corrections", "rotation"], "--corrections 'rotation' is not valid; valid: translation, full_pose"),
+        (["--normalizer-start", "zero"], "--normalizer-start 'zero' is not valid; valid: prior, empty"),
+        (["--num-envs", "100", "--num-minibatches", "8"], "--num-envs 100 must be divisible by --num-minibatches 8"),
+        (["--num-envs", "0"], "--num-envs 0 must be a positive integer"),
+        (["--learning-rate", "-1"], "--learning-rate -1.0 must be in (0.0, 1.0]"),
+        (["--num-timesteps", "10"], "--num-timesteps 10 is below one update per evaluation"),
+        (["--resume", "/nonexistent/run"], "--resume /nonexistent/run: no checkpoints/ with a saved chunk in it"),
+        (["--reward-scaling", "nan"], "--reward-scaling nan must be a finite number"),
+        (["--num-envs", "abc"], "Error parsing --num-envs: invalid literal for int() with base 10: 'abc'"),
+        (["--num-evals"], "Missing value for argument '--num-evals'"),
+        (["--fooo", "3"], "Unrecognized options: --fooo"),
+        (["--demo", "/nonexistent/demo.npz"], "demo file /nonexistent/demo.npz does not exist"),
+        (["--base", "none", "--demo", "d.npz"], "--demo d.npz is only used by --base dmp"),
+        (["eval"], "Missing from train.py eval: --checkpoint STR"),
+        (["eval", "--checkpoint", "/nonexistent/run"], "--checkpoint /nonexistent/run does not exist"),
+        (["eval", "--checkpoint", ".", "--video", "out.avi"], "--video out.avi: the file must end in .mp4 or .gif"),
+        (["eval", "--checkpoint", ".", "--episodes", "0"], "--episodes 0 must be a positive integer"),
+    ],
+)
 def test_bad_flags_exit_2_with_one_line(args, message, capsys):
     assert cli.main(args) == 2
     err = capsys.readouterr().err.strip()
@@ -97,8 +124,13 @@ def test_bad_flags_exit_2_with_one_line(args, message, capsys):
 
 
 def test_bad_flag_from_the_shell_exits_2_before_compiling(tmp_path):
-    p = subprocess.run([sys.executable, str(ROOT / "train.py"), "--env", "nope"], cwd=tmp_path,
-                       capture_output=True, text=True, timeout=120)
+    p = subprocess.run(
+        [sys.executable, str(ROOT / "train.py"), "--env", "nope"],
+        cwd=tmp_path,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert p.returncode == 2
     assert "error: --env 'nope' is not a task" in p.stderr and "Traceback" not in p.stderr
 
@@ -149,8 +181,11 @@ def test_programs_compiled_in_parallel_threads_train_the_same_numbers(tiny_run, 
     import functools
 
     options = training.program_compiler_options("gpu", fast_compile=True)
-    monkeypatch.setattr(training, "compile_programs",
-                        functools.partial(training.compile_programs, threads=True, compiler_options=options))
+    monkeypatch.setattr(
+        training,
+        "compile_programs",
+        functools.partial(training.compile_programs, threads=True, compiler_options=options),
+    )
     out = tmp_path / "threads"
     assert cli.main(TINY + ["--out", str(out), "--seeds", "2", "--tensorboard"]) == 0
     r = json.loads((out / "results.json").read_text())

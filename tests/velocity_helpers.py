@@ -28,8 +28,11 @@ EXPERT, RANDOM, CONSTANT, FAULT = 0, 1, 2, 3
 TASKS = ("box_insertion_2d", "cube_insertion_3d", "lrot")
 N_STEPS = {"box_insertion_2d": 160, "cube_insertion_3d": 200, "lrot": 230}
 # The hand-built probes of each task, after its expert, random and fault rows (built in `_probes`).
-PROBES = {"box_insertion_2d": ("table", "wall", "floor"), "cube_insertion_3d": ("table", "wall", "floor"),
-          "lrot": ("twist_at_opening", "lift_locked", "push", "on_roof")}
+PROBES = {
+    "box_insertion_2d": ("table", "wall", "floor"),
+    "cube_insertion_3d": ("table", "wall", "floor"),
+    "lrot": ("twist_at_opening", "lift_locked", "push", "on_roof"),
+}
 N_EXPERT = {"box_insertion_2d": 6, "cube_insertion_3d": 6, "lrot": 5}
 N_RANDOM = {"box_insertion_2d": 6, "cube_insertion_3d": 6, "lrot": 4}
 
@@ -37,8 +40,11 @@ N_RANDOM = {"box_insertion_2d": 6, "cube_insertion_3d": 6, "lrot": 4}
 def layout(name: str) -> tuple[list[int], dict]:
     """(mode of each row, {row name: index, or indices for "expert" and "random"}) of the task's batch."""
     modes = [EXPERT] * N_EXPERT[name] + [RANDOM] * N_RANDOM[name] + [FAULT] + [CONSTANT] * len(PROBES[name])
-    rows = {"expert": np.arange(N_EXPERT[name]), "random": N_EXPERT[name] + np.arange(N_RANDOM[name]),
-            "fault": N_EXPERT[name] + N_RANDOM[name]}
+    rows = {
+        "expert": np.arange(N_EXPERT[name]),
+        "random": N_EXPERT[name] + np.arange(N_RANDOM[name]),
+        "fault": N_EXPERT[name] + N_RANDOM[name],
+    }
     rows.update({p: rows["fault"] + 1 + i for i, p in enumerate(PROBES[name])})
     rows["repeat"] = len(modes)  # the first expert episode again: the same key
     return modes + [EXPERT], rows
@@ -84,8 +90,10 @@ def starts(name: str):
 
 def task_fixtures(name: str):
     """A task module's module-scoped `env` and `results` (its `batch`) fixtures: bind them to those names."""
-    return (pytest.fixture(scope="module", name="env")(lambda: env(name)),
-            pytest.fixture(scope="module", name="results")(lambda: batch(name)))
+    return (
+        pytest.fixture(scope="module", name="env")(lambda: env(name)),
+        pytest.fixture(scope="module", name="results")(lambda: batch(name)),
+    )
 
 
 def _probes(name: str, info: dict, rows: dict) -> dict:
@@ -100,13 +108,17 @@ def _probes(name: str, info: dict, rows: dict) -> dict:
     down, sideways = [0, 0, -0.1, 0, 0, 0], [0.1, 0, 0, 0, 0, 0]  # full speed
     if name == "box_insertion_2d":  # qpos: x, z, angle about y
         x = hole_pos[:, 0]
-        return {"table": ([x[rows["table"]] + 0.06, 0.03, 0.0], down),  # over the table next to the hole
-                "wall": ([x[rows["wall"]], BOX_GOAL_HEIGHT, 0.0], sideways),  # seated, into the hole's wall
-                "floor": ([x[rows["floor"]], BOX_GOAL_HEIGHT, 0.0], down)}  # seated, into the hole's bottom
+        return {
+            "table": ([x[rows["table"]] + 0.06, 0.03, 0.0], down),  # over the table next to the hole
+            "wall": ([x[rows["wall"]], BOX_GOAL_HEIGHT, 0.0], sideways),  # seated, into the hole's wall
+            "floor": ([x[rows["floor"]], BOX_GOAL_HEIGHT, 0.0], down),
+        }  # seated, into the hole's bottom
     if name == "cube_insertion_3d":  # aligned with the hole
-        return {"table": (at(rows["table"], [0.06, 0.04, 0.03]), down),  # over the plate
-                "wall": (at(rows["wall"], [0, 0, CUBE_GOAL_HEIGHT]), sideways),  # seated; 2 mm clearance
-                "floor": (at(rows["floor"], [0, 0, CUBE_GOAL_HEIGHT]), down)}  # seated
+        return {
+            "table": (at(rows["table"], [0.06, 0.04, 0.03]), down),  # over the plate
+            "wall": (at(rows["wall"], [0, 0, CUBE_GOAL_HEIGHT]), sideways),  # seated; 2 mm clearance
+            "floor": (at(rows["floor"], [0, 0, CUBE_GOAL_HEIGHT]), down),
+        }  # seated
     # LRot: positions relative to the insertion point on the plate.
     pointing = -math.pi / 2
     return {
@@ -141,10 +153,21 @@ def batch(name: str) -> dict:
     for row, (q, a) in _probes(name, info, rows).items():
         qpos[rows[row]], action[rows[row]], use[rows[row]] = q, a, True
     run = jax.jit(lambda *a: rollout(task, envs.make_expert(name, task), *a, n_steps=N_STEPS[name]))
-    first, last, trace = jax.device_get(run(jnp.asarray(keys), jnp.asarray(qpos), jnp.asarray(use),
-                                            jnp.asarray(modes), jnp.asarray(action)))
-    return {"first": first, "last": last, "obs": trace[0], "reward": trace[1], "done": trace[2],
-            "metrics": trace[3], "phase": trace[4], "modes": np.array(modes), "rows": rows, "keys": keys}
+    first, last, trace = jax.device_get(
+        run(jnp.asarray(keys), jnp.asarray(qpos), jnp.asarray(use), jnp.asarray(modes), jnp.asarray(action))
+    )
+    return {
+        "first": first,
+        "last": last,
+        "obs": trace[0],
+        "reward": trace[1],
+        "done": trace[2],
+        "metrics": trace[3],
+        "phase": trace[4],
+        "modes": np.array(modes),
+        "rows": rows,
+        "keys": keys,
+    }
 
 
 # ------------------------------------------------------------- checks that the tasks share

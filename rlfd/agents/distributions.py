@@ -34,7 +34,7 @@ class Categorical:
         """Per-action mean of the one-hot vector: the probabilities."""
         return self.probs
 
-    def kl_divergence(self, other: "Categorical") -> jax.Array:
+    def kl_divergence(self, other: Categorical) -> jax.Array:
         """KL(self || other), exact."""
         return jnp.sum(self.probs * (self.log_probs - other.log_probs), axis=-1)
 
@@ -46,8 +46,12 @@ class CategoricalDistribution(distribution.ParametricDistribution):
     """`num_actions` logits in, one-hot float actions out. No postprocessing (identity), exact entropy."""
 
     def __init__(self, num_actions: int):
-        super().__init__(param_size=num_actions, postprocessor=distribution.IdentityPostprocessor(),
-                         event_ndims=1, reparametrizable=False)
+        super().__init__(
+            param_size=num_actions,
+            postprocessor=distribution.IdentityPostprocessor(),
+            event_ndims=1,
+            reparametrizable=False,
+        )
         self.num_actions = int(num_actions)
 
     def create_dist(self, parameters: jax.Array) -> Categorical:

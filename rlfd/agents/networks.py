@@ -18,8 +18,9 @@ def _zeros_init():
     return jax.nn.initializers.zeros
 
 
-def make_networks(config: TrainConfig, observation_size: int, action_size: int,
-                  discrete: bool = False) -> ppo_networks.PPONetworks:
+def make_networks(
+    config: TrainConfig, observation_size: int, action_size: int, discrete: bool = False
+) -> ppo_networks.PPONetworks:
     """Brax's PPO networks: a Gaussian residual (zero mean at init), or with `discrete` a categorical policy.
 
     `discrete`: a categorical policy over `action_size` one-hot actions (rlfd.distributions) whose MLP
@@ -32,8 +33,12 @@ def make_networks(config: TrainConfig, observation_size: int, action_size: int,
     if discrete:
         categorical = CategoricalDistribution(action_size)
         logits_net = brax_networks.make_policy_network(
-            categorical.param_size, observation_size, preprocess_observations_fn=preprocess,
-            hidden_layer_sizes=config.policy_layers, activation=flax.linen.swish)
+            categorical.param_size,
+            observation_size,
+            preprocess_observations_fn=preprocess,
+            hidden_layer_sizes=config.policy_layers,
+            activation=flax.linen.swish,
+        )
         last = f"hidden_{len(config.policy_layers)}"
 
         def init_policy(key):
@@ -47,8 +52,11 @@ def make_networks(config: TrainConfig, observation_size: int, action_size: int,
         return ppo_networks.PPONetworks(
             policy_network=brax_networks.FeedForwardNetwork(init=init_policy, apply=logits_net.apply),
             value_network=brax_networks.make_value_network(
-                observation_size, preprocess_observations_fn=preprocess,
-                hidden_layer_sizes=config.value_hidden, activation=flax.linen.swish),
+                observation_size,
+                preprocess_observations_fn=preprocess,
+                hidden_layer_sizes=config.value_hidden,
+                activation=flax.linen.swish,
+            ),
             parametric_action_distribution=categorical,
         )
     return ppo_networks.make_ppo_networks(

@@ -42,8 +42,13 @@ class PPO:
     """Residual PPO on `env` (a ResidualEnv): the policy outputs the residual only. With a `mesh`
     (rlfd.sharding), each seed's env batch stays split over the mesh's env axis inside the update."""
 
-    def __init__(self, config: ResolvedConfig, env: Any, mesh: jax.sharding.Mesh | None = None,
-                 initial_policy: tuple[Any, Any] | None = None):
+    def __init__(
+        self,
+        config: ResolvedConfig,
+        env: Any,
+        mesh: jax.sharding.Mesh | None = None,
+        initial_policy: tuple[Any, Any] | None = None,
+    ):
         require_resolved(config)
         self.config = c = config
         self.env = env
@@ -75,11 +80,20 @@ class PPO:
         )
         normalizer = running_statistics.init_state(jax.ShapeDtypeStruct((self.env.observation_size,), jnp.float32))
         env_state = self.train_env.reset(jax.random.split(k_env, c.num_envs))
-        if self.initial_policy is not None:  # the cloned MLP's own input statistics: it stays the policy it was fit to be
+        if (
+            self.initial_policy is not None
+        ):  # the cloned MLP's own input statistics: it stays the policy it was fit to be
             normalizer, policy_params = self.initial_policy
             params = params.replace(policy=policy_params)
-        return TrainState(params=params, opt_state=self.optimizer.init(params), normalizer=normalizer,
-                          env_state=env_state, key=key, eval_key=k_eval, env_steps=jnp.zeros((), jnp.int32))
+        return TrainState(
+            params=params,
+            opt_state=self.optimizer.init(params),
+            normalizer=normalizer,
+            env_state=env_state,
+            key=key,
+            eval_key=k_eval,
+            env_steps=jnp.zeros((), jnp.int32),
+        )
 
     @property
     def seeds_normalizer(self) -> bool:
@@ -104,8 +118,13 @@ class PPO:
         key, k_unroll, k_sgd = jax.random.split(state.key, 3)
         policy = self.make_policy((state.normalizer, state.params.policy))
         env_state, data = acting.generate_unroll(
-            self.train_env, state.env_state, policy, k_unroll, c.unroll_length,
-            extra_fields=("truncation", "episode_end", "episode_success"))
+            self.train_env,
+            state.env_state,
+            policy,
+            k_unroll,
+            c.unroll_length,
+            extra_fields=("truncation", "episode_end", "episode_success"),
+        )
         # [T, B] -> [B, T]: minibatches take whole envs, the loss puts time first again.
         data = jax.tree.map(lambda x: jnp.swapaxes(x, 0, 1), data)
         # Sharding (nothing on one device): the rollout stays split over the env devices, so XLA gathers
@@ -117,12 +136,14 @@ class PPO:
         def minibatch_step(carry, minibatch):
             params, opt_state, k = carry
             k, k_loss = jax.random.split(k)
-            (_, metrics), grads = jax.value_and_grad(self._loss, has_aux=True)(
-                params, normalizer, minibatch, k_loss)
+            (_, metrics), grads = jax.value_and_grad(self._loss, has_aux=True)(params, normalizer, minibatch, k_loss)
             # Before clipping: one global norm clips both networks, so a value gradient far above the
             # policy's shrinks the policy's step by the same factor (what --reward-scaling is for).
-            metrics = {**metrics, "policy_grad_norm": optax.global_norm(grads.policy),
-                       "value_grad_norm": optax.global_norm(grads.value)}
+            metrics = {
+                **metrics,
+                "policy_grad_norm": optax.global_norm(grads.policy),
+                "value_grad_norm": optax.global_norm(grads.value),
+            }
             updates, opt_state = self.optimizer.update(grads, opt_state, params)
             return (optax.apply_updates(params, updates), opt_state, k), metrics
 
@@ -130,15 +151,15 @@ class PPO:
             params, opt_state, k = carry
             k, k_perm = jax.random.split(k)
             perm = jax.random.permutation(k_perm, c.num_envs)
-            minibatches = jax.tree.map(
-                lambda x: x[perm].reshape((c.num_minibatches, -1) + x.shape[1:]), data)
+            minibatches = jax.tree.map(lambda x: x[perm].reshape((c.num_minibatches, -1) + x.shape[1:]), data)
             # Each minibatch [minibatch, envs, ...] split over the env devices too (validated to divide).
             minibatches = sharding.constrain_envs(minibatches, self.mesh, axis=1)
             (params, opt_state, k), metrics = jax.lax.scan(minibatch_step, (params, opt_state, k), minibatches)
             return (params, opt_state, k), metrics
 
         (params, opt_state, _), loss_metrics = jax.lax.scan(
-            epoch, (state.params, state.opt_state, k_sgd), None, length=c.num_updates_per_batch)
+            epoch, (state.params, state.opt_state, k_sgd), None, length=c.num_updates_per_batch
+        )
 
         extras = data.extras["state_extras"]
         metrics = {k: jnp.mean(v) for k, v in loss_metrics.items()}
@@ -147,8 +168,14 @@ class PPO:
             episode_successes=jnp.sum(extras["episode_success"]),
             reward=jnp.mean(data.reward),
         )
-        new_state = state.replace(params=params, opt_state=opt_state, normalizer=normalizer, env_state=env_state,
-                                  key=key, env_steps=state.env_steps + c.env_steps_per_update)
+        new_state = state.replace(
+            params=params,
+            opt_state=opt_state,
+            normalizer=normalizer,
+            env_state=env_state,
+            key=key,
+            env_steps=state.env_steps + c.env_steps_per_update,
+        )
         return new_state, metrics
 
     # ------------------------------------------------------------------ evaluation
@@ -187,8 +214,7 @@ class PPO:
         """`updates_per_eval` updates: the unit between checkpoints, less its evaluation. Compiled apart from
         `evaluate_and_observe`, so one evaluation program serves the prior's row and every chunk: the
         physics is compiled into two programs (the unroll, the evaluation) rather than three."""
-        state, metrics = jax.lax.scan(lambda s, _: self.update(s), state, None,
-                                      length=self.config.updates_per_eval)
+        state, metrics = jax.lax.scan(lambda s, _: self.update(s), state, None, length=self.config.updates_per_eval)
         # Which update of the chunk first had a non-finite loss (-1: none), for the host to name it.
         bad = ~jnp.isfinite(metrics["total_loss"])
         first_bad = jnp.where(jnp.any(bad), jnp.argmax(bad), -1)

@@ -17,7 +17,8 @@ The bases (docs/methods.md §1, §3, §4):
 from __future__ import annotations
 
 import dataclasses
-from typing import Any, Callable, Protocol
+from collections.abc import Callable
+from typing import Any, Protocol
 
 import flax.struct
 import jax
@@ -60,8 +61,11 @@ class DMPPrior:
     dmp_dt: float = 0.01  # 100 Hz, as the rLfD robot ran its DMP
 
     def init(self, obs: jax.Array, info: dict[str, Any]) -> DMPPriorState:
-        return DMPPriorState(dmp_lib.initial_state(info["start_pos"], info["start_quat"]),
-                             info["goal_estimate_pos"], info["goal_estimate_quat"])
+        return DMPPriorState(
+            dmp_lib.initial_state(info["start_pos"], info["start_quat"]),
+            info["goal_estimate_pos"],
+            info["goal_estimate_quat"],
+        )
 
     def act(self, state: DMPPriorState, obs: jax.Array, info: dict[str, Any]) -> tuple[DMPPriorState, jax.Array]:
         n = max(1, round(self.control_dt / self.dmp_dt))
@@ -211,8 +215,12 @@ def expert_rollout(env, expert, rng: jax.Array, n_steps: int, pick: Callable[[An
 def record_demo(env, expert, rng: jax.Array, n_steps: int) -> dict[str, np.ndarray]:
     """One expert episode of a pose task: times, part positions (T, 3) and quaternions (T, 4), its success."""
     (pos, quat), success = expert_rollout(env, expert, rng, n_steps, lambda s: (s.data.qpos[:3], s.data.qpos[3:7]))
-    return {"times": np.arange(n_steps + 1) * env.dt, "positions": np.asarray(pos, np.float64),
-            "quaternions": np.asarray(quat, np.float64), "success": float(success[-1])}
+    return {
+        "times": np.arange(n_steps + 1) * env.dt,
+        "positions": np.asarray(pos, np.float64),
+        "quaternions": np.asarray(quat, np.float64),
+        "success": float(success[-1]),
+    }
 
 
 def record_hole_frame_demo(env, expert, rng: jax.Array, max_steps: int) -> dict[str, np.ndarray]:
@@ -226,8 +234,12 @@ def record_hole_frame_demo(env, expert, rng: jax.Array, max_steps: int) -> dict[
     for t in range(1, n):  # one hemisphere: q and -q are the same rotation, the DMP's log must not jump
         if quats[t] @ quats[t - 1] < 0:
             quats[t] = -quats[t]
-    return {"times": np.arange(n) * env.dt, "positions": x[:, :3], "quaternions": quats,
-            "success": float(len(hits) > 0)}
+    return {
+        "times": np.arange(n) * env.dt,
+        "positions": x[:, :3],
+        "quaternions": quats,
+        "success": float(len(hits) > 0),
+    }
 
 
 def fit_dmp(demo: dict, n_basis: int = 10) -> dmp_lib.CartesianDMP:

@@ -16,7 +16,8 @@ from __future__ import annotations
 
 import functools
 import time
-from typing import Any, Callable, Sequence
+from collections.abc import Callable, Sequence
+from typing import Any
 
 import jax
 import jax.numpy as jnp
@@ -28,6 +29,7 @@ from brax.training.agents.ppo import networks as ppo_networks
 from envs.velocity_task import OBS_ROT, observed_pose
 from rlfd import evaluation
 from rlfd.priors import msvf, se3
+
 
 def goal_pose(env: Any, obs: jax.Array) -> tuple[jax.Array, jax.Array]:
     """(p_goal (3,), R_goal (3, 3)) in the hole frame, goal-relative like the observation, from obs alone:
@@ -42,10 +44,10 @@ def velocity_limits(env: Any, action_limit: Sequence[float] | None = None) -> np
     return np.asarray(env.action_limit if action_limit is None else action_limit, np.float32)
 
 
-
 # -------------------------------------------------------------------- demonstrations
-def collect_demonstrations(env: Any, expert: Any, key: jax.Array, num_demos: int,
-                           episode_length: int | None = None) -> dict[str, np.ndarray]:
+def collect_demonstrations(
+    env: Any, expert: Any, key: jax.Array, num_demos: int, episode_length: int | None = None
+) -> dict[str, np.ndarray]:
     """Expert rollouts: obs (N, T, obs), actions (N, T, 6) (what the expert sent; the env clips the same
     way), valid (N, T) (steps before the first success), success (N,) (succeeded within T steps).
 
@@ -64,12 +66,17 @@ def collect_demonstrations(env: Any, expert: Any, key: jax.Array, num_demos: int
             return (nxt, es, done | (nxt.metrics["success"] > 0)), (s.obs, action, ~done)
 
         (_, _, succeeded), (obs, actions, valid) = jax.lax.scan(
-            body, (state, expert.init(k_expert), jnp.zeros((), bool)), None, length=length)
+            body, (state, expert.init(k_expert), jnp.zeros((), bool)), None, length=length
+        )
         return obs, actions, valid, succeeded
 
     obs, actions, valid, success = jax.jit(jax.vmap(episode))(jax.random.split(key, num_demos))
-    return {"obs": np.asarray(obs), "actions": np.asarray(actions), "valid": np.asarray(valid),
-            "success": np.asarray(success)}
+    return {
+        "obs": np.asarray(obs),
+        "actions": np.asarray(actions),
+        "valid": np.asarray(valid),
+        "success": np.asarray(success),
+    }
 
 
 def split_demonstrations(demos: dict, key: jax.Array, val_fraction: float = 0.2) -> tuple[np.ndarray, np.ndarray]:
@@ -100,9 +107,18 @@ def _optimizer(learning_rate: float, max_grad_norm: float, total_steps: int) -> 
     return optax.chain(optax.clip_by_global_norm(max_grad_norm), optax.adam(schedule))
 
 
-def _fit(loss_fn: Callable[[Any, dict], jax.Array], params: Any, train: dict, val: dict, key: jax.Array,
-         optimizer: optax.GradientTransformation, epochs: int, batch_size: int, trainable: Callable[[Any], Any],
-         merge: Callable[[Any, Any], Any]) -> tuple[Any, dict]:
+def _fit(
+    loss_fn: Callable[[Any, dict], jax.Array],
+    params: Any,
+    train: dict,
+    val: dict,
+    key: jax.Array,
+    optimizer: optax.GradientTransformation,
+    epochs: int,
+    batch_size: int,
+    trainable: Callable[[Any], Any],
+    merge: Callable[[Any, Any], Any],
+) -> tuple[Any, dict]:
     """Minibatch SGD over `epochs` shuffled passes, the whole run one compiled lax.scan.
 
     `trainable(params)` picks what is optimised and `merge(params, trained)` puts it back, so frozen parts
@@ -164,8 +180,13 @@ def smooth_l1(error: jax.Array, beta: float = 1.0) -> jax.Array:
     return optax.huber_loss(error, delta=beta) / beta
 
 
-def msvf_loss(policy: msvf.MSVFPolicy, batch: dict, rotation_weight: float = 1.0, origin_weight: float = 10.0,
-              origin_beta: float = 1e-4) -> jax.Array:
+def msvf_loss(
+    policy: msvf.MSVFPolicy,
+    batch: dict,
+    rotation_weight: float = 1.0,
+    origin_weight: float = 10.0,
+    origin_beta: float = 1e-4,
+) -> jax.Array:
     """SmoothL1 on the scaled chart velocities (rotation part weighted) + SmoothL1(c(0), 0) (docs/methods.md §4.7).
 
     The origin term's small beta keeps its slope down to |c(0)| ~ 1e-4 (with beta 1 it is quadratic and
@@ -183,10 +204,20 @@ def msvf_loss(policy: msvf.MSVFPolicy, batch: dict, rotation_weight: float = 1.0
     return velocity_loss + origin_weight * jnp.mean(smooth_l1(origin, origin_beta))
 
 
-def fit_msvf(env: Any, demos: dict, key: jax.Array, epochs: int = 60, batch_size: int = 100,
-             learning_rate: float = 1e-3, max_grad_norm: float = 1.0, hidden: int = 64, layers: int = 6,
-             rotation_weight: float = 1.0, softening: float = 0.2,
-             action_limit: Sequence[float] | None = None) -> tuple[msvf.MSVFPolicy, dict]:
+def fit_msvf(
+    env: Any,
+    demos: dict,
+    key: jax.Array,
+    epochs: int = 60,
+    batch_size: int = 100,
+    learning_rate: float = 1e-3,
+    max_grad_norm: float = 1.0,
+    hidden: int = 64,
+    layers: int = 6,
+    rotation_weight: float = 1.0,
+    softening: float = 0.2,
+    action_limit: Sequence[float] | None = None,
+) -> tuple[msvf.MSVFPolicy, dict]:
     """Fit an MSVF policy to `demos` (from collect_demonstrations on `env`).
 
     Adam (lr 1e-3, cosine decay to 1%, batch 100, global-norm clip 1); the official code uses Adamax at
@@ -198,20 +229,42 @@ def fit_msvf(env: Any, demos: dict, key: jax.Array, epochs: int = 60, batch_size
     train_idx, val_idx = split_demonstrations(demos, k_split)
     train = chart_targets(env, *flat_steps(demos, train_idx))
     val = chart_targets(env, *flat_steps(demos, val_idx))
-    policy = msvf.init_msvf(k_init, hidden, layers, chart_scale=chart_scale_of(train["x_hat"]),
-                            action_limit=velocity_limits(env, action_limit),
-                            active_axes=env.active_axes,
-                            softening=softening)
+    policy = msvf.init_msvf(
+        k_init,
+        hidden,
+        layers,
+        chart_scale=chart_scale_of(train["x_hat"]),
+        action_limit=velocity_limits(env, action_limit),
+        active_axes=env.active_axes,
+        softening=softening,
+    )
     loss = functools.partial(msvf_loss, rotation_weight=rotation_weight)
     optimizer = _optimizer(learning_rate, max_grad_norm, epochs * _steps_per_epoch(train["x_hat"].shape[0], batch_size))
     to_jnp = lambda d: {k: jnp.asarray(v) for k, v in d.items()}
-    policy, report = _fit(loss, policy, to_jnp(train), to_jnp(val), k_fit, optimizer, epochs, batch_size,
-                          trainable=lambda p: p.net, merge=lambda p, net: p.replace(net=net))
+    policy, report = _fit(
+        loss,
+        policy,
+        to_jnp(train),
+        to_jnp(val),
+        k_fit,
+        optimizer,
+        epochs,
+        batch_size,
+        trainable=lambda p: p.net,
+        merge=lambda p, net: p.replace(net=net),
+    )
     origin_norm = float(jnp.linalg.norm(msvf.coupling_stack(policy, jnp.zeros(6))))
-    report.update(_msvf_errors(policy, val), origin_norm=origin_norm,
-                  chart_scale=np.asarray(policy.chart_scale).tolist(), train_steps=int(train["x_hat"].shape[0]),
-                  val_steps=int(val["x_hat"].shape[0]), train_demos=train_idx.tolist(), val_demos=val_idx.tolist(),
-                  epochs=epochs, wall_time_s=time.perf_counter() - t0)
+    report.update(
+        _msvf_errors(policy, val),
+        origin_norm=origin_norm,
+        chart_scale=np.asarray(policy.chart_scale).tolist(),
+        train_steps=int(train["x_hat"].shape[0]),
+        val_steps=int(val["x_hat"].shape[0]),
+        train_demos=train_idx.tolist(),
+        val_demos=val_idx.tolist(),
+        epochs=epochs,
+        wall_time_s=time.perf_counter() - t0,
+    )
     return policy, report
 
 
@@ -221,8 +274,10 @@ def _msvf_errors(policy: msvf.MSVFPolicy, data: dict) -> dict:
     predicted = jax.jit(jax.vmap(lambda x: msvf.chart_velocity(policy, x)))(jnp.asarray(data["x_hat"]) / scale) * scale
     error = np.abs(np.asarray(predicted) - data["dx_hat"])[data["in_chart"]]
     axes = np.asarray(policy.active_axes) > 0
-    return {"val_translation_velocity_error": float(error[:, :3][:, axes[:3]].mean()),
-            "val_rotation_velocity_error": float(error[:, 3:][:, axes[3:]].mean())}
+    return {
+        "val_translation_velocity_error": float(error[:, :3][:, axes[:3]].mean()),
+        "val_rotation_velocity_error": float(error[:, 3:][:, axes[3:]].mean()),
+    }
 
 
 def msvf_act(env: Any, policy: msvf.MSVFPolicy) -> Callable[[jax.Array], jax.Array]:
@@ -235,19 +290,32 @@ def msvf_act(env: Any, policy: msvf.MSVFPolicy) -> Callable[[jax.Array], jax.Arr
 
 
 # -------------------------------------------------------------------- the MLP for refined RL
-def make_policy_networks(observation_size: int, action_size: int = 6,
-                         hidden: Sequence[int] = (512, 512)) -> ppo_networks.PPONetworks:
+def make_policy_networks(
+    observation_size: int, action_size: int = 6, hidden: Sequence[int] = (512, 512)
+) -> ppo_networks.PPONetworks:
     """Brax PPO networks as refined RL builds them: a normal policy with a log std, clipped normaliser."""
     return ppo_networks.make_ppo_networks(
-        observation_size, action_size,
+        observation_size,
+        action_size,
         preprocess_observations_fn=functools.partial(running_statistics.normalize, max_abs_value=10.0),
-        policy_hidden_layer_sizes=tuple(hidden), distribution_type="normal", noise_std_type="log")
+        policy_hidden_layer_sizes=tuple(hidden),
+        distribution_type="normal",
+        noise_std_type="log",
+    )
 
 
-def fit_mlp(env: Any, demos: dict, key: jax.Array, epochs: int = 60, batch_size: int = 100,
-            learning_rate: float = 1e-3, max_grad_norm: float = 1.0, hidden: Sequence[int] = (512, 512),
-            networks: ppo_networks.PPONetworks | None = None,
-            action_limit: Sequence[float] | None = None) -> tuple[Any, Any, dict]:
+def fit_mlp(
+    env: Any,
+    demos: dict,
+    key: jax.Array,
+    epochs: int = 60,
+    batch_size: int = 100,
+    learning_rate: float = 1e-3,
+    max_grad_norm: float = 1.0,
+    hidden: Sequence[int] = (512, 512),
+    networks: ppo_networks.PPONetworks | None = None,
+    action_limit: Sequence[float] | None = None,
+) -> tuple[Any, Any, dict]:
     """Behaviour-clone Brax's PPO policy network: its mean (the first of `policy_network.apply`'s
     (mean, std)) is fit to action / limit by SmoothL1; the std parameter is left untouched.
 
@@ -272,15 +340,35 @@ def fit_mlp(env: Any, demos: dict, key: jax.Array, epochs: int = 60, batch_size:
 
     data = lambda o, a: {"obs": jnp.asarray(o), "target": jnp.clip(jnp.asarray(a) / limit, -1.0, 1.0)}
     optimizer = _optimizer(learning_rate, max_grad_norm, epochs * _steps_per_epoch(obs_train.shape[0], batch_size))
-    params, report = _fit(loss, params, data(obs_train, act_train), data(obs_val, act_val), k_fit, optimizer,
-                          epochs, batch_size, trainable=lambda p: p, merge=lambda _, t: t)
-    report.update(train_steps=int(obs_train.shape[0]), val_steps=int(obs_val.shape[0]), train_demos=train_idx.tolist(),
-                  val_demos=val_idx.tolist(), epochs=epochs, wall_time_s=time.perf_counter() - t0)
+    params, report = _fit(
+        loss,
+        params,
+        data(obs_train, act_train),
+        data(obs_val, act_val),
+        k_fit,
+        optimizer,
+        epochs,
+        batch_size,
+        trainable=lambda p: p,
+        merge=lambda _, t: t,
+    )
+    report.update(
+        train_steps=int(obs_train.shape[0]),
+        val_steps=int(obs_val.shape[0]),
+        train_demos=train_idx.tolist(),
+        val_demos=val_idx.tolist(),
+        epochs=epochs,
+        wall_time_s=time.perf_counter() - t0,
+    )
     return normalizer, params, report
 
 
-def mlp_act(networks: ppo_networks.PPONetworks, normalizer: Any, policy_params: Any,
-            action_limit: Sequence[float] = msvf.DEFAULT_ACTION_LIMIT) -> Callable[[jax.Array], jax.Array]:
+def mlp_act(
+    networks: ppo_networks.PPONetworks,
+    normalizer: Any,
+    policy_params: Any,
+    action_limit: Sequence[float] = msvf.DEFAULT_ACTION_LIMIT,
+) -> Callable[[jax.Array], jax.Array]:
     """obs -> action of the cloned MLP's mean (deterministic), scaled back to the velocity limits."""
     limit = jnp.asarray(action_limit, jnp.float32)
 
@@ -292,8 +380,9 @@ def mlp_act(networks: ppo_networks.PPONetworks, normalizer: Any, policy_params: 
 
 
 # -------------------------------------------------------------------- imitation alone
-def il_success(env: Any, act: Callable[[jax.Array], jax.Array], key: jax.Array, episodes: int,
-               episode_length: int | None = None) -> dict[str, float]:
+def il_success(
+    env: Any, act: Callable[[jax.Array], jax.Array], key: jax.Array, episodes: int, episode_length: int | None = None
+) -> dict[str, float]:
     """Success of a policy alone on `episodes` fresh episodes of the task's horizon, the rollout kept going
     to the horizon: at its last step and at any step (the absorbing goal reached, which is where
     rlfd.evaluation ends such an episode), with the wall time."""
@@ -306,6 +395,10 @@ def il_success(env: Any, act: Callable[[jax.Array], jax.Array], key: jax.Array, 
     t0 = time.perf_counter()
     final, ever, distance = jax.jit(run)(jax.random.split(key, episodes))
     final, ever = np.asarray(final), np.asarray(ever)
-    return {"success_final": float(final.mean()), "success_any_step": float(ever.mean()),
-            "final_distance_median_m": float(np.median(np.asarray(distance))), "episodes": episodes,
-            "wall_time_s": time.perf_counter() - t0}
+    return {
+        "success_final": float(final.mean()),
+        "success_any_step": float(ever.mean()),
+        "final_distance_median_m": float(np.median(np.asarray(distance))),
+        "episodes": episodes,
+        "wall_time_s": time.perf_counter() - t0,
+    }

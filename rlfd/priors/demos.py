@@ -41,17 +41,23 @@ def load_demo(path: str | pathlib.Path) -> dict[str, np.ndarray]:
     t, p, q = demo["times"], demo["positions"], demo["quaternions"]
     n = t.shape[0] if t.ndim == 1 else -1
     if n < 10 or p.shape != (n, 3) or q.shape != (n, 4):
-        raise DemoError(f"demo file {path}: need times (T,), positions (T, 3), quaternions (T, 4) with T >= 10; "
-                        f"got {t.shape}, {p.shape}, {q.shape}")
+        raise DemoError(
+            f"demo file {path}: need times (T,), positions (T, 3), quaternions (T, 4) with T >= 10; "
+            f"got {t.shape}, {p.shape}, {q.shape}"
+        )
     for k, v in demo.items():
         if not np.all(np.isfinite(v)):
-            raise DemoError(f"demo file {path}: {k} holds NaN or Inf (first at row {np.argwhere(~np.isfinite(v))[0][0]})")
+            raise DemoError(
+                f"demo file {path}: {k} holds NaN or Inf (first at row {np.argwhere(~np.isfinite(v))[0][0]})"
+            )
     if np.any(np.diff(t) <= 0):
         raise DemoError(f"demo file {path}: times must increase strictly (row {int(np.argmax(np.diff(t) <= 0)) + 1})")
     norms = np.linalg.norm(q, axis=1)
     if np.max(np.abs(norms - 1)) > 1e-3:
-        raise DemoError(f"demo file {path}: quaternions must be unit (wxyz); row {int(np.argmax(np.abs(norms - 1)))} "
-                        f"has norm {norms[np.argmax(np.abs(norms - 1))]:.4f}")
+        raise DemoError(
+            f"demo file {path}: quaternions must be unit (wxyz); row {int(np.argmax(np.abs(norms - 1)))} "
+            f"has norm {norms[np.argmax(np.abs(norms - 1))]:.4f}"
+        )
     if np.max(np.abs(norms - 1)) > 1e-6:  # renormalise only what is visibly off: saved demos refit bit-exactly
         demo["quaternions"] = q / norms[:, None]
     return demo

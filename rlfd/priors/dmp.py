@@ -84,8 +84,9 @@ def _basis_centers_widths(n_basis: int, alpha_z: float):
 
 
 @functools.partial(jax.jit, static_argnames=("n_basis", "alpha", "regularization"))
-def fit(times, positions, quaternions, n_basis: int = 10, alpha: float = 25.0,
-        regularization: float = 1e-10) -> CartesianDMP:
+def fit(
+    times, positions, quaternions, n_basis: int = 10, alpha: float = 25.0, regularization: float = 1e-10
+) -> CartesianDMP:
     """Fit a DMP to one demonstration.
 
     Args:
@@ -131,9 +132,15 @@ def fit(times, positions, quaternions, n_basis: int = 10, alpha: float = 25.0,
     weights = jnp.linalg.solve(gram, design.T @ jnp.concatenate([f_pos, f_rot], axis=1))
 
     return CartesianDMP(
-        weights_pos=weights[:, :3], weights_rot=weights[:, 3:],
-        centers=centers, widths=widths, tau=tau,
-        alpha=float(alpha), beta=float(beta), alpha_z=float(alpha_z))
+        weights_pos=weights[:, :3],
+        weights_rot=weights[:, 3:],
+        centers=centers,
+        widths=widths,
+        tau=tau,
+        alpha=float(alpha),
+        beta=float(beta),
+        alpha_z=float(alpha_z),
+    )
 
 
 def initial_state(position, quaternion) -> DMPState:
@@ -141,13 +148,21 @@ def initial_state(position, quaternion) -> DMPState:
     dtype = jnp.result_type(position, quaternion, 1.0)
     position, quaternion = jnp.asarray(position, dtype), jnp.asarray(quaternion, dtype)
     zeros = jnp.zeros_like(position)
-    return DMPState(position=position, velocity=zeros, quaternion=quaternion,
-                    angular_velocity=zeros, time=jnp.zeros((), dtype))
+    return DMPState(
+        position=position, velocity=zeros, quaternion=quaternion, angular_velocity=zeros, time=jnp.zeros((), dtype)
+    )
 
 
 @functools.partial(jax.jit, static_argnames=("dt", "inner_dt"))
-def step(dmp: CartesianDMP, state: DMPState, goal_position, goal_quaternion,
-         dt: float = 0.01, tau=None, inner_dt: float = 1e-3) -> DMPState:
+def step(
+    dmp: CartesianDMP,
+    state: DMPState,
+    goal_position,
+    goal_quaternion,
+    dt: float = 0.01,
+    tau=None,
+    inner_dt: float = 1e-3,
+) -> DMPState:
     """Advance by dt with round(dt / inner_dt) semi-implicit Euler sub-steps.
 
     dt and inner_dt must be Python floats (static); tau (None: dmp.tau) may
@@ -163,18 +178,17 @@ def step(dmp: CartesianDMP, state: DMPState, goal_position, goal_quaternion,
         # Forcing at the sub-step's end time, matching movement_primitives.
         t = state.time + (k + 1) * h
         basis = _basis(dmp.centers, dmp.widths, phase(dmp, t, tau))
-        acc = (dmp.alpha * (dmp.beta * (goal_position - s.position) - tau * s.velocity)
-               + basis @ dmp.weights_pos) / tau**2
+        acc = (
+            dmp.alpha * (dmp.beta * (goal_position - s.position) - tau * s.velocity) + basis @ dmp.weights_pos
+        ) / tau**2
         err = _rotvec(goal_quaternion, s.quaternion)
-        domega = (dmp.alpha * (dmp.beta * err - tau * s.angular_velocity)
-                  + basis @ dmp.weights_rot) / tau**2
+        domega = (dmp.alpha * (dmp.beta * err - tau * s.angular_velocity) + basis @ dmp.weights_rot) / tau**2
         vel = s.velocity + h * acc
         omega = s.angular_velocity + h * domega
         # Left-multiply: omega is a world-frame rate. Renormalise so float32
         # round-off cannot accumulate into a drifting norm.
         q = (jaxlie.SO3.exp(h * omega) @ jaxlie.SO3(s.quaternion)).normalize().wxyz
-        new = DMPState(position=s.position + h * vel, velocity=vel, quaternion=q,
-                       angular_velocity=omega, time=s.time)
+        new = DMPState(position=s.position + h * vel, velocity=vel, quaternion=q, angular_velocity=omega, time=s.time)
         # The loop carry must keep its dtypes even if dmp and state precisions differ.
         return jax.tree.map(lambda a, b: a.astype(b.dtype), new, s)
 
@@ -184,9 +198,17 @@ def step(dmp: CartesianDMP, state: DMPState, goal_position, goal_quaternion,
 
 
 @functools.partial(jax.jit, static_argnames=("n_steps", "dt", "inner_dt"))
-def rollout(dmp: CartesianDMP, start_position, start_quaternion, goal_position,
-            goal_quaternion, n_steps: int, dt: float = 0.01, tau=None,
-            inner_dt: float = 1e-3) -> DMPState:
+def rollout(
+    dmp: CartesianDMP,
+    start_position,
+    start_quaternion,
+    goal_position,
+    goal_quaternion,
+    n_steps: int,
+    dt: float = 0.01,
+    tau=None,
+    inner_dt: float = 1e-3,
+) -> DMPState:
     """Open-loop rollout from rest.
 
     Returns a DMPState whose leaves have leading axis n_steps + 1: index 0 is
@@ -195,8 +217,7 @@ def rollout(dmp: CartesianDMP, start_position, start_quaternion, goal_position,
     init = initial_state(start_position, start_quaternion)
 
     def body(state, _):
-        new = step(dmp, state, goal_position, goal_quaternion, dt=dt, tau=tau,
-                   inner_dt=inner_dt)
+        new = step(dmp, state, goal_position, goal_quaternion, dt=dt, tau=tau, inner_dt=inner_dt)
         return new, new
 
     _, states = jax.lax.scan(body, init, None, length=n_steps)

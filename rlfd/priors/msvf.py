@@ -28,7 +28,8 @@
 
 from __future__ import annotations
 
-from typing import Any, Sequence
+from collections.abc import Sequence
+from typing import Any
 
 import flax.linen as nn
 import jax
@@ -64,7 +65,7 @@ class Conditioner(nn.Module):
         h = nn.tanh(nn.Dense(self.hidden)(x))
         h = nn.tanh(nn.Dense(self.hidden)(h))
         out = nn.Dense(2 * self.out, kernel_init=nn.initializers.zeros)(h)
-        return out[: self.out], out[self.out:]
+        return out[: self.out], out[self.out :]
 
 
 class AffineCoupling(nn.Module):
@@ -108,8 +109,10 @@ class MSVF(nn.Module):
     shift_bound: float = 2.0
 
     def setup(self):
-        self.couplings = [AffineCoupling(COUPLING_MASKS[i % len(COUPLING_MASKS)], self.hidden,
-                                         self.log_scale_bound, self.shift_bound) for i in range(self.layers)]
+        self.couplings = [
+            AffineCoupling(COUPLING_MASKS[i % len(COUPLING_MASKS)], self.hidden, self.log_scale_bound, self.shift_bound)
+            for i in range(self.layers)
+        ]
         self.speed_layers = [nn.Dense(self.speed_hidden), nn.Dense(self.speed_hidden), nn.Dense(1)]
 
     def __call__(self, x: jax.Array) -> jax.Array:
@@ -151,16 +154,22 @@ class MSVFPolicy:
         return MSVF(hidden=self.hidden, layers=self.layers)
 
 
-def init_msvf(key: jax.Array, hidden: int = 64, layers: int = 6, chart_scale: Sequence[float] = DEFAULT_CHART_SCALE,
-              action_limit: Sequence[float] = DEFAULT_ACTION_LIMIT, active_axes: Sequence[float] = (1.0,) * 6,
-              softening: float = 0.2, pullback: str = "jacfwd") -> MSVFPolicy:
+def init_msvf(
+    key: jax.Array,
+    hidden: int = 64,
+    layers: int = 6,
+    chart_scale: Sequence[float] = DEFAULT_CHART_SCALE,
+    action_limit: Sequence[float] = DEFAULT_ACTION_LIMIT,
+    active_axes: Sequence[float] = (1.0,) * 6,
+    softening: float = 0.2,
+    pullback: str = "jacfwd",
+) -> MSVFPolicy:
     """A zero-initialised MSVF policy: φ = id, the field −s(x) x / √(‖x‖² + ε²) in the scaled chart."""
     if pullback not in ("jacfwd", "inverse_jvp"):
         raise ValueError(f"pullback must be 'jacfwd' or 'inverse_jvp', not {pullback!r}")
     net = MSVF(hidden=hidden, layers=layers).init(key, jnp.zeros(6))
     f32 = lambda v: jnp.asarray(v, jnp.float32)
-    return MSVFPolicy(net, f32(chart_scale), f32(action_limit), f32(active_axes), hidden, layers, softening,
-                      pullback)
+    return MSVFPolicy(net, f32(chart_scale), f32(action_limit), f32(active_axes), hidden, layers, softening, pullback)
 
 
 # -------------------------------------------------------------------- the field, pure functions of the policy
@@ -206,8 +215,9 @@ def normalise_to_limits(velocity: jax.Array, limit: jax.Array, active_axes: jax.
     return velocity / jnp.maximum(1.0, jnp.max(jnp.abs(velocity) / limit))
 
 
-def msvf_velocity(policy: MSVFPolicy, p: jax.Array, rotation: jax.Array, p_goal: jax.Array,
-                  rotation_goal: jax.Array) -> jax.Array:
+def msvf_velocity(
+    policy: MSVFPolicy, p: jax.Array, rotation: jax.Array, p_goal: jax.Array, rotation_goal: jax.Array
+) -> jax.Array:
     """The policy's action [ṗ (m/s), ω (rad/s)] of the body origin, in the frame the poses are in.
 
     Pure; jit and vmap over any of the arguments. The poses are (position (3,), rotation matrix (3, 3)).
