@@ -98,8 +98,8 @@ def test_jlog_is_the_derivative_of_log_under_right_perturbation(seed):
 def test_jlog_is_accurate_in_float32_where_jaxlies_closed_form_is_not():
     """se3.jlog (autodiff of jaxlie's Log) against the float64 derivative, over rotation angles 1e-6 to
     3 rad in float32 (training's dtype): within 1e-5 everywhere (measured 4e-6 at worst). jaxlie 1.5's
-    closed-form SE3.jlog() is off by more than 0.05 just above its small-angle switch (measured: 0.16 at 3.5e-3 rad), which is why
-    the pull-back does not use it."""
+    closed-form SE3.jlog() is off by more than 0.05 just above its small-angle switch (measured: 0.16 at
+    3.5e-3 rad), which is why the pull-back does not use it."""
     angles = np.logspace(-6, math.log10(3.0), 200)
     axis = np.array([0.3, -0.5, 0.8]) / np.linalg.norm([0.3, -0.5, 0.8])
     p = np.array([0.1, -0.2, 0.15])
