@@ -165,13 +165,6 @@ class Countdown:
         return state.replace(data={"t": t}, obs=t[None], done=(t >= 3).astype(jnp.float32))
 
 
-def _start(ppo, key):
-    """What rlfd.training runs before the first update: init, the prior's evaluation, its statistics."""
-    state = ppo.init(key)
-    _, statistics = ppo.evaluate_and_observe(state, zero_residual=True)
-    return ppo.with_prior_statistics(state, statistics)
-
-
 def test_training_starts_from_the_normaliser_the_priors_evaluation_seeds():
     """init steps no env (no physics is compiled into it); the prior's evaluation seeds the normaliser
     with the observations it acted on, each episode's up to its first done and none after."""
@@ -179,7 +172,7 @@ def test_training_starts_from_the_normaliser_the_priors_evaluation_seeds():
     ppo = PPO(_config(episode_length=6, eval_episodes=8, num_envs=4, num_minibatches=2), env)
     jax.eval_shape(ppo.init, jax.random.PRNGKey(0))
     assert env.traced_steps == []  # the envs are reset, never stepped
-    state = jax.jit(lambda k: _start(ppo, k))(jax.random.PRNGKey(0))
+    state = jax.jit(ppo.start)(jax.random.PRNGKey(0))
     assert env.traced_steps
     # Each episode acts on t = 0, 1, 2 (done after the third step); steps 3..5 are past its end.
     assert int(state.normalizer.count) == 8 * 3
@@ -189,7 +182,7 @@ def test_training_starts_from_the_normaliser_the_priors_evaluation_seeds():
     empty_ppo = PPO(
         _config(episode_length=6, eval_episodes=8, num_envs=4, num_minibatches=2, normalizer_start="empty"), env
     )
-    empty = jax.jit(lambda k: _start(empty_ppo, k))(jax.random.PRNGKey(0))
+    empty = jax.jit(empty_ppo.start)(jax.random.PRNGKey(0))
     assert int(empty.normalizer.count) == 0
     np.testing.assert_array_equal(empty.normalizer.mean, [0.0])
     # The prior's evaluation itself is unchanged by the observing.

@@ -123,7 +123,7 @@ def _four_device_child(out_path: str, env_name: str) -> None:
         keys = sharding.put(
             np.stack([np.asarray(jax.random.PRNGKey(s)) for s in range(n_seeds)]), sharding.seed_sharding(mesh)
         )
-        # train.py's start (init, the prior's evaluation seeding the normaliser) as one program; one
+        # The run's start (init, the prior's evaluation seeding the normaliser) as one program; one
         # function object, so it is traced once.
         init_fn = over_seeds(ppo.start, n_seeds, "seed")
         shardings = sharding.train_state_shardings(jax.eval_shape(init_fn, keys), mesh)

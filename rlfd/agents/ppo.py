@@ -95,6 +95,14 @@ class PPO:
             env_steps=jnp.zeros((), jnp.int32),
         )
 
+    def start(self, key: jax.Array) -> TrainState:
+        """`init`, then the normaliser seeded from the prior's evaluation, as one pure function: the state
+        training begins from (rlfd.training.Trainer runs the two as separate programs, so that no physics
+        is compiled into init)."""
+        state = self.init(key)
+        _, statistics = self.evaluate_and_observe(state, zero_residual=True)
+        return self.with_prior_statistics(state, statistics)
+
     @property
     def seeds_normalizer(self) -> bool:
         """Whether training's normaliser starts from the prior's evaluation (`with_prior_statistics`):
