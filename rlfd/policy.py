@@ -145,17 +145,7 @@ def load_policy(path: str | pathlib.Path) -> LoadedPolicy:
         ),
         "policy": networks.policy_network.init(jax.random.PRNGKey(0)),
     }
-    try:
-        raw = flax.serialization.msgpack_restore((directory / "params.msgpack").read_bytes())
-        params = flax.serialization.from_state_dict(template, raw)
-    except (OSError, ValueError, KeyError, TypeError) as e:
-        raise PolicyError(
-            f"{directory / 'params.msgpack'} is unreadable or does not match policy.json "
-            f"({type(e).__name__}: {str(e)[:200]})"
-        ) from None
-    shapes_ok = jax.tree.map(lambda a, b: np.shape(a) == np.shape(b), params, template)
-    if not all(jax.tree.leaves(shapes_ok)):
-        raise PolicyError(f"{directory / 'params.msgpack'}: parameter shapes do not match policy.json's sizes")
+    params = _restore(directory / "params.msgpack", template, "parameter")
     normalizer = flax.serialization.from_state_dict(
         running_statistics.init_state(jax.ShapeDtypeStruct((meta["observation_size"],), jnp.float32)),
         params["normalizer"],
@@ -185,18 +175,21 @@ def _load_msvf(directory: pathlib.Path, meta: dict):
         softening=sizes["softening"],
         pullback=sizes["pullback"],
     )
+    return jax.tree.map(jnp.asarray, _restore(directory / "base.msgpack", template, "MSVF"))
+
+
+def _restore(path: pathlib.Path, template: Any, what: str) -> Any:
+    """The pytree serialised in `path`, shaped like `template`; a PolicyError naming the file otherwise."""
     try:
-        raw = flax.serialization.msgpack_restore((directory / "base.msgpack").read_bytes())
-        policy = flax.serialization.from_state_dict(template, raw)
+        tree = flax.serialization.from_state_dict(template, flax.serialization.msgpack_restore(path.read_bytes()))
     except (OSError, ValueError, KeyError, TypeError) as e:
         raise PolicyError(
-            f"{directory / 'base.msgpack'} is unreadable or does not match policy.json "
-            f"({type(e).__name__}: {str(e)[:200]})"
+            f"{path} is unreadable or does not match policy.json ({type(e).__name__}: {str(e)[:200]})"
         ) from None
-    shapes_ok = jax.tree.map(lambda a, b: np.shape(a) == np.shape(b), policy, template)
+    shapes_ok = jax.tree.map(lambda a, b: np.shape(a) == np.shape(b), tree, template)
     if not all(jax.tree.leaves(shapes_ok)):
-        raise PolicyError(f"{directory / 'base.msgpack'}: MSVF shapes do not match policy.json's sizes")
-    return jax.tree.map(jnp.asarray, policy)
+        raise PolicyError(f"{path}: {what} shapes do not match policy.json's sizes")
+    return tree
 
 
 def evaluate_exported(config: EvalConfig) -> dict:
