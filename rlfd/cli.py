@@ -2,7 +2,8 @@
 
 Parsing (tyro, over rlfd.config's dataclasses), dispatch and exit codes; the work is rlfd.training.train
 and rlfd.policy.evaluate_exported. Exit status: 0 done, 2 a user error (one line naming the bad value,
-before anything is written), 3 the loss became NaN/Inf (the last good checkpoint is kept).
+before anything is written), 3 the loss became NaN/Inf (the last good checkpoint is kept), 143 / 130
+stopped by SIGTERM / SIGINT after the chunk in flight (its checkpoint kept: `--resume` continues).
 """
 
 from __future__ import annotations
@@ -91,25 +92,79 @@ def evaluate(argv: list[str]) -> int:
     return 0
 
 
+# Flags a resumed run may take anew: where and how this launch runs, not what it trains.
+LAUNCH_FIELDS = ("devices", "coordinator", "num_processes", "process_id", "compile_cache", "resume")
+
+
+def given_fields(argv: list[str], config_class) -> set[str]:
+    """The config fields `argv` sets explicitly (`--name`, `--name=v`, `--no-name`)."""
+    names = {f.name for f in dataclasses.fields(config_class)}
+    given = set()
+    for arg in argv:
+        if arg.startswith("--"):
+            name = arg[2:].split("=")[0].replace("-", "_")
+            name = name[3:] if name.startswith("no_") and name[3:] in names else name
+            if name in names:
+                given.add(name)
+    return given
+
+
+def resumed_with_launch_flags(saved, flags, given: set[str]):
+    """The saved config of a run to resume, with this launch's launch flags. Any other flag given must
+    keep the saved value (a ConfigError names those that would change the run), except --num-timesteps,
+    which may grow: the run then trains more chunks of the same size (the Zoo's "train longer")."""
+    from rlfd.config import ConfigError
+
+    changed = [
+        f"--{name.replace('_', '-')} {getattr(flags, name)} (the run has {getattr(saved, name)})"
+        for name in sorted(given - set(LAUNCH_FIELDS) - {"num_timesteps"})
+        if getattr(flags, name) != getattr(saved, name)
+    ]
+    if changed:
+        raise ConfigError(
+            f"--resume {flags.resume}: {'; '.join(changed)} would change the run, which continues with its saved "
+            f"config; drop {'it' if len(changed) == 1 else 'them'}, or start a new run with another --out "
+            f"(--num-timesteps may grow, to train longer)"
+        )
+    config = dataclasses.replace(saved, **{k: getattr(flags, k) for k in LAUNCH_FIELDS if k != "resume"})
+    if "num_timesteps" in given and flags.num_timesteps != saved.num_timesteps:
+        config = trained_longer(config, flags.num_timesteps)
+    return config
+
+
+def trained_longer(config, num_timesteps: int):
+    """`config` trained to at least `num_timesteps` env steps per seed in more chunks of its own size (so the
+    compiled programs and the chunks already trained stay what they are)."""
+    import math
+
+    from rlfd.config import ConfigError
+
+    per_chunk = config.updates_per_eval * config.env_steps_per_update
+    if num_timesteps < config.total_env_steps:
+        raise ConfigError(
+            f"--num-timesteps {num_timesteps} with --resume: the run trains {config.total_env_steps:,} env steps "
+            f"per seed; a resumed run can train longer, not shorter"
+        )
+    evals = math.ceil(num_timesteps / per_chunk)
+    return dataclasses.replace(config, num_timesteps=evals * per_chunk, num_evals=evals)
+
+
 def train(argv: list[str]) -> int:
     """`train.py [flags]`: validate everything, then train."""
     from rlfd.config import ConfigError, TrainConfig, resolve, validate
+    from rlfd.run_dir import check_writable
     from rlfd.training import resumed_config
 
     config = parse(TrainConfig, argv, "train.py", TRAIN_DESCRIPTION)
     compile_cache.enable(config.compile_cache)  # before the first compile
+    given = given_fields(argv, TrainConfig)
+    if "resume" in given and not config.resume:
+        raise ConfigError("--resume '': give the directory of the run to continue, e.g. --resume runs/latest")
     resume = bool(config.resume)
-    if resume:  # the saved config, on the devices, processes and compile cache of this launch
-        launch = {
-            k: getattr(config, k) for k in ("devices", "coordinator", "num_processes", "process_id", "compile_cache")
-        }
-        config = dataclasses.replace(resumed_config(config.resume), **launch)
+    if resume:
+        config = resumed_with_launch_flags(resumed_config(config.resume), config, given)
     validate(config)  # a bad flag is named first, whatever --out holds
-    if not resume and (pathlib.Path(config.out) / "checkpoints").is_dir():
-        raise ConfigError(
-            f"--out {config.out} already holds a run; continue it with --resume {config.out} "
-            f"or choose another --out (nothing is overwritten)"
-        )
+    check_writable(pathlib.Path(config.out))
     import jax
 
     from rlfd import sharding
@@ -144,6 +199,7 @@ def main(argv: list[str] | None = None) -> int:
             return EXIT_USER_ERROR
     from envs.base import AssetError
     from rlfd.config import ConfigError
+    from rlfd.run_dir import Interrupted
 
     try:
         return evaluate(argv[1:]) if argv[:1] == ["eval"] else train(argv)
@@ -153,6 +209,9 @@ def main(argv: list[str] | None = None) -> int:
     except FloatingPointError as e:
         print(f"error: {e}", file=sys.stderr)
         return EXIT_NAN
+    except Interrupted as e:
+        print(f"stopped: {e}", file=sys.stderr)
+        return e.exit_status
 
 
 def main_eval(argv: list[str] | None = None) -> int:

@@ -14,8 +14,10 @@ checkpoints/, policy/, config.json, demo.npz.
 from __future__ import annotations
 
 import concurrent.futures
+import contextlib
 import dataclasses
 import pathlib
+import sys
 import time
 
 import jax
@@ -190,34 +192,56 @@ class Trainer:
 
 
 def train(config: ResolvedConfig, progress: bool = True, resume: bool = False) -> dict:
-    """Trains `config` and writes its outputs to `config.out`.
+    """Trains `config` and writes its outputs to `config.out`, which this process holds for the whole run
+    (rlfd.run_dir.RunDirectory: a second writer is refused; a failed start leaves nothing behind).
 
     Args:
       config: the resolved run config (rlfd.config.resolve).
-      progress: draw a progress bar (process 0 only).
+      progress: draw a progress bar and the start-up phases (process 0 only).
       resume: continue from the newest readable checkpoint in `config.out`.
 
     Returns:
       The results dict, also written as results.json.
 
     Raises:
+      ConfigError: `config.out` is not writable, is held by another process, or holds a run (not resuming).
       FloatingPointError: the PPO loss became NaN/Inf (nothing of that chunk is saved).
+      rlfd.run_dir.Interrupted: SIGTERM or SIGINT arrived; the run stopped after the chunk in flight, whose
+        checkpoint is kept.
     """
+    from rlfd.run_dir import RunDirectory, StopOnSignal
+
+    require_resolved(config)
+    out = pathlib.Path(config.out)
+    # Of several processes only process 0 writes outputs, so only it holds the directory.
+    holder = RunDirectory(out, resume=resume) if config.process_id == 0 else contextlib.nullcontext()
+    with holder as run, StopOnSignal() as stop:
+        if not resume and (out / "checkpoints").is_dir():
+            raise ConfigError(
+                f"--out {config.out} already holds a run; continue it with --resume {config.out} "
+                f"or choose another --out (nothing is overwritten)"
+            )
+        return _train(config, progress, resume, run, stop)
+
+
+def _train(config: ResolvedConfig, progress: bool, resume: bool, run, stop) -> dict:
     from tqdm import tqdm
 
     from rlfd import results as results_lib
     from rlfd.checkpoint import Checkpointer
     from rlfd.policy import export_policy
     from rlfd.priors.demos import save_demo
+    from rlfd.run_dir import Interrupted
 
-    require_resolved(config)
     t_start = time.time()
     out = pathlib.Path(config.out)
-    out.mkdir(parents=True, exist_ok=True)
     metrics_path = out / "metrics.jsonl"
     writes = sharding.is_main_process()  # of several processes, only process 0 writes outputs
+    say = (lambda text: tqdm.write(f"[rlfd] {text}", file=sys.stderr)) if progress and writes else (lambda text: None)
 
+    say(f"{config.env}: building the task and its prior ({run_label(config)}) ...")
     trainer = Trainer(config)
+    say(f"built in {time.time() - t_start:.1f} s{_prior_phases(trainer.experiment.prior_record)}; compiling ...")
     experiment, env, seeds, mesh = trainer.experiment, trainer.env, trainer.seeds, trainer.mesh
     prior_record = experiment.prior_record
     if experiment.demo is not None and writes:
@@ -229,6 +253,11 @@ def train(config: ResolvedConfig, progress: bool = True, resume: bool = False) -
     replicated = sharding.replicated(mesh)
     refined = config.strategy == "refined"
     compile_time = time.time() - t_compile
+    timings = programs["timings"]
+    say(
+        f"compiled {len(PROGRAMS)} programs in {compile_time:.1f} s (tracing {timings['lower_s']:.1f} s, "
+        f"XLA {timings['compile_s']:.1f} s{_cache_note()}); evaluating the prior ..."
+    )
     sharding.barrier("compiled")  # several processes: all compiled before the first collective
     state, base = trainer.start()  # before any resume: a restore replaces the state
     base = jax.device_get(base)
@@ -238,6 +267,9 @@ def train(config: ResolvedConfig, progress: bool = True, resume: bool = False) -
     if resume:
         state, _, start = checkpointer.restore_latest_good(state)
         rows = [r for r in results_lib.read_jsonl(metrics_path) if r["chunk"] < start]
+    if stop.signum is not None:  # arrived while building or compiling
+        checkpointer.close()
+        raise Interrupted(stop.signum, start, config.num_evals, out)
     if writes:
         results_lib.write_jsonl_atomic(metrics_path, rows)  # the rows of the chunks kept, never half of them
     writers = tensorboard_writers(out, seeds) if config.tensorboard and writes else None
@@ -290,6 +322,12 @@ def train(config: ResolvedConfig, progress: bool = True, resume: bool = False) -
             results_lib.log_tensorboard(writers, chunk_rows)
         rows += chunk_rows
         checkpointer.save(i + 1, state, {"config": dataclasses.asdict(config), "chunk": i})
+        if run is not None:
+            run.checkpointed = True
+        if stop.signum is not None and i + 1 < config.num_evals:
+            bar.close()
+            checkpointer.close()
+            raise Interrupted(stop.signum, i + 1, config.num_evals, out)
         steps_done = (i + 1 - start) * config.updates_per_eval * config.env_steps_per_update * len(seeds)
         bar.set_postfix(
             success=f"{np.mean(metrics['eval_success']):.2f}",
@@ -377,6 +415,17 @@ def train(config: ResolvedConfig, progress: bool = True, resume: bool = False) -
         else "zero action",
     )
     return results
+
+
+def _prior_phases(prior_record: dict | None) -> str:
+    """The behaviour cloning's time, where the prior was cloned (msvf, mlp)."""
+    bc = (prior_record or {}).get("bc")
+    return f" (behaviour cloning {bc['wall_time_s']:.1f} s)" if isinstance(bc, dict) and "wall_time_s" in bc else ""
+
+
+def _cache_note() -> str:
+    hits = compile_cache.record().get("hits")
+    return f", {hits} loaded from the compile cache" if hits else ""
 
 
 def run_label(config) -> str:

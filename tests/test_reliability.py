@@ -1,8 +1,10 @@
-"""A run killed with SIGKILL resumes to the uninterrupted run's numbers; a NaN loss stops the run
-naming the update and keeps the last good checkpoint."""
+"""A run killed with SIGKILL, or stopped by SIGTERM, resumes to the uninterrupted run's numbers; one
+process writes a run; a resumed run keeps its config but may train longer; a NaN loss stops the run naming
+the update and keeps the last good checkpoint."""
 
 import json
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -42,6 +44,7 @@ def test_kill_9_mid_run_then_resume_gives_the_uninterrupted_numbers(tiny_run, tm
     proc.wait(timeout=60)
     assert proc.returncode == -signal.SIGKILL, proc.stderr.read().decode()[-2000:]  # killed, not finished
     assert not (out / "results.json").exists()
+    assert (out / ".lock").read_text().strip() == str(proc.pid)  # its lock file stays: a stale lock
 
     assert cli.main(["--resume", str(out)]) == 0
     done = json.loads((out / "results.json").read_text())
@@ -50,6 +53,120 @@ def test_kill_9_mid_run_then_resume_gives_the_uninterrupted_numbers(tiny_run, tm
     assert _rows(out) == _rows(tiny_run)  # bitwise: every loss, success and metric of every chunk
     assert done["success_rate"] == reference["success_rate"]
     assert done["base_success_rate"] == reference["base_success_rate"]
+
+
+def _train_process(args, out):
+    cmd = [sys.executable, "train.py", *args, "--out", str(out)]
+    return subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+
+
+def _wait_for(path, proc, timeout=600):
+    deadline = time.time() + timeout
+    while not path.exists() and proc.poll() is None and time.time() < deadline:
+        time.sleep(0.01)
+
+
+def test_sigterm_mid_run_checkpoints_says_how_to_resume_and_resumes_to_the_same_numbers(tiny_run, tmp_path):
+    """What a cloud scheduler sends before preempting: the chunk in flight finishes and is checkpointed,
+    the process says how to continue and exits 143, and --resume trains to the uninterrupted run's numbers."""
+    out = tmp_path / "preempted"
+    proc = _train_process([*TINY, "--seeds", "2", "--demo", str(tiny_run / "demo.npz")], out)
+    _wait_for(out / "checkpoints" / "1", proc)
+    proc.send_signal(signal.SIGTERM)
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 143, err[-2000:]
+    stopped = (
+        f"stopped by SIGTERM after chunk [12] of 3; its checkpoint is kept: "
+        f"continue with `python train.py --resume {out}`"
+    )
+    assert re.search(stopped, err), err[-2000:]
+    assert "Traceback" not in err and not (out / "results.json").exists()
+    assert cli.main(["--resume", str(out)]) == 0
+    assert _rows(out) == _rows(tiny_run)
+    assert (
+        json.loads((out / "results.json").read_text())["success_rate"]
+        == json.loads((tiny_run / "results.json").read_text())["success_rate"]
+    )
+
+
+def test_sigterm_before_the_first_chunk_leaves_no_run_behind(tiny_run, tmp_path):
+    out = tmp_path / "early"
+    proc = _train_process([*TINY, "--seeds", "2", "--demo", str(tiny_run / "demo.npz")], out)
+    _wait_for(out / "config.json", proc)  # written just before compiling
+    proc.send_signal(signal.SIGTERM)
+    _, err = proc.communicate(timeout=300)
+    assert proc.returncode == 143, err[-2000:]
+    assert "stopped by SIGTERM before the first chunk finished; nothing was trained or kept" in err
+    assert not out.exists()  # the directory this launch made is gone: no half-written run
+
+
+def test_a_second_writer_is_refused_naming_the_holder(tmp_path, capsys):
+    out = tmp_path / "held"
+    out.mkdir()
+    holder = subprocess.Popen(  # holds the run's lock as a training process does
+        [
+            sys.executable,
+            "-c",
+            "import fcntl, os, sys, time; fd = os.open(sys.argv[1], os.O_RDWR | os.O_CREAT); "
+            "fcntl.flock(fd, fcntl.LOCK_EX); os.write(fd, str(os.getpid()).encode()); print('held', flush=True); "
+            "time.sleep(120)",
+            str(out / ".lock"),
+        ],
+        stdout=subprocess.PIPE,
+        text=True,
+    )
+    try:
+        assert holder.stdout.readline().strip() == "held"
+        assert cli.main([*TINY, "--out", str(out)]) == 2
+        err = capsys.readouterr().err.strip()
+        assert f"--out {out} is being written by another process (pid {holder.pid}" in err, err
+        assert len(err.splitlines()) == 1
+        assert sorted(p.name for p in out.iterdir()) == [".lock"]  # nothing written
+    finally:
+        holder.kill()
+        holder.wait()
+
+
+def test_resume_refuses_flags_that_change_the_run(tiny_run, tmp_path, capsys):
+    import shutil
+
+    run = tmp_path / "run"
+    shutil.copytree(tiny_run, run)
+    before = sorted(p.name for p in run.rglob("*"))
+    cases = [
+        (
+            ["--num-envs", "32", "--seed", "16"],
+            "--num-envs 32 (the run has 16); --seed 16 (the run has 0) would change",
+        ),
+        (["--env", "gear_insertion"], "--env gear_insertion (the run has peg_insertion) would change the run"),
+        (["--num-timesteps", "160"], "--num-timesteps 160 with --resume: the run trains 480 env steps per seed"),
+    ]
+    for args, message in cases:
+        assert cli.main(["--resume", str(run), *args]) == 2
+        err = capsys.readouterr().err.strip()
+        assert message in err and len(err.splitlines()) == 1, err
+    assert cli.main(["--resume", ""]) == 2
+    assert "--resume '': give the directory of the run to continue" in capsys.readouterr().err
+    assert sorted(p.name for p in run.rglob("*")) == before
+
+
+def test_resume_with_more_timesteps_trains_longer_as_a_longer_run_would(tiny_run, tmp_path):
+    """--num-timesteps may grow on --resume: the run trains more chunks of its own size, and every chunk is
+    the one a run started with that budget trains (nothing compiled depends on the budget)."""
+    import shutil
+
+    run = tmp_path / "longer"
+    shutil.copytree(tiny_run, run)
+    assert cli.main(["--resume", str(run), "--num-timesteps", "600"]) == 0  # rounded up to whole chunks: 640
+    longer = json.loads((run / "results.json").read_text())
+    assert longer["config"]["num_timesteps"] == 640 and longer["config"]["num_evals"] == 4
+    assert longer["resumed_from_chunk"] == 3 and longer["env_steps"] == 640
+    fresh = tmp_path / "fresh"
+    args = [*TINY, "--seeds", "2", "--demo", str(tiny_run / "demo.npz"), "--out", str(fresh)]
+    args[args.index("--num-timesteps") + 1], args[args.index("--num-evals") + 1] = "640", "4"
+    assert cli.main(args) == 0
+    assert _rows(run) == _rows(fresh)
+    assert longer["success_rate"] == json.loads((fresh / "results.json").read_text())["success_rate"]
 
 
 def test_nan_loss_stops_naming_the_update_and_keeps_the_last_good_checkpoint(tiny_args, tmp_path, monkeypatch, capsys):
