@@ -388,6 +388,9 @@ class EvalConfig:
     """Video height, pixels."""
     out: str = ""
     """Write the evaluation as JSON here (default: eval.json in the policy directory)."""
+    env_config: tuple[str, ...] = ()
+    """Evaluate under shifted task conditions: NAME=VALUE overrides of the task's config on top of those the
+    policy was trained with (e.g. estimate_xy_error=0.004 hole_xy_range=0.01)."""
     compile_cache: bool = True
     """Keep compiled programs in JAX's persistent compilation cache, as training does (--no-compile-cache:
     none read or written)."""

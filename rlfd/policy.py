@@ -17,6 +17,7 @@ prior's target (`p_f = p_b + dp`, `Q_f = exp(rho) o Q_b`).
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 import json
 import pathlib
 import shutil
@@ -31,10 +32,38 @@ from brax.training.acme import running_statistics
 from brax.training.agents.ppo import networks as ppo_networks
 
 import envs
-from rlfd.config import ConfigError, EvalConfig, ResolvedConfig, TrainConfig, discrete_actions, resolve
+from rlfd.config import ConfigError, EvalConfig, ResolvedConfig, TrainConfig, discrete_actions, resolve, validate
 from rlfd.priors.demos import save_demo
 
 FORMAT_VERSION = 1
+CHECKSUMS = "checksums.json"  # sha256 of every other file, written last and checked on load
+
+
+def _sha256(path: pathlib.Path) -> str:
+    return hashlib.sha256(path.read_bytes()).hexdigest()
+
+
+def verify_checksums(directory: pathlib.Path) -> None:
+    """Raises PolicyError unless every file listed in `directory`/checksums.json is there, unchanged."""
+    path = directory / CHECKSUMS
+    if not path.is_file():
+        raise PolicyError(
+            f"{directory} lacks {CHECKSUMS}, the checksums every export writes beside its files; export it again"
+        )
+    try:
+        listed = json.loads(path.read_text())["sha256"]
+        assert isinstance(listed, dict) and all(isinstance(v, str) for v in listed.values())
+    except (json.JSONDecodeError, KeyError, TypeError, AssertionError):
+        raise PolicyError(f"{path} is not a checksum list ({{'sha256': {{file: hex}}}})") from None
+    for name, digest in sorted(listed.items()):
+        f = directory / name
+        if not f.is_file():
+            raise PolicyError(f"{f} is listed in {CHECKSUMS} but missing")
+        if _sha256(f) != digest:
+            raise PolicyError(
+                f"{f} does not match its checksum in {CHECKSUMS}: the file changed or was damaged after export; "
+                f"export the policy again (or retrain)"
+            )
 
 
 class PolicyError(ConfigError):
@@ -94,6 +123,8 @@ def export_policy(
             "pullback": msvf_policy.pullback,
         }
     (tmp / "policy.json").write_text(json.dumps(meta, indent=2))
+    checksums = {f.name: _sha256(f) for f in sorted(tmp.iterdir())}
+    (tmp / CHECKSUMS).write_text(json.dumps({"sha256": checksums}, indent=2))
     old = directory.with_name(f".{directory.name}.old")
     if directory.exists():
         directory.rename(old)
@@ -116,27 +147,64 @@ def _policy_dir(path: str | pathlib.Path) -> pathlib.Path:
     )
 
 
-def load_policy(path: str | pathlib.Path) -> LoadedPolicy:
-    """The policy exported in `path` (a run directory or a policy directory), with a jitted `act(obs)`."""
-    from rlfd.agents.networks import make_networks
-
-    directory = _policy_dir(path)
+def _read_policy_json(directory: pathlib.Path) -> tuple[dict, TrainConfig]:
+    """policy.json's record and its training config; PolicyError naming what is wrong with it."""
+    path = directory / "policy.json"
     try:
-        meta = json.loads((directory / "policy.json").read_text())
+        meta = json.loads(path.read_text())
     except json.JSONDecodeError as e:
-        raise PolicyError(f"{directory / 'policy.json'} is not valid JSON ({e})") from None
+        raise PolicyError(f"{path} is not valid JSON ({e})") from None
+    if not isinstance(meta, dict):
+        raise PolicyError(f"{path} holds a {type(meta).__name__}, not the record an export writes (a JSON object)")
     if meta.get("format_version") != FORMAT_VERSION:
         raise PolicyError(
             f"{directory}: policy format {meta.get('format_version')!r}, this code reads {FORMAT_VERSION}"
         )
+    missing = [k for k in ("config", "observation_size", "action_size") if k not in meta]
+    if missing:
+        raise PolicyError(f"{path} lacks {missing}: not a complete export; export the policy again")
+    sizes = {k: meta[k] for k in ("observation_size", "action_size")}
+    if not isinstance(meta["config"], dict) or not all(isinstance(v, int) and v > 0 for v in sizes.values()):
+        raise PolicyError(f"{path}: config must be an object and the sizes positive integers, got {sizes}")
     fields = {f.name for f in dataclasses.fields(TrainConfig)}
     values = {k: tuple(v) if isinstance(v, list) else v for k, v in meta["config"].items() if k in fields}
-    config = TrainConfig(**values)
+    try:
+        config = TrainConfig(**values)
+    except TypeError as e:
+        raise PolicyError(f"{path}: its config does not read ({e})") from None
+    if config.env not in envs.names():
+        raise PolicyError(f"{path}: env {config.env!r} is not a registered task; valid: {', '.join(envs.names())}")
     if config.base == "dmp":
         if not (directory / "demo.npz").is_file():
             raise PolicyError(f"{directory} lacks demo.npz, the demonstration its DMP prior is fit to")
         config = dataclasses.replace(config, demo=str(directory / "demo.npz"))
-    config = resolve(dataclasses.replace(config, resume="", out=str(directory)))
+    return meta, dataclasses.replace(config, resume="", out=str(directory))
+
+
+def load_policy(path: str | pathlib.Path, env_config: tuple[str, ...] = ()) -> LoadedPolicy:
+    """The policy exported in `path` (a run directory or a policy directory), with a jitted `act(obs)`.
+
+    Args:
+      path: a run directory or its policy/ directory.
+      env_config: NAME=VALUE overrides of the task's config on top of those it was trained with (evaluate
+        under shifted conditions: larger estimate errors, wider hole ranges).
+
+    Raises:
+      PolicyError: the directory is missing, incomplete, changed since export (checksums.json), or holds
+        parameters that do not match its policy.json or are not finite.
+    """
+    from rlfd.agents.networks import make_networks
+
+    directory = _policy_dir(path)
+    verify_checksums(directory)
+    meta, config = _read_policy_json(directory)
+    if env_config:
+        config = dataclasses.replace(config, env_config=(*config.env_config, *env_config))
+    try:
+        validate(config)
+    except ConfigError as e:
+        raise PolicyError(f"{directory / 'policy.json'}: its config does not validate: {e}") from None
+    config = resolve(config)
 
     networks = make_networks(config, meta["observation_size"], meta["action_size"], discrete_actions(config))
     template = {
@@ -146,6 +214,7 @@ def load_policy(path: str | pathlib.Path) -> LoadedPolicy:
         "policy": networks.policy_network.init(jax.random.PRNGKey(0)),
     }
     params = _restore(directory / "params.msgpack", template, "parameter")
+    _require_finite(params, directory / "params.msgpack")
     normalizer = flax.serialization.from_state_dict(
         running_statistics.init_state(jax.ShapeDtypeStruct((meta["observation_size"],), jnp.float32)),
         params["normalizer"],
@@ -175,14 +244,24 @@ def _load_msvf(directory: pathlib.Path, meta: dict):
         softening=sizes["softening"],
         pullback=sizes["pullback"],
     )
-    return jax.tree.map(jnp.asarray, _restore(directory / "base.msgpack", template, "MSVF"))
+    base = _restore(directory / "base.msgpack", template, "MSVF")
+    _require_finite(base, directory / "base.msgpack")
+    return jax.tree.map(jnp.asarray, base)
+
+
+def _require_finite(tree: Any, path: pathlib.Path) -> None:
+    bad = [jax.tree_util.keystr(k) for k, v in jax.tree_util.tree_leaves_with_path(tree) if not np.all(np.isfinite(v))]
+    if bad:
+        raise PolicyError(
+            f"{path}: {len(bad)} parameter array(s) hold NaN or Inf (first {bad[0]}); retrain or re-export"
+        )
 
 
 def _restore(path: pathlib.Path, template: Any, what: str) -> Any:
     """The pytree serialised in `path`, shaped like `template`; a PolicyError naming the file otherwise."""
     try:
         tree = flax.serialization.from_state_dict(template, flax.serialization.msgpack_restore(path.read_bytes()))
-    except (OSError, ValueError, KeyError, TypeError) as e:
+    except (OSError, ValueError, KeyError, TypeError, AttributeError) as e:
         raise PolicyError(
             f"{path} is unreadable or does not match policy.json ({type(e).__name__}: {str(e)[:200]})"
         ) from None
@@ -207,7 +286,7 @@ def evaluate_exported(config: EvalConfig) -> dict:
     from rlfd import results as results_lib
 
     t_start = time.time()
-    policy = load_policy(config.checkpoint)
+    policy = load_policy(config.checkpoint, config.env_config)
     env = policy.make_env()
     length = policy.config.episode_length
     if config.video:  # fail before evaluating if offscreen rendering is unavailable

@@ -163,8 +163,16 @@ def test_demo_files_are_checked_and_named(tmp_path):
         assert message in str(e.value) and str(path) in str(e.value)
     garbage = tmp_path / "garbage.npz"
     garbage.write_bytes(b"not a zip")
-    with pytest.raises(DemoError, match="is not a readable .npz"):
+    with pytest.raises(DemoError, match="is not an .npz archive"):
         load_demo(garbage)
+    text = tmp_path / "demo.txt"
+    text.write_text("0.0 0.1 0.2\n")
+    with pytest.raises(DemoError, match="is not an .npz archive") as e:
+        load_demo(text)
+    assert "pickle" not in str(e.value)
+    (tmp_path / "x.npz").mkdir()
+    with pytest.raises(DemoError, match="x.npz is a directory"):
+        load_demo(tmp_path / "x.npz")
 
 
 def test_malformed_asset_names_the_file(tmp_path):
@@ -181,3 +189,77 @@ def test_policy_directory_errors(tmp_path):
         load_policy(tmp_path / "nope")
     with pytest.raises(PolicyError, match="holds no exported policy"):
         load_policy(tmp_path)
+
+
+def _copy_policy(tiny_run, tmp_path):
+    import shutil
+
+    policy = tmp_path / "policy"
+    shutil.copytree(tiny_run / "policy", policy)
+    return policy
+
+
+def _rewrite(policy, name, data: bytes):
+    """Replaces one exported file and its checksum, as a deliberate edit (not damage) would."""
+    import hashlib
+
+    (policy / name).write_bytes(data)
+    sums = json.loads((policy / "checksums.json").read_text())
+    sums["sha256"][name] = hashlib.sha256(data).hexdigest()
+    (policy / "checksums.json").write_text(json.dumps(sums))
+
+
+def test_damaged_or_non_finite_weights_are_refused_naming_the_file(tiny_run, tmp_path, capsys):
+    """200 bytes overwritten inside params.msgpack: the checksum refuses it (it would evaluate to 0% with a
+    NaN weight otherwise); a NaN weight behind a matching checksum is refused by the finite check."""
+    import flax.serialization
+
+    policy = _copy_policy(tiny_run, tmp_path)
+    params = (policy / "params.msgpack").read_bytes()
+    damaged = params[:500] + bytes(200) + params[700:]
+    (policy / "params.msgpack").write_bytes(damaged)
+    assert cli.main(["eval", "--checkpoint", str(policy)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert f"{policy / 'params.msgpack'} does not match its checksum in checksums.json" in err
+    assert len(err.splitlines()) == 1
+
+    tree = flax.serialization.msgpack_restore(params)
+    node = tree["policy"]["params"]
+    while isinstance(node[sorted(node)[0]], dict):
+        node = node[sorted(node)[0]]
+    node[sorted(node)[0]] = np.full_like(node[sorted(node)[0]], np.nan)
+    _rewrite(policy, "params.msgpack", flax.serialization.msgpack_serialize(tree))
+    with pytest.raises(PolicyError, match="parameter array\\(s\\) hold NaN or Inf"):
+        load_policy(policy)
+
+    (policy / "checksums.json").unlink()
+    with pytest.raises(PolicyError, match="lacks checksums.json"):
+        load_policy(policy)
+
+
+@pytest.mark.parametrize(
+    "name, content, message",
+    [
+        ("policy.json", b'{"format_version": 1}', "lacks ['config', 'observation_size', 'action_size']"),
+        ("policy.json", b"[]", "holds a list, not the record an export writes"),
+        ("policy.json", b"{", "is not valid JSON"),
+        ("params.msgpack", b"\x05", "params.msgpack is unreadable or does not match policy.json"),
+    ],
+)
+def test_malformed_exports_give_one_line(tiny_run, tmp_path, capsys, name, content, message):
+    policy = _copy_policy(tiny_run, tmp_path)
+    _rewrite(policy, name, content)
+    assert cli.main(["eval", "--checkpoint", str(policy)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert message in err and len(err.splitlines()) == 1, err
+
+
+def test_a_policy_of_an_unknown_task_or_a_bad_env_config_is_named(tiny_run, tmp_path, capsys):
+    policy = _copy_policy(tiny_run, tmp_path)
+    meta = json.loads((policy / "policy.json").read_text())
+    meta["config"]["env"] = "peg_insertion_v9"
+    _rewrite(policy, "policy.json", json.dumps(meta).encode())
+    assert cli.main(["eval", "--checkpoint", str(policy)]) == 2
+    assert "env 'peg_insertion_v9' is not a registered task; valid:" in capsys.readouterr().err
+    assert cli.main(["eval", "--checkpoint", str(tiny_run), "--env-config", "estimate_xy_errr=0.004"]) == 2
+    assert "--env-config estimate_xy_errr: peg_insertion has no such setting" in capsys.readouterr().err

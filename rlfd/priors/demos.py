@@ -28,8 +28,14 @@ def save_demo(path: str | pathlib.Path, demo: dict) -> None:
 def load_demo(path: str | pathlib.Path) -> dict[str, np.ndarray]:
     """The demo in `path`, checked: shapes, finite values, increasing times, unit quaternions."""
     path = pathlib.Path(path)
+    if path.is_dir():
+        raise DemoError(f"demo file {path} is a directory; give the .npz file (times, positions, quaternions)")
     if not path.is_file():
         raise DemoError(f"demo file {path} does not exist")
+    if not zipfile.is_zipfile(path):
+        raise DemoError(
+            f"demo file {path} is not an .npz archive (np.savez writes one, with times, positions, quaternions)"
+        )
     try:
         with np.load(path, allow_pickle=False) as f:
             missing = [k for k in KEYS if k not in f.files]
