@@ -5,7 +5,7 @@ from __future__ import annotations
 from collections.abc import Callable
 from typing import Any
 
-from envs.base import MjxEnv, State, replace_config
+from envs.base import MjxEnv, State, replace_config, validate_config
 
 _REGISTRY: dict[str, tuple[Callable[..., MjxEnv], Callable[[], Any], Callable[..., Any]]] = {}
 
@@ -43,9 +43,12 @@ def action_kind(name: str) -> str:
 
 
 def make(name: str, **overrides: Any) -> MjxEnv:
-    """The task `name` with its default config, fields replaced by `overrides`."""
+    """The task `name` with its default config, fields replaced by `overrides`. Raises ValueError for an
+    unknown field or a config the task cannot run (envs.validate_config), before anything is built."""
     env_class, config_fn, _ = _lookup(name)
-    return env_class(replace_config(config_fn(), overrides))
+    config = replace_config(config_fn(), overrides)
+    validate_config(config)
+    return env_class(config)
 
 
 def make_expert(name: str, env: MjxEnv) -> Any:
@@ -113,4 +116,5 @@ __all__ = [
     "names",
     "register",
     "train_defaults",
+    "validate_config",
 ]

@@ -6,6 +6,8 @@ import abc
 import contextlib
 import dataclasses
 import io
+import math
+import numbers
 import pathlib
 from typing import Any, ClassVar
 
@@ -121,3 +123,122 @@ def replace_config(config: Any, overrides: dict[str, Any]) -> Any:
     if unknown:
         raise ValueError(f"unknown config field(s) {unknown} for {type(config).__name__}; valid: {sorted(valid)}")
     return dataclasses.replace(config, **overrides)
+
+
+# -------------------------------------------------------------------- config validation
+class TaskConfig:
+    """Base of the task configs (frozen dataclasses): `validate` refuses a config the task cannot run."""
+
+    def validate(self) -> None:
+        """Raises ValueError naming the first bad field, its value and what is valid; returns None for a
+        config the task can run. This base checks every field against its default's type; a family's base
+        config adds the rules its tasks share, a task its own, each calling its parent's first."""
+        check_types(self)
+
+
+def validate_config(config: Any) -> None:
+    """Raises ValueError for a config its task cannot run: its own `validate` (TaskConfig) where it has
+    one, else the type checks alone. Callable on any task's config, overridden or not."""
+    if isinstance(config, TaskConfig):
+        config.validate()
+    else:
+        check_types(config)
+
+
+def _show(value: Any) -> str:
+    """A value as a message shows it: floats to 6 significant digits, tuples as (a, b), strings quoted."""
+    if isinstance(value, float):
+        return f"{value:.6g}"
+    if isinstance(value, tuple):
+        return "(" + ", ".join(_show(v) for v in value) + ")"
+    return repr(value)
+
+
+def _default(config: Any, name: str) -> Any:
+    field = next(f for f in dataclasses.fields(config) if f.name == name)
+    if field.default is not dataclasses.MISSING:
+        return field.default
+    if field.default_factory is not dataclasses.MISSING:
+        return field.default_factory()
+    return dataclasses.MISSING
+
+
+def require(config: Any, name: str, ok: bool, why: str) -> None:
+    """Raises ValueError "NAME VALUE: WHY (default D)" unless `ok`: one rule of a config in one line."""
+    if not ok:
+        default = _default(config, name)
+        shown = "" if default is dataclasses.MISSING else f" (default {_show(default)})"
+        raise ValueError(f"{name} {_show(getattr(config, name))}: {why}{shown}")
+
+
+def _numbers(value: Any) -> tuple:
+    return value if isinstance(value, tuple) else (value,)
+
+
+def positive(config: Any, *names: str) -> None:
+    """Each named field (a number, or every item of a tuple) is > 0."""
+    for name in names:
+        require(config, name, all(v > 0 for v in _numbers(getattr(config, name))), "must be > 0")
+
+
+def non_negative(config: Any, *names: str) -> None:
+    """Each named field (a number, or every item of a tuple) is >= 0."""
+    for name in names:
+        require(config, name, all(v >= 0 for v in _numbers(getattr(config, name))), "must be >= 0")
+
+
+def within(config: Any, name: str, low: float, high: float, why: str = "") -> None:
+    """The named field (a number, or every item of a tuple) lies in [low, high]; `why` says why."""
+    ok = all(low <= v <= high for v in _numbers(getattr(config, name)))
+    require(config, name, ok, f"must be in [{_show(float(low))}, {_show(float(high))}]" + (f": {why}" if why else ""))
+
+
+def ordered(config: Any, name: str, low: float = -math.inf, high: float = math.inf, why: str = "") -> None:
+    """The named (low, high) range has low <= high, both ends in [low, high]; `why` says why those bounds."""
+    a, b = getattr(config, name)
+    require(config, name, a <= b, "the low end must not be above the high end")
+    if low > -math.inf and high < math.inf:
+        bounds, ok = f"both ends must be in [{_show(float(low))}, {_show(float(high))}]", low <= a and b <= high
+    elif low > -math.inf:
+        bounds, ok = f"the low end must be at least {_show(float(low))}", low <= a
+    else:
+        bounds, ok = f"the high end must be at most {_show(float(high))}", b <= high
+    require(config, name, ok, bounds + (f": {why}" if why else ""))
+
+
+def choice(config: Any, name: str, choices: tuple[str, ...]) -> None:
+    """The named field is one of `choices`."""
+    require(config, name, getattr(config, name) in choices, f"must be one of {', '.join(map(repr, choices))}")
+
+
+def _type_error(value: Any, like: Any) -> str | None:
+    """Why `value` cannot stand where the default `like` does (None: it can)."""
+    if isinstance(like, bool):
+        return None if isinstance(value, bool) else "must be True or False"
+    if isinstance(like, int):
+        ok = isinstance(value, numbers.Integral) and not isinstance(value, bool)
+        return None if ok else "must be an integer"
+    if isinstance(like, float):
+        if isinstance(value, bool) or not isinstance(value, numbers.Real):
+            return "must be a number"
+        return None if math.isfinite(value) else "must be finite"
+    if isinstance(like, str):
+        return None if isinstance(value, str) else "must be a string"
+    if isinstance(like, tuple):
+        kind = "integers" if like and all(isinstance(v, int) for v in like) else "numbers"
+        form = f"must be a tuple of {len(like)} {kind}"
+        if not isinstance(value, tuple) or len(value) != len(like):
+            return form
+        why = next((e for v, d in zip(value, like) if (e := _type_error(v, d))), None)
+        return None if why is None else f"{form} (each item {why.removeprefix('must be ')})"
+    return None  # a field of another kind (None default, nested config): its task checks it
+
+
+def check_types(config: Any) -> None:
+    """Each field of the dataclass `config` has its default's type: bool, int, a finite float (an int
+    passes), str, or a tuple of as many items, each of its default's type. Raises ValueError naming it."""
+    for field in dataclasses.fields(config):
+        like = _default(config, field.name)
+        if like is not dataclasses.MISSING:
+            why = _type_error(getattr(config, field.name), like)
+            require(config, field.name, why is None, why or "")

@@ -26,9 +26,10 @@ import jax
 import jax.numpy as jnp
 import jaxlie
 
-from envs.base import ASSETS, State, load_model
+from envs.base import ASSETS, State, load_model, non_negative, within
 from envs.velocity_task import (
     SymmetricInsertion,
+    VelocityTaskConfig,
     cube_symmetries,
     init_waypoint_expert,
     initial_info,
@@ -42,11 +43,12 @@ from envs.velocity_task import (
 # Box centre above the hole frame when the box rests on the hole's bottom
 # (bottom at z = -30 mm, box half-size 20 mm).
 GOAL_HEIGHT = -0.01
+HALF_SIZE = 0.02  # the box's half side, m
 
 
 # -------------------------------------------------------------------- the 2-D task
 @dataclasses.dataclass(frozen=True)
-class BoxInsertion2DConfig:
+class BoxInsertion2DConfig(VelocityTaskConfig):
     """Everything a run may change about the task."""
 
     n_substeps: int = 10  # 10 x 4 ms physics = 25 Hz control
@@ -74,6 +76,18 @@ class BoxInsertion2DConfig:
     funnel_u: float = 10.0  # 1/m^2
     funnel_v: float = 1.0
     funnel_alpha: float = 1e-4  # m^2: the funnel's log part bends at about 1 cm
+
+    def start_depth(self) -> float:
+        """The box's lowest corner below its centre over the start angles: a square turned by a reaches
+        HALF_SIZE (cos a + sin a) down, most at 45 degrees."""
+        within(self, "start_angle_range", 0.0, math.pi, "a +- angle range (pi: any angle)")
+        a = min(self.start_angle_range, math.pi / 4)
+        return HALF_SIZE * (math.cos(a) + math.sin(a))
+
+    def validate(self) -> None:
+        """Raises ValueError naming the first bad field (VelocityTaskConfig.validate, and the box's ranges)."""
+        super().validate()
+        non_negative(self, "hole_x_range", "start_x_range")
 
 
 def default_config() -> BoxInsertion2DConfig:

@@ -10,14 +10,15 @@ in the hole frame, then the hole-frame linear and angular velocity.
 from __future__ import annotations
 
 import dataclasses
+import math
 
 import jax
 import jax.numpy as jnp
 import jaxlie
 
-from envs.base import ASSETS, State, load_model
-from envs.box_insertion_2d import BoxInsertion2DExpert
-from envs.velocity_task import SymmetricInsertion, cube_symmetries, initial_info, reset_state
+from envs.base import ASSETS, State, load_model, non_negative, within
+from envs.box_insertion_2d import HALF_SIZE, BoxInsertion2DExpert
+from envs.velocity_task import SymmetricInsertion, VelocityTaskConfig, cube_symmetries, initial_info, reset_state
 
 # Cube centre above the hole frame when the cube rests on the hole's bottom
 # (bottom at z = -30 mm, cube half-size 20 mm).
@@ -25,7 +26,7 @@ GOAL_HEIGHT = -0.01
 
 
 @dataclasses.dataclass(frozen=True)
-class CubeInsertion3DConfig:
+class CubeInsertion3DConfig(VelocityTaskConfig):
     """Everything a run may change about the task."""
 
     n_substeps: int = 10  # 10 x 4 ms physics = 25 Hz control
@@ -54,6 +55,16 @@ class CubeInsertion3DConfig:
     funnel_u: float = 10.0  # 1/m^2
     funnel_v: float = 1.0
     funnel_alpha: float = 1e-4  # m^2
+
+    def start_depth(self) -> float:
+        """Half the cube's diagonal: a start rotation is any, so a corner may point straight down."""
+        return HALF_SIZE * math.sqrt(3)
+
+    def validate(self) -> None:
+        """Raises ValueError naming the first bad field (VelocityTaskConfig.validate, and the cube's ranges)."""
+        super().validate()
+        non_negative(self, "hole_xy_range", "start_xy_range")
+        within(self, "hole_yaw_range", 0.0, math.pi, "a +- yaw range (pi: any yaw)")
 
 
 def default_config() -> CubeInsertion3DConfig:

@@ -62,7 +62,21 @@ import jax.numpy as jnp
 import numpy as np
 from mujoco import mjx
 
-from envs.base import ASSETS, MjxEnv, State, load_model, physics_fault
+from envs.base import (
+    ASSETS,
+    MjxEnv,
+    State,
+    TaskConfig,
+    choice,
+    load_model,
+    non_negative,
+    ordered,
+    physics_fault,
+    positive,
+    require,
+    validate_config,
+    within,
+)
 
 # Geometry of envs/assets/friction_finger.xml (m).
 W_PALM = 0.062  # distance between the finger joints
@@ -80,10 +94,11 @@ ACTION_LEADER = np.array([RIGHT, RIGHT, LEFT, LEFT])
 ACTION_SIGN = np.array([-1.0, 1.0, 1.0, -1.0], np.float32)
 GOAL_MODES = ("position", "pose")
 OBS_SIZE = {"position": 14, "pose": 16}  # see FrictionFinger._obs
+XML_JOINT_RANGE = (math.radians(10.0), math.radians(170.0))  # the hinges' limits in the XML
 
 
 @dataclasses.dataclass(frozen=True)
-class FrictionFingerConfig:
+class FrictionFingerConfig(TaskConfig):
     """Everything a run may change about the task."""
 
     discrete: bool = True  # 4 one-hot slide actions; False: (dtheta_left, dtheta_right) in [-1, 1]
@@ -122,6 +137,34 @@ class FrictionFingerConfig:
     dense_angle_scale: float = math.pi / 4  # rad: the largest angle error of a square
     failure_reward: float = -100.0  # at an infeasible end: below -horizon x the worst step cost
     terminate_on_success: bool = False  # the policy must stay on the goal until the episode ends
+
+    def validate(self) -> None:
+        """Raises ValueError naming the first field the hand cannot run with (TaskConfig.validate)."""
+        super().validate()
+        choice(self, "goal", GOAL_MODES)
+        positive(self, "horizon", "n_substeps", "kp", "closing_torque", "max_target_lead", "max_contact_gap")
+        non_negative(self, "kd", "min_goal_distance")
+        lead = f"the leader's target stays within max_target_lead ({self.max_target_lead:.4g}) of the finger"
+        positive(self, "step_angle")
+        within(self, "step_angle", 0.0, self.max_target_lead, lead)
+        positive(self, "mu_high")  # a holding finger that cannot stick holds nothing
+        ordered(self, "mu_high")
+        ordered(self, "mu_low", 0.0, self.mu_high[0], why="the low friction must stay below mu_high's low end")
+        ordered(self, "joint_range", *XML_JOINT_RANGE, why="the hinges' limits in the XML, 10 to 170 deg")
+        ordered(self, "flat_angle_range", *self.joint_range, why="a flat finger outside joint_range never holds")
+        ordered(self, "contact_limits", 0.0, FINGER_LENGTH, why="along a finger, from its joint to its end")
+        near, far = self.contact_limits
+        edges = "the object's near and far edges must lie within contact_limits"
+        ordered(self, "flat_contact_range", near, far - OBJECT_SIZE, why=edges)
+        ordered(self, "corner_contact_range", near, far, why="a corner contact must lie within contact_limits")
+        positive(self, "min_convergence")
+        wedge = "sampled grips converge by 2 x min_convergence to max_convergence"
+        within(self, "max_convergence", 2 * self.min_convergence, math.pi / 2, wedge)
+        positive(self, "sample_candidates", "success_pos_tol", "success_angle_tol")
+        within(self, "success_angle_tol", 0.0, math.pi / 4, "a square's angle error is at most pi/4")
+        positive(self, "dense_distance_scale", "dense_angle_scale")
+        worst = f"must be at most -horizon ({-self.horizon}), the sparse reward's worst episode: a drop must never pay"
+        require(self, "failure_reward", self.failure_reward <= -self.horizon, worst)
 
 
 def default_config() -> FrictionFingerConfig:
@@ -207,8 +250,7 @@ class FrictionFinger(MjxEnv):
 
     def __init__(self, config: FrictionFingerConfig | None = None):
         self.config = c = config or default_config()
-        if c.goal not in GOAL_MODES:
-            raise ValueError(f"goal {c.goal!r} is not a goal mode; valid: {', '.join(GOAL_MODES)}")
+        validate_config(c)
         super().__init__(load_model(ASSETS / "friction_finger.xml"), c.n_substeps)
         self._pair_friction = jnp.asarray(self.mj_model.pair_friction)
         self._pair_is_left = jnp.arange(self.mj_model.npair) < N_PAIRS_PER_FINGER

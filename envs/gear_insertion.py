@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from typing import ClassVar
 
 from envs.insertion import InsertionConfig, InsertionEnv, WaypointExpert
 
@@ -31,6 +32,8 @@ STALL_HEIGHT = 0.0043
 @dataclasses.dataclass(frozen=True)
 class GearInsertionConfig(InsertionConfig):
     """Everything a run may change about the task; defaults differ from the peg's where listed."""
+
+    part_depth: ClassVar[float] = 0.008  # the bore's walls, below the ring's centre
 
     hole_yaw_range: float = math.pi / 2  # +- rad: the shaft looks the same every 180 degrees
     estimate_xy_error: float = 0.0009  # m, radius: the prior alone seats the gear in about half the episodes

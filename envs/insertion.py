@@ -28,12 +28,34 @@ import jaxlie
 import mujoco
 from mujoco import mjx
 
-from envs.base import ASSETS, GRAVITY, AssetError, MjxEnv, State, load_model, min_jerk, physics_fault
+from envs.base import (
+    ASSETS,
+    GRAVITY,
+    AssetError,
+    MjxEnv,
+    State,
+    TaskConfig,
+    choice,
+    load_model,
+    min_jerk,
+    non_negative,
+    ordered,
+    physics_fault,
+    positive,
+    validate_config,
+    within,
+)
+
+PHYSICS = ("mjx", "c")  # the `physics` backends
 
 
 @dataclasses.dataclass(frozen=True)
-class InsertionConfig:
+class InsertionConfig(TaskConfig):
     """Everything a run may change about an insertion task (tasks subclass it to change defaults)."""
+
+    # How far the part reaches below its origin (a start is upright, only yawed): the least start height
+    # that starts it clear of the rim. Each task states its part's.
+    part_depth: ClassVar[float] = 0.0
 
     n_substeps: int = 20  # 20 x 2.5 ms physics = 20 Hz control
     # Impedance controller (part + wrist mass 1 kg, inertia 0.004 kg m^2).
@@ -61,6 +83,19 @@ class InsertionConfig:
     # Physics backend: "mjx" (default), or "c": MuJoCo's C engine on all CPU cores through a host
     # callback (envs/c_physics.py; CPU only, ~10x MJX's speed there; float64 inside each physics step).
     physics: str = "mjx"
+
+    def validate(self) -> None:
+        """Raises ValueError naming the first field an insertion task cannot run with (TaskConfig.validate)."""
+        super().validate()
+        positive(self, "n_substeps", "stiffness_pos", "stiffness_rot", "max_force", "success_tolerance")
+        positive(self, "force_scale")  # it divides the observed wrench
+        non_negative(self, "damping_ratio", "hole_xy_range", "start_xy_range", "estimate_xy_error")
+        non_negative(self, "press_depth", "distance_reward_scale")
+        for name in ("hole_yaw_range", "start_yaw_range", "estimate_yaw_error"):
+            within(self, name, 0.0, math.pi, "a +- yaw range (pi: any yaw)")
+        reach = f"the part reaches {self.part_depth:g} m below its origin and must start clear of the rim"
+        ordered(self, "start_height", low=self.part_depth, why=reach)
+        choice(self, "physics", PHYSICS)
 
 
 def canonical(quat: jax.Array) -> jax.Array:
@@ -90,6 +125,7 @@ class InsertionEnv(MjxEnv):
     torque_lever: ClassVar[float] = 0.02  # m: torque observation scaled as force_scale at this lever
 
     def __init__(self, config: InsertionConfig):
+        validate_config(config)
         self.config = config
         mj_model = load_model(ASSETS / self.xml)
         c = self.config
@@ -107,8 +143,6 @@ class InsertionEnv(MjxEnv):
         self._physics_step = functools.partial(mjx.step, self.mjx_model)
         if c.physics == "c":
             self._physics_step = self._make_c_physics().step
-        elif c.physics != "mjx":
-            raise ValueError(f"physics {c.physics!r}: valid are 'mjx', 'c'")
 
     def _make_c_physics(self):
         from envs.c_physics import CPhysics, with_part_contact_sensor

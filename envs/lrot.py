@@ -33,9 +33,10 @@ import jaxlie
 import numpy as np
 from mujoco import mjx
 
-from envs.base import ASSETS, State, load_model
+from envs.base import ASSETS, State, load_model, non_negative, positive, within
 from envs.velocity_task import (
     VelocityTask,
+    VelocityTaskConfig,
     finite_obs,
     funnel,
     init_waypoint_expert,
@@ -51,6 +52,8 @@ from envs.velocity_task import (
 PUSH_DISTANCE = 0.08  # goal y of the shaft: the end of the slot (y = 86 mm) less the shaft radius
 BASE_HEIGHT = -0.035  # the base plane
 FOOT_HALF_HEIGHT = 0.0075
+FOOT_REACH = 0.05  # the foot's far end from the body origin, along body x
+FOOT_HALF_WIDTH = 0.012
 ROOF_BOTTOM = -0.015  # underside of layer 2
 SEATED_HEIGHT = BASE_HEIGHT + FOOT_HALF_HEIGHT  # body origin when the foot rests on the base
 # Where the body origin can be once the foot is in layer 1 (the channel and the pocket), x and y.
@@ -61,7 +64,7 @@ N_PHASES = 3
 
 
 @dataclasses.dataclass(frozen=True)
-class LRotConfig:
+class LRotConfig(VelocityTaskConfig):
     """Everything a run may change about the task."""
 
     n_substeps: int = 10  # 10 x 4 ms physics = 25 Hz control
@@ -96,6 +99,23 @@ class LRotConfig:
     funnel_u: float = 10.0  # 1/m^2
     funnel_v: float = 1.0
     funnel_alpha: float = 1e-4  # m^2
+
+    def start_depth(self) -> float:
+        """A bound on the foot's lowest point below the body origin over the start tilts (the yaw turns about
+        z, so it does not lower it): a tilt of t about x and y lowers a point by at most (|x| + |y|) sin t."""
+        within(self, "start_tilt_range", 0.0, math.pi / 2, "a +- tilt range; beyond pi/2 the L starts upside down")
+        return FOOT_HALF_HEIGHT + (FOOT_REACH + FOOT_HALF_WIDTH) * math.sin(self.start_tilt_range)
+
+    def validate(self) -> None:
+        """Raises ValueError naming the first bad field (VelocityTaskConfig.validate, and LRot's ranges and
+        phase thresholds)."""
+        super().validate()
+        non_negative(self, "hole_xy_range", "start_xy_range", "beta_align", "progress_clip")
+        within(self, "hole_yaw_range", 0.0, math.pi, "a +- yaw range (pi: any yaw)")
+        within(self, "start_yaw_range", 0.0, math.pi, "a +- yaw range (pi: any yaw)")
+        # The threshold is the foot's top at layer 2's underside plus the margin: at most the plate's top, z = 0.
+        within(self, "insert_height_margin", 0.0, -ROOF_BOTTOM, "the foot's top must be in the plate to count as in")
+        positive(self, "push_y_tolerance")
 
 
 def default_config() -> LRotConfig:

@@ -8,6 +8,7 @@ the waypoint expert) is the shared insertion machinery of envs/insertion.py.
 from __future__ import annotations
 
 import dataclasses
+from typing import ClassVar
 
 from envs.insertion import GRAVITY, InsertionConfig, InsertionEnv, WaypointExpert
 
@@ -21,6 +22,8 @@ GOAL_HEIGHT = 0.005
 @dataclasses.dataclass(frozen=True)
 class PegInsertionConfig(InsertionConfig):
     """Everything a run may change about the task (the shared insertion defaults)."""
+
+    part_depth: ClassVar[float] = 0.03  # the peg's half-height
 
 
 def default_config() -> PegInsertionConfig:

@@ -15,6 +15,7 @@ at the latch). See envs/assets/rj45_insertion.xml for the geometry and contact p
 from __future__ import annotations
 
 import dataclasses
+from typing import ClassVar
 
 from envs.insertion import InsertionConfig, InsertionEnv, WaypointExpert
 
@@ -28,6 +29,8 @@ STALL_HEIGHT = 0.006
 @dataclasses.dataclass(frozen=True)
 class RJ45InsertionConfig(InsertionConfig):
     """Everything a run may change about the task; defaults differ from the peg's where listed."""
+
+    part_depth: ClassVar[float] = 0.01  # the plug body's half-length (the tab ends above its tip)
 
     estimate_xy_error: float = 0.0015  # m, radius: the prior alone latches the plug in about 30% of episodes
     press_depth: float = 0.010  # m: the prior's goal below the estimated seat (~6.4 N at the latch)

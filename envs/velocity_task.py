@@ -21,7 +21,21 @@ import mujoco
 import numpy as np
 from mujoco import mjx
 
-from envs.base import GRAVITY, MjxEnv, State, min_jerk, physics_fault, rotation_log
+from envs.base import (
+    GRAVITY,
+    MjxEnv,
+    State,
+    TaskConfig,
+    min_jerk,
+    non_negative,
+    ordered,
+    physics_fault,
+    positive,
+    require,
+    rotation_log,
+    validate_config,
+    within,
+)
 
 # Layout of the observation's first 12 entries (seed 002's state x = [p, R]).
 OBS_POS = slice(0, 3)
@@ -87,6 +101,36 @@ def nearest_symmetry(rotation: jax.Array, symmetries: jax.Array) -> jax.Array:
     return symmetries[jnp.argmax(scores)]
 
 
+# -------------------------------------------------------------------- shared config rules
+class VelocityTaskConfig(TaskConfig):
+    """Base of the seed-002 tasks' config dataclasses: the rules on the fields they share (the velocity
+    controller, the episode, the start height, success and the reward weights)."""
+
+    def start_depth(self) -> float:
+        """How far the body can reach below its origin at a start orientation: the least start height that
+        starts it clear of the rim. Each task gives its body's, first checking the start ranges it reads
+        (raising ValueError naming them, not start_height)."""
+        return 0.0
+
+    def validate(self) -> None:
+        """Raises ValueError naming the first field a velocity task cannot run with (TaskConfig.validate)."""
+        super().validate()
+        positive(self, "n_substeps", "horizon", "tracking_time", "max_linear_velocity", "max_angular_velocity")
+        positive(self, "success_pos_tol", "success_rot_tol", "funnel_alpha")
+        within(self, "success_rot_tol", 0.0, math.pi, "no rotation is farther than pi from the goal")
+        # Weights of penalties: a negative one would reward the error it weighs.
+        non_negative(self, "beta_pos", "beta_rot", "beta_joint", "w_pos", "w_rot", "funnel_u", "funnel_v")
+        require(
+            self,
+            "absorbing_reward",
+            self.absorbing_reward >= 0,
+            "must be >= 0: every shaped reward is <= 0, and reaching the goal must not pay less than a step short",
+        )
+        depth = self.start_depth()
+        reach = f"the body reaches {depth:.4g} m below its origin and must start clear of the rim"
+        ordered(self, "start_height", low=depth, why=reach)
+
+
 # -------------------------------------------------------------------- shared controller and env plumbing
 class VelocityTask(MjxEnv):
     """A body under Cartesian velocity tracking, observed and commanded in the hole frame (seed 002 tasks).
@@ -106,6 +150,7 @@ class VelocityTask(MjxEnv):
     active_axes: ClassVar[tuple[float, ...]] = (1.0,) * 6
 
     def __init__(self, mj_model: mujoco.MjModel, config: Any, body_name: str):
+        validate_config(config)
         c = config
         body = mj_model.body(body_name).id
         self._body = body

@@ -56,7 +56,7 @@ def test_shapes_in_the_other_modes(discrete, goal, action_size, obs_size):
 
 
 def test_bad_goal_mode():
-    with pytest.raises(ValueError, match="goal mode"):
+    with pytest.raises(ValueError, match="goal 'orientation': must be one of 'position', 'pose'"):
         envs.make(NAME, goal="orientation")
 
 
