@@ -6,6 +6,7 @@ import dataclasses
 import math
 
 import envs
+from envs.base import replace_config
 from rlfd.residual import CORRECTIONS, STRATEGIES
 
 # Base policies per kind of task action (envs.action_kind): the pose tasks' priors make a target pose,
@@ -159,21 +160,27 @@ class ConfigError(ValueError):
 
 
 def _parse_value(text: str, like):
-    """`text` as the type of the default `like` (bool, int, float, str, or a tuple of those)."""
+    """`text` as the type of the default `like` (bool, int, float, str, or a tuple of those: as many
+    comma-separated items as the default has)."""
     if isinstance(like, bool):
         if text.lower() not in ("true", "false", "1", "0"):
             raise ValueError("expected True or False")
         return text.lower() in ("true", "1")
     if isinstance(like, tuple):
         items = [t for t in text.strip("()[] ").split(",") if t.strip()]
-        return tuple(_parse_value(t.strip(), like[0] if like else 0.0) for t in items)
+        if not like:
+            return tuple(_parse_value(t.strip(), 0.0) for t in items)
+        if len(items) != len(like):
+            raise ValueError(f"expected {len(like)} comma-separated values, got {len(items)}")
+        return tuple(_parse_value(t.strip(), d) for t, d in zip(items, like))
     if like is None:
         return None if text.lower() == "none" else _parse_value(text, 0.0)
     return type(like)(text)
 
 
 def env_overrides(c: TrainConfig) -> dict:
-    """--env-config NAME=VALUE pairs as typed overrides of the task's default_config()."""
+    """--env-config NAME=VALUE pairs as typed overrides of the task's default_config(). Raises ConfigError
+    naming a bad NAME=VALUE, or a value the task refuses (envs.validate_config of the overridden config)."""
     defaults = envs.default_config(c.env)
     fields = {f.name: getattr(defaults, f.name) for f in dataclasses.fields(defaults)}
     out = {}
@@ -187,12 +194,20 @@ def env_overrides(c: TrainConfig) -> dict:
             raise ConfigError(f"--env-config {name}: {c.env} has no such setting; valid: {', '.join(sorted(fields))}")
         if name == "dense_reward":
             raise ConfigError("--env-config dense_reward: use the --dense-reward flag")
+        like = fields[name]
         try:
-            out[name] = _parse_value(text, fields[name])
+            out[name] = _parse_value(text, like)
         except (ValueError, TypeError) as e:
+            if isinstance(like, tuple) and like:
+                example = ",".join(f"{v:g}" if isinstance(v, float) else str(v) for v in like)
+                raise ConfigError(f"--env-config {name}={text}: {e}, e.g. {name}={example}") from None
             raise ConfigError(
-                f"--env-config {name}={text}: not a valid {type(fields[name]).__name__} (default {fields[name]!r}; {e})"
+                f"--env-config {name}={text}: not a valid {type(like).__name__} (default {like!r}; {e})"
             ) from None
+    try:
+        envs.validate_config(replace_config(defaults, out))
+    except ValueError as e:
+        raise ConfigError(f"--env-config: {e}") from None
     return out
 
 

@@ -8,6 +8,7 @@ from pathlib import Path
 import pytest
 from conftest import TINY
 
+import envs
 from rlfd import cli, training
 
 # These read the shared tiny run: one xdist worker runs them all, so it is trained once.
@@ -95,8 +96,32 @@ def test_reported_numbers_agree_with_each_other_and_the_metrics(tiny_run):
         (["--env", "lrot", "--env-config", "horizon"], "--env-config 'horizon': write NAME=VALUE"),
         (
             ["--env-config", "physics=gpu", "--out", "/tmp/rlfd-test-bad-physics"],
-            "--env-config: physics 'gpu': valid are",
+            "--env-config: physics 'gpu': must be one of 'mjx', 'c'",
         ),
+        # --env-config values each task's config refuses (envs.validate_config), named with what is valid.
+        (["--env-config", "start_height="], "--env-config start_height=: expected 2 comma-separated values, got 0"),
+        (["--env-config", "start_height=0.1"], "e.g. start_height=0.07,0.11"),
+        (["--env-config", "start_height=0.2,0.1"], "start_height (0.2, 0.1): the low end must not be above the high"),
+        (["--env-config", "n_substeps=0"], "--env-config: n_substeps 0: must be > 0 (default 20)"),
+        (["--env-config", "stiffness_pos=-400"], "--env-config: stiffness_pos -400: must be > 0"),
+        (["--env-config", "damping_ratio=nan"], "--env-config: damping_ratio nan: must be finite"),
+        (["--env", "gear_insertion", "--env-config", "start_height=0.005,0.1"], "the low end must be at least 0.008"),
+        (["--env", "rj45_insertion", "--env-config", "hole_yaw_range=4"], "hole_yaw_range 4: must be in [0, 3.14159]"),
+        (["--env", "box_insertion_2d", "--base", "linear", "--env-config", "horizon=-1"], "horizon -1: must be > 0"),
+        (["--env", "box_insertion_2d", "--env-config", "w_pos=1,1"], "w_pos=1,1: expected 3 comma-separated values"),
+        (["--env", "box_insertion_2d", "--env-config", "w_rot=1,-1,1"], "w_rot (1, -1, 1): must be >= 0"),
+        (["--env", "cube_insertion_3d", "--env-config", "funnel_alpha=0"], "funnel_alpha 0: must be > 0"),
+        (["--env", "cube_insertion_3d", "--env-config", "start_height=0.03,0.1"], "low end must be at least 0.034641"),
+        (["--env", "lrot", "--env-config", "start_tilt_range=2"], "start_tilt_range 2: must be in [0, 1.5708]"),
+        (["--env", "lrot", "--env-config", "insert_height_margin=0.02"], "insert_height_margin 0.02: must be in [0"),
+        (["--env", "lrot", "--env-config", "absorbing_reward=-3"], "absorbing_reward -3: must be >= 0"),
+        (["--env", "friction_finger", "--env-config", "goal=orientation"], "goal 'orientation': must be one of"),
+        (
+            ["--env", "friction_finger", "--env-config", "mu_low=0.05,2"],
+            "mu_low (0.05, 2): both ends must be in [0, 1]",
+        ),
+        (["--env", "friction_finger", "--env-config", "horizon=200"], "failure_reward -100: must be at most -horizon"),
+        (["--env", "friction_finger", "--env-config", "joint_range=0,3"], "joint_range (0, 3): both ends must be in"),
         (["--env", "lrot", "--dense-reward"], "--dense-reward: lrot has one reward, already dense"),
         (["--corrections", "rotation"], "--corrections 'rotation' is not valid; valid: translation, full_pose"),
         (["--normalizer-start", "zero"], "--normalizer-start 'zero' is not valid; valid: prior, empty"),
@@ -126,6 +151,18 @@ def test_bad_flags_exit_2_with_one_line(args, message, capsys):
     assert cli.main(args) == 2
     err = capsys.readouterr().err.strip()
     assert message in err and len(err.splitlines()) == 1
+
+
+def test_every_task_default_config_validates_and_make_refuses_a_bad_one():
+    """The registered tasks' defaults pass their own rules; the library refuses what the CLI does."""
+    for name in envs.names():
+        envs.validate_config(envs.default_config(name))
+    with pytest.raises(ValueError, match=r"start_height \(0.2, 0.1\): the low end must not be above"):
+        envs.make("peg_insertion", start_height=(0.2, 0.1))
+    with pytest.raises(ValueError, match=r"start_height \(\): must be a tuple of 2 numbers"):
+        envs.make("lrot", start_height=())
+    with pytest.raises(ValueError, match="n_substeps 2.5: must be an integer"):
+        envs.make("friction_finger", n_substeps=2.5)
 
 
 def test_bad_flag_from_the_shell_exits_2_before_compiling(tmp_path):
