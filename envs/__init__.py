@@ -1,28 +1,88 @@
-"""The task registry: `envs.make(name, **overrides)`, `envs.names()`."""
+"""The task registry: `envs.make(name, **overrides)`, `envs.names()`.
+
+Tasks come from three places: the built-in ones (registered below), any module that calls `register`
+(`train.py --import MODULE` imports one), and installed packages that declare an entry point in the group
+`rlfd.envs`, e.g. in their pyproject.toml:
+
+    [project.entry-points."rlfd.envs"]
+    my_peg = "my_pkg.tasks:register"    # a function called with no arguments, or a module ("my_pkg.tasks")
+
+The entry points are loaded once, the first time a name is looked up or the names are listed.
+"""
 
 from __future__ import annotations
 
+import importlib.metadata
+import types
 from collections.abc import Callable
 from typing import Any
 
 from envs.base import MjxEnv, State, replace_config
 
-_REGISTRY: dict[str, tuple[Callable[..., MjxEnv], Callable[[], Any], Callable[..., Any]]] = {}
+ENTRY_POINT_GROUP = "rlfd.envs"
+
+_REGISTRY: dict[str, tuple[Callable[..., MjxEnv], Callable[[], Any], Callable[..., Any] | None]] = {}
+_entry_points_loaded = False
+
+
+class EntryPointError(ImportError):
+    """An installed `rlfd.envs` entry point failed to load: its message names the entry point and its package."""
 
 
 def register(
-    name: str, env_class: Callable[..., MjxEnv], default_config: Callable[[], Any], expert: Callable[..., Any]
+    name: str,
+    env_class: Callable[..., MjxEnv],
+    default_config: Callable[[], Any],
+    expert: Callable[..., Any] | None,
 ) -> None:
-    """Adds a task, also one defined outside this package."""
+    """Adds a task, also one defined outside this package; a name registered again is replaced.
+
+    Args:
+      name: the task's name (`train.py --env NAME`).
+      env_class: builds the task from a config: `env_class(config)`.
+      default_config: returns the task's default config, a frozen dataclass.
+      expert: builds the scripted demonstrator, `expert(control_dt=env.dt)`; None for a task without one
+        (its DMP prior is then fit to a recorded demonstration, `train.py --demo FILE.npz`).
+    """
     _REGISTRY[name] = (env_class, default_config, expert)
 
 
+def load_entry_points() -> None:
+    """Loads the installed packages' `rlfd.envs` entry points, once per process (later calls return at once).
+
+    An entry point names a module (importing it registers its tasks) or a callable (called with no
+    arguments; it registers them).
+
+    Raises:
+      EntryPointError: an entry point failed to import or to run; it is tried again at the next call.
+    """
+    global _entry_points_loaded
+    if _entry_points_loaded:
+        return
+    _entry_points_loaded = True  # first: an entry point that itself lists the names does not recurse
+    for ep in importlib.metadata.entry_points(group=ENTRY_POINT_GROUP):
+        dist = f" of package {ep.dist.name}" if getattr(ep, "dist", None) is not None else ""
+        try:
+            target = ep.load()
+            if callable(target) and not isinstance(target, types.ModuleType):
+                target()
+        except Exception as e:  # whatever a third-party package raises: named, not a bare traceback
+            _entry_points_loaded = False
+            raise EntryPointError(
+                f"entry point {ep.name} = {ep.value!r} (group {ENTRY_POINT_GROUP}{dist}) failed to load: "
+                f"{type(e).__name__}: {e}"
+            ) from e
+
+
 def names() -> list[str]:
-    """Registered task names, computed when asked so late registrations show."""
+    """Registered task names, computed when asked so late registrations show (entry points loaded first)."""
+    load_entry_points()
     return sorted(_REGISTRY)
 
 
 def _lookup(name: str):
+    if name not in _REGISTRY:
+        load_entry_points()
     if name not in _REGISTRY:
         raise ValueError(f"unknown env {name!r}; valid: {', '.join(names())}")
     return _REGISTRY[name]
@@ -48,9 +108,21 @@ def make(name: str, **overrides: Any) -> MjxEnv:
     return env_class(replace_config(config_fn(), overrides))
 
 
+def has_expert(name: str) -> bool:
+    """Whether task `name` was registered with a scripted demonstrator."""
+    return _lookup(name)[2] is not None
+
+
 def make_expert(name: str, env: MjxEnv) -> Any:
-    """The scripted demonstrator of task `name`, timed to `env`'s control period."""
-    return _lookup(name)[2](control_dt=env.dt)
+    """The scripted demonstrator of task `name`, timed to `env`'s control period.
+
+    Raises:
+      ValueError: the task was registered without one.
+    """
+    expert = _lookup(name)[2]
+    if expert is None:
+        raise ValueError(f"task {name!r} has no scripted expert: fit its prior to a demonstration (--demo FILE.npz)")
+    return expert(control_dt=env.dt)
 
 
 def _register_builtin() -> None:
@@ -104,10 +176,14 @@ def _register_builtin() -> None:
 _register_builtin()
 
 __all__ = [
+    "ENTRY_POINT_GROUP",
+    "EntryPointError",
     "MjxEnv",
     "State",
     "action_kind",
     "default_config",
+    "has_expert",
+    "load_entry_points",
     "make",
     "make_expert",
     "names",

@@ -20,6 +20,7 @@ from __future__ import annotations
 import dataclasses
 import functools
 import math
+import pathlib
 from typing import ClassVar
 
 import jax
@@ -83,7 +84,8 @@ class InsertionEnv(MjxEnv):
     # A DMP fit to one expert demonstration; 50 control steps at 20 Hz, rLfD's episode.
     train_defaults: ClassVar[dict] = {"base": "dmp", "episode_length": 50}
 
-    xml: ClassVar[str]  # asset file name in envs/assets
+    xml: ClassVar[str]  # the MJCF file's name in `assets`
+    assets: ClassVar[pathlib.Path] = ASSETS  # its directory: a task outside this package sets its own
     part: ClassVar[str]  # the free body the controller drives
     goal_height: ClassVar[float]  # m, part origin above the hole frame when inserted
     yaw_symmetry: ClassVar[int]  # n: the receptacle admits the part every 360/n degrees about z
@@ -91,7 +93,7 @@ class InsertionEnv(MjxEnv):
 
     def __init__(self, config: InsertionConfig):
         self.config = config
-        mj_model = load_model(ASSETS / self.xml)
+        mj_model = load_model(self.assets / self.xml)
         c = self.config
         part = mj_model.body(self.part).id
         if mj_model.nq != 7 or mj_model.jnt_type[0] != mujoco.mjtJoint.mjJNT_FREE or mj_model.jnt_bodyid[0] != part:
@@ -113,7 +115,7 @@ class InsertionEnv(MjxEnv):
     def _make_c_physics(self):
         from envs.c_physics import CPhysics, with_part_contact_sensor
 
-        c_model = with_part_contact_sensor(ASSETS / self.xml, self.part)
+        c_model = with_part_contact_sensor(self.assets / self.xml, self.part)
         c_model.dof_damping[:] = self.mj_model.dof_damping  # the controller's damping, set above
         return CPhysics(c_model)
 

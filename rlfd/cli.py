@@ -39,6 +39,18 @@ def avoid_xla_cpu_scheduler_hang() -> None:
         os.environ["XLA_FLAGS"] = f"{flags} {CPU_SCHEDULER_FLAG}=false".strip()
 
 
+def flag_names(config_class) -> list[str]:
+    """The flags tyro gives `config_class`'s fields: --field-name, or the name a field's tyro.conf.arg sets."""
+    import typing
+
+    hints = typing.get_type_hints(config_class, include_extras=True)
+    flags = []
+    for f in dataclasses.fields(config_class):
+        names = [getattr(m, "name", None) for m in getattr(hints[f.name], "__metadata__", ())]
+        flags.append("--" + next((n for n in names if n), f.name).replace("_", "-"))
+    return flags
+
+
 def parse(config_class, argv: list[str] | None, prog: str, description: str | None = None):
     """tyro's parse, with its boxed error turned into one `error:` line (exit 2); --help prints as usual."""
     import difflib
@@ -62,7 +74,7 @@ def parse(config_class, argv: list[str] | None, prog: str, description: str | No
                 break
             body.append(text)
         message = " ".join(" ".join(body).split())
-        flags = ["--" + f.name.replace("_", "-") for f in dataclasses.fields(config_class)]
+        flags = flag_names(config_class)
         unknown = [a.split("=")[0] for a in (argv or []) if a.startswith("--") and a.split("=")[0] not in flags]
         close = sorted({m for a in unknown for m in difflib.get_close_matches(a, flags, n=2)})
         if "Unrecognized options" in message and close:
@@ -93,7 +105,7 @@ def evaluate(argv: list[str]) -> int:
 
 def train(argv: list[str]) -> int:
     """`train.py [flags]`: validate everything, then train."""
-    from rlfd.config import ConfigError, TrainConfig, resolve, validate
+    from rlfd.config import ConfigError, TrainConfig, import_modules, resolve, validate
     from rlfd.training import resumed_config
 
     config = parse(TrainConfig, argv, "train.py", TRAIN_DESCRIPTION)
@@ -104,7 +116,9 @@ def train(argv: list[str]) -> int:
             k: getattr(config, k) for k in ("devices", "coordinator", "num_processes", "process_id", "compile_cache")
         }
         config = dataclasses.replace(resumed_config(config.resume), **launch)
-    validate(config)  # a bad flag is named first, whatever --out holds
+        # The run's own modules, named as such where one is gone (validate would blame an --import flag).
+        import_modules(config.imports, f"--resume {config.out} was started with --import")
+    validate(config)  # a bad flag is named first, whatever --out holds (imports --import's modules first)
     if not resume and (pathlib.Path(config.out) / "checkpoints").is_dir():
         raise ConfigError(
             f"--out {config.out} already holds a run; continue it with --resume {config.out} "
@@ -142,12 +156,13 @@ def main(argv: list[str] | None = None) -> int:
         except RenderError as e:
             print(f"error: {e}", file=sys.stderr)
             return EXIT_USER_ERROR
+    from envs import EntryPointError
     from envs.base import AssetError
     from rlfd.config import ConfigError
 
     try:
         return evaluate(argv[1:]) if argv[:1] == ["eval"] else train(argv)
-    except (ConfigError, AssetError) as e:  # AssetError: a task's XML is missing or malformed
+    except (ConfigError, AssetError, EntryPointError) as e:  # a task's XML is bad; an installed task fails to load
         print(f"error: {e}", file=sys.stderr)
         return EXIT_USER_ERROR
     except FloatingPointError as e:

@@ -3,7 +3,13 @@
 from __future__ import annotations
 
 import dataclasses
+import importlib
 import math
+import os
+import sys
+from typing import Annotated
+
+import tyro
 
 import envs
 from rlfd.residual import CORRECTIONS, STRATEGIES
@@ -39,7 +45,12 @@ class TrainConfig:
     """Residual PPO on top of a behavioural prior, trained in one compiled loop."""
 
     env: str = "peg_insertion"
-    """Task name (envs.names())."""
+    """Task name (envs.names()): a built-in task, one registered by an --import module, or one an installed
+    package declares in the entry-point group rlfd.envs."""
+    imports: Annotated[tuple[str, ...], tyro.conf.arg(name="import")] = ()
+    """Modules to import before the config is checked, e.g. my_pkg.tasks, so that their envs.register calls
+    add their tasks (the current directory is searched too). Recorded in config.json and policy.json:
+    --resume, train.py eval and rlfd.policy.load_policy import them again."""
     base: str = ""
     """Base policy ("": the task's own, its train_defaults). Pose tasks: none (the target holds the start pose)
     or dmp (fit to one expert demo).
@@ -172,6 +183,34 @@ def _parse_value(text: str, like):
     return type(like)(text)
 
 
+def import_modules(modules: tuple[str, ...] | list[str], what: str = "--import") -> None:
+    """Imports each of `modules` (dotted names), so that the tasks they register are known.
+
+    The current directory is put first on sys.path where it is not there already, as `python -m` does:
+    a user's module beside where they run `train.py` is found.
+
+    Args:
+      modules: module names, imported in order (one imported before is not imported again).
+      what: how the error names where the modules came from (a flag, a policy directory).
+
+    Raises:
+      ConfigError: a module cannot be imported (ImportError, SyntaxError); one line naming it and why.
+    """
+    if not modules:
+        return
+    cwd = os.getcwd()
+    if "" not in sys.path and cwd not in sys.path:
+        sys.path.insert(0, cwd)
+    for name in modules:
+        try:
+            importlib.import_module(name)
+        except (ImportError, SyntaxError) as e:
+            # The module itself (not one it imports) is missing: say where it is looked for.
+            missing = isinstance(e, ModuleNotFoundError) and f"{name}.".startswith(f"{e.name}.")
+            hint = "; it must be in the current directory, on PYTHONPATH or installed" if missing else ""
+            raise ConfigError(f"{what} {name}: cannot import it ({type(e).__name__}: {e}){hint}") from None
+
+
 def env_overrides(c: TrainConfig) -> dict:
     """--env-config NAME=VALUE pairs as typed overrides of the task's default_config()."""
     defaults = envs.default_config(c.env)
@@ -240,9 +279,12 @@ def _tasks_of(kind: str) -> list[str]:
 
 
 def validate(c: TrainConfig) -> None:
-    """Raises ConfigError for the first bad value; runs before anything is compiled."""
+    """Raises ConfigError for the first bad value; runs before anything is compiled. Imports `c.imports`
+    first (import_modules), so the tasks they register are known."""
+    import_modules(c.imports)
     if c.env not in envs.names():
-        raise ConfigError(f"--env {c.env!r} is not a task; valid: {', '.join(envs.names())}")
+        hint = "" if c.imports else " (a task of your own: --import the module that registers it)"
+        raise ConfigError(f"--env {c.env!r} is not a task; valid: {', '.join(envs.names())}{hint}")
     kind = envs.action_kind(c.env)
     bases = BASES.get(kind, ("none",))
     c = resolve(c)
@@ -262,6 +304,9 @@ def validate(c: TrainConfig) -> None:
             f"--strategy combined needs a velocity task (box_insertion_2d, cube_insertion_3d, lrot); "
             f"{c.env} composes poses additively: use --strategy additive"
         )
+    if not envs.has_expert(c.env) and (c.base in ("msvf", "mlp") or (c.base == "dmp" and not c.demo)):
+        fix = "give a demonstration with --demo FILE.npz" if c.base == "dmp" else "choose another --base"
+        raise ConfigError(f"--base {c.base}: {c.env} has no scripted expert to record demonstrations from; {fix}")
     env_overrides(c)  # raises naming a bad NAME=VALUE
     if c.dense_reward and not hasattr(envs.default_config(c.env), "dense_reward"):
         raise ConfigError(f"--dense-reward: {c.env} has one reward, already dense (seed 002's terms); drop the flag")
@@ -374,6 +419,9 @@ class EvalConfig:
 
     checkpoint: str
     """A run directory (its policy/ is used) or an exported policy directory."""
+    imports: Annotated[tuple[str, ...], tyro.conf.arg(name="import")] = ()
+    """Modules to import before the policy is loaded, besides the ones it was trained with (its
+    config's --import): for a task registered by a module the run did not record."""
     episodes: int = 100
     """Deterministic evaluation episodes (fresh ones, not the training evaluation's)."""
     seed: int = 1000

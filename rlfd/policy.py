@@ -31,7 +31,15 @@ from brax.training.acme import running_statistics
 from brax.training.agents.ppo import networks as ppo_networks
 
 import envs
-from rlfd.config import ConfigError, EvalConfig, ResolvedConfig, TrainConfig, discrete_actions, resolve
+from rlfd.config import (
+    ConfigError,
+    EvalConfig,
+    ResolvedConfig,
+    TrainConfig,
+    discrete_actions,
+    import_modules,
+    resolve,
+)
 from rlfd.priors.demos import save_demo
 
 FORMAT_VERSION = 1
@@ -116,8 +124,21 @@ def _policy_dir(path: str | pathlib.Path) -> pathlib.Path:
     )
 
 
-def load_policy(path: str | pathlib.Path) -> LoadedPolicy:
-    """The policy exported in `path` (a run directory or a policy directory), with a jitted `act(obs)`."""
+def load_policy(path: str | pathlib.Path, imports: tuple[str, ...] = ()) -> LoadedPolicy:
+    """The policy exported in `path`, with a jitted `act(obs)`.
+
+    Args:
+      path: a run directory or a policy directory.
+      imports: modules to import before the task is looked up, besides the config's own `imports` (the
+        modules the policy was trained with, imported first).
+
+    Returns:
+      The loaded policy: its resolved config, `act`, policy.json's metadata and its directory.
+
+    Raises:
+      PolicyError: the directory is incomplete or unreadable, a module cannot be imported, or the task
+        is not registered.
+    """
     from rlfd.agents.networks import make_networks
 
     directory = _policy_dir(path)
@@ -132,6 +153,16 @@ def load_policy(path: str | pathlib.Path) -> LoadedPolicy:
     fields = {f.name for f in dataclasses.fields(TrainConfig)}
     values = {k: tuple(v) if isinstance(v, list) else v for k, v in meta["config"].items() if k in fields}
     config = TrainConfig(**values)
+    try:
+        import_modules(config.imports, f"{directory} was trained with --import")
+        import_modules(tuple(imports), "--import")
+    except ConfigError as e:
+        raise PolicyError(str(e)) from None
+    if config.env not in envs.names():
+        raise PolicyError(
+            f"{directory}: trained on task {config.env!r}, which is not registered here (valid: "
+            f"{', '.join(envs.names())}); import the module that registers it (train.py eval --import MODULE)"
+        )
     if config.base == "dmp":
         if not (directory / "demo.npz").is_file():
             raise PolicyError(f"{directory} lacks demo.npz, the demonstration its DMP prior is fit to")
@@ -207,7 +238,7 @@ def evaluate_exported(config: EvalConfig) -> dict:
     from rlfd import results as results_lib
 
     t_start = time.time()
-    policy = load_policy(config.checkpoint)
+    policy = load_policy(config.checkpoint, config.imports)
     env = policy.make_env()
     length = policy.config.episode_length
     if config.video:  # fail before evaluating if offscreen rendering is unavailable

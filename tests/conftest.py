@@ -75,7 +75,14 @@ def tiny_run(tmp_path_factory):
 
 
 # The longest tests first, so that neither worker is left running one of them alone at the end.
-LONGEST_FIRST = ("test_sharding.py", "test_reliability.py", "test_benchmarks.py", "test_policy.py", "test_train.py")
+LONGEST_FIRST = (
+    "test_sharding.py",
+    "test_reliability.py",
+    "test_benchmarks.py",
+    "test_policy.py",
+    "test_train.py",
+    "test_user_task.py",
+)
 
 
 def pytest_collection_modifyitems(config, items):
