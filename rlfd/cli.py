@@ -40,6 +40,18 @@ def avoid_xla_cpu_scheduler_hang() -> None:
         os.environ["XLA_FLAGS"] = f"{flags} {CPU_SCHEDULER_FLAG}=false".strip()
 
 
+def flag_names(config_class) -> list[str]:
+    """The flags tyro gives `config_class`'s fields: --field-name, or the name a field's tyro.conf.arg sets."""
+    import typing
+
+    hints = typing.get_type_hints(config_class, include_extras=True)
+    flags = []
+    for f in dataclasses.fields(config_class):
+        names = [getattr(m, "name", None) for m in getattr(hints[f.name], "__metadata__", ())]
+        flags.append("--" + next((n for n in names if n), f.name).replace("_", "-"))
+    return flags
+
+
 def parse(config_class, argv: list[str] | None, prog: str, description: str | None = None):
     """tyro's parse, with its boxed error turned into one `error:` line (exit 2); --help prints as usual."""
     import difflib
@@ -63,7 +75,7 @@ def parse(config_class, argv: list[str] | None, prog: str, description: str | No
                 break
             body.append(text)
         message = " ".join(" ".join(body).split())
-        flags = ["--" + f.name.replace("_", "-") for f in dataclasses.fields(config_class)]
+        flags = flag_names(config_class)
         unknown = [a.split("=")[0] for a in (argv or []) if a.startswith("--") and a.split("=")[0] not in flags]
         close = sorted({m for a in unknown for m in difflib.get_close_matches(a, flags, n=2)})
         if "Unrecognized options" in message and close:
@@ -96,6 +108,9 @@ def evaluate(argv: list[str]) -> int:
 LAUNCH_FIELDS = ("devices", "coordinator", "num_processes", "process_id", "compile_cache", "resume")
 
 
+FLAG_FIELDS = {"import": "imports"}  # flags spelt otherwise than their field
+
+
 def given_fields(argv: list[str], config_class) -> set[str]:
     """The config fields `argv` sets explicitly (`--name`, `--name=v`, `--no-name`)."""
     names = {f.name for f in dataclasses.fields(config_class)}
@@ -104,6 +119,7 @@ def given_fields(argv: list[str], config_class) -> set[str]:
         if arg.startswith("--"):
             name = arg[2:].split("=")[0].replace("-", "_")
             name = name[3:] if name.startswith("no_") and name[3:] in names else name
+            name = FLAG_FIELDS.get(name, name)
             if name in names:
                 given.add(name)
     return given
@@ -151,7 +167,7 @@ def trained_longer(config, num_timesteps: int):
 
 def train(argv: list[str]) -> int:
     """`train.py [flags]`: validate everything, then train."""
-    from rlfd.config import ConfigError, TrainConfig, resolve, validate
+    from rlfd.config import ConfigError, TrainConfig, import_modules, resolve, validate
     from rlfd.run_dir import check_writable
     from rlfd.training import resumed_config
 
@@ -163,7 +179,9 @@ def train(argv: list[str]) -> int:
     resume = bool(config.resume)
     if resume:
         config = resumed_with_launch_flags(resumed_config(config.resume), config, given)
-    validate(config)  # a bad flag is named first, whatever --out holds
+        # The run's own modules, named as such where one is gone (validate would blame an --import flag).
+        import_modules(config.imports, f"--resume {config.out} was started with --import")
+    validate(config)  # a bad flag is named first, whatever --out holds (imports --import's modules first)
     check_writable(pathlib.Path(config.out))
     import jax
 
@@ -197,13 +215,14 @@ def main(argv: list[str] | None = None) -> int:
         except RenderError as e:
             print(f"error: {e}", file=sys.stderr)
             return EXIT_USER_ERROR
+    from envs import EntryPointError
     from envs.base import AssetError
     from rlfd.config import ConfigError
     from rlfd.run_dir import Interrupted
 
     try:
         return evaluate(argv[1:]) if argv[:1] == ["eval"] else train(argv)
-    except (ConfigError, AssetError) as e:  # AssetError: a task's XML is missing or malformed
+    except (ConfigError, AssetError, EntryPointError) as e:  # a task's XML is bad; an installed task fails to load
         print(f"error: {e}", file=sys.stderr)
         return EXIT_USER_ERROR
     except FloatingPointError as e:

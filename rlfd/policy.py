@@ -32,7 +32,16 @@ from brax.training.acme import running_statistics
 from brax.training.agents.ppo import networks as ppo_networks
 
 import envs
-from rlfd.config import ConfigError, EvalConfig, ResolvedConfig, TrainConfig, discrete_actions, resolve, validate
+from rlfd.config import (
+    ConfigError,
+    EvalConfig,
+    ResolvedConfig,
+    TrainConfig,
+    discrete_actions,
+    import_modules,
+    resolve,
+    validate,
+)
 from rlfd.priors.demos import save_demo
 
 FORMAT_VERSION = 1
@@ -147,8 +156,9 @@ def _policy_dir(path: str | pathlib.Path) -> pathlib.Path:
     )
 
 
-def _read_policy_json(directory: pathlib.Path) -> tuple[dict, TrainConfig]:
-    """policy.json's record and its training config; PolicyError naming what is wrong with it."""
+def _read_policy_json(directory: pathlib.Path, imports: tuple[str, ...] = ()) -> tuple[dict, TrainConfig]:
+    """policy.json's record and its training config, with the modules that register its task imported
+    (its own `imports`, then `imports`); PolicyError naming what is wrong with it."""
     path = directory / "policy.json"
     try:
         meta = json.loads(path.read_text())
@@ -172,8 +182,16 @@ def _read_policy_json(directory: pathlib.Path) -> tuple[dict, TrainConfig]:
         config = TrainConfig(**values)
     except TypeError as e:
         raise PolicyError(f"{path}: its config does not read ({e})") from None
+    try:
+        import_modules(config.imports, f"{directory} was trained with --import")
+        import_modules(tuple(imports), "--import")
+    except ConfigError as e:
+        raise PolicyError(str(e)) from None
     if config.env not in envs.names():
-        raise PolicyError(f"{path}: env {config.env!r} is not a registered task; valid: {', '.join(envs.names())}")
+        raise PolicyError(
+            f"{directory}: trained on task {config.env!r}, which is not registered here (valid: "
+            f"{', '.join(envs.names())}); import the module that registers it (train.py eval --import MODULE)"
+        )
     if config.base == "dmp":
         if not (directory / "demo.npz").is_file():
             raise PolicyError(f"{directory} lacks demo.npz, the demonstration its DMP prior is fit to")
@@ -181,23 +199,28 @@ def _read_policy_json(directory: pathlib.Path) -> tuple[dict, TrainConfig]:
     return meta, dataclasses.replace(config, resume="", out=str(directory))
 
 
-def load_policy(path: str | pathlib.Path, env_config: tuple[str, ...] = ()) -> LoadedPolicy:
+def load_policy(
+    path: str | pathlib.Path, env_config: tuple[str, ...] = (), imports: tuple[str, ...] = ()
+) -> LoadedPolicy:
     """The policy exported in `path` (a run directory or a policy directory), with a jitted `act(obs)`.
 
     Args:
       path: a run directory or its policy/ directory.
       env_config: NAME=VALUE overrides of the task's config on top of those it was trained with (evaluate
         under shifted conditions: larger estimate errors, wider hole ranges).
+      imports: modules to import before the task is looked up, besides those the policy was trained with
+        (its config's `imports`, imported first).
 
     Raises:
-      PolicyError: the directory is missing, incomplete, changed since export (checksums.json), or holds
-        parameters that do not match its policy.json or are not finite.
+      PolicyError: the directory is missing, incomplete, changed since export (checksums.json), holds
+        parameters that do not match its policy.json or are not finite, a module cannot be imported, or
+        its task is not registered.
     """
     from rlfd.agents.networks import make_networks
 
     directory = _policy_dir(path)
     verify_checksums(directory)
-    meta, config = _read_policy_json(directory)
+    meta, config = _read_policy_json(directory, imports)
     if env_config:
         config = dataclasses.replace(config, env_config=(*config.env_config, *env_config))
     try:
@@ -286,7 +309,7 @@ def evaluate_exported(config: EvalConfig) -> dict:
     from rlfd import results as results_lib
 
     t_start = time.time()
-    policy = load_policy(config.checkpoint, config.env_config)
+    policy = load_policy(config.checkpoint, config.env_config, config.imports)
     env = policy.make_env()
     length = policy.config.episode_length
     if config.video:  # fail before evaluating if offscreen rendering is unavailable
