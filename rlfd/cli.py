@@ -52,8 +52,19 @@ def flag_names(config_class) -> list[str]:
     return flags
 
 
-def parse(config_class, argv: list[str] | None, prog: str, description: str | None = None):
-    """tyro's parse, with its boxed error turned into one `error:` line (exit 2); --help prints as usual."""
+def warn_if_gpu_idle(backend: str) -> None:
+    """One warning line where an NVIDIA GPU is present but JAX runs on the CPU (a plain `pip install jax`)."""
+    if backend == "cpu" and pathlib.Path("/dev/nvidia0").exists():
+        print(
+            "warning: an NVIDIA GPU is present but JAX runs on the CPU; install JAX's CUDA wheels with "
+            "pip install -e '.[cuda12]' -c constraints.txt (or '.[cuda13]')",
+            file=sys.stderr,
+        )
+
+
+def parse(config_class, argv: list[str] | None, prog: str, description: str | None = None, default=None):
+    """tyro's parse (over `default`'s values where given), with its boxed error turned into one `error:` line
+    (exit 2); --help prints as usual."""
     import difflib
 
     import tyro
@@ -63,7 +74,7 @@ def parse(config_class, argv: list[str] | None, prog: str, description: str | No
     err = io.StringIO()
     try:
         with contextlib.redirect_stderr(err):
-            return tyro.cli(config_class, args=argv, prog=prog, description=description)
+            return tyro.cli(config_class, args=argv, prog=prog, description=description, default=default)
     except SystemExit as e:
         if e.code in (0, None):
             sys.stderr.write(err.getvalue())
@@ -98,14 +109,16 @@ def evaluate(argv: list[str]) -> int:
         raise ConfigError(str(e)) from None
     video = f"; video {r['video']['path']} ({r['video']['frames']} frames)" if "video" in r else ""
     print(
-        f"{r['env']}: success {r['success_rate']:.3f} (prior alone {r['base_success_rate']:.3f}) over "
-        f"{r['episodes']} episodes{video}; written to {r['json']}"
+        f"{r['env']}: success {r['success_rate']:.3f} +- {r['success_rate_se']:.3f} (standard error; prior alone "
+        f"{r['base_success_rate']:.3f}) over {r['episodes']} episodes{video}; written to {r['json']}"
     )
     return 0
 
 
 # Flags a resumed run may take anew: where and how this launch runs, not what it trains.
 LAUNCH_FIELDS = ("devices", "coordinator", "num_processes", "process_id", "compile_cache", "resume")
+# Where a resumed run also logs: the saved choice unless this launch gives one.
+LOGGING_FIELDS = ("tensorboard", "wandb_project", "wandb_mode")
 
 
 FLAG_FIELDS = {"import": "imports"}  # flags spelt otherwise than their field
@@ -133,7 +146,7 @@ def resumed_with_launch_flags(saved, flags, given: set[str]):
 
     changed = [
         f"--{name.replace('_', '-')} {getattr(flags, name)} (the run has {getattr(saved, name)})"
-        for name in sorted(given - set(LAUNCH_FIELDS) - {"num_timesteps"})
+        for name in sorted(given - set(LAUNCH_FIELDS) - set(LOGGING_FIELDS) - {"num_timesteps"})
         if getattr(flags, name) != getattr(saved, name)
     ]
     if changed:
@@ -142,7 +155,11 @@ def resumed_with_launch_flags(saved, flags, given: set[str]):
             f"config; drop {'it' if len(changed) == 1 else 'them'}, or start a new run with another --out "
             f"(--num-timesteps may grow, to train longer)"
         )
-    config = dataclasses.replace(saved, **{k: getattr(flags, k) for k in LAUNCH_FIELDS if k != "resume"})
+    config = dataclasses.replace(
+        saved,
+        **{k: getattr(flags, k) for k in LAUNCH_FIELDS if k != "resume"},
+        **{k: getattr(flags, k) for k in LOGGING_FIELDS if k in given},
+    )
     if "num_timesteps" in given and flags.num_timesteps != saved.num_timesteps:
         config = trained_longer(config, flags.num_timesteps)
     return config
@@ -165,13 +182,28 @@ def trained_longer(config, num_timesteps: int):
     return dataclasses.replace(config, num_timesteps=evals * per_chunk, num_evals=evals)
 
 
+def parse_train_config(argv: list[str]):
+    """train.py's flags as a TrainConfig; with `--config FILE`, over that saved config's values."""
+    from rlfd.config import TrainConfig, load_config_file
+
+    path = None
+    for i, arg in enumerate(argv):
+        if arg == "--config" and i + 1 < len(argv):
+            path = argv[i + 1]
+        elif arg.startswith("--config="):
+            path = arg.split("=", 1)[1]
+    default = load_config_file(path) if path else None
+    config = parse(TrainConfig, argv, "train.py", TRAIN_DESCRIPTION, default=default)
+    return config
+
+
 def train(argv: list[str]) -> int:
     """`train.py [flags]`: validate everything, then train."""
     from rlfd.config import ConfigError, TrainConfig, import_modules, resolve, validate
     from rlfd.run_dir import check_writable
     from rlfd.training import resumed_config
 
-    config = parse(TrainConfig, argv, "train.py", TRAIN_DESCRIPTION)
+    config = parse_train_config(argv)
     compile_cache.enable(config.compile_cache)  # before the first compile
     given = given_fields(argv, TrainConfig)
     if "resume" in given and not config.resume:
@@ -188,13 +220,19 @@ def train(argv: list[str]) -> int:
     from rlfd import sharding
 
     sharding.initialize_distributed(config)  # before anything touches a device
+    warn_if_gpu_idle(jax.default_backend())
     sharding.validate_devices(config, jax.device_count(), jax.process_count())
 
     from rlfd.training import train as run
 
     r = run(resolve(config), resume=resume)
+    spread = (
+        f"+- {r['success_rate_std']:.3f} (std over {len(r['seeds'])} seeds)"
+        if len(r["seeds"]) > 1
+        else f"+- {r['success_rate_se'][0]:.3f} (standard error, {r['eval_episodes']} episodes)"
+    )
     print(
-        f"success {r['success_rate_mean']:.3f} +- {r['success_rate_std']:.3f} over {len(r['seeds'])} seed(s) "
+        f"success {r['success_rate_mean']:.3f} {spread} "
         f"(prior alone {sum(r['base_success_rate']) / len(r['base_success_rate']):.3f}); "
         f"{r['env_steps_per_s']:,.0f} env steps/s, compile {r['compile_time_s']:.0f} s, "
         f"wall {r['wall_time_s']:.0f} s on {r['device']}; outputs in {config.out}"

@@ -7,13 +7,13 @@ import importlib
 import math
 import os
 import sys
-from typing import Annotated
+from typing import Annotated, Literal, get_args
 
 import tyro
 
 import envs
 from envs.base import replace_config
-from rlfd.residual import CORRECTIONS, STRATEGIES
+from rlfd.residual import CORRECTIONS, STRATEGIES, Corrections, Strategy
 
 # Base policies per kind of task action (envs.action_kind): the pose tasks' priors make a target pose,
 # the velocity tasks' a hole-frame velocity; "joint_delta" tasks (friction_finger) have none.
@@ -22,7 +22,8 @@ BASES = {
     "cartesian_velocity": ("none", "linear", "dmp", "msvf", "mlp"),
     "joint_delta": ("none",),
 }
-NORMALIZER_STARTS = ("prior", "empty")
+NormalizerStart = Literal["prior", "empty"]
+NORMALIZER_STARTS: tuple[str, ...] = get_args(NormalizerStart)
 # Upper bounds of the count flags: beyond them a run cannot fit one device's memory (a million envs of the
 # lightest task hold ~10 GB of physics state) or a host's patience, and a typo is refused at once.
 COUNT_LIMITS = {
@@ -57,10 +58,10 @@ class TrainConfig:
     or dmp (fit to one expert demo).
     Velocity tasks (box_insertion_2d, cube_insertion_3d, lrot): none, linear (clipped error to the goal),
     dmp, msvf (stable vector field on SE(3), fit to expert demos), mlp (behaviour-cloned, for refined)."""
-    strategy: str = "additive"
+    strategy: Strategy = "additive"
     """How the residual meets the base: additive a = a_b(s) + pi(s); combined a = a_b(s) + pi([s, a_b(s)])
     (velocity tasks); refined: PPO fine-tunes the behaviour-cloned MLP itself (--base mlp)."""
-    corrections: str = "full_pose"
+    corrections: Corrections = "full_pose"
     """Residual corrections: translation, or full_pose (translation + rotation, Q_f = Q_d o Q_b)."""
     num_envs: int = 256
     """Parallel training envs per seed."""
@@ -89,6 +90,9 @@ class TrainConfig:
     """Output directory: results.json, metrics.jsonl, learning_curve.png, checkpoints/."""
     resume: str = ""
     """Continue the run in this directory from its newest readable checkpoint, with its saved config."""
+    config: str = ""
+    """Start a new run from a saved config (a run's config.json, or its results.json or policy/policy.json),
+    the flags given beside it overriding its values; --out and --resume are not taken from it."""
     dense_reward: bool = False
     """Add a distance term to the sparse success indicator."""
     demo: str = ""
@@ -96,7 +100,12 @@ class TrainConfig:
     instead of recording one from the scripted expert. Every run saves the demo it used as demo.npz."""
     tensorboard: bool = False
     """Also log the metrics to OUT/tensorboard/ (one run per seed) for TensorBoard."""
-    normalizer_start: str = "prior"
+    wandb_project: str = ""
+    """Also log the metrics to Weights & Biases under this project (pip install -e '.[wandb]'); one W&B run
+    per training run, every seed's metrics under seed_S/, resumed with --resume."""
+    wandb_mode: Literal["online", "offline"] = "online"
+    """offline: W&B writes OUT/wandb/ only, for a later `wandb sync` (no account or network needed)."""
+    normalizer_start: NormalizerStart = "prior"
     """Where PPO's observation normaliser starts: prior (the statistics of the prior's own evaluation
     episodes) or empty (Brax's: the first batch alone). Refined RL keeps the cloned MLP's either way."""
     fixed_starts: bool = False
@@ -111,21 +120,32 @@ class TrainConfig:
     config, any seed, loads them instead of compiling. --no-compile-cache: no cache read or written."""
     # PPO (Brax's names).
     unroll_length: int = 20
+    """Env steps each env runs per update (the rollout length GAE sees)."""
     num_minibatches: int = 8
+    """Minibatches each update's batch (num_envs x unroll_length) is split into; must divide --num-envs."""
     num_updates_per_batch: int = 4
+    """SGD epochs over each update's batch."""
     learning_rate: float = 5e-4
+    """Adam's learning rate for the policy and value networks."""
     entropy_cost: float | None = None
     """Weight of the entropy bonus in PPO's loss (None: the task's own, 0.01 for lrot, 1e-3 otherwise)."""
     discounting: float = 0.97
+    """The discount factor gamma."""
     gae_lambda: float = 0.95
+    """GAE's lambda: the bias-variance trade of the advantage estimate."""
     clipping_epsilon: float = 0.2
+    """PPO's ratio clip."""
     max_grad_norm: float = 1.0
+    """Gradients are clipped to this global norm."""
     reward_scaling: float = 0.0
     """Multiplies the rewards PPO learns from (0: the task's own, 0.01 for box_insertion_2d,
     cube_insertion_3d and lrot, whose per-step rewards are -20 to -90; 1 otherwise)."""
     init_noise_std: float = 0.5
+    """The policy's initial action noise std (Gaussian, learnable; the composition clips the action)."""
     policy_hidden: tuple[int, ...] = (256, 256)
+    """Hidden layer sizes of the residual policy network."""
     value_hidden: tuple[int, ...] = (256, 256)
+    """Hidden layer sizes of the value network."""
     # Residual bounds and the prior.
     max_translation: float = 0.006
     """Largest translation correction per axis, m."""
@@ -168,6 +188,33 @@ class TrainConfig:
 
 class ConfigError(ValueError):
     """A user error in the config: one line naming the bad value and what is valid."""
+
+
+def load_config_file(path: str | os.PathLike) -> TrainConfig:
+    """The TrainConfig saved in `path` (config.json, or the "config" entry of results.json / policy.json),
+    with --out, --resume and --config at their defaults. ConfigError naming the file and what is wrong."""
+    import json
+    import pathlib
+
+    path = pathlib.Path(path)
+    try:
+        data = json.loads(path.read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
+        raise ConfigError(f"--config {path}: not a readable JSON file ({type(e).__name__}: {e})") from None
+    if isinstance(data, dict) and isinstance(data.get("config"), dict):
+        data = data["config"]  # results.json, policy.json
+    if not isinstance(data, dict) or "env" not in data:
+        raise ConfigError(f"--config {path}: not a saved run config (a JSON object with env, num_envs, ...)")
+    fields = {f.name for f in dataclasses.fields(TrainConfig)}
+    unknown = sorted(set(data) - fields)
+    if unknown:
+        raise ConfigError(f"--config {path}: unknown settings {unknown}; valid are TrainConfig's fields (--help)")
+    values = {k: tuple(v) if isinstance(v, list) else v for k, v in data.items()}
+    values.update(out=TrainConfig.out, resume="", config="")
+    try:
+        return TrainConfig(**values)
+    except TypeError as e:
+        raise ConfigError(f"--config {path}: {e}") from None
 
 
 def _parse_value(text: str, like):
@@ -420,6 +467,14 @@ def validate(c: TrainConfig) -> None:
             f"--demo-duration {c.demo_duration}: only a pose task's DMP prior is fit to a timed "
             f"demonstration (a velocity task's DMP takes the expert's whole episode); drop the flag"
         )
+    if c.wandb_project:
+        import importlib.util
+
+        if importlib.util.find_spec("wandb") is None:
+            raise ConfigError(
+                f"--wandb-project {c.wandb_project}: wandb is not installed; "
+                f"pip install -e '.[wandb]' (or drop the flag)"
+            )
     if c.demo:
         if c.base != "dmp":
             raise ConfigError(f"--demo {c.demo} is only used by --base dmp, not --base {c.base}")
@@ -433,7 +488,8 @@ class EvalConfig:
     """Evaluate a trained policy: `python train.py eval --checkpoint DIR`."""
 
     checkpoint: str
-    """A run directory (its policy/ is used) or an exported policy directory."""
+    """A run directory (its exported policy/, or with --chunk / --run-seed its checkpoints/) or an exported
+    policy directory."""
     imports: Annotated[tuple[str, ...], tyro.conf.arg(name="import")] = ()
     """Modules to import before the policy is loaded, besides the ones it was trained with (its
     config's --import): for a task registered by a module the run did not record."""
@@ -451,6 +507,11 @@ class EvalConfig:
     """Video height, pixels."""
     out: str = ""
     """Write the evaluation as JSON here (default: eval.json in the policy directory)."""
+    run_seed: int | None = None
+    """Evaluate this seed of the run's sweep from its checkpoints (default: the exported policy, the best seed)."""
+    chunk: int = 0
+    """Evaluate the checkpoint written after this chunk (1-based; -1: the newest kept, e.g. of a run still
+    training or stopped; 0: the exported policy, unless --run-seed is given, which takes the newest)."""
     env_config: tuple[str, ...] = ()
     """Evaluate under shifted task conditions: NAME=VALUE overrides of the task's config on top of those the
     policy was trained with (e.g. estimate_xy_error=0.004 hole_xy_range=0.01)."""
@@ -467,6 +528,8 @@ def validate_eval(c: EvalConfig) -> None:
             raise ConfigError(f"--{name.replace('_', '-')} {getattr(c, name)} must be a positive integer")
     if c.seed < 0:
         raise ConfigError(f"--seed {c.seed} must be >= 0")
+    if c.chunk < -1:
+        raise ConfigError(f"--chunk {c.chunk}: give a chunk number (1-based), -1 for the newest, or 0 (exported)")
     if c.video and pathlib.Path(c.video).suffix.lower() not in (".mp4", ".gif"):
         raise ConfigError(f"--video {c.video}: the file must end in .mp4 or .gif")
     if c.width > 4096 or c.height > 4096:

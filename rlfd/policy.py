@@ -216,8 +216,6 @@ def load_policy(
         parameters that do not match its policy.json or are not finite, a module cannot be imported, or
         its task is not registered.
     """
-    from rlfd.agents.networks import make_networks
-
     directory = _policy_dir(path)
     verify_checksums(directory)
     meta, config = _read_policy_json(directory, imports)
@@ -229,6 +227,88 @@ def load_policy(
         raise PolicyError(f"{directory / 'policy.json'}: its config does not validate: {e}") from None
     config = resolve(config)
 
+    act = _deterministic_act(config, meta["observation_size"], meta["action_size"], directory / "params.msgpack")
+    msvf_policy = _load_msvf(directory, meta) if config.base == "msvf" else None
+    return LoadedPolicy(config=config, act=act, metadata=meta, directory=directory, msvf_policy=msvf_policy)
+
+
+def load_checkpoint_policy(
+    run: str | pathlib.Path,
+    seed: int | None = None,
+    chunk: int = -1,
+    env_config: tuple[str, ...] = (),
+    imports: tuple[str, ...] = (),
+) -> LoadedPolicy:
+    """One seed's policy from a run's checkpoint (mid-run or finished), not only the exported best seed.
+
+    Args:
+      run: the run directory (its checkpoints/).
+      seed: which seed of the run's sweep (None: its first).
+      chunk: the checkpoint written after this chunk, 1-based (-1: the newest one kept).
+      env_config, imports: as for load_policy.
+
+    Raises:
+      PolicyError: no such run, seed or kept checkpoint (naming those there are).
+    """
+    from rlfd import sharding
+    from rlfd.checkpoint import Checkpointer
+    from rlfd.training import Trainer, over_seeds, resumed_config
+
+    run = pathlib.Path(run)
+    try:
+        saved = resumed_config(str(run))
+        import_modules(saved.imports, f"{run} was trained with --import")
+        import_modules(tuple(imports), "--import")
+    except ConfigError as e:
+        raise PolicyError(str(e).replace("--resume", "--checkpoint")) from None
+    if saved.base == "dmp" and not saved.demo and (run / "demo.npz").is_file():
+        saved = dataclasses.replace(saved, demo=str(run / "demo.npz"))  # the prior the run was fit to
+    seeds = [saved.seed + i for i in range(saved.seeds)]
+    seed = seeds[0] if seed is None else seed
+    if seed not in seeds:
+        raise PolicyError(f"--run-seed {seed}: {run} trained seeds {seeds}")
+    checkpointer = Checkpointer(run / "checkpoints")
+    steps = checkpointer.all_steps()
+    step = steps[-1] if chunk == -1 else chunk
+    if step not in steps:
+        checkpointer.close()
+        raise PolicyError(f"--chunk {chunk}: {run} keeps the checkpoints after chunks {steps} (-1: the newest)")
+    trainer = Trainer(resolve(dataclasses.replace(saved, resume="", out=str(run))))
+    like = jax.eval_shape(over_seeds(trainer.ppo.init, len(seeds), sharding.SEED_AXIS), trainer.keys)
+    state, _ = checkpointer.restore(like, step)
+    checkpointer.close()
+    j = seeds.index(seed)
+    normalizer, policy_params = jax.device_get(jax.tree.map(lambda x: x[j], (state.normalizer, state.params.policy)))
+    config = trainer.config
+    if env_config:
+        config = dataclasses.replace(config, env_config=(*config.env_config, *env_config))
+        try:
+            validate(config)
+        except ConfigError as e:
+            raise PolicyError(str(e)) from None
+        config = resolve(config)
+    env = trainer.env
+    act = _inference(config, env.observation_size, env.action_size, normalizer, policy_params)
+    meta = {"seed": seed, "chunk": step, "source": str(run / "checkpoints" / str(step))}
+    return LoadedPolicy(config, act, meta, run, msvf_policy=trainer.experiment.base_params)
+
+
+def _inference(config, observation_size: int, action_size: int, normalizer, policy_params):
+    from rlfd.agents.networks import make_networks
+
+    networks = make_networks(config, observation_size, action_size, discrete_actions(config))
+    normalizer = jax.tree.map(jnp.asarray, normalizer)
+    policy_params = jax.tree.map(jnp.asarray, policy_params)
+    inference = ppo_networks.make_inference_fn(networks)((normalizer, policy_params), deterministic=True)
+    key = jax.random.PRNGKey(0)  # unused by the deterministic policy
+    return jax.jit(lambda obs: inference(obs, key)[0])
+
+
+def _deterministic_act(config, observation_size: int, action_size: int, params_path: pathlib.Path):
+    """The jitted deterministic policy of the exported parameters in `params_path`."""
+    from rlfd.agents.networks import make_networks
+
+    meta = {"observation_size": observation_size, "action_size": action_size}
     networks = make_networks(config, meta["observation_size"], meta["action_size"], discrete_actions(config))
     template = {
         "normalizer": flax.serialization.to_state_dict(
@@ -236,19 +316,13 @@ def load_policy(
         ),
         "policy": networks.policy_network.init(jax.random.PRNGKey(0)),
     }
-    params = _restore(directory / "params.msgpack", template, "parameter")
-    _require_finite(params, directory / "params.msgpack")
+    params = _restore(params_path, template, "parameter")
+    _require_finite(params, params_path)
     normalizer = flax.serialization.from_state_dict(
         running_statistics.init_state(jax.ShapeDtypeStruct((meta["observation_size"],), jnp.float32)),
         params["normalizer"],
     )
-    normalizer = jax.tree.map(jnp.asarray, normalizer)
-    policy_params = jax.tree.map(jnp.asarray, params["policy"])
-    inference = ppo_networks.make_inference_fn(networks)((normalizer, policy_params), deterministic=True)
-    key = jax.random.PRNGKey(0)  # unused by the deterministic policy
-    act = jax.jit(lambda obs: inference(obs, key)[0])
-    msvf_policy = _load_msvf(directory, meta) if config.base == "msvf" else None
-    return LoadedPolicy(config=config, act=act, metadata=meta, directory=directory, msvf_policy=msvf_policy)
+    return _inference(config, observation_size, action_size, normalizer, params["policy"])
 
 
 def _load_msvf(directory: pathlib.Path, meta: dict):
@@ -309,7 +383,12 @@ def evaluate_exported(config: EvalConfig) -> dict:
     from rlfd import results as results_lib
 
     t_start = time.time()
-    policy = load_policy(config.checkpoint, config.env_config, config.imports)
+    if config.run_seed is not None or config.chunk != 0:
+        policy = load_checkpoint_policy(
+            config.checkpoint, config.run_seed, config.chunk or -1, config.env_config, config.imports
+        )
+    else:
+        policy = load_policy(config.checkpoint, config.env_config, config.imports)
     env = policy.make_env()
     length = policy.config.episode_length
     if config.video:  # fail before evaluating if offscreen rendering is unavailable
@@ -322,10 +401,13 @@ def evaluate_exported(config: EvalConfig) -> dict:
     prior = jax.device_get(run_eval(keys, True))
     out = {
         "policy": str(policy.directory),
+        "source": policy.metadata.get("source", "exported policy"),
+        "run_seed": policy.metadata.get("seed"),
         "env": policy.config.env,
         "episodes": config.episodes,
         "seed": config.seed,
         "success_rate": float(residual["success"]),
+        "success_rate_se": round(results_lib.standard_error(float(residual["success"]), config.episodes), 4),
         "base_success_rate": float(prior["success"]),
         "metrics": {k: float(v) for k, v in residual.items()},
         "base_metrics": {k: float(v) for k, v in prior.items()},
@@ -373,6 +455,7 @@ def evaluate_exported(config: EvalConfig) -> dict:
             "still": str(still),
         }
     out["wall_time_s"] = round(time.time() - t_start, 2)
+    out["versions"] = results_lib.versions()
     path = pathlib.Path(config.out) if config.out else policy.directory / "eval.json"
     results_lib.write_json_atomic(path, out)
     out["json"] = str(path)

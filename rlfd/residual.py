@@ -27,7 +27,7 @@ and action after acting on it), `applied_base_action` (the base's part of the la
 from __future__ import annotations
 
 import dataclasses
-from typing import Any, Literal, Protocol
+from typing import Any, Literal, Protocol, get_args
 
 import jax
 import jax.numpy as jnp
@@ -36,9 +36,11 @@ import jaxlie
 from envs.base import State
 
 Corrections = Literal["translation", "full_pose"]
-CORRECTIONS: tuple[str, ...] = ("translation", "full_pose")
+Corrections = Literal["translation", "full_pose"]
+CORRECTIONS: tuple[str, ...] = get_args(Corrections)
 Strategy = Literal["additive", "combined", "refined"]
-STRATEGIES: tuple[str, ...] = ("additive", "combined", "refined")
+Strategy = Literal["additive", "combined", "refined"]
+STRATEGIES: tuple[str, ...] = get_args(Strategy)
 
 
 class Composer(Protocol):

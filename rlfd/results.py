@@ -2,13 +2,36 @@
 
 from __future__ import annotations
 
+import importlib.metadata
 import json
+import math
 import os
 import pathlib
+import platform
 import tempfile
+import uuid
 from typing import Any
 
 import numpy as np
+
+# The packages whose versions decide a run's numbers (constraints.txt pins those the published ones used).
+VERSIONED = ("rlfd", "jax", "jaxlib", "mujoco", "mujoco-mjx", "brax", "flax", "optax", "orbax-checkpoint", "numpy")
+
+
+def versions() -> dict[str, str | None]:
+    """Python's and the installed versions of VERSIONED (None: not installed)."""
+    out: dict[str, str | None] = {"python": platform.python_version()}
+    for name in VERSIONED:
+        try:
+            out[name] = importlib.metadata.version(name)
+        except importlib.metadata.PackageNotFoundError:
+            out[name] = None
+    return out
+
+
+def standard_error(rate: float, episodes: int) -> float:
+    """The binomial standard error of a success rate measured on `episodes` independent episodes."""
+    return math.sqrt(max(rate * (1.0 - rate), 0.0) / episodes) if episodes > 0 else float("nan")
 
 
 def write_json_atomic(path: pathlib.Path, obj: Any) -> None:
@@ -60,6 +83,51 @@ def log_tensorboard(writers: dict, rows: list[dict]) -> None:
                 group = "eval" if k.startswith("eval_") else "train" if k.startswith("train_") else "ppo"
                 writer.add_scalar(f"{group}/{k}", v, global_step=row["env_steps"])
         writer.flush()
+
+
+class WandbLogger:
+    """One Weights & Biases run for a training run: the config, then every chunk's rows as one step (x axis
+    env_steps), each seed's metrics under `seed_S/{eval,train,ppo}/NAME`. The run's id is kept in
+    OUT/wandb/run_id, so a resumed run continues the same W&B run."""
+
+    def __init__(self, config, out: pathlib.Path, name: str):
+        import dataclasses
+
+        import wandb
+
+        directory = pathlib.Path(out) / "wandb"
+        directory.mkdir(parents=True, exist_ok=True)
+        id_file = directory / "run_id"
+        if not id_file.is_file():
+            id_file.write_text(uuid.uuid4().hex[:12])
+        self.run = wandb.init(
+            project=config.wandb_project,
+            mode=config.wandb_mode,
+            dir=str(out),
+            name=name,
+            id=id_file.read_text().strip(),
+            resume="allow",
+            config=dataclasses.asdict(config),
+        )
+
+    def log(self, rows: list[dict]) -> None:
+        skip = {"seed", "chunk", "env_steps"}
+        values = {}
+        for row in rows:
+            for k, v in row.items():
+                if k not in skip:
+                    group = "eval" if k.startswith("eval_") else "train" if k.startswith("train_") else "ppo"
+                    values[f"seed_{row['seed']}/{group}/{k}"] = v
+        self.run.log({**values, "env_steps": max(r["env_steps"] for r in rows)}, step=rows[0]["chunk"])
+
+    def finish(self, summary: dict | None = None, failed: bool = False) -> None:
+        """Ends the W&B run (once; later calls do nothing), with `summary` as its final values."""
+        if self.run is None:
+            return
+        if summary:
+            self.run.summary.update(summary)
+        self.run.finish(exit_code=1 if failed else 0)
+        self.run = None
 
 
 def plot_learning_curves(

@@ -215,16 +215,16 @@ def train(config: ResolvedConfig, progress: bool = True, resume: bool = False) -
     out = pathlib.Path(config.out)
     # Of several processes only process 0 writes outputs, so only it holds the directory.
     holder = RunDirectory(out, resume=resume) if config.process_id == 0 else contextlib.nullcontext()
-    with holder as run, StopOnSignal() as stop:
+    with holder as run, StopOnSignal() as stop, contextlib.ExitStack() as cleanup:
         if not resume and (out / "checkpoints").is_dir():
             raise ConfigError(
                 f"--out {config.out} already holds a run; continue it with --resume {config.out} "
                 f"or choose another --out (nothing is overwritten)"
             )
-        return _train(config, progress, resume, run, stop)
+        return _train(config, progress, resume, run, stop, cleanup)
 
 
-def _train(config: ResolvedConfig, progress: bool, resume: bool, run, stop) -> dict:
+def _train(config: ResolvedConfig, progress: bool, resume: bool, run, stop, cleanup) -> dict:
     from tqdm import tqdm
 
     from rlfd import results as results_lib
@@ -273,6 +273,10 @@ def _train(config: ResolvedConfig, progress: bool, resume: bool, run, stop) -> d
     if writes:
         results_lib.write_jsonl_atomic(metrics_path, rows)  # the rows of the chunks kept, never half of them
     writers = tensorboard_writers(out, seeds) if config.tensorboard and writes else None
+    tracker = None
+    if config.wandb_project and writes:
+        tracker = results_lib.WandbLogger(config, out, f"{config.env} {run_label(config)} ({out.name})")
+        cleanup.push(lambda kind, error, tb: tracker.finish(failed=kind is not None))  # a no-op once finished
     train_time = 0.0
     bar = tqdm(
         range(start, config.num_evals),
@@ -320,6 +324,8 @@ def _train(config: ResolvedConfig, progress: bool, resume: bool, run, stop) -> d
             results_lib.append_jsonl(metrics_path, chunk_rows)
         if writers is not None:
             results_lib.log_tensorboard(writers, chunk_rows)
+        if tracker is not None:
+            tracker.log(chunk_rows)
         rows += chunk_rows
         checkpointer.save(i + 1, state, {"config": dataclasses.asdict(config), "chunk": i})
         if run is not None:
@@ -354,6 +360,8 @@ def _train(config: ResolvedConfig, progress: bool, resume: bool, run, stop) -> d
         "success_rate": success,
         "success_rate_mean": float(np.mean(success)),
         "success_rate_std": float(np.std(success)),
+        # Per seed, over its eval_episodes held-out episodes (binomial): the error of each seed's rate.
+        "success_rate_se": [round(results_lib.standard_error(p, config.eval_episodes), 4) for p in success],
         "base_success_rate": [float(x) for x in base["success"]],
         "eval_episodes": config.eval_episodes,
         "env_steps": env_steps,
@@ -377,6 +385,7 @@ def _train(config: ResolvedConfig, progress: bool, resume: bool, run, stop) -> d
         "mesh": dict(mesh.shape),
         "processes": jax.process_count(),
         "jax_version": jax.__version__,
+        "versions": results_lib.versions(),
     }
     # The exported policy is the best seed's (ties: the first), loadable without any training state.
     best = int(np.argmax(success))
@@ -403,6 +412,8 @@ def _train(config: ResolvedConfig, progress: bool, resume: bool, run, stop) -> d
         msvf_policy=experiment.base_params,
     )
     results_lib.write_json_atomic(out / "results.json", results)
+    if tracker is not None:
+        tracker.finish({k: results[k] for k in ("success_rate_mean", "success_rate_std", "env_steps", "wall_time_s")})
     results_lib.plot_learning_curves(
         rows,
         results["base_success_rate"],

@@ -260,6 +260,29 @@ def test_a_policy_of_an_unknown_task_or_a_bad_env_config_is_named(tiny_run, tmp_
     meta["config"]["env"] = "peg_insertion_v9"
     _rewrite(policy, "policy.json", json.dumps(meta).encode())
     assert cli.main(["eval", "--checkpoint", str(policy)]) == 2
-    assert "env 'peg_insertion_v9' is not a registered task; valid:" in capsys.readouterr().err
+    assert "trained on task 'peg_insertion_v9', which is not registered here" in capsys.readouterr().err
     assert cli.main(["eval", "--checkpoint", str(tiny_run), "--env-config", "estimate_xy_errr=0.004"]) == 2
     assert "--env-config estimate_xy_errr: peg_insertion has no such setting" in capsys.readouterr().err
+
+
+def test_eval_from_a_checkpoint_of_any_seed_and_chunk(tiny_run, tmp_path, capsys):
+    """The newest checkpoint of the exported seed is the exported policy: both evaluate alike on the same
+    episodes; another seed and an earlier chunk evaluate too, and a chunk not kept is named."""
+    exported = json.loads((tiny_run / "policy" / "policy.json").read_text())["seed"]
+    flags = ["--episodes", "6", "--seed", "3"]
+    assert cli.main(["eval", "--checkpoint", str(tiny_run), *flags, "--out", str(tmp_path / "a.json")]) == 0
+    assert (
+        cli.main(
+            ["eval", "--checkpoint", str(tiny_run), *flags, "--chunk", "3", "--run-seed", str(exported)]
+            + ["--out", str(tmp_path / "b.json")]
+        )
+        == 0
+    )
+    a, b = (json.loads((tmp_path / f"{n}.json").read_text()) for n in "ab")
+    assert b["source"].endswith("checkpoints/3") and b["run_seed"] == exported
+    assert a["metrics"] == b["metrics"] and a["success_rate"] == b["success_rate"]
+    assert cli.main(["eval", "--checkpoint", str(tiny_run), "--chunk", "1"]) == 2
+    assert "--chunk 1: " in capsys.readouterr().err  # a run keeps its last two checkpoints
+    assert cli.main(["eval", "--checkpoint", str(tiny_run), "--run-seed", "5"]) == 2
+    err = capsys.readouterr().err
+    assert "--run-seed 5: " in err and "trained seeds [0, 1]" in err

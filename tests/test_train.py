@@ -35,6 +35,11 @@ def test_writes_valid_results(tiny_run):
     ]:
         assert key in r, key
     assert r["env"] == "peg_insertion" and r["seeds"] == [0, 1]
+    import importlib.metadata
+
+    assert r["versions"]["mujoco"] == importlib.metadata.version("mujoco") and r["versions"]["brax"]
+    episodes = r["eval_episodes"]
+    assert r["success_rate_se"] == [round((p * (1 - p) / episodes) ** 0.5, 4) for p in r["success_rate"]]
     assert len(r["success_rate"]) == 2 and len(r["base_success_rate"]) == 2
     assert r["config"]["num_envs"] == 16
     assert json.loads((tiny_run / "config.json").read_text()) == r["config"]  # written before training began
@@ -91,7 +96,7 @@ def test_reported_numbers_agree_with_each_other_and_the_metrics(tiny_run):
         ),
         (
             ["--env", "lrot", "--strategy", "stacked"],
-            "--strategy 'stacked' is not valid; valid: additive, combined, refined",
+            "invalid choice 'stacked' for argument '--strategy'. Expected one of ('additive', 'combined', 'refined')",
         ),
         (["--env", "lrot", "--env-config", "horizon"], "--env-config 'horizon': write NAME=VALUE"),
         (
@@ -123,8 +128,14 @@ def test_reported_numbers_agree_with_each_other_and_the_metrics(tiny_run):
         (["--env", "friction_finger", "--env-config", "horizon=200"], "failure_reward -100: must be at most -horizon"),
         (["--env", "friction_finger", "--env-config", "joint_range=0,3"], "joint_range (0, 3): both ends must be in"),
         (["--env", "lrot", "--dense-reward"], "--dense-reward: lrot has one reward, already dense"),
-        (["--corrections", "rotation"], "--corrections 'rotation' is not valid; valid: translation, full_pose"),
-        (["--normalizer-start", "zero"], "--normalizer-start 'zero' is not valid; valid: prior, empty"),
+        (
+            ["--corrections", "rotation"],
+            "invalid choice 'rotation' for argument '--corrections'. Expected one of ('translation', 'full_pose')",
+        ),
+        (
+            ["--normalizer-start", "zero"],
+            "invalid choice 'zero' for argument '--normalizer-start'. Expected one of ('prior', 'empty')",
+        ),
         (["--env", "lrot", "--corrections", "translation"], "--corrections translation: only the pose tasks"),
         (["--env", "box_insertion_2d", "--demo-duration", "1.0"], "--demo-duration 1.0: only a pose task's DMP"),
         (["--num-envs", "99999999999999999999"], "--num-envs 99999999999999999999 is too large: at most 1,048,576"),
@@ -139,6 +150,9 @@ def test_reported_numbers_agree_with_each_other_and_the_metrics(tiny_run):
         (["--num-envs", "abc"], "Error parsing --num-envs: invalid literal for int() with base 10: 'abc'"),
         (["--num-evals"], "Missing value for argument '--num-evals'"),
         (["--fooo", "3"], "Unrecognized options: --fooo"),
+        (["--resume", ""], "--resume '': give the directory of the run to continue"),
+        (["--out", "/proc/version"], "--out /proc/version is a file, not a directory"),
+        (["--out", "/proc/version/x"], "--out /proc/version/x: /proc/version is a file, so nothing can be created"),
         (["--demo", "/nonexistent/demo.npz"], "demo file /nonexistent/demo.npz does not exist"),
         (["--base", "none", "--demo", "d.npz"], "--demo d.npz is only used by --base dmp"),
         (["eval"], "Missing from train.py eval: --checkpoint STR"),
@@ -246,3 +260,67 @@ def test_xla_options_per_program_by_backend_and_a_bad_program_name_is_refused():
     assert set(fast) == set(training.PROGRAMS) and fast["train_updates"]["xla_gpu_enable_triton_gemm"] is False
     with pytest.raises(ValueError, match=r"\['evalute'\]: no such program; valid: \['train_updates'"):
         training.compile_programs(None, 1, None, None, compiler_options={"evalute": {}})
+
+
+def test_gpu_extras_resolve_and_the_constraints_fit_the_bounds():
+    """`pip install -e '.[cuda12]'` names an extra JAX provides (a metadata check: CI has no GPU), and
+    constraints.txt pins versions inside pyproject's bounds, mujoco and mujoco-mjx of one release."""
+    import importlib.metadata
+    import tomllib
+
+    from packaging.requirements import Requirement
+
+    project = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]
+    jax_extras = set(importlib.metadata.metadata("jax").get_all("Provides-Extra"))
+    for extra in ("cuda12", "cuda13"):
+        (req,) = [Requirement(r) for r in project["optional-dependencies"][extra]]
+        assert req.name == "jax" and req.extras == {extra} and extra in jax_extras
+    pins = {}
+    for line in (ROOT / "constraints.txt").read_text().splitlines():
+        if line.strip() and not line.startswith("#"):
+            req = Requirement(line)
+            pins[req.name] = next(iter(req.specifier)).version
+    for dep in map(Requirement, project["dependencies"]):
+        if dep.name in pins:
+            assert dep.specifier.contains(pins[dep.name]), (dep, pins[dep.name])
+    assert pins["mujoco"] == pins["mujoco-mjx"]
+    assert {"jax", "mujoco", "mujoco-mjx", "brax", "tyro"} <= set(pins)
+
+
+def test_config_file_starts_a_new_run_from_a_saved_config_with_flags_overriding(tiny_run, tmp_path, capsys):
+    saved = json.loads((tiny_run / "config.json").read_text())
+    config = cli.parse_train_config(["--config", str(tiny_run / "results.json"), "--num-evals", "1", "--seed", "7"])
+    assert config.num_envs == saved["num_envs"] == 16 and config.episode_length == saved["episode_length"] == 20
+    assert config.num_evals == 1 and config.seed == 7
+    assert config.out == "runs/latest" and config.resume == ""  # never the saved run's directory
+    (tmp_path / "bad.json").write_text(json.dumps({**saved, "num_envz": 3}))
+    assert cli.main(["--config", str(tmp_path / "bad.json")]) == 2
+    assert "--config " + str(tmp_path / "bad.json") + ": unknown settings ['num_envz']" in capsys.readouterr().err
+    assert cli.main(["--config", str(tmp_path / "missing.json")]) == 2
+    assert "not a readable JSON file" in capsys.readouterr().err
+
+
+def test_wandb_offline_logs_every_seed_of_every_chunk(tmp_path):
+    """The W&B logger in offline mode (no account, no network): the run's config and each seed's metrics
+    land in OUT/wandb/, and a resumed run continues the same W&B run."""
+    from rlfd.config import TrainConfig, resolve
+    from rlfd.results import WandbLogger
+
+    config = resolve(TrainConfig(wandb_project="rlfd-test", wandb_mode="offline", seeds=2))
+    rows = [
+        {"seed": s, "chunk": c, "env_steps": 100 * (c + 1), "eval_success": 0.1 * c + s, "total_loss": 1.0}
+        for c in range(2)
+        for s in (0, 1)
+    ]
+    logger = WandbLogger(config, tmp_path, "peg test")
+    for c in range(2):
+        logger.log([r for r in rows if r["chunk"] == c])
+    logger.finish({"success_rate_mean": 0.5})
+    logger.finish()  # a second finish does nothing
+    run_id = (tmp_path / "wandb" / "run_id").read_text()
+    (log,) = list((tmp_path / "wandb").glob(f"offline-run-*-{run_id}/run-{run_id}.wandb"))
+    data = log.read_bytes()
+    for key in (b"seed_0/eval/eval_success", b"seed_1/ppo/total_loss", b"num_envs", b"success_rate_mean"):
+        assert key in data, key
+    WandbLogger(config, tmp_path, "peg test").finish()
+    assert (tmp_path / "wandb" / "run_id").read_text() == run_id  # resumed: the same run
