@@ -3,6 +3,8 @@ temporary directory and renames it when complete)."""
 
 from __future__ import annotations
 
+import contextlib
+import logging
 import pathlib
 import sys
 from typing import Any
@@ -28,14 +30,34 @@ def _zeros_like(leaf: Any) -> jax.Array:
     return jax.make_array_from_callback(leaf.shape, sharding, lambda index: np.zeros(leaf.shape, leaf.dtype)[index])
 
 
+@contextlib.contextmanager
+def _quiet_absl():
+    logger = logging.getLogger("absl")
+    level = logger.level
+    logger.setLevel(logging.CRITICAL)
+    try:
+        yield
+    finally:
+        logger.setLevel(level)
+
+
+def _reason(e: Exception) -> str:
+    """The exception's type and its message's first line; a message that is only an object's repr (some
+    orbax errors carry a bound method as their message) is left out."""
+    text = str(e).strip()
+    first = text.splitlines()[0][:200] if text else ""
+    return f"{type(e).__name__}: {first}" if first and not first.startswith("<") else type(e).__name__
+
+
 class Checkpointer:
     """Keeps the last `max_to_keep` chunks of a run under `directory`."""
 
     def __init__(self, directory: str | pathlib.Path, max_to_keep: int = 2):
         self.directory = pathlib.Path(directory).absolute()
-        self._manager = ocp.CheckpointManager(
-            self.directory, options=ocp.CheckpointManagerOptions(max_to_keep=max_to_keep, create=True)
-        )
+        with _quiet_absl():  # a damaged checkpoint's metadata is reported where it is restored, once
+            self._manager = ocp.CheckpointManager(
+                self.directory, options=ocp.CheckpointManagerOptions(max_to_keep=max_to_keep, create=True)
+            )
 
     def save(self, step: int, state: Any, metadata: dict | None = None) -> None:
         args = {"state": ocp.args.StandardSave(_nonempty_leaves(state))}
@@ -65,7 +87,9 @@ class Checkpointer:
         """The JSON metadata (config, chunk) of the newest checkpoint whose metadata reads."""
         for step in reversed(self.all_steps()):
             try:
-                return self._manager.restore(step, args=ocp.args.Composite(metadata=ocp.args.JsonRestore()))["metadata"]
+                with _quiet_absl():
+                    args = ocp.args.Composite(metadata=ocp.args.JsonRestore())
+                    return self._manager.restore(step, args=args)["metadata"]
             except Exception:  # a damaged checkpoint: the one before may be whole
                 continue
         raise FileNotFoundError(f"no readable checkpoint metadata in {self.directory}")
@@ -80,12 +104,13 @@ class Checkpointer:
             raise FileNotFoundError(f"no checkpoint in {self.directory}")
         for step in reversed(steps):
             try:
-                state, metadata = self.restore(like, step)
+                with _quiet_absl():  # orbax logs each parse failure itself; the warning below says it once
+                    state, metadata = self.restore(like, step)
                 return state, metadata, step
             except Exception as e:  # orbax raises many types for a damaged directory
                 print(
-                    f"warning: checkpoint {step} in {self.directory} is unreadable "
-                    f"({type(e).__name__}: {str(e).splitlines()[0][:200]}); trying the previous one",
+                    f"warning: checkpoint {step} in {self.directory} is unreadable ({_reason(e)}); "
+                    f"trying the previous one",
                     file=sys.stderr,
                 )
         raise FileNotFoundError(f"no readable checkpoint in {self.directory} (tried steps {steps})")

@@ -90,7 +90,12 @@ def test_eval_command_evaluates_and_writes_a_video(tiny_run, tmp_path, capsys):
     assert cli.main(args) == 0
     printed = capsys.readouterr().out
     r = json.loads(out.read_text())
-    assert f"success {r['success_rate']:.3f} (prior alone {r['base_success_rate']:.3f}) over 8 episodes" in printed
+    se = (r["success_rate"] * (1 - r["success_rate"]) / 8) ** 0.5
+    assert r["success_rate_se"] == round(se, 4)
+    assert (
+        f"success {r['success_rate']:.3f} +- {se:.3f} (standard error; prior alone {r['base_success_rate']:.3f}) "
+        f"over 8 episodes" in printed
+    )
     assert r["episodes"] == 8 and r["seed"] == 1000  # the default --seed picks the episodes
     assert r["success_rate"] == r["metrics"]["success"] and r["base_success_rate"] == r["base_metrics"]["success"]
     # The numbers are the exported policy's, and its prior's, on the episodes of that seed.
