@@ -2,6 +2,7 @@
 base, refined acts alone, the linear base closes the error, the DMP base reproduces its demonstration."""
 
 import dataclasses
+import json
 
 import jax
 import jax.numpy as jnp
@@ -174,6 +175,11 @@ def test_exported_msvf_policy_runs_on_the_field_it_was_trained_on(tmp_path):
     assert np.abs(loaded_actions).max() > 0  # a field, not zeros
 
     (tmp_path / "policy" / "base.msgpack").unlink()
+    with pytest.raises(PolicyError, match="base.msgpack is listed in checksums.json but missing"):
+        load_policy(tmp_path / "policy")
+    sums = json.loads((tmp_path / "policy" / "checksums.json").read_text())
+    del sums["sha256"]["base.msgpack"]
+    (tmp_path / "policy" / "checksums.json").write_text(json.dumps(sums))
     with pytest.raises(PolicyError, match="lacks base.msgpack"):
         load_policy(tmp_path / "policy")
 
