@@ -199,7 +199,7 @@ def parse_train_config(argv: list[str]):
 
 def train(argv: list[str]) -> int:
     """`train.py [flags]`: validate everything, then train."""
-    from rlfd.config import ConfigError, TrainConfig, import_modules, resolve, validate
+    from rlfd.config import ConfigError, TrainConfig, import_modules, resolve, validate, with_default_physics
     from rlfd.run_dir import check_writable
     from rlfd.training import resumed_config
 
@@ -221,6 +221,8 @@ def train(argv: list[str]) -> int:
 
     sharding.initialize_distributed(config)  # before anything touches a device
     warn_if_gpu_idle(jax.default_backend())
+    if not resume:  # a resumed run keeps the backend it was started on
+        config = with_default_physics(config, jax.default_backend(), sharding.num_devices(config))
     sharding.validate_devices(config, jax.device_count(), jax.process_count())
 
     from rlfd.training import train as run

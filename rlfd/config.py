@@ -65,7 +65,7 @@ class TrainConfig:
     """Residual corrections: translation, or full_pose (translation + rotation, Q_f = Q_d o Q_b)."""
     num_envs: int = 256
     """Parallel training envs per seed."""
-    num_timesteps: int = 640_000
+    num_timesteps: int = 1_280_000
     """Training env steps per seed."""
     episode_length: int = 0
     """Control steps per episode (0: the task's own horizon, 50 for the insertion family)."""
@@ -84,7 +84,7 @@ class TrainConfig:
     """This process's index, 0 to --num-processes - 1; process 0 writes the outputs."""
     eval_episodes: int = 100
     """Deterministic evaluation episodes per seed, the same episodes for the prior and the residual."""
-    num_evals: int = 5
+    num_evals: int = 10
     """Evaluations (and checkpoints, and progress-bar updates) over training."""
     out: str = "runs/latest"
     """Output directory: results.json, metrics.jsonl, learning_curve.png, checkpoints/."""
@@ -165,7 +165,8 @@ class TrainConfig:
     bc_hidden: tuple[int, ...] = (512, 512)
     """Hidden layers of the behaviour-cloned MLP that --strategy refined fine-tunes (also its PPO policy)."""
     env_config: tuple[str, ...] = ()
-    """Overrides of the task's default_config(), as NAME=VALUE (e.g. discrete=True goal=pose)."""
+    """Overrides of the task's default_config(), as NAME=VALUE (e.g. discrete=True goal=pose). An insertion
+    task's physics, where not named: physics=c (MuJoCo's C engine) on one CPU device, physics=mjx otherwise."""
 
     @property
     def policy_layers(self) -> tuple[int, ...]:
@@ -295,6 +296,18 @@ def env_overrides(c: TrainConfig) -> dict:
     except ValueError as e:
         raise ConfigError(f"--env-config: {e}") from None
     return out
+
+
+def with_default_physics(c: TrainConfig, backend: str, devices: int) -> TrainConfig:
+    """`c` with its physics backend named in env_config (`physics=...`), for a task that has one and where
+    the user named none: MuJoCo's C engine under the compiled loop on a single CPU device (envs/c_physics.py:
+    several times MJX's env steps/s there, docs/performance.md §3), MJX on an accelerator or several devices
+    (the C step is one host callback over the whole batch). results.json then says which backend ran."""
+    defaults = envs.default_config(c.env)
+    if not hasattr(defaults, "physics") or any(item.partition("=")[0] == "physics" for item in c.env_config):
+        return c
+    physics = "c" if backend == "cpu" and devices == 1 else "mjx"
+    return dataclasses.replace(c, env_config=(*c.env_config, f"physics={physics}"))
 
 
 def discrete_actions(c: TrainConfig) -> bool:

@@ -35,6 +35,7 @@ def test_writes_valid_results(tiny_run):
     ]:
         assert key in r, key
     assert r["env"] == "peg_insertion" and r["seeds"] == [0, 1]
+    assert r["config"]["env_config"] == ["physics=c"]  # train.py's backend on one CPU device, recorded
     import importlib.metadata
 
     assert r["versions"]["mujoco"] == importlib.metadata.version("mujoco") and r["versions"]["brax"]
@@ -324,3 +325,16 @@ def test_wandb_offline_logs_every_seed_of_every_chunk(tmp_path):
         assert key in data, key
     WandbLogger(config, tmp_path, "peg test").finish()
     assert (tmp_path / "wandb" / "run_id").read_text() == run_id  # resumed: the same run
+
+
+def test_the_default_physics_is_c_on_one_cpu_device_and_mjx_elsewhere():
+    from rlfd.config import TrainConfig, with_default_physics
+
+    peg = TrainConfig()
+    assert with_default_physics(peg, "cpu", 1).env_config == ("physics=c",)
+    assert with_default_physics(peg, "cpu", 2).env_config == ("physics=mjx",)  # one host callback per batch
+    assert with_default_physics(peg, "gpu", 1).env_config == ("physics=mjx",)
+    chosen = TrainConfig(env_config=("physics=mjx", "n_substeps=10"))
+    assert with_default_physics(chosen, "cpu", 1) == chosen  # the user's choice stands
+    lrot = TrainConfig(env="lrot")
+    assert with_default_physics(lrot, "cpu", 1) == lrot  # a task without a C backend
