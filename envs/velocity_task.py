@@ -10,6 +10,7 @@ integrates it implicitly, and `D v_des` plus gravity compensation goes through `
 
 from __future__ import annotations
 
+import abc
 import itertools
 import math
 from typing import Any, ClassVar
@@ -187,15 +188,17 @@ class VelocityTask(MjxEnv):
         return int(self.config.horizon)
 
     # Subclass hooks.
+    @abc.abstractmethod
     def _world_pose(self, qpos: jax.Array) -> tuple[jax.Array, jaxlie.SO3]:
-        raise NotImplementedError
+        """The body's world position and rotation from `qpos`."""
 
+    @abc.abstractmethod
     def _world_velocity(self, qpos: jax.Array, qvel: jax.Array) -> tuple[jax.Array, jax.Array]:
-        raise NotImplementedError
+        """The body's world linear and angular velocity."""
 
+    @abc.abstractmethod
     def goal_rotation(self, rotation: jax.Array) -> jax.Array:
         """The goal rotation (hole frame) for a body at hole-frame `rotation`: what base policies aim at."""
-        raise NotImplementedError
 
     def clip_action(self, action: jax.Array) -> jax.Array:
         """Per-axis clip to the velocity limits (m/s, rad/s)."""
