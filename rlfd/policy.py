@@ -288,15 +288,19 @@ def load_checkpoint_policy(
             raise PolicyError(str(e)) from None
         config = resolve(config)
     env = trainer.env
-    act = _inference(config, env.observation_size, env.action_size, normalizer, policy_params)
+    act = _inference(_networks(config, env.observation_size, env.action_size), normalizer, policy_params)
     meta = {"seed": seed, "chunk": step, "source": str(run / "checkpoints" / str(step))}
     return LoadedPolicy(config, act, meta, run, msvf_policy=trainer.experiment.base_params)
 
 
-def _inference(config, observation_size: int, action_size: int, normalizer, policy_params):
+def _networks(config, observation_size: int, action_size: int):
     from rlfd.agents.networks import make_networks
 
-    networks = make_networks(config, observation_size, action_size, discrete_actions(config))
+    return make_networks(config, observation_size, action_size, discrete_actions(config))
+
+
+def _inference(networks, normalizer, policy_params):
+    """The jitted deterministic policy of `networks` at these parameters."""
     normalizer = jax.tree.map(jnp.asarray, normalizer)
     policy_params = jax.tree.map(jnp.asarray, policy_params)
     inference = ppo_networks.make_inference_fn(networks)((normalizer, policy_params), deterministic=True)
@@ -306,23 +310,16 @@ def _inference(config, observation_size: int, action_size: int, normalizer, poli
 
 def _deterministic_act(config, observation_size: int, action_size: int, params_path: pathlib.Path):
     """The jitted deterministic policy of the exported parameters in `params_path`."""
-    from rlfd.agents.networks import make_networks
-
-    meta = {"observation_size": observation_size, "action_size": action_size}
-    networks = make_networks(config, meta["observation_size"], meta["action_size"], discrete_actions(config))
+    networks = _networks(config, observation_size, action_size)
+    empty_normalizer = running_statistics.init_state(jax.ShapeDtypeStruct((observation_size,), jnp.float32))
     template = {
-        "normalizer": flax.serialization.to_state_dict(
-            running_statistics.init_state(jax.ShapeDtypeStruct((meta["observation_size"],), jnp.float32))
-        ),
+        "normalizer": flax.serialization.to_state_dict(empty_normalizer),
         "policy": networks.policy_network.init(jax.random.PRNGKey(0)),
     }
     params = _restore(params_path, template, "parameter")
     _require_finite(params, params_path)
-    normalizer = flax.serialization.from_state_dict(
-        running_statistics.init_state(jax.ShapeDtypeStruct((meta["observation_size"],), jnp.float32)),
-        params["normalizer"],
-    )
-    return _inference(config, observation_size, action_size, normalizer, params["policy"])
+    normalizer = flax.serialization.from_state_dict(empty_normalizer, params["normalizer"])
+    return _inference(networks, normalizer, params["policy"])
 
 
 def _load_msvf(directory: pathlib.Path, meta: dict):
