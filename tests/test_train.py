@@ -320,8 +320,14 @@ def test_wandb_offline_logs_every_seed_of_every_chunk(tmp_path):
     logger.finish()  # a second finish does nothing
     run_id = (tmp_path / "wandb" / "run_id").read_text()
     (log,) = list((tmp_path / "wandb").glob(f"offline-run-*-{run_id}/run-{run_id}.wandb"))
+    keys = (b"seed_0/eval/eval_success", b"seed_1/ppo/total_loss", b"num_envs", b"success_rate_mean")
+    import time
+
+    deadline = time.time() + 60  # W&B's service process may still be writing its log after finish()
+    while not all(k in log.read_bytes() for k in keys) and time.time() < deadline:
+        time.sleep(0.2)
     data = log.read_bytes()
-    for key in (b"seed_0/eval/eval_success", b"seed_1/ppo/total_loss", b"num_envs", b"success_rate_mean"):
+    for key in keys:
         assert key in data, key
     WandbLogger(config, tmp_path, "peg test").finish()
     assert (tmp_path / "wandb" / "run_id").read_text() == run_id  # resumed: the same run
