@@ -3,7 +3,8 @@
 Parsing (tyro, over rlfd.config's dataclasses), dispatch and exit codes; the work is rlfd.training.train
 and rlfd.policy.evaluate_exported. Exit status: 0 done, 2 a user error (one line naming the bad value,
 before anything is written), 3 the loss became NaN/Inf (the last good checkpoint is kept), 143 / 130
-stopped by SIGTERM / SIGINT after the chunk in flight (its checkpoint kept: `--resume` continues).
+stopped by SIGTERM / SIGINT at the next checkpoint (after the chunk, or with --checkpoints-per-eval > 1
+the part of it, in flight; that checkpoint is kept: `--resume` continues).
 """
 
 from __future__ import annotations

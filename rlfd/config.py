@@ -34,6 +34,7 @@ COUNT_LIMITS = {
     "unroll_length": 10_000,
     "num_timesteps": 10**12,
     "num_evals": 10_000,
+    "checkpoints_per_eval": 10_000,
     "num_minibatches": 1 << 20,
     "num_updates_per_batch": 1000,
 }
@@ -85,7 +86,11 @@ class TrainConfig:
     eval_episodes: int = 100
     """Deterministic evaluation episodes per seed, the same episodes for the prior and the residual."""
     num_evals: int = 10
-    """Evaluations (and checkpoints, and progress-bar updates) over training."""
+    """Evaluations (and progress-bar updates) over training; the updates between two evaluations form a chunk."""
+    checkpoints_per_eval: int = 1
+    """Checkpoints per chunk: its updates run in this many equal parts, each followed by a checkpoint (and a
+    point where SIGTERM stops the run), so a preemptible run saves its work more often than it evaluates.
+    num_timesteps is rounded up to whole parts."""
     out: str = "runs/latest"
     """Output directory: results.json, metrics.jsonl, learning_curve.png, checkpoints/."""
     resume: str = ""
@@ -178,8 +183,14 @@ class TrainConfig:
         return self.num_envs * self.unroll_length
 
     @property
+    def updates_per_checkpoint(self) -> int:
+        """Updates in one compiled part of a chunk (one part per checkpoint)."""
+        per_part = self.num_timesteps / self.env_steps_per_update / self.num_evals / self.checkpoints_per_eval
+        return max(1, math.ceil(per_part))
+
+    @property
     def updates_per_eval(self) -> int:
-        return max(1, math.ceil(self.num_timesteps / self.env_steps_per_update / self.num_evals))
+        return self.updates_per_checkpoint * self.checkpoints_per_eval
 
     @property
     def total_env_steps(self) -> int:
@@ -403,6 +414,7 @@ def validate(c: TrainConfig) -> None:
         "seeds",
         "eval_episodes",
         "num_evals",
+        "checkpoints_per_eval",
         "unroll_length",
         "num_minibatches",
         "num_updates_per_batch",

@@ -244,7 +244,8 @@ def load_checkpoint_policy(
     Args:
       run: the run directory (its checkpoints/).
       seed: which seed of the run's sweep (None: its first).
-      chunk: the checkpoint written after this chunk, 1-based (-1: the newest one kept).
+      chunk: the checkpoint written after this chunk, 1-based (-1: the newest one kept, which with
+        checkpoints_per_eval > 1 may lie inside a chunk).
       env_config, imports: as for load_policy.
 
     Raises:
@@ -268,11 +269,13 @@ def load_checkpoint_policy(
     if seed not in seeds:
         raise PolicyError(f"--run-seed {seed}: {run} trained seeds {seeds}")
     checkpointer = Checkpointer(run / "checkpoints")
-    steps = checkpointer.all_steps()
-    step = steps[-1] if chunk == -1 else chunk
+    steps = checkpointer.all_steps()  # numbered by the chunks' parts trained before them
+    parts = saved.checkpoints_per_eval
+    chunks = [s // parts for s in steps if s % parts == 0]
+    step = steps[-1] if chunk == -1 else chunk * parts
     if step not in steps:
         checkpointer.close()
-        raise PolicyError(f"--chunk {chunk}: {run} keeps the checkpoints after chunks {steps} (-1: the newest)")
+        raise PolicyError(f"--chunk {chunk}: {run} keeps the checkpoints after chunks {chunks} (-1: the newest)")
     trainer = Trainer(resolve(dataclasses.replace(saved, resume="", out=str(run))))
     like = jax.eval_shape(over_seeds(trainer.ppo.init, len(seeds), sharding.SEED_AXIS), trainer.keys)
     state, _ = checkpointer.restore(like, step)
@@ -289,7 +292,9 @@ def load_checkpoint_policy(
         config = resolve(config)
     env = trainer.env
     act = _inference(_networks(config, env.observation_size, env.action_size), normalizer, policy_params)
-    meta = {"seed": seed, "chunk": step, "source": str(run / "checkpoints" / str(step))}
+    chunk_of, part = divmod(step, parts)  # a checkpoint inside a chunk: its part of the next chunk
+    meta = {"seed": seed, "chunk": chunk_of, **({"part": part} if part else {})}
+    meta["source"] = str(run / "checkpoints" / str(step))
     return LoadedPolicy(config, act, meta, run, msvf_policy=trainer.experiment.base_params)
 
 

@@ -28,16 +28,20 @@ LOCK_NAME = ".lock"
 
 
 class Interrupted(Exception):
-    """A signal stopped the run between chunks. `chunks_done`: chunks checkpointed (0: nothing trained)."""
+    """A signal stopped the run at a checkpoint. `parts_done`: the chunks' parts checkpointed (0: nothing
+    trained), `parts_per_chunk` of them to a chunk (TrainConfig.checkpoints_per_eval)."""
 
-    def __init__(self, signum: int, chunks_done: int, total_chunks: int, out: pathlib.Path):
-        self.signum, self.chunks_done, self.total_chunks, self.out = signum, chunks_done, total_chunks, out
+    def __init__(self, signum: int, parts_done: int, total_chunks: int, out: pathlib.Path, parts_per_chunk: int = 1):
+        self.signum, self.parts_done, self.total_chunks, self.out = signum, parts_done, total_chunks, out
         name = signal.Signals(signum).name
-        if chunks_done:
-            what = (
-                f"stopped by {name} after chunk {chunks_done} of {total_chunks}; its checkpoint is kept: "
-                f"continue with `python train.py --resume {out}`"
+        chunks, part = divmod(parts_done, parts_per_chunk)
+        if parts_done:
+            where = (
+                f"after chunk {chunks} of {total_chunks}"
+                if not part
+                else f"after part {part} of {parts_per_chunk} of chunk {chunks + 1} (of {total_chunks})"
             )
+            what = f"stopped by {name} {where}; its checkpoint is kept: continue with `python train.py --resume {out}`"
         else:
             what = f"stopped by {name} before the first chunk finished; nothing was trained or kept"
         super().__init__(what)

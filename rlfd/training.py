@@ -6,9 +6,9 @@
     results = train(resolve(TrainConfig(env="peg_insertion", seeds=4, out="runs/peg")))
 
 Every seed trains inside one `jax.vmap`, compiled once. Three programs are compiled ahead of time (`init`,
-`train_updates`, `evaluate`); the host only loops over chunks (updates, an evaluation, a checkpoint each)
-to draw the progress bar and write the outputs: results.json, metrics.jsonl, learning_curve.png,
-checkpoints/, policy/, config.json, demo.npz.
+`train_updates`, `evaluate`); the host only loops over chunks (updates in `checkpoints_per_eval` parts,
+each followed by a checkpoint, then an evaluation) to draw the progress bar and write the outputs:
+results.json, metrics.jsonl, learning_curve.png, checkpoints/, policy/, config.json, demo.npz.
 """
 
 from __future__ import annotations
@@ -65,7 +65,7 @@ def compile_programs(
     ppo, n_seeds: int, mesh, keys, threads: bool | None = None, compiler_options: dict[str, dict] | None = None
 ) -> dict:
     """A run's three programs for `n_seeds` seeds on `mesh`, compiled ahead of time: `init` (keys ->
-    state; no physics but the envs' reset), `train_updates` (a chunk of updates) and `evaluate` ((state,
+    state; no physics but the envs' reset), `train_updates` (a chunk's part of updates) and `evaluate` ((state,
     zero_residual flags) -> (metrics, observation statistics); one program for the prior's row, whose
     statistics seed the normaliser (PPO.with_prior_statistics), and every chunk's evaluation). The
     physics is compiled into two of them. Each is traced and lowered in turn (Python, holding the GIL);
@@ -183,12 +183,75 @@ class Trainer:
         base, statistics = self.evaluate((state, self.base_only))
         return self.ppo.with_prior_statistics(state, statistics), base
 
-    def chunk(self, state):
-        """`updates_per_eval` updates, then the evaluation: (state, metrics with `eval_*` entries), on the host."""
-        state, metrics = self.updates(state)
-        evaluated, _ = self.evaluate((state, self.with_residual))  # queued behind the updates: no host sync
-        metrics, evaluated = jax.device_get((metrics, evaluated))
-        return state, {**metrics, **{f"eval_{k}": v for k, v in evaluated.items()}}
+    def part(self, state):
+        """`updates_per_checkpoint` updates: (state, metrics), both left on the device."""
+        return self.updates(state)
+
+    def evaluate_policy(self, state):
+        """The policy's evaluation on the seeds' fixed episodes (left on the device)."""
+        evaluated, _ = self.evaluate((state, self.with_residual))
+        return evaluated
+
+
+def part_record(metrics: dict) -> dict[str, list]:
+    """One part's metrics (per seed) as lists of Python floats: what a mid-chunk checkpoint stores, so a
+    chunk's metrics come out alike whether or not the run was resumed inside it."""
+    return {k: [float(x) for x in np.asarray(v).reshape(-1)] for k, v in metrics.items()}
+
+
+def chunk_metrics(parts: list[dict[str, list]], evaluated: dict, updates_per_part: int) -> dict[str, np.ndarray]:
+    """A chunk's metrics from its parts' (part_record) and its evaluation's: the parts' means, the last
+    part's env step count, and per seed the chunk's first update with a non-finite loss (-1: none)."""
+    stacked = {k: np.array([p[k] for p in parts], np.float64) for k in parts[0]}
+    bad = stacked.pop("first_nonfinite_update")  # [parts, seeds], each counted within its part
+    offsets = np.arange(len(parts))[:, None] * updates_per_part
+    counted = np.where(bad >= 0, bad + offsets, np.inf).min(axis=0)
+    env_steps = stacked.pop("env_steps")[-1]
+    return {
+        **{k: v.mean(axis=0) for k, v in stacked.items()},
+        "env_steps": env_steps,
+        "first_nonfinite_update": np.where(np.isfinite(counted), counted, -1).astype(int),
+        **{f"eval_{k}": np.asarray(v) for k, v in evaluated.items()},
+    }
+
+
+def _metadata(config, chunk: int, parts: list | None = None) -> dict:
+    """A checkpoint's JSON beside the state: the config, its chunk and, inside a chunk, the metrics of the
+    parts trained so far (the chunk's row needs them when a resumed run finishes it)."""
+    return {"config": dataclasses.asdict(config), "chunk": chunk, **({"parts": parts} if parts else {})}
+
+
+def _stop_if_nonfinite(config, seeds, chunk: int, parts: list, checkpointer, bar) -> None:
+    """Raises FloatingPointError, naming the first update and the seeds, if any part so far had a
+    non-finite loss; nothing of that part is saved."""
+    per_part = config.updates_per_checkpoint
+    last = parts[-1]
+    first_bad = np.asarray(last["first_nonfinite_update"])
+    if not (np.any(first_bad >= 0) or not np.all(np.isfinite(last["total_loss"]))):
+        return
+    bar.close()
+    checkpointer.close()
+    bad = [s for s, u in zip(seeds, first_bad) if u >= 0]
+    # 1-based over the run; a loss that is non-finite only in the part's mean counts as its first update
+    done = chunk * config.updates_per_eval + (len(parts) - 1) * per_part
+    update = done + (int(first_bad[first_bad >= 0].min()) if bad else 0) + 1
+    kept = checkpointer.latest_step()
+    raise FloatingPointError(
+        f"the PPO loss became NaN/Inf at update {update} of {config.num_evals * config.updates_per_eval} "
+        f"(chunk {chunk}, seeds {bad}); training stopped, nothing of that chunk was saved; "
+        + (
+            f"the last good checkpoint ({_checkpoint_name(kept, config.checkpoints_per_eval)}) is kept in "
+            f"{checkpointer.directory}"
+            if kept
+            else "no checkpoint had been written yet"
+        )
+    )
+
+
+def _checkpoint_name(step: int, parts_per_chunk: int) -> str:
+    """`chunk 3`, or `chunk 3, part 1 of 2` for one written inside a chunk."""
+    chunk, part = divmod(step, parts_per_chunk)
+    return f"chunk {chunk}" if not part else f"chunk {chunk + 1}, part {part} of {parts_per_chunk}"
 
 
 def train(config: ResolvedConfig, progress: bool = True, resume: bool = False) -> dict:
@@ -263,13 +326,18 @@ def _train(config: ResolvedConfig, progress: bool, resume: bool, run, stop, clea
     base = jax.device_get(base)
     checkpointer = Checkpointer(out / "checkpoints")
     rows: list[dict] = []
-    start = 0
+    parts_per_chunk = config.checkpoints_per_eval
+    steps_per_part = config.updates_per_checkpoint * config.env_steps_per_update
+    done_parts, resumed_parts = 0, []  # checkpoints are numbered by the parts trained before them
     if resume:
-        state, _, start = checkpointer.restore_latest_good(state)
+        state, metadata, done_parts = checkpointer.restore_latest_good(state)
+        resumed_parts = metadata.get("parts", []) if done_parts % parts_per_chunk else []
+    start = done_parts // parts_per_chunk
+    if resume:
         rows = [r for r in results_lib.read_jsonl(metrics_path) if r["chunk"] < start]
     if stop.signum is not None:  # arrived while building or compiling
         checkpointer.close()
-        raise Interrupted(stop.signum, start, config.num_evals, out)
+        raise Interrupted(stop.signum, done_parts, config.num_evals, out, parts_per_chunk)
     if writes:
         results_lib.write_jsonl_atomic(metrics_path, rows)  # the rows of the chunks kept, never half of them
     writers = tensorboard_writers(out, seeds) if config.tensorboard and writes else None
@@ -289,25 +357,29 @@ def _train(config: ResolvedConfig, progress: bool, resume: bool, run, stop, clea
     )
     for i in bar:
         t0 = time.time()
-        state, metrics = trainer.chunk(state)
+        parts, resumed_parts = resumed_parts, []
+        while len(parts) < parts_per_chunk:
+            state, part = trainer.part(state)
+            if len(parts) + 1 < parts_per_chunk:  # a checkpoint inside the chunk
+                parts.append(part_record(jax.device_get(part)))
+                _stop_if_nonfinite(config, seeds, i, parts, checkpointer, bar)
+                checkpointer.save(i * parts_per_chunk + len(parts), state, _metadata(config, i, parts))
+                if run is not None:
+                    run.checkpointed = True
+                if stop.signum is not None:
+                    bar.close()
+                    checkpointer.close()
+                    raise Interrupted(
+                        stop.signum, i * parts_per_chunk + len(parts), config.num_evals, out, parts_per_chunk
+                    )
+            else:
+                evaluated = trainer.evaluate_policy(state)  # queued behind the updates: no host sync
+                part, evaluated = jax.device_get((part, evaluated))
+                parts.append(part_record(part))
         train_time += time.time() - t0
-        first_bad = np.asarray(metrics.pop("first_nonfinite_update"))
-        if np.any(first_bad >= 0) or not np.all(np.isfinite(metrics["total_loss"])):
-            bar.close()
-            checkpointer.close()
-            bad = [s for s, u in zip(seeds, first_bad) if u >= 0]
-            # 1-based over the run; a loss that is non-finite only in the chunk's mean counts as its first update
-            update = i * config.updates_per_eval + (int(first_bad[first_bad >= 0].min()) if bad else 0) + 1
-            kept = checkpointer.latest_step()
-            raise FloatingPointError(
-                f"the PPO loss became NaN/Inf at update {update} of {config.num_evals * config.updates_per_eval} "
-                f"(chunk {i}, seeds {bad}); training stopped, nothing of that chunk was saved; "
-                + (
-                    f"the last good checkpoint (chunk {kept}) is kept in {checkpointer.directory}"
-                    if kept
-                    else "no checkpoint had been written yet"
-                )
-            )
+        _stop_if_nonfinite(config, seeds, i, parts, checkpointer, bar)
+        metrics = chunk_metrics(parts, evaluated, config.updates_per_checkpoint)
+        metrics.pop("first_nonfinite_update")
         wall = time.time() - t_start
         chunk_rows = [
             {
@@ -327,14 +399,14 @@ def _train(config: ResolvedConfig, progress: bool, resume: bool, run, stop, clea
         if tracker is not None:
             tracker.log(chunk_rows)
         rows += chunk_rows
-        checkpointer.save(i + 1, state, {"config": dataclasses.asdict(config), "chunk": i})
+        checkpointer.save((i + 1) * parts_per_chunk, state, _metadata(config, i))
         if run is not None:
             run.checkpointed = True
         if stop.signum is not None and i + 1 < config.num_evals:
             bar.close()
             checkpointer.close()
-            raise Interrupted(stop.signum, i + 1, config.num_evals, out)
-        steps_done = (i + 1 - start) * config.updates_per_eval * config.env_steps_per_update * len(seeds)
+            raise Interrupted(stop.signum, (i + 1) * parts_per_chunk, config.num_evals, out, parts_per_chunk)
+        steps_done = ((i + 1) * parts_per_chunk - done_parts) * steps_per_part * len(seeds)
         bar.set_postfix(
             success=f"{np.mean(metrics['eval_success']):.2f}",
             train=f"{np.mean(metrics['train_success']):.2f}",
@@ -350,7 +422,7 @@ def _train(config: ResolvedConfig, progress: bool, resume: bool, run, stop, clea
 
     success = [float(x) for x in metrics["eval_success"]]
     env_steps = config.total_env_steps
-    trained = (config.num_evals - start) * config.updates_per_eval * config.env_steps_per_update  # this process
+    trained = (config.num_evals * parts_per_chunk - done_parts) * steps_per_part  # by this process
     device = jax.devices()[0]
     results = {
         "env": config.env,
@@ -378,6 +450,7 @@ def _train(config: ResolvedConfig, progress: bool, resume: bool, run, stop, clea
         "compile_cache": compile_cache.record(),  # on / dir / programs loaded from it and written to it
         "train_time_s": round(train_time, 2),
         "resumed_from_chunk": start if resume else None,
+        "resumed_from_checkpoint": done_parts if resume else None,
         "env_steps_per_s": round(trained * len(seeds) / max(train_time, 1e-9), 1),
         "physics_steps_per_s": round(trained * len(seeds) * env.unwrapped.n_substeps / max(train_time, 1e-9), 1),
         "device": f"{device.platform}:{device.device_kind}",

@@ -169,6 +169,37 @@ def test_resume_with_more_timesteps_trains_longer_as_a_longer_run_would(tiny_run
     assert longer["success_rate"] == json.loads((fresh / "results.json").read_text())["success_rate"]
 
 
+def test_a_checkpoint_inside_a_chunk_resumes_to_the_uninterrupted_numbers(tiny_run, tmp_path):
+    """--checkpoints-per-eval 2: each chunk's updates run in two parts with a checkpoint after each, so a run
+    stopped inside a chunk resumes there (the chunk's first part's metrics come from the checkpoint) and
+    ends on the uninterrupted run's numbers."""
+    import shutil
+
+    whole = tmp_path / "whole"
+    args = [*TINY, "--checkpoints-per-eval", "2", "--seeds", "2", "--demo", str(tiny_run / "demo.npz")]
+    assert cli.main([*args, "--out", str(whole)]) == 0
+    done = json.loads((whole / "results.json").read_text())
+    assert done["config"]["num_timesteps"] == 480 and done["env_steps"] == 960  # rounded up to whole parts
+    assert sorted(int(p.name) for p in (whole / "checkpoints").iterdir() if p.name.isdigit()) == [5, 6]
+    cut = tmp_path / "cut"
+    shutil.copytree(whole, cut)
+    shutil.rmtree(cut / "checkpoints" / "6")  # as if stopped after part 1 of chunk 3
+    (cut / "results.json").unlink()
+    assert cli.main(["--resume", str(cut)]) == 0
+    resumed = json.loads((cut / "results.json").read_text())
+    assert resumed["resumed_from_chunk"] == 2 and resumed["resumed_from_checkpoint"] == 5
+    assert _rows(cut) == _rows(whole)  # bitwise, the resumed chunk's training metrics included
+    assert resumed["success_rate"] == done["success_rate"]
+
+
+def test_the_stop_line_names_the_part_of_a_chunk():
+    from rlfd.run_dir import Interrupted
+
+    assert "after part 1 of 2 of chunk 3 (of 3)" in str(Interrupted(signal.SIGTERM, 5, 3, Path("R"), 2))
+    assert "after chunk 2 of 3;" in str(Interrupted(signal.SIGINT, 4, 3, Path("R"), 2))
+    assert Interrupted(signal.SIGINT, 4, 3, Path("R"), 2).exit_status == 130
+
+
 def test_nan_loss_stops_naming_the_update_and_keeps_the_last_good_checkpoint(tiny_args, tmp_path, monkeypatch, capsys):
     """Poison the policy's parameters from the 5th update on (of 3 chunks x 3 updates): chunk 0 is good
     and checkpointed, chunk 1 goes NaN at its 2nd update (update 5), and the run stops there."""

@@ -1,7 +1,7 @@
 """PPO from Brax's parts (networks, loss, GAE, observation normaliser, unroll), as pure functions.
 
 `PPO(config, env)` gives `init(key) -> TrainState`, `train_updates(state) -> (state, metrics)` (a
-`lax.scan` over `updates_per_eval` updates) and `evaluate_and_observe(state, zero_residual)`
+`lax.scan` over `updates_per_checkpoint` updates) and `evaluate_and_observe(state, zero_residual)`
 (deterministic episodes). Each is pure in its state, so `jax.vmap` over a leading seed axis trains a
 seed sweep in one compile; rlfd.training compiles and runs them. Brax's own `ppo.train` driver cannot
 run on jax >= 0.10 (it calls the removed `jax.device_put_replicated`), so the loop is ours.
@@ -219,11 +219,13 @@ class PPO:
 
     # ------------------------------------------------------------------ chunks and the whole run
     def train_updates(self, state: TrainState) -> tuple[TrainState, dict[str, jax.Array]]:
-        """`updates_per_eval` updates: the unit between checkpoints, less its evaluation. Compiled apart from
-        `evaluate_and_observe`, so one evaluation program serves the prior's row and every chunk: the
-        physics is compiled into two programs (the unroll, the evaluation) rather than three."""
-        state, metrics = jax.lax.scan(lambda s, _: self.update(s), state, None, length=self.config.updates_per_eval)
-        # Which update of the chunk first had a non-finite loss (-1: none), for the host to name it.
+        """`updates_per_checkpoint` updates: the unit between checkpoints (a chunk runs `checkpoints_per_eval`
+        of them, then its evaluation). Compiled apart from `evaluate_and_observe`, so one evaluation program
+        serves the prior's row and every chunk: the physics is compiled into two programs (the unroll, the
+        evaluation) rather than three."""
+        length = self.config.updates_per_checkpoint
+        state, metrics = jax.lax.scan(lambda s, _: self.update(s), state, None, length=length)
+        # Which update of the part first had a non-finite loss (-1: none), for the host to name it.
         bad = ~jnp.isfinite(metrics["total_loss"])
         first_bad = jnp.where(jnp.any(bad), jnp.argmax(bad), -1)
         episodes = metrics.pop("episodes").sum()
