@@ -22,6 +22,8 @@ BASES = {
     "cartesian_velocity": ("none", "linear", "dmp", "msvf", "mlp"),
     "joint_delta": ("none",),
 }
+# Every base's name ("": the task's own); which of them a task takes is its action kind's, above.
+Base = Literal["", "none", "linear", "dmp", "msvf", "mlp"]
 NormalizerStart = Literal["prior", "empty"]
 NORMALIZER_STARTS: tuple[str, ...] = get_args(NormalizerStart)
 # Upper bounds of the count flags: beyond them a run cannot fit one device's memory (a million envs of the
@@ -54,7 +56,7 @@ class TrainConfig:
     """Modules to import before the config is checked, e.g. my_pkg.tasks, so that their envs.register calls
     add their tasks (the current directory is searched too). Recorded in config.json and policy.json:
     --resume, train.py eval and rlfd.policy.load_policy import them again."""
-    base: str = ""
+    base: Base = ""
     """Base policy ("": the task's own, its train_defaults). Pose tasks: none (the target holds the start pose)
     or dmp (fit to one expert demo).
     Velocity tasks (box_insertion_2d, cube_insertion_3d, lrot): none, linear (clipped error to the goal),

@@ -344,3 +344,29 @@ def test_the_default_physics_is_c_on_one_cpu_device_and_mjx_elsewhere():
     assert with_default_physics(chosen, "cpu", 1) == chosen  # the user's choice stands
     lrot = TrainConfig(env="lrot")
     assert with_default_physics(lrot, "cpu", 1) == lrot  # a task without a C backend
+
+
+def test_every_flag_has_help_and_every_choice_flag_lists_its_choices(capsys):
+    """train.py --help is the flag reference: each TrainConfig field has its docstring, and the fields with a
+    fixed set of values show them (each task's own bases are a subset of --base's)."""
+    import ast
+    import inspect
+    import typing
+
+    from rlfd import config as config_lib
+
+    body = ast.parse(inspect.getsource(config_lib.TrainConfig)).body[0].body
+    fields = {node.target.id: i for i, node in enumerate(body) if isinstance(node, ast.AnnAssign)}
+    undocumented = [
+        name
+        for name, i in fields.items()
+        if not (i + 1 < len(body) and isinstance(body[i + 1], ast.Expr) and isinstance(body[i + 1].value.value, str))
+    ]
+    assert not undocumented
+    assert {b for bases in config_lib.BASES.values() for b in bases} <= set(typing.get_args(config_lib.Base))
+    with pytest.raises(SystemExit) as exit_:
+        cli.main(["--help"])
+    assert exit_.value.code == 0
+    out = " ".join(capsys.readouterr().out.split())
+    for choices in ("{,none,linear,dmp,msvf,mlp}", "{additive,combined,refined}", "{translation,full_pose}"):
+        assert choices in out
