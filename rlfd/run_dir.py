@@ -139,8 +139,8 @@ class StopOnSignal:
             import sys
 
             print(
-                f"\n{signal.Signals(signum).name} received: stopping after the chunk in flight "
-                "(Ctrl-C again stops at once)",
+                f"\n{signal.Signals(signum).name} received: stopping at the next checkpoint, or before training "
+                "if it has not begun (Ctrl-C again stops at once)",
                 file=sys.stderr,
                 flush=True,
             )
