@@ -1,9 +1,9 @@
 """PPO from Brax's parts (networks, loss, GAE, observation normaliser, unroll), as pure functions.
 
-`PPO(config, env)` gives `init(key) -> TrainState`, `train_updates(state) -> (state, metrics)` (a
-`lax.scan` over `updates_per_checkpoint` updates) and `evaluate_and_observe(state, zero_residual)`
-(deterministic episodes). Each is pure in its state, so `jax.vmap` over a leading seed axis trains a
-seed sweep in one compile; rlfd.training compiles and runs them. Brax's own `ppo.train` driver cannot
+`PPO(config, env)` gives `init(key) -> TrainState` and `update(state)` (one rollout and its SGD epochs);
+the learner's base (rlfd.agents.learner) adds `train_updates` and the evaluation. Each is pure in its
+state, so `jax.vmap` over a leading seed axis trains a seed sweep in one compile; rlfd.training compiles
+and runs them. Brax's own `ppo.train` driver cannot
 run on jax >= 0.10 (it calls the removed `jax.device_put_replicated`), so the loop is ours.
 """
 
@@ -21,10 +21,10 @@ from brax.training.acme import running_statistics
 from brax.training.agents.ppo import losses as ppo_losses
 from brax.training.agents.ppo import networks as ppo_networks
 
-from envs.wrappers import AutoResetEnv, VmapEnv
-from rlfd import evaluation, sharding
+from rlfd import sharding
+from rlfd.agents.learner import Learner
 from rlfd.agents.networks import make_networks
-from rlfd.config import ResolvedConfig, discrete_actions, require_resolved
+from rlfd.config import ResolvedConfig, discrete_actions
 
 
 @flax.struct.dataclass
@@ -38,7 +38,7 @@ class TrainState:
     env_steps: jax.Array
 
 
-class PPO:
+class PPO(Learner):
     """Residual PPO on `env` (a ResidualEnv): the policy outputs the residual only. With a `mesh`
     (rlfd.sharding), each seed's env batch stays split over the mesh's env axis inside the update."""
 
@@ -49,13 +49,8 @@ class PPO:
         mesh: jax.sharding.Mesh | None = None,
         initial_policy: tuple[Any, Any] | None = None,
     ):
-        require_resolved(config)
-        self.config = c = config
-        self.env = env
-        self.mesh = mesh
-        # Refined RL: (normaliser state, policy params) of the behaviour-cloned MLP to start from.
-        self.initial_policy = initial_policy
-        self.train_env = VmapEnv(AutoResetEnv(env, c.episode_length, c.fixed_starts))
+        super().__init__(config, env, mesh, initial_policy)
+        c = config
         self.networks = make_networks(c, env.observation_size, env.action_size, discrete_actions(c))
         self.make_policy = ppo_networks.make_inference_fn(self.networks)
         self.optimizer = optax.chain(optax.clip_by_global_norm(c.max_grad_norm), optax.adam(c.learning_rate))
@@ -94,31 +89,6 @@ class PPO:
             eval_key=k_eval,
             env_steps=jnp.zeros((), jnp.int32),
         )
-
-    def start(self, key: jax.Array) -> TrainState:
-        """`init`, then the normaliser seeded from the prior's evaluation, as one pure function: the state
-        training begins from (rlfd.training.Trainer runs the two as separate programs, so that no physics
-        is compiled into init)."""
-        state = self.init(key)
-        _, statistics = self.evaluate_and_observe(state, zero_residual=True)
-        return self.with_prior_statistics(state, statistics)
-
-    @property
-    def seeds_normalizer(self) -> bool:
-        """Whether training's normaliser starts from the prior's evaluation (`with_prior_statistics`):
-        with `normalizer_start` prior, for every strategy but refined RL, which keeps the cloned MLP's."""
-        return self.initial_policy is None and self.config.normalizer_start == "prior"
-
-    def with_prior_statistics(self, state: TrainState, statistics) -> TrainState:
-        """`state` with its observation normaliser seeded from `statistics`, the second output of
-        `evaluate_and_observe(state, zero_residual=True)`: the prior alone on the evaluation episodes.
-        Without such a start, signals that are exactly zero before the first contact (wrench, tilt)
-        begin with a std at the floor. The evaluation runs anyway (the prior's row), so the statistics
-        cost no physics program of their own. `normalizer_start="empty"` (Brax's start) skips the seeding
-        (docs/performance.md compares the two)."""
-        if not self.seeds_normalizer:
-            return state
-        return state.replace(normalizer=statistics)
 
     # ------------------------------------------------------------------ one update
     def update(self, state: TrainState) -> tuple[TrainState, dict[str, jax.Array]]:
@@ -185,53 +155,3 @@ class PPO:
             env_steps=state.env_steps + c.env_steps_per_update,
         )
         return new_state, metrics
-
-    # ------------------------------------------------------------------ evaluation
-    def evaluate(self, state: TrainState, zero_residual: bool | jax.Array = False) -> dict[str, jax.Array]:
-        """Deterministic policy (or the prior alone) on the seed's fixed evaluation episodes. `zero_residual`
-        may be traced: one compiled program then evaluates both."""
-        return self._evaluate(state, zero_residual, observe=False)
-
-    def evaluate_and_observe(self, state: TrainState, zero_residual: bool | jax.Array = False):
-        """`evaluate`, and the observation statistics of its episodes (up to each one's end): a fresh
-        normaliser state, for `with_prior_statistics`. The run's one evaluation program is this."""
-        metrics, (obs, weights) = self._evaluate(state, zero_residual, observe=True)
-        # Sharding: gathered (once per evaluation), the statistics are summed in the same order whatever
-        # the device count.
-        obs, weights = sharding.gather_envs((obs, weights), self.mesh)
-        fresh = running_statistics.init_state(jax.ShapeDtypeStruct((self.env.observation_size,), jnp.float32))
-        # Brax's batch Welford step from mean 0 sums x * (x - mean): for a signal far from 0 with a small
-        # spread (a quaternion's w near 1) that is mostly rounding, and one std came out 26% apart between
-        # two compiles of the same sum. Started at the batch's own mean (count 0, so it carries no weight),
-        # it sums centred products instead.
-        mean = jnp.einsum("et,etd->d", weights, obs) / jnp.sum(weights)
-        return metrics, running_statistics.update(fresh.replace(mean=mean), obs, weights=weights)
-
-    def _evaluate(self, state, zero_residual, observe: bool):
-        c = self.config
-        policy = self.make_policy((state.normalizer, state.params.policy), deterministic=True)
-        act = lambda obs: policy(obs, state.eval_key)[0]  # noqa: E731 (deterministic: the key is unused)
-        keys = jax.random.split(state.eval_key, c.eval_episodes)
-        if sharding.env_axis_divides(self.mesh, c.eval_episodes):  # else every env device runs them all
-            keys = sharding.constrain_envs(keys, self.mesh)
-        run = evaluation.evaluate_and_observe if observe else evaluation.evaluate
-        return run(self.env, act, keys, c.episode_length, zero_residual)
-
-    # ------------------------------------------------------------------ chunks and the whole run
-    def train_updates(self, state: TrainState) -> tuple[TrainState, dict[str, jax.Array]]:
-        """`updates_per_checkpoint` updates: the unit between checkpoints (a chunk runs `checkpoints_per_eval`
-        of them, then its evaluation). Compiled apart from `evaluate_and_observe`, so one evaluation program
-        serves the prior's row and every chunk: the physics is compiled into two programs (the unroll, the
-        evaluation) rather than three."""
-        length = self.config.updates_per_checkpoint
-        state, metrics = jax.lax.scan(lambda s, _: self.update(s), state, None, length=length)
-        # Which update of the part first had a non-finite loss (-1: none), for the host to name it.
-        bad = ~jnp.isfinite(metrics["total_loss"])
-        first_bad = jnp.where(jnp.any(bad), jnp.argmax(bad), -1)
-        episodes = metrics.pop("episodes").sum()
-        successes = metrics.pop("episode_successes").sum()
-        out = {k: v.mean() for k, v in metrics.items()}
-        out["train_success"] = successes / jnp.maximum(episodes, 1.0)
-        out["env_steps"] = state.env_steps
-        out["first_nonfinite_update"] = first_bad
-        return state, out
