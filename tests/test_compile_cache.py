@@ -92,9 +92,17 @@ def test_a_second_launch_loads_the_programs_the_first_wrote(cold_run, tmp_path):
     second = train_py(
         TINY + ["--out", str(tmp_path / "again")], without_cache_variable(XDG_CACHE_HOME=str(cache.parents[1]))
     )
-    # Every program the first launch wrote is loaded, none compiled again: the cache is as it was.
-    assert second["compile_cache"] == {"on": True, "dir": str(cache), "hits": len(written), "writes": 0}
-    assert entries(cache) == written
+    # Every program the first launch wrote is loaded, none of them compiled again. A program that compiled
+    # just under the cache's 0.2 s floor the first time may cross it on a loaded machine and be written now:
+    # only such new entries are writes.
+    now = entries(cache)
+    assert second["compile_cache"] == {
+        "on": True,
+        "dir": str(cache),
+        "hits": len(written),
+        "writes": len(now) - len(written),
+    }
+    assert {name: now.get(name) for name in written} == written  # those entries untouched
     assert second["success_rate"] == first["success_rate"]  # the same program, the same numbers
 
 
