@@ -248,7 +248,7 @@ def _train_ours(config: TrainConfig, env) -> dict:
     t0 = time.perf_counter()
     trainer = Trainer(config, dataclasses.replace(build(config), env=env))
     programs = trainer.compile()
-    updates, evaluate, ppo = trainer.updates, trainer.evaluate, trainer.ppo
+    updates, evaluate, ppo = trainer.updates, trainer.evaluate, trainer.learner
     state = jax.block_until_ready(trainer.start()[0])
     flags = trainer.with_residual
     compile_s = time.perf_counter() - t0  # the programs compiled, init and the prior's evaluation run

@@ -22,6 +22,8 @@ BASES = {
     "cartesian_velocity": ("none", "linear", "dmp", "msvf", "mlp"),
     "joint_delta": ("none",),
 }
+Algo = Literal["ppo", "sac"]
+ALGOS: tuple[str, ...] = ("ppo", "sac")
 # Every base's name ("": the task's own); which of them a task takes is its action kind's, above.
 Base = Literal["", "none", "linear", "dmp", "msvf", "mlp"]
 NormalizerStart = Literal["prior", "empty"]
@@ -38,6 +40,9 @@ COUNT_LIMITS = {
     "num_evals": 10_000,
     "checkpoints_per_eval": 10_000,
     "num_minibatches": 1 << 20,
+    "batch_size": 1 << 20,
+    "grad_updates_per_step": 1000,
+    "replay_size": 1 << 28,
     "num_updates_per_batch": 1000,
 }
 MAX_ENVS_PER_RUN = 1 << 22  # num_envs x seeds
@@ -125,7 +130,10 @@ class TrainConfig:
     """Keep compiled programs in JAX's persistent compilation cache, $XDG_CACHE_HOME/rlfd/jax or
     ~/.cache/rlfd/jax (JAX_COMPILATION_CACHE_DIR, where set, names another): a later launch of the same
     config, any seed, loads them instead of compiling. --no-compile-cache: no cache read or written."""
-    # PPO (Brax's names).
+    algo: Algo = "ppo"
+    """The learner: ppo (on-policy, Brax's PPO loss) or sac (off-policy, Brax's SAC losses, a replay buffer
+    on the device). Both train the residual on the same base and the same envs."""
+    # PPO (Brax's names); unroll_length, learning_rate, discounting, reward_scaling serve SAC too.
     unroll_length: int = 20
     """Env steps each env runs per update (the rollout length GAE sees)."""
     num_minibatches: int = 8
@@ -147,6 +155,16 @@ class TrainConfig:
     reward_scaling: float = 0.0
     """Multiplies the rewards PPO learns from (0: the task's own, 0.01 for box_insertion_2d,
     cube_insertion_3d and lrot, whose per-step rewards are -20 to -90; 1 otherwise)."""
+    # SAC (Brax's names).
+    batch_size: int = 256
+    """SAC: transitions per gradient step, drawn uniformly from the replay buffer."""
+    grad_updates_per_step: int = 1
+    """SAC: gradient steps per env step of the num_envs envs (each adds num_envs transitions)."""
+    replay_size: int = 262_144
+    """SAC: transitions each seed's replay buffer keeps on the device (rounded up to a multiple of
+    num_envs); the oldest are overwritten."""
+    tau: float = 0.005
+    """SAC: the target critics move this fraction towards the critics after each gradient step."""
     init_noise_std: float = 0.5
     """The policy's initial action noise std (Gaussian, learnable; the composition clips the action)."""
     policy_hidden: tuple[int, ...] = (256, 256)
@@ -382,6 +400,13 @@ def validate(c: TrainConfig) -> None:
         )
     if c.strategy not in STRATEGIES:
         raise ConfigError(f"--strategy {c.strategy!r} is not valid; valid: {', '.join(STRATEGIES)}")
+    if c.algo not in ALGOS:
+        raise ConfigError(f"--algo {c.algo!r} is not valid; valid: {', '.join(ALGOS)}")
+    if c.algo == "sac" and (c.strategy == "refined" or discrete_actions(c)):
+        what = "--strategy refined (PPO fine-tunes the cloned MLP)" if c.strategy == "refined" else "discrete actions"
+        raise ConfigError(f"--algo sac with {what}: SAC trains a continuous residual; use --algo ppo")
+    if not 0.0 < c.tau <= 1.0:
+        raise ConfigError(f"--tau {c.tau} must be in (0, 1]")
     if (c.strategy == "refined") != (c.base == "mlp"):
         raise ConfigError(
             f"--strategy {c.strategy} with --base {c.base}: refined RL fine-tunes the behaviour-cloned "
@@ -417,6 +442,9 @@ def validate(c: TrainConfig) -> None:
         "eval_episodes",
         "num_evals",
         "checkpoints_per_eval",
+        "batch_size",
+        "grad_updates_per_step",
+        "replay_size",
         "unroll_length",
         "num_minibatches",
         "num_updates_per_batch",

@@ -29,7 +29,6 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 from brax.training.acme import running_statistics
-from brax.training.agents.ppo import networks as ppo_networks
 
 import envs
 from rlfd.config import (
@@ -37,7 +36,6 @@ from rlfd.config import (
     EvalConfig,
     ResolvedConfig,
     TrainConfig,
-    discrete_actions,
     import_modules,
     resolve,
     validate,
@@ -277,7 +275,7 @@ def load_checkpoint_policy(
         checkpointer.close()
         raise PolicyError(f"--chunk {chunk}: {run} keeps the checkpoints after chunks {chunks} (-1: the newest)")
     trainer = Trainer(resolve(dataclasses.replace(saved, resume="", out=str(run))))
-    like = jax.eval_shape(over_seeds(trainer.ppo.init, len(seeds), sharding.SEED_AXIS), trainer.keys)
+    like = jax.eval_shape(over_seeds(trainer.learner.init, len(seeds), sharding.SEED_AXIS), trainer.keys)
     state, _ = checkpointer.restore(like, step)
     checkpointer.close()
     j = seeds.index(seed)
@@ -299,16 +297,17 @@ def load_checkpoint_policy(
 
 
 def _networks(config, observation_size: int, action_size: int):
-    from rlfd.agents.networks import make_networks
+    """(networks, make_policy) of the learner the run used (rlfd.agents.policy_networks)."""
+    from rlfd.agents import policy_networks
 
-    return make_networks(config, observation_size, action_size, discrete_actions(config))
+    return policy_networks(config, observation_size, action_size)
 
 
 def _inference(networks, normalizer, policy_params):
-    """The jitted deterministic policy of `networks` at these parameters."""
+    """The jitted deterministic policy of `networks` ((networks, make_policy)) at these parameters."""
     normalizer = jax.tree.map(jnp.asarray, normalizer)
     policy_params = jax.tree.map(jnp.asarray, policy_params)
-    inference = ppo_networks.make_inference_fn(networks)((normalizer, policy_params), deterministic=True)
+    inference = networks[1]((normalizer, policy_params), deterministic=True)
     key = jax.random.PRNGKey(0)  # unused by the deterministic policy
     return jax.jit(lambda obs: inference(obs, key)[0])
 
@@ -319,7 +318,7 @@ def _deterministic_act(config, observation_size: int, action_size: int, params_p
     empty_normalizer = running_statistics.init_state(jax.ShapeDtypeStruct((observation_size,), jnp.float32))
     template = {
         "normalizer": flax.serialization.to_state_dict(empty_normalizer),
-        "policy": networks.policy_network.init(jax.random.PRNGKey(0)),
+        "policy": networks[0].policy_network.init(jax.random.PRNGKey(0)),
     }
     params = _restore(params_path, template, "parameter")
     _require_finite(params, params_path)

@@ -62,7 +62,7 @@ def program_compiler_options(backend: str, fast_compile: bool) -> dict[str, dict
 
 
 def compile_programs(
-    ppo, n_seeds: int, mesh, keys, threads: bool | None = None, compiler_options: dict[str, dict] | None = None
+    learner, n_seeds: int, mesh, keys, threads: bool | None = None, compiler_options: dict[str, dict] | None = None
 ) -> dict:
     """A run's three programs for `n_seeds` seeds on `mesh`, compiled ahead of time: `init` (keys ->
     state; no physics but the envs' reset), `train_updates` (a chunk's part of updates) and `evaluate` ((state,
@@ -79,26 +79,26 @@ def compile_programs(
     if threads is None:
         threads = jax.default_backend() != "cpu"
     if compiler_options is None:
-        compiler_options = program_compiler_options(jax.default_backend(), ppo.config.fast_compile)
+        compiler_options = program_compiler_options(jax.default_backend(), learner.config.fast_compile)
     unknown = sorted(set(compiler_options) - set(PROGRAMS))
     if unknown:
         raise ValueError(f"compiler_options for {unknown}: no such program; valid: {list(PROGRAMS)}")
     axis = sharding.SEED_AXIS
     t0 = time.perf_counter()
     # One function object for the shape and the compile: jit's tracing cache then traces init once.
-    init_fn = over_seeds(ppo.init, n_seeds, axis)
+    init_fn = over_seeds(learner.init, n_seeds, axis)
     state_shape = jax.eval_shape(init_fn, keys)
     state_sharding = sharding.train_state_shardings(state_shape, mesh)
     replicated = sharding.replicated(mesh)
     flag_sharding = sharding.seed_sharding(mesh)
     lowerings = {  # the longest compile first
         "train_updates": lambda: jax.jit(
-            over_seeds(ppo.train_updates, n_seeds, axis),
+            over_seeds(learner.train_updates, n_seeds, axis),
             in_shardings=(state_sharding,),
             out_shardings=(state_sharding, replicated),
         ).lower(state_shape),
         "evaluate": lambda: jax.jit(
-            over_seeds(lambda s_z: ppo.evaluate_and_observe(*s_z), n_seeds, axis),
+            over_seeds(lambda s_z: learner.evaluate_and_observe(*s_z), n_seeds, axis),
             in_shardings=((state_sharding, flag_sharding),),
             out_shardings=(replicated, state_sharding.normalizer),
         ).lower((state_shape, jax.ShapeDtypeStruct((n_seeds,), jnp.bool_))),
@@ -149,7 +149,7 @@ class Trainer:
     """
 
     def __init__(self, config: ResolvedConfig, experiment=None):
-        from rlfd.agents.ppo import PPO
+        from rlfd.agents import make_learner
         from rlfd.experiment import build
 
         require_resolved(config)
@@ -160,7 +160,7 @@ class Trainer:
         # The state lives on a ('seed', 'env') mesh of the run's devices (rlfd/sharding.py): env states split
         # over both axes, the rest over seeds; metrics come back replicated so every process can read them.
         self.mesh = sharding.make_mesh(sharding.num_devices(config), len(self.seeds))
-        self.ppo = PPO(config, self.env, self.mesh, self.experiment.initial_policy)
+        self.learner = make_learner(config, self.env, self.mesh, self.experiment.initial_policy)
         self.keys = sharding.put(
             np.stack([np.asarray(jax.random.PRNGKey(s)) for s in self.seeds]), sharding.seed_sharding(self.mesh)
         )
@@ -168,7 +168,7 @@ class Trainer:
 
     def compile(self) -> dict:
         """Compiles init, train_updates and evaluate (compile_programs); returns their record."""
-        self.programs = compile_programs(self.ppo, len(self.seeds), self.mesh, self.keys)
+        self.programs = compile_programs(self.learner, len(self.seeds), self.mesh, self.keys)
         n, flags = len(self.seeds), self.programs["flag_sharding"]
         self.init, self.updates, self.evaluate = (self.programs[k] for k in ("init", "train_updates", "evaluate"))
         # The base's row: refined RL's "base" is the cloned MLP, evaluated as the policy it starts as.
@@ -181,7 +181,7 @@ class Trainer:
         (whose observations seed the normaliser unless normalizer_start is empty)."""
         state = self.init(self.keys)
         base, statistics = self.evaluate((state, self.base_only))
-        return self.ppo.with_prior_statistics(state, statistics), base
+        return self.learner.with_prior_statistics(state, statistics), base
 
     def part(self, state):
         """`updates_per_checkpoint` updates: (state, metrics), both left on the device."""
@@ -237,7 +237,8 @@ def _stop_if_nonfinite(config, seeds, chunk: int, parts: list, checkpointer, bar
     update = done + (int(first_bad[first_bad >= 0].min()) if bad else 0) + 1
     kept = checkpointer.latest_step()
     raise FloatingPointError(
-        f"the PPO loss became NaN/Inf at update {update} of {config.num_evals * config.updates_per_eval} "
+        f"the {config.algo.upper()} loss became NaN/Inf at update {update} of "
+        f"{config.num_evals * config.updates_per_eval} "
         f"(chunk {chunk}, seeds {bad}); training stopped, nothing of that chunk was saved; "
         + (
             f"the last good checkpoint ({_checkpoint_name(kept, config.checkpoints_per_eval)}) is kept in "
@@ -268,7 +269,7 @@ def train(config: ResolvedConfig, progress: bool = True, resume: bool = False) -
 
     Raises:
       ConfigError: `config.out` is not writable, is held by another process, or holds a run (not resuming).
-      FloatingPointError: the PPO loss became NaN/Inf (nothing of that chunk is saved).
+      FloatingPointError: the loss became NaN/Inf (nothing of that chunk is saved).
       rlfd.run_dir.Interrupted: SIGTERM or SIGINT arrived; the run stopped after the chunk in flight, whose
         checkpoint is kept.
     """

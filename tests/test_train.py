@@ -88,8 +88,7 @@ def test_reported_numbers_agree_with_each_other_and_the_metrics(tiny_run):
         (["--env", "lrot", "--base", "mlp"], "use --strategy refined together with --base mlp"),
         (
             ["--env", "lrot", "--base", "pid"],
-            "--base 'pid' is not a base policy for lrot (cartesian_velocity actions); "
-            "valid: none, linear, dmp, msvf, mlp",
+            "invalid choice 'pid' for argument '--base'. Expected one of ('', 'none', 'linear', 'dmp', 'msvf', 'mlp')",
         ),
         (
             ["--base", "msvf"],
@@ -99,6 +98,13 @@ def test_reported_numbers_agree_with_each_other_and_the_metrics(tiny_run):
             ["--env", "lrot", "--strategy", "stacked"],
             "invalid choice 'stacked' for argument '--strategy'. Expected one of ('additive', 'combined', 'refined')",
         ),
+        (["--algo", "dqn"], "invalid choice 'dqn' for argument '--algo'. Expected one of ('ppo', 'sac')"),
+        (
+            ["--algo", "sac", "--env", "box_insertion_2d", "--base", "mlp", "--strategy", "refined"],
+            "--algo sac with --strategy refined (PPO fine-tunes the cloned MLP): SAC trains a continuous residual",
+        ),
+        (["--algo", "sac", "--tau", "0"], "--tau 0.0 must be in (0, 1]"),
+        (["--algo", "sac", "--replay-size", "0"], "--replay-size 0 must be a positive integer"),
         (["--env", "lrot", "--env-config", "horizon"], "--env-config 'horizon': write NAME=VALUE"),
         (
             ["--env-config", "physics=gpu", "--out", "/tmp/rlfd-test-bad-physics"],

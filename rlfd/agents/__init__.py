@@ -1,2 +1,37 @@
 """Learners: each builds its networks and losses from Brax's parts and exposes init / train_updates /
-evaluate as pure functions of a train state, so `rlfd.training` compiles and runs any of them alike."""
+evaluate as pure functions of a train state (rlfd.agents.learner), so `rlfd.training` compiles and runs
+any of them alike."""
+
+from __future__ import annotations
+
+from typing import Any
+
+
+def make_learner(config, env, mesh=None, initial_policy=None) -> Any:
+    """The learner `config.algo` names (ppo: rlfd.agents.ppo.PPO, sac: rlfd.agents.sac.SAC) on `env`."""
+    if config.algo == "sac":
+        from rlfd.agents.sac import SAC
+
+        return SAC(config, env, mesh, initial_policy)
+    from rlfd.agents.ppo import PPO
+
+    return PPO(config, env, mesh, initial_policy)
+
+
+def policy_networks(config, observation_size: int, action_size: int) -> tuple[Any, Any]:
+    """(networks, make_policy) of the policy `config.algo` trains: what an exported policy is rebuilt from."""
+    from rlfd.config import discrete_actions
+
+    if config.algo == "sac":
+        from brax.training.agents.sac import networks as sac_networks
+
+        from rlfd.agents.networks import make_sac_networks
+
+        networks = make_sac_networks(config, observation_size, action_size)
+        return networks, sac_networks.make_inference_fn(networks)
+    from brax.training.agents.ppo import networks as ppo_networks
+
+    from rlfd.agents.networks import make_networks
+
+    networks = make_networks(config, observation_size, action_size, discrete_actions(config))
+    return networks, ppo_networks.make_inference_fn(networks)

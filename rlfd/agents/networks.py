@@ -1,4 +1,4 @@
-"""Brax's PPO policy and value networks for a residual (also rebuilt by rlfd.policy.load_policy)."""
+"""Brax's PPO and SAC networks for a residual (also rebuilt by rlfd.policy.load_policy)."""
 
 from __future__ import annotations
 
@@ -6,9 +6,12 @@ import functools
 
 import flax.linen
 import jax
+import jax.numpy as jnp
+import numpy as np
 from brax.training import networks as brax_networks
 from brax.training.acme import running_statistics
 from brax.training.agents.ppo import networks as ppo_networks
+from brax.training.agents.sac import networks as sac_networks
 
 from rlfd.agents.distributions import CategoricalDistribution
 from rlfd.config import TrainConfig
@@ -69,4 +72,35 @@ def make_networks(
         noise_std_type="log",
         init_noise_std=config.init_noise_std,
         mean_kernel_init_fn=_zeros_init,  # zero residual at init: the stack reproduces the prior
+    )
+
+
+def make_sac_networks(config: TrainConfig, observation_size: int, action_size: int) -> sac_networks.SACNetworks:
+    """Brax's SAC networks for a residual: a tanh-Gaussian policy whose mean starts at exactly zero (the last
+    layer's loc half zeroed, so the deterministic residual is zero and the stack reproduces the prior) with
+    its std at `init_noise_std`, and Brax's two Q critics. Hidden layers: `policy_layers` for the policy,
+    `value_hidden` for the critics, as PPO's value network."""
+    preprocess = functools.partial(running_statistics.normalize, max_abs_value=10.0)
+    networks = sac_networks.make_sac_networks(
+        observation_size, action_size, preprocess_observations_fn=preprocess, hidden_layer_sizes=config.policy_layers
+    )
+    q_network = brax_networks.make_q_network(
+        observation_size, action_size, preprocess_observations_fn=preprocess, hidden_layer_sizes=config.value_hidden
+    )
+    policy, last = networks.policy_network, f"hidden_{len(config.policy_layers)}"
+    # Brax's tanh-Gaussian takes std = softplus(raw) + 0.001: this bias makes it init_noise_std at a zero input.
+    raw_std = float(np.log(np.expm1(max(config.init_noise_std - 1e-3, 1e-6))))
+
+    def init_policy(key):
+        params = policy.init(key)
+        layer = params["params"][last]
+        bias = np.zeros(layer["bias"].shape, np.float32)
+        bias[action_size:] = raw_std
+        start = {"kernel": jnp.zeros_like(layer["kernel"]), "bias": jnp.asarray(bias)}
+        return {**params, "params": {**params["params"], last: start}}
+
+    return sac_networks.SACNetworks(
+        policy_network=brax_networks.FeedForwardNetwork(init=init_policy, apply=policy.apply),
+        q_network=q_network,
+        parametric_action_distribution=networks.parametric_action_distribution,
     )

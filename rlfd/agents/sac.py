@@ -1,0 +1,184 @@
+"""SAC from Brax's parts (networks, the alpha / critic / actor losses, gradient updates, observation
+normaliser, actor step), with the replay buffer on the device (rlfd.agents.replay), as pure functions.
+
+`SAC(config, env)` gives `init(key) -> SACState` and `update(state)`: `unroll_length` steps of the
+`num_envs` envs, each step's transitions written to the seed's replay buffer and followed by
+`grad_updates_per_step` gradient steps on `batch_size` transitions drawn from it. The buffer is part of
+the state, so it is checkpointed with it and a resumed run draws the same batches; a seed sweep is one
+`vmap`, as for PPO. The losses and their order: docs/methods.md §11.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import flax.struct
+import jax
+import jax.numpy as jnp
+import optax
+from brax.training import acting, gradients
+from brax.training.acme import running_statistics
+from brax.training.agents.sac import losses as sac_losses
+from brax.training.agents.sac import networks as sac_networks
+from brax.training.types import Transition
+
+from rlfd import sharding
+from rlfd.agents.learner import Learner
+from rlfd.agents.networks import make_sac_networks
+from rlfd.agents.replay import ReplayState, RingBuffer
+from rlfd.config import ResolvedConfig
+
+EXTRA_FIELDS = ("truncation", "episode_end", "episode_success")
+
+
+@flax.struct.dataclass
+class SACParams:
+    policy: Any
+    q: Any
+    target_q: Any
+    log_alpha: jax.Array
+
+
+@flax.struct.dataclass
+class SACState:
+    params: SACParams
+    policy_opt: Any
+    q_opt: Any
+    alpha_opt: Any
+    normalizer: running_statistics.RunningStatisticsState
+    env_state: Any
+    replay: ReplayState
+    key: jax.Array
+    eval_key: jax.Array  # fixed: every evaluation of a seed sees the same episodes
+    env_steps: jax.Array
+
+
+def replay_capacity(config: ResolvedConfig) -> int:
+    """`replay_size` rounded up to whole env steps (a step's `num_envs` transitions are written at once)."""
+    return -(-config.replay_size // config.num_envs) * config.num_envs
+
+
+class SAC(Learner):
+    """Residual SAC on `env` (a ResidualEnv): the tanh-Gaussian policy outputs the residual only."""
+
+    def __init__(
+        self,
+        config: ResolvedConfig,
+        env: Any,
+        mesh: jax.sharding.Mesh | None = None,
+        initial_policy: tuple[Any, Any] | None = None,
+    ):
+        super().__init__(config, env, mesh, initial_policy)
+        c = config
+        self.networks = make_sac_networks(c, env.observation_size, env.action_size)
+        self.make_policy = sac_networks.make_inference_fn(self.networks)
+        alpha_loss, critic_loss, actor_loss = sac_losses.make_losses(
+            self.networks, reward_scaling=c.reward_scaling, discounting=c.discounting, action_size=env.action_size
+        )
+        self.optimizer = optax.adam(c.learning_rate)
+        self._alpha_update = gradients.gradient_update_fn(alpha_loss, self.optimizer, pmap_axis_name=None)
+        self._critic_update = gradients.gradient_update_fn(critic_loss, self.optimizer, pmap_axis_name=None)
+        self._actor_update = gradients.gradient_update_fn(actor_loss, self.optimizer, pmap_axis_name=None)
+        obs, act = jnp.zeros(env.observation_size), jnp.zeros(env.action_size)
+        example = Transition(
+            observation=obs,
+            action=act,
+            reward=jnp.zeros(()),
+            discount=jnp.zeros(()),
+            next_observation=obs,
+            extras={"state_extras": {"truncation": jnp.zeros(())}, "policy_extras": {}},
+        )
+        self.buffer = RingBuffer(replay_capacity(c), c.num_envs, example)
+
+    # ------------------------------------------------------------------ init
+    def init(self, key: jax.Array) -> SACState:
+        c = self.config
+        k_policy, k_q, k_env, k_eval, key = jax.random.split(key, 5)
+        q = self.networks.q_network.init(k_q)
+        params = SACParams(policy=self.networks.policy_network.init(k_policy), q=q, target_q=q, log_alpha=jnp.zeros(()))
+        return SACState(
+            params=params,
+            policy_opt=self.optimizer.init(params.policy),
+            q_opt=self.optimizer.init(params.q),
+            alpha_opt=self.optimizer.init(params.log_alpha),
+            normalizer=running_statistics.init_state(jax.ShapeDtypeStruct((self.env.observation_size,), jnp.float32)),
+            env_state=self.train_env.reset(jax.random.split(k_env, c.num_envs)),
+            replay=self.buffer.init(),
+            key=key,
+            eval_key=k_eval,
+            env_steps=jnp.zeros((), jnp.int32),
+        )
+
+    # ------------------------------------------------------------------ one gradient step
+    def _gradient_step(self, state: SACState, key: jax.Array) -> tuple[SACState, dict[str, jax.Array]]:
+        """Brax's order: the temperature, the critics (at the old temperature), the actor (at the new
+        critics), then the targets' Polyak step. Before the buffer holds a batch the step changes nothing."""
+        c, p = self.config, state.params
+        k_sample, k_alpha, k_critic, k_actor = jax.random.split(key, 4)
+        batch = self.buffer.sample(state.replay, k_sample, c.batch_size)
+        alpha_loss, log_alpha, alpha_opt = self._alpha_update(
+            p.log_alpha, p.policy, state.normalizer, batch, k_alpha, optimizer_state=state.alpha_opt
+        )
+        alpha = jnp.exp(p.log_alpha)
+        critic_loss, q, q_opt = self._critic_update(
+            p.q, p.policy, state.normalizer, p.target_q, alpha, batch, k_critic, optimizer_state=state.q_opt
+        )
+        actor_loss, policy, policy_opt = self._actor_update(
+            p.policy, state.normalizer, q, alpha, batch, k_actor, optimizer_state=state.policy_opt
+        )
+        target_q = jax.tree.map(lambda t, s: (1 - c.tau) * t + c.tau * s, p.target_q, q)
+        learned = (
+            SACParams(policy=policy, q=q, target_q=target_q, log_alpha=log_alpha),
+            policy_opt,
+            q_opt,
+            alpha_opt,
+        )
+        ready = state.replay.count >= c.batch_size
+        kept = (p, state.policy_opt, state.q_opt, state.alpha_opt)
+        params, policy_opt, q_opt, alpha_opt = jax.tree.map(lambda n, o: jnp.where(ready, n, o), learned, kept)
+        metrics = {
+            "critic_loss": critic_loss,
+            "actor_loss": actor_loss,
+            "alpha_loss": alpha_loss,
+            "alpha": alpha,
+            "total_loss": critic_loss + actor_loss + alpha_loss,
+        }
+        new = state.replace(params=params, policy_opt=policy_opt, q_opt=q_opt, alpha_opt=alpha_opt)
+        return new, metrics
+
+    # ------------------------------------------------------------------ one update
+    def update(self, state: SACState) -> tuple[SACState, dict[str, jax.Array]]:
+        c = self.config
+
+        def env_step(state: SACState, _):
+            key, k_act, k_grad = jax.random.split(state.key, 3)
+            policy = self.make_policy((state.normalizer, state.params.policy))
+            env_state, transition = acting.actor_step(
+                self.train_env, state.env_state, policy, k_act, extra_fields=EXTRA_FIELDS
+            )
+            env_state = sharding.constrain_envs(env_state, self.mesh)
+            extras = transition.extras["state_extras"]
+            stored = transition._replace(
+                extras={"state_extras": {"truncation": extras["truncation"]}, "policy_extras": {}}
+            )
+            state = state.replace(
+                env_state=env_state,
+                normalizer=running_statistics.update(state.normalizer, transition.observation),
+                replay=self.buffer.insert(state.replay, stored),
+                key=key,
+            )
+            keys = jax.random.split(k_grad, c.grad_updates_per_step)
+            state, losses = jax.lax.scan(self._gradient_step, state, keys)
+            metrics = {k: jnp.mean(v) for k, v in losses.items()}
+            metrics.update(
+                episodes=jnp.sum(extras["episode_end"]),
+                episode_successes=jnp.sum(extras["episode_success"]),
+                reward=jnp.mean(transition.reward),
+            )
+            return state, metrics
+
+        state, metrics = jax.lax.scan(env_step, state, None, length=c.unroll_length)
+        sums = ("episodes", "episode_successes")
+        metrics = {k: (jnp.sum(v) if k in sums else jnp.mean(v)) for k, v in metrics.items()}
+        metrics["replay_fill"] = state.replay.count / self.buffer.capacity
+        return state.replace(env_steps=state.env_steps + c.env_steps_per_update), metrics

@@ -1,0 +1,127 @@
+"""The off-policy learner: the device replay ring, SAC learning a tiny task, the untrained residual at zero,
+seeds in one vmap, and a train.py run that resumes with its replay buffer to the uninterrupted numbers."""
+
+import json
+import shutil
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from conftest import TINY
+from point_reach import PointReach
+
+from rlfd import cli
+from rlfd.agents.replay import RingBuffer
+from rlfd.agents.sac import SAC
+from rlfd.config import TrainConfig, resolve
+
+
+def _config(updates=20, **kw):
+    base = dict(
+        algo="sac",
+        num_envs=64,
+        unroll_length=10,
+        num_timesteps=64 * 10 * updates,
+        num_evals=1,
+        episode_length=20,
+        eval_episodes=64,
+        learning_rate=1e-3,
+        policy_hidden=(32, 32),
+        value_hidden=(32, 32),
+        discounting=0.9,
+        batch_size=256,
+        grad_updates_per_step=8,
+        replay_size=64 * 10 * updates,
+    )
+    base.update(kw)
+    return resolve(TrainConfig(**base))
+
+
+def test_the_ring_keeps_the_newest_batches_in_order_and_samples_only_filled_slots():
+    ring = RingBuffer(capacity=6, batch=2, example={"x": jnp.zeros(()), "v": jnp.zeros(3, jnp.int32)})
+    state = ring.init()
+    state = ring.insert(state, {"x": jnp.array([1.0, 2.0]), "v": jnp.ones((2, 3), jnp.int32)})
+    assert int(state.count) == 2 and int(state.position) == 2
+    drawn = ring.sample(state, jax.random.PRNGKey(0), 1000)
+    assert set(np.asarray(drawn["x"]).tolist()) == {1.0, 2.0}  # never an empty slot
+    np.testing.assert_array_equal(drawn["v"], 1)
+    for first in (3.0, 5.0, 7.0):  # the fourth batch overwrites the first: a ring, the oldest out
+        state = ring.insert(state, {"x": jnp.array([first, first + 1]), "v": jnp.ones((2, 3), jnp.int32)})
+    assert int(state.count) == 6 and int(state.position) == 2
+    np.testing.assert_array_equal(state.data["x"], [7.0, 8.0, 3.0, 4.0, 5.0, 6.0])
+    drawn = np.asarray(ring.sample(state, jax.random.PRNGKey(1), 3000)["x"])
+    assert set(drawn.tolist()) == {3.0, 4.0, 5.0, 6.0, 7.0, 8.0}
+    counts = np.bincount(drawn.astype(int))[3:]
+    assert counts.min() > 400  # uniform over the six: 500 expected each
+    with pytest.raises(ValueError, match="multiple of the insert batch 4"):
+        RingBuffer(capacity=6, batch=4, example={"x": jnp.zeros(())})
+
+
+def test_sac_learns_a_tiny_task():
+    """From the zero residual (no success), 20 updates (12.8K env steps) reach most goals."""
+    sac = SAC(_config(), PointReach())
+    state = sac.init(jax.random.PRNGKey(0))
+    before = jax.jit(lambda s: sac.evaluate(s, zero_residual=True))(state)
+    state, metrics = jax.jit(sac.train_updates)(state)
+    after = jax.jit(sac.evaluate)(state)
+    assert float(before["success"]) < 0.1
+    assert float(after["success"]) > 0.7, after["success"]
+    assert float(after["return"]) > float(before["return"]) + 3.0
+    assert int(metrics["env_steps"]) == 64 * 10 * 20
+    assert int(state.replay.count) == sac.buffer.capacity  # the run filled its buffer
+    assert float(metrics["alpha"]) < 1.0  # the temperature is learned down from Brax's start
+
+
+def test_untrained_sac_residual_is_exactly_zero():
+    sac = SAC(_config(), PointReach())
+    state = sac.init(jax.random.PRNGKey(1))
+    policy = sac.make_policy((state.normalizer, state.params.policy), deterministic=True)
+    obs = jax.random.normal(jax.random.PRNGKey(2), (16, 4)) * 10
+    np.testing.assert_array_equal(policy(obs, jax.random.PRNGKey(3))[0], 0.0)
+    noisy = sac.make_policy((state.normalizer, state.params.policy))(obs, jax.random.PRNGKey(3))[0]
+    assert 0.2 < float(jnp.std(noisy)) < 0.6  # exploration near init_noise_std (0.5), squashed by tanh
+
+
+def test_sac_updates_are_pure_and_vmap_over_seeds():
+    """Each seed's buffer, critics and temperature are its own: a sweep in one vmap gives each seed's run."""
+    sac = SAC(_config(updates=2, grad_updates_per_step=2), PointReach())
+    updates = jax.jit(sac.train_updates)
+    s0, s1 = sac.init(jax.random.PRNGKey(0)), sac.init(jax.random.PRNGKey(1))
+    _, m0 = updates(s0)
+    _, m0_again = updates(s0)
+    _, m1 = updates(s1)
+    both = jax.tree.map(lambda a, b: jnp.stack([a, b]), s0, s1)
+    _, mv = jax.jit(jax.vmap(sac.train_updates))(both)
+    for k in m0:
+        np.testing.assert_array_equal(m0[k], m0_again[k])
+        np.testing.assert_allclose(mv[k][0], m0[k], rtol=1e-4, atol=1e-5, err_msg=k)
+        np.testing.assert_allclose(mv[k][1], m1[k], rtol=1e-4, atol=1e-5, err_msg=k)
+
+
+def _rows(path):
+    return [
+        {k: v for k, v in json.loads(line).items() if k != "wall_time_s"}
+        for line in (path / "metrics.jsonl").read_text().splitlines()
+    ]
+
+
+def test_a_sac_run_resumes_with_its_replay_buffer_to_the_uninterrupted_numbers(tmp_path):
+    """train.py --algo sac on peg (the DMP prior): the checkpoint holds the replay buffer, so a run resumed
+    from a checkpoint inside a chunk draws the same batches and ends on the same numbers; its exported
+    policy then evaluates."""
+    whole = tmp_path / "whole"
+    args = [*TINY, "--algo", "sac", "--batch-size", "64", "--replay-size", "320", "--checkpoints-per-eval", "2"]
+    assert cli.main([*args, "--seeds", "2", "--out", str(whole)]) == 0
+    done = json.loads((whole / "results.json").read_text())
+    assert done["config"]["algo"] == "sac" and done["env_steps"] == 960
+    rows = _rows(whole)
+    assert all(np.isfinite(r["critic_loss"]) for r in rows) and rows[-1]["replay_fill"] == 1.0
+    cut = tmp_path / "cut"
+    shutil.copytree(whole, cut)
+    shutil.rmtree(cut / "checkpoints" / "6")  # as if stopped after part 1 of chunk 3
+    (cut / "results.json").unlink()
+    assert cli.main(["--resume", str(cut)]) == 0
+    assert _rows(cut) == rows  # bitwise: the buffer came back with the state
+    assert json.loads((cut / "results.json").read_text())["success_rate"] == done["success_rate"]
+    assert cli.main(["eval", "--checkpoint", str(whole), "--episodes", "4"]) == 0
