@@ -88,6 +88,11 @@ def _lookup(name: str):
     return _REGISTRY[name]
 
 
+def task_class(name: str) -> type:
+    """The class registered as task `name`."""
+    return _lookup(name)[0]
+
+
 def default_config(name: str) -> Any:
     return _lookup(name)[1]()
 

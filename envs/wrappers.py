@@ -14,6 +14,7 @@ import jax
 import jax.numpy as jnp
 
 from envs.base import State
+from envs.goal_task import GoalTask
 
 
 @runtime_checkable
@@ -37,7 +38,8 @@ def _select(pred: jax.Array, on_true: Any, on_false: Any) -> Any:
 @dataclasses.dataclass(frozen=True)
 class AutoResetEnv:
     """Ends an episode after `episode_length` steps (truncation) or on the env's own `done`,
-    and resets it in place. `info` gains `steps`, `truncation`, `episode_end`, `episode_success`.
+    and resets it in place. `info` gains `steps`, `truncation`, `episode_end`, `episode_success` (and on a
+    goal-conditioned task `achieved_goal`, the step's ψ(s'), envs.goal_task).
     `fixed_starts`: every reset of an env replays its first episode start (its first key, kept in
     `info["start_key"]`), as Brax's AutoResetWrapper does; otherwise each reset draws a fresh episode."""
 
@@ -57,10 +59,17 @@ class AutoResetEnv:
     def _two_phase(self) -> bool:
         return isinstance(self.env, TwoPhaseEnv)
 
+    @property
+    def _goal_task(self) -> Any:
+        task = getattr(self.env, "unwrapped", self.env)
+        return task if isinstance(task, GoalTask) else None
+
     def _reset(self, rng: jax.Array, observed: bool) -> State:
         state = self.env.reset(rng) if observed else self.env.reset_unobserved(rng)
         zero = jnp.zeros(())
         info = {**state.info, "steps": zero, "truncation": zero, "episode_end": zero, "episode_success": zero}
+        if self._goal_task is not None:
+            info["achieved_goal"] = self._goal_task.achieved_goal(state)
         if self.fixed_starts:
             info["start_key"] = rng
         return state.replace(info=info)
@@ -87,6 +96,8 @@ class AutoResetEnv:
             "episode_end": done,
             "episode_success": done * nstate.metrics["success"],
         }
+        if self._goal_task is not None:  # the step's own ψ(s'), not the fresh episode's
+            info["achieved_goal"] = self._goal_task.achieved_goal(nstate)
         # Reward, done and metrics describe the transition just taken; obs and data the next episode's start.
         out = nstate.replace(
             data=_select(done > 0, fresh.data, nstate.data),

@@ -23,6 +23,7 @@ BASES = {
     "joint_delta": ("none",),
 }
 Algo = Literal["ppo", "sac"]
+Relabel = Literal["none", "final", "future", "hindrl"]
 ALGOS: tuple[str, ...] = ("ppo", "sac")
 # Every base's name ("": the task's own); which of them a task takes is its action kind's, above.
 Base = Literal["", "none", "linear", "dmp", "msvf", "mlp"]
@@ -165,6 +166,11 @@ class TrainConfig:
     num_envs); the oldest are overwritten."""
     tau: float = 0.005
     """SAC: the target critics move this fraction towards the critics after each gradient step."""
+    relabel: Relabel = "none"
+    """SAC on a goal-conditioned task: the replayed transitions' new goals. none; final (the episode's last
+    state); future (a later state of the same episode, HER); hindrl (a state of the demonstrations)."""
+    relabel_ratio: float = 0.8
+    """SAC: the share of each batch given a new goal (HER's 4 future goals per transition: 0.8)."""
     init_noise_std: float = 0.5
     """The policy's initial action noise std (Gaussian, learnable; the composition clips the action)."""
     policy_hidden: tuple[int, ...] = (256, 256)
@@ -407,6 +413,17 @@ def validate(c: TrainConfig) -> None:
         raise ConfigError(f"--algo sac with {what}: SAC trains a continuous residual; use --algo ppo")
     if not 0.0 < c.tau <= 1.0:
         raise ConfigError(f"--tau {c.tau} must be in (0, 1]")
+    if not 0.0 <= c.relabel_ratio <= 1.0:
+        raise ConfigError(f"--relabel-ratio {c.relabel_ratio} must be in [0, 1]")
+    if c.relabel != "none":
+        from envs.goal_task import GoalTask
+
+        if c.algo != "sac":
+            raise ConfigError(f"--relabel {c.relabel} relabels replayed transitions: use it with --algo sac")
+        if not issubclass(envs.task_class(c.env), GoalTask):
+            raise ConfigError(
+                f"--relabel {c.relabel}: {c.env} is not goal-conditioned (envs.goal_task.GoalTask); use --relabel none"
+            )
     if (c.strategy == "refined") != (c.base == "mlp"):
         raise ConfigError(
             f"--strategy {c.strategy} with --base {c.base}: refined RL fine-tunes the behaviour-cloned "

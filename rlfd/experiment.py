@@ -38,6 +38,8 @@ class Experiment:
     # The fitted MSVF (rlfd.msvf.MSVFPolicy) of an msvf base: exported with the policy, so a loaded policy
     # runs on the very field it was trained on instead of a refit.
     base_params: Any = None
+    # hindrl relabelling: ψ of the demonstrations' states [M, goal_size] (envs.goal_task), its goals.
+    demo_goals: Any = None
 
 
 def make_task(config: ResolvedConfig):
@@ -61,10 +63,16 @@ def build(config: ResolvedConfig, msvf_policy: Any = None) -> Experiment:
     env = make_task(config)
     kind = envs.action_kind(config.env)
     if kind == "target_pose":
-        return _build_pose(config, env)
-    if kind == "cartesian_velocity":
-        return _build_velocity(config, env, msvf_policy)
-    return Experiment(env, {"base": "none", "strategy": "direct"}, None, has_base=False)
+        experiment = _build_pose(config, env)
+    elif kind == "cartesian_velocity":
+        experiment = _build_velocity(config, env, msvf_policy)
+    else:
+        experiment = Experiment(env, {"base": "none", "strategy": "direct"}, None, has_base=False)
+    if config.relabel != "hindrl":
+        return experiment
+    goals = np.asarray(env.demonstration_goals(jax.random.PRNGKey(DEMO_KEY), config.num_demos), np.float32)
+    record = {**experiment.prior_record, "demo_goal_states": int(goals.shape[0]), "num_demos": config.num_demos}
+    return dataclasses.replace(experiment, demo_goals=goals, prior_record=record)
 
 
 def _build_pose(config: ResolvedConfig, env) -> Experiment:

@@ -160,7 +160,9 @@ class Trainer:
         # The state lives on a ('seed', 'env') mesh of the run's devices (rlfd/sharding.py): env states split
         # over both axes, the rest over seeds; metrics come back replicated so every process can read them.
         self.mesh = sharding.make_mesh(sharding.num_devices(config), len(self.seeds))
-        self.learner = make_learner(config, self.env, self.mesh, self.experiment.initial_policy)
+        self.learner = make_learner(
+            config, self.env, self.mesh, self.experiment.initial_policy, self.experiment.demo_goals
+        )
         self.keys = sharding.put(
             np.stack([np.asarray(jax.random.PRNGKey(s)) for s in self.seeds]), sharding.seed_sharding(self.mesh)
         )

@@ -38,24 +38,31 @@ def _config(updates=20, **kw):
     return resolve(TrainConfig(**base))
 
 
-def test_the_ring_keeps_the_newest_batches_in_order_and_samples_only_filled_slots():
-    ring = RingBuffer(capacity=6, batch=2, example={"x": jnp.zeros(()), "v": jnp.zeros(3, jnp.int32)})
+def test_the_ring_keeps_the_newest_rows_in_order_and_samples_only_filled_slots():
+    """Rows of 2 steps, inserted 2 rows at a time into 6: the fourth insert overwrites the first."""
+    ring = RingBuffer(capacity=6, rows=2, steps=2, example={"x": jnp.zeros(()), "v": jnp.zeros(3, jnp.int32)})
     state = ring.init()
-    state = ring.insert(state, {"x": jnp.array([1.0, 2.0]), "v": jnp.ones((2, 3), jnp.int32)})
+
+    def rows(first):  # row r holds 10 r + step
+        x = jnp.array([[10 * first, 10 * first + 1], [10 * first + 10, 10 * first + 11]], jnp.float32)
+        return {"x": x, "v": jnp.ones((2, 2, 3), jnp.int32)}
+
+    state = ring.insert(state, rows(1))
     assert int(state.count) == 2 and int(state.position) == 2
     drawn = ring.sample(state, jax.random.PRNGKey(0), 1000)
-    assert set(np.asarray(drawn["x"]).tolist()) == {1.0, 2.0}  # never an empty slot
+    assert set(np.asarray(drawn["x"]).tolist()) == {10.0, 11.0, 20.0, 21.0}  # never an empty slot
     np.testing.assert_array_equal(drawn["v"], 1)
-    for first in (3.0, 5.0, 7.0):  # the fourth batch overwrites the first: a ring, the oldest out
-        state = ring.insert(state, {"x": jnp.array([first, first + 1]), "v": jnp.ones((2, 3), jnp.int32)})
+    for first in (3, 5, 7):
+        state = ring.insert(state, rows(first))
     assert int(state.count) == 6 and int(state.position) == 2
-    np.testing.assert_array_equal(state.data["x"], [7.0, 8.0, 3.0, 4.0, 5.0, 6.0])
-    drawn = np.asarray(ring.sample(state, jax.random.PRNGKey(1), 3000)["x"])
-    assert set(drawn.tolist()) == {3.0, 4.0, 5.0, 6.0, 7.0, 8.0}
-    counts = np.bincount(drawn.astype(int))[3:]
-    assert counts.min() > 400  # uniform over the six: 500 expected each
-    with pytest.raises(ValueError, match="multiple of the insert batch 4"):
-        RingBuffer(capacity=6, batch=4, example={"x": jnp.zeros(())})
+    np.testing.assert_array_equal(state.data["x"][:, 0], [70, 80, 30, 40, 50, 60])  # a ring, the oldest out
+    drawn = np.asarray(ring.sample(state, jax.random.PRNGKey(1), 6000)["x"])
+    kept = {10.0 * r + t for r in (3, 4, 5, 6, 7, 8) for t in (0, 1)}
+    assert set(drawn.tolist()) == kept
+    counts = np.unique(drawn, return_counts=True)[1]
+    assert counts.min() > 400  # uniform over the 12 stored transitions: 500 expected each
+    with pytest.raises(ValueError, match="multiple of the insert's 4 rows"):
+        RingBuffer(capacity=6, rows=4, steps=2, example={"x": jnp.zeros(())})
 
 
 def test_sac_learns_a_tiny_task():
@@ -69,7 +76,7 @@ def test_sac_learns_a_tiny_task():
     assert float(after["success"]) > 0.7, after["success"]
     assert float(after["return"]) > float(before["return"]) + 3.0
     assert int(metrics["env_steps"]) == 64 * 10 * 20
-    assert int(state.replay.count) == sac.buffer.capacity  # the run filled its buffer
+    assert int(state.replay.count) == sac.buffer.capacity  # the run filled its ring
     assert float(metrics["alpha"]) < 1.0  # the temperature is learned down from Brax's start
 
 

@@ -2,8 +2,9 @@
 normaliser, actor step), with the replay buffer on the device (rlfd.agents.replay), as pure functions.
 
 `SAC(config, env)` gives `init(key) -> SACState` and `update(state)`: `unroll_length` steps of the
-`num_envs` envs, each step's transitions written to the seed's replay buffer and followed by
-`grad_updates_per_step` gradient steps on `batch_size` transitions drawn from it. The buffer is part of
+`num_envs` envs, written to the seed's replay ring as one row per env, then `unroll_length x
+grad_updates_per_step` gradient steps on `batch_size` transitions drawn from it (relabelled with other
+goals on a goal-conditioned task, rlfd.agents.relabel). The buffer is part of
 the state, so it is checkpointed with it and a resumed run draws the same batches; a seed sweep is one
 `vmap`, as for PPO. The losses and their order: docs/methods.md §11.
 """
@@ -22,9 +23,11 @@ from brax.training.agents.sac import losses as sac_losses
 from brax.training.agents.sac import networks as sac_networks
 from brax.training.types import Transition
 
+from envs.goal_task import is_goal_task
 from rlfd import sharding
 from rlfd.agents.learner import Learner
 from rlfd.agents.networks import make_sac_networks
+from rlfd.agents.relabel import Relabeller, episode_last_step
 from rlfd.agents.replay import ReplayState, RingBuffer
 from rlfd.config import ResolvedConfig
 
@@ -53,9 +56,11 @@ class SACState:
     env_steps: jax.Array
 
 
-def replay_capacity(config: ResolvedConfig) -> int:
-    """`replay_size` rounded up to whole env steps (a step's `num_envs` transitions are written at once)."""
-    return -(-config.replay_size // config.num_envs) * config.num_envs
+def replay_rows(config: ResolvedConfig) -> int:
+    """The replay ring's rows (one env's unroll each): `replay_size` transitions rounded up to whole updates
+    (an update writes `num_envs` rows of `unroll_length` steps)."""
+    per_update = config.num_envs * config.unroll_length
+    return -(-config.replay_size // per_update) * config.num_envs
 
 
 class SAC(Learner):
@@ -67,6 +72,7 @@ class SAC(Learner):
         env: Any,
         mesh: jax.sharding.Mesh | None = None,
         initial_policy: tuple[Any, Any] | None = None,
+        demo_goals: Any = None,
     ):
         super().__init__(config, env, mesh, initial_policy)
         c = config
@@ -79,6 +85,12 @@ class SAC(Learner):
         self._alpha_update = gradients.gradient_update_fn(alpha_loss, self.optimizer, pmap_axis_name=None)
         self._critic_update = gradients.gradient_update_fn(critic_loss, self.optimizer, pmap_axis_name=None)
         self._actor_update = gradients.gradient_update_fn(actor_loss, self.optimizer, pmap_axis_name=None)
+        task = getattr(env, "unwrapped", env)
+        self.goal_task = is_goal_task(env)
+        stored = {"truncation": jnp.zeros(())}
+        if self.goal_task:  # what relabelling reads: each step's ψ(s') and where its episode ends in the row
+            stored.update(achieved_goal=jnp.zeros(task.goal_size), episode_last=jnp.zeros((), jnp.int32))
+        self.stored_extras = tuple(stored)
         obs, act = jnp.zeros(env.observation_size), jnp.zeros(env.action_size)
         example = Transition(
             observation=obs,
@@ -86,9 +98,15 @@ class SAC(Learner):
             reward=jnp.zeros(()),
             discount=jnp.zeros(()),
             next_observation=obs,
-            extras={"state_extras": {"truncation": jnp.zeros(())}, "policy_extras": {}},
+            extras={"state_extras": stored, "policy_extras": {}},
         )
-        self.buffer = RingBuffer(replay_capacity(c), c.num_envs, example)
+        self.buffer = RingBuffer(replay_rows(c), c.num_envs, c.unroll_length, example)
+        if c.relabel != "none" and not self.goal_task:
+            raise ValueError(f"--relabel {c.relabel} needs a goal-conditioned task (envs.goal_task.GoalTask)")
+        goal_start = task.observation_size - task.goal_size if self.goal_task else 0
+        self.relabeller = Relabeller(
+            c.relabel, task if self.goal_task else None, goal_start, c.relabel_ratio, demo_goals
+        )
 
     # ------------------------------------------------------------------ init
     def init(self, key: jax.Array) -> SACState:
@@ -115,7 +133,7 @@ class SAC(Learner):
         critics), then the targets' Polyak step. Before the buffer holds a batch the step changes nothing."""
         c, p = self.config, state.params
         k_sample, k_alpha, k_critic, k_actor = jax.random.split(key, 4)
-        batch = self.buffer.sample(state.replay, k_sample, c.batch_size)
+        batch, relabelled = self.relabeller.sample(self.buffer, state.replay, k_sample, c.batch_size)
         alpha_loss, log_alpha, alpha_opt = self._alpha_update(
             p.log_alpha, p.policy, state.normalizer, batch, k_alpha, optimizer_state=state.alpha_opt
         )
@@ -142,43 +160,42 @@ class SAC(Learner):
             "alpha_loss": alpha_loss,
             "alpha": alpha,
             "total_loss": critic_loss + actor_loss + alpha_loss,
+            "batch_reward": jnp.mean(batch.reward),  # after relabelling: the signal the critics learn from
         }
         new = state.replace(params=params, policy_opt=policy_opt, q_opt=q_opt, alpha_opt=alpha_opt)
         return new, metrics
 
     # ------------------------------------------------------------------ one update
     def update(self, state: SACState) -> tuple[SACState, dict[str, jax.Array]]:
+        """`unroll_length` steps of every env, written to the ring as one row per env, then
+        `unroll_length x grad_updates_per_step` gradient steps (Brax's ratio of gradient to env steps)."""
         c = self.config
-
-        def env_step(state: SACState, _):
-            key, k_act, k_grad = jax.random.split(state.key, 3)
-            policy = self.make_policy((state.normalizer, state.params.policy))
-            env_state, transition = acting.actor_step(
-                self.train_env, state.env_state, policy, k_act, extra_fields=EXTRA_FIELDS
-            )
-            env_state = sharding.constrain_envs(env_state, self.mesh)
-            extras = transition.extras["state_extras"]
-            stored = transition._replace(
-                extras={"state_extras": {"truncation": extras["truncation"]}, "policy_extras": {}}
-            )
-            state = state.replace(
-                env_state=env_state,
-                normalizer=running_statistics.update(state.normalizer, transition.observation),
-                replay=self.buffer.insert(state.replay, stored),
-                key=key,
-            )
-            keys = jax.random.split(k_grad, c.grad_updates_per_step)
-            state, losses = jax.lax.scan(self._gradient_step, state, keys)
-            metrics = {k: jnp.mean(v) for k, v in losses.items()}
-            metrics.update(
-                episodes=jnp.sum(extras["episode_end"]),
-                episode_successes=jnp.sum(extras["episode_success"]),
-                reward=jnp.mean(transition.reward),
-            )
-            return state, metrics
-
-        state, metrics = jax.lax.scan(env_step, state, None, length=c.unroll_length)
-        sums = ("episodes", "episode_successes")
-        metrics = {k: (jnp.sum(v) if k in sums else jnp.mean(v)) for k, v in metrics.items()}
-        metrics["replay_fill"] = state.replay.count / self.buffer.capacity
+        key, k_unroll, k_grad = jax.random.split(state.key, 3)
+        policy = self.make_policy((state.normalizer, state.params.policy))
+        fields = EXTRA_FIELDS + (("achieved_goal",) if self.goal_task else ())
+        env_state, data = acting.generate_unroll(
+            self.train_env, state.env_state, policy, k_unroll, c.unroll_length, extra_fields=fields
+        )
+        env_state = sharding.constrain_envs(env_state, self.mesh)
+        data = jax.tree.map(lambda x: jnp.swapaxes(x, 0, 1), data)  # [T, envs] -> [envs, T]: a row per env
+        extras = data.extras["state_extras"]
+        kept = {"truncation": extras["truncation"]}
+        if self.goal_task:
+            kept.update(achieved_goal=extras["achieved_goal"], episode_last=episode_last_step(extras["episode_end"]))
+        rows = data._replace(extras={"state_extras": kept, "policy_extras": {}})
+        state = state.replace(
+            env_state=env_state,
+            normalizer=running_statistics.update(state.normalizer, data.observation),
+            replay=self.buffer.insert(state.replay, rows),
+            key=key,
+        )
+        keys = jax.random.split(k_grad, c.unroll_length * c.grad_updates_per_step)
+        state, losses = jax.lax.scan(self._gradient_step, state, keys)
+        metrics = {k: jnp.mean(v) for k, v in losses.items()}
+        metrics.update(
+            episodes=jnp.sum(extras["episode_end"]),
+            episode_successes=jnp.sum(extras["episode_success"]),
+            reward=jnp.mean(data.reward),
+            replay_fill=state.replay.count / self.buffer.capacity,
+        )
         return state.replace(env_steps=state.env_steps + c.env_steps_per_update), metrics

@@ -1,0 +1,83 @@
+"""Hindsight goal relabelling of replayed transitions, as strategies of one mechanism (docs/methods.md §12).
+
+A sampled transition (s, a, s', g) of a goal-conditioned task (envs.goal_task) gets, with probability
+`ratio`, another goal g' and the reward the task gives that step for g', r = 1[‖ψ(s') − g'‖ < ε]:
+- none: no relabelling;
+- final: g' = ψ of the last state of the transition's episode (within its stored row);
+- future: g' = ψ of a state reached at this step or later in the same episode (HER's "future");
+- hindrl: g' = ψ of a state of the demonstrations (HinDRL's task-constrained goal distribution).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+
+RELABELS = ("none", "final", "future", "hindrl")
+
+
+def episode_last_step(episode_end: jax.Array) -> jax.Array:
+    """Per step of a row [steps], the index of the last step of its episode within the row: the next step
+    (at or after it) that ends an episode, else the row's last step."""
+    steps = episode_end.shape[-1]
+
+    def back(nxt, t):
+        last = jnp.where(episode_end[..., t] > 0, t, nxt)
+        return last, last
+
+    _, last = jax.lax.scan(back, jnp.full(episode_end.shape[:-1], steps - 1), jnp.arange(steps)[::-1])
+    return jnp.moveaxis(last[::-1], 0, -1).astype(jnp.int32)
+
+
+class Relabeller:
+    """Samples a batch from a trajectory ring (rlfd.agents.replay.RingBuffer) and relabels its goals.
+
+    Args:
+      strategy: one of RELABELS.
+      task: the goal-conditioned task (goal_size, goal_reward); None with strategy none.
+      goal_start: where the goal's `goal_size` entries start in the policy's observation.
+      ratio: the share of each batch given a new goal (HER's k = 4 future goals per transition: 0.8).
+      demo_goals: ψ of the demonstrations' states [M, goal_size], for hindrl.
+
+    Raises:
+      ValueError: an unknown strategy, or hindrl without demo_goals.
+    """
+
+    def __init__(
+        self, strategy: str = "none", task: Any = None, goal_start: int = 0, ratio: float = 0.8, demo_goals=None
+    ):
+        if strategy not in RELABELS:
+            raise ValueError(f"relabel strategy {strategy!r} is not valid; valid: {', '.join(RELABELS)}")
+        if strategy == "hindrl" and demo_goals is None:
+            raise ValueError("hindrl relabelling draws its goals from the demonstrations: give demo_goals")
+        self.strategy, self.task, self.goal_start, self.ratio = strategy, task, goal_start, ratio
+        self.demo_goals = None if demo_goals is None else jnp.asarray(demo_goals, jnp.float32)
+
+    def sample(self, buffer, replay, key: jax.Array, size: int):
+        """`size` transitions, drawn uniformly from `replay`, relabelled; returns (transitions, relabelled
+        mask [size])."""
+        k_index, k_goal, k_mask = jax.random.split(key, 3)
+        row, step = buffer.sample_index(replay, k_index, size)
+        batch = buffer.at(replay, row, step)
+        if self.strategy == "none":
+            return batch, jnp.zeros(size, bool)
+        extras = batch.extras["state_extras"]
+        if self.strategy == "hindrl":
+            goal = self.demo_goals[jax.random.randint(k_goal, (size,), 0, self.demo_goals.shape[0])]
+        else:
+            last = extras["episode_last"]
+            at = last if self.strategy == "final" else jax.random.randint(k_goal, (size,), step, last + 1)
+            goal = buffer.at(replay, row, at).extras["state_extras"]["achieved_goal"]
+        relabel = jax.random.uniform(k_mask, (size,)) < self.ratio
+        a, b = self.goal_start, self.goal_start + self.task.goal_size
+        old = batch.observation[:, a:b]
+        goal = jnp.where(relabel[:, None], goal, old)
+        reward = jnp.where(relabel, self.task.goal_reward(extras["achieved_goal"], goal), batch.reward)
+        batch = batch._replace(
+            observation=batch.observation.at[:, a:b].set(goal),
+            next_observation=batch.next_observation.at[:, a:b].set(goal),
+            reward=reward,
+        )
+        return batch, relabel

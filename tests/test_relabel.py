@@ -1,0 +1,110 @@
+"""Hindsight relabelling (rlfd.agents.relabel): where an episode ends within a stored row, a relabelled
+transition's reward is the task's own for its new goal, each strategy draws its goals from where it should,
+and on a sparse goal-reaching task HER's future goals learn what SAC without relabelling does not."""
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from point_goal import PointGoal
+
+from envs.base import State
+from rlfd.agents.relabel import Relabeller, episode_last_step
+from rlfd.agents.sac import SAC
+from rlfd.config import ConfigError, TrainConfig, resolve, validate
+
+# The module's fixture (a filled ring) is built once: all its tests run on one xdist worker.
+pytestmark = pytest.mark.xdist_group("relabel")
+
+
+def _config(relabel, updates=20, **kw):
+    base = dict(
+        algo="sac",
+        num_envs=64,
+        unroll_length=10,
+        num_timesteps=64 * 10 * updates,
+        num_evals=1,
+        episode_length=20,
+        eval_episodes=128,
+        learning_rate=1e-3,
+        policy_hidden=(32, 32),
+        value_hidden=(32, 32),
+        discounting=0.9,
+        batch_size=256,
+        grad_updates_per_step=8,
+        replay_size=64 * 10 * updates,
+        relabel=relabel,
+    )
+    base.update(kw)
+    return resolve(TrainConfig(**base))
+
+
+def test_each_step_knows_the_last_step_of_its_episode_in_the_row():
+    ends = jnp.array([[0, 0, 1, 0, 0, 1, 0], [1, 0, 0, 0, 0, 0, 0]], jnp.float32)
+    np.testing.assert_array_equal(episode_last_step(ends), [[2, 2, 2, 5, 5, 5, 6], [0, 6, 6, 6, 6, 6, 6]])
+
+
+@pytest.fixture(scope="module")
+def filled():
+    """A SAC state on PointGoal after two updates of 20 steps of 64 envs: each stored row is one whole episode."""
+    env = PointGoal()
+    config = _config("future", unroll_length=20, num_timesteps=64 * 20 * 2, replay_size=64 * 20 * 2)
+    sac = SAC(dataclasses.replace(config, grad_updates_per_step=1), env)
+    state = sac.init(jax.random.PRNGKey(0))
+    state, _ = jax.jit(sac.train_updates)(state)
+    return env, sac, state
+
+
+@pytest.mark.parametrize("strategy", ["final", "future", "hindrl"])
+def test_a_relabelled_transition_gets_the_reward_the_task_gives_its_new_goal(filled, strategy):
+    env, sac, state = filled
+    demo_goals = env.demonstration_goals(jax.random.PRNGKey(5), 4)
+    relabeller = Relabeller(strategy, env, goal_start=2, ratio=0.5, demo_goals=demo_goals)
+    batch, relabelled = jax.jit(lambda r, k: relabeller.sample(sac.buffer, r, k, 512))(
+        state.replay, jax.random.PRNGKey(3)
+    )
+    relabelled = np.asarray(relabelled)
+    assert 0.4 < relabelled.mean() < 0.6
+    goal = batch.observation[:, 2:]
+    np.testing.assert_array_equal(goal, batch.next_observation[:, 2:])  # one goal for s and s'
+
+    # The task itself, stepped from s with the transition's action towards the new goal, gives that reward.
+    def replay_step(obs, action, g):
+        s = State(data={"pos": obs[:2], "goal": g}, obs=obs, reward=0.0, done=0.0, metrics={}, info={"rng": 0})
+        return env.step(s, action).reward
+
+    rewards = jax.vmap(replay_step)(batch.observation, batch.action, goal)
+    np.testing.assert_array_equal(rewards, batch.reward)
+    assert batch.reward[relabelled].sum() > 0  # some relabelled goals are reached: the reward is not all 0
+
+    # Where the goals come from: a state the same episode reached at or after the step (future), its last
+    # state (final), a demonstration's state (hindrl).
+    data = jax.device_get(state.replay.data)
+    achieved = data.extras["state_extras"]["achieved_goal"].reshape(-1, 2)
+    pool = np.asarray(demo_goals) if strategy == "hindrl" else achieved
+    new = np.asarray(goal)[relabelled]
+    assert np.all(np.min(np.linalg.norm(new[:, None] - pool[None], axis=-1), axis=1) == 0)
+    if strategy == "final":
+        last = data.extras["state_extras"]["achieved_goal"][:, -1]  # each row is one whole episode
+        assert np.all(np.min(np.linalg.norm(new[:, None] - last[None], axis=-1), axis=1) == 0)
+
+
+def test_her_future_learns_a_sparse_goal_task_that_sac_without_relabelling_does_not():
+    """20 updates (12.8K env steps, 1,600 gradient steps) each: future goals reach most goals."""
+    results = {}
+    for relabel in ("none", "future"):
+        sac = SAC(_config(relabel), PointGoal())
+        state, _ = jax.jit(sac.train_updates)(sac.init(jax.random.PRNGKey(0)))
+        results[relabel] = float(jax.jit(sac.evaluate)(state)["success"])
+    assert results["future"] > 0.8 and results["none"] < 0.3, results
+
+
+def test_relabelling_needs_sac_and_a_goal_conditioned_task():
+    with pytest.raises(ConfigError, match="peg_insertion is not goal-conditioned"):
+        validate(TrainConfig(algo="sac", relabel="future"))
+    with pytest.raises(ConfigError, match="use it with --algo sac"):
+        validate(TrainConfig(relabel="future"))
+    with pytest.raises(ValueError, match="give demo_goals"):
+        Relabeller("hindrl", PointGoal(), 2)
