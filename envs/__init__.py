@@ -180,6 +180,15 @@ def _register_builtin() -> None:
         friction_finger.FrictionFingerExpert,
     )
 
+    from envs import reach_waypoints
+
+    register(
+        "reach_waypoints",
+        reach_waypoints.ReachWaypoints,
+        reach_waypoints.default_config,
+        reach_waypoints.ReachWaypointsExpert,
+    )
+
 
 _register_builtin()
 

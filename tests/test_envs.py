@@ -13,6 +13,7 @@ import dataclasses
 import functools
 
 import finger_helpers
+import goal_helpers
 import insertion_helpers
 import jax
 import jax.numpy as jnp
@@ -33,6 +34,7 @@ EXPERT_SUCCESS = {
     "cube_insertion_3d": 1.0,  # 64 of 64 by step 200 (121)
     "lrot": 1.0,  # 64 of 64 by step 230 (215)
     "friction_finger": 5 / 6,  # 63 of 64 by step 100 (53): one in six may miss
+    "reach_waypoints": 1.0,  # 64 of 64 by step 80 (53)
 }
 # What the tasks' actions are, and what the code built on them reads of every state's info.
 ACTION_SIZES = {"target_pose": 7, "cartesian_velocity": 6}
@@ -87,6 +89,13 @@ def episodes(name: str) -> dict:
             "reset_keys": b["keys"][take],
         }
         n_expert, n_random = len(expert), len(take) - len(expert) - 1
+    elif name == goal_helpers.NAME:
+        b = goal_helpers.batch()
+        rows = goal_helpers.ROWS
+        take = np.concatenate([rows["expert"], rows["random"], [rows["repeat"]]])
+        out = {k: _take(b[k], take) for k in ("first", "last", "obs", "reward", "done", "metrics")}
+        out["reset_keys"] = b["keys"][take]
+        n_expert, n_random = len(rows["expert"]), len(rows["random"])
     else:
         raise AssertionError(f"{name} is registered but has no batch of episodes in the tests' helpers")
     out.update(expert=np.arange(n_expert), random=n_expert + np.arange(n_random), repeat=n_expert + n_random)

@@ -11,6 +11,7 @@ import pytest
 from point_goal import PointGoal
 
 from envs.base import State
+from envs.wrappers import AutoResetEnv
 from rlfd.agents.relabel import Relabeller, episode_last_step
 from rlfd.agents.sac import SAC
 from rlfd.config import ConfigError, TrainConfig, resolve, validate
@@ -99,6 +100,22 @@ def test_her_future_learns_a_sparse_goal_task_that_sac_without_relabelling_does_
         state, _ = jax.jit(sac.train_updates)(sac.init(jax.random.PRNGKey(0)))
         results[relabel] = float(jax.jit(sac.evaluate)(state)["success"])
     assert results["future"] > 0.8 and results["none"] < 0.3, results
+
+
+def test_the_auto_reset_keeps_the_steps_own_achieved_goal():
+    """At an episode's end the state is the next episode's start; info["achieved_goal"] is still ψ of the
+    state the step reached (what a stored transition's relabelled reward needs)."""
+    env = PointGoal()
+    wrapped = AutoResetEnv(env, episode_length=3)
+    s = wrapped.reset(jax.random.PRNGKey(4))
+    np.testing.assert_array_equal(s.info["achieved_goal"], s.obs[:2])
+    for _ in range(3):
+        before = s
+        s = wrapped.step(s, jnp.ones(2))
+    assert float(s.done) == 1.0
+    reached = env.step(before, jnp.ones(2))
+    np.testing.assert_array_equal(s.info["achieved_goal"], env.achieved_goal(reached))
+    assert not np.allclose(s.obs[:2], reached.obs[:2])  # the observation is the next episode's start
 
 
 def test_relabelling_needs_sac_and_a_goal_conditioned_task():
