@@ -64,8 +64,8 @@ def default_config() -> ReachWaypointsConfig:
 
 
 class ReachWaypoints(GoalTask, MjxEnv):
-    """`step` takes a velocity command in [-1, 1]^3 (x max_speed). Observation: position, velocity, both
-    waypoints, visited, the offsets to both waypoints, then the goal ψ(g) (4)."""
+    """`step` takes a velocity command in [-1, 1]^3 (x max_speed). Observation: position, velocity,
+    waypoint 1 and the offset to it, visited, then the goal ψ(g) (4: waypoint 2 and the visited flag)."""
 
     action_kind = "cartesian_translation"
     train_defaults: ClassVar[dict] = {"base": "none", "episode_length": 80}
@@ -154,8 +154,10 @@ class ReachWaypoints(GoalTask, MjxEnv):
         position = data.qpos
         achieved, goal = self.encode(position, info["visited"]), self.goal(info)
         terms = self.reward_terms(achieved, goal)
-        w1, w2 = info["waypoints"]
-        obs = jnp.concatenate([position, data.qvel, w1, w2, info["visited"][None], w1 - position, w2 - position, goal])
+        w1 = info["waypoints"][0]
+        # Waypoint 2 enters only through ψ(g): everything else is the state's, so a relabelled goal leaves
+        # nothing in the observation that still points at the old one.
+        obs = jnp.concatenate([position, data.qvel, w1, w1 - position, info["visited"][None], goal])
         obs = jnp.nan_to_num(obs)  # a faulty state (kept, ended) must not poison a batch
         metrics = {
             "success": terms["at_goal"],

@@ -437,3 +437,33 @@ def test_pooled_sweeps_group_ours_by_setting_and_refuse_a_seed_twice(tmp_path):
     other = write("d.json", _sweep_record(4, [0.5], [0.5], num_envs=1024))
     with pytest.raises(SystemExit, match="only sweeps of one setting pool"):
         brax_driver.part_pool((a, other))
+
+
+@pytest.mark.slow  # three programs with MJX physics (the demonstrations, the SAC updates, the evaluation)
+def test_hindrl_sweep_writes_its_table_and_curves(tmp_path):
+    """`hindrl.py` at a tiny size, HinDRL alone on the goal-conditioned reach: each seed's success, its
+    curve against env steps and episodes, and the table row with its standard error."""
+    import hindrl
+
+    args = hindrl.Args(
+        methods=("hindrl",),
+        seeds=2,
+        num_envs=8,
+        unroll_length=4,
+        num_timesteps=64,
+        batch_size=16,
+        replay_size=64,
+        num_evals=2,
+        eval_episodes=4,
+        num_demos=2,
+        out=str(tmp_path),
+    )
+    (row,) = hindrl.main(args)
+    assert row["env"] == "reach_waypoints" and row["method"] == "hindrl" and len(row["per_seed"]) == 2
+    assert row["curve"]["env_steps"] == [32, 64] and row["curve"]["episodes"] == [0, 0]
+    assert row["success_mean"] == np.mean(row["per_seed"])
+    results = json.loads((tmp_path / "reach_waypoints" / "hindrl" / "results.json").read_text())
+    assert results["prior"]["demo_goal_states"] == 2 * 80  # two demonstrations of the 80-step horizon
+    table = (tmp_path / "table.md").read_text()
+    assert "| reach_waypoints | hindrl |" in table and "| 92.6% |" in table
+    assert (tmp_path / "curves.png").stat().st_size > 0

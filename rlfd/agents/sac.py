@@ -151,7 +151,7 @@ class SAC(Learner):
             q_opt,
             alpha_opt,
         )
-        ready = state.replay.count >= c.batch_size
+        ready = state.replay.count * self.buffer.steps >= c.batch_size  # transitions stored
         kept = (p, state.policy_opt, state.q_opt, state.alpha_opt)
         params, policy_opt, q_opt, alpha_opt = jax.tree.map(lambda n, o: jnp.where(ready, n, o), learned, kept)
         metrics = {
@@ -183,9 +183,17 @@ class SAC(Learner):
         if self.goal_task:
             kept.update(achieved_goal=extras["achieved_goal"], episode_last=episode_last_step(extras["episode_end"]))
         rows = data._replace(extras={"state_extras": kept, "policy_extras": {}})
+        observed = data.observation
+        if self.relabeller.strategy != "none":
+            # The critics see relabelled goals too: the statistics include the steps' own achieved goals in
+            # the goal's place, else a goal entry that is constant in the task's goals (a progress flag) has
+            # a zero std and every relabelled value in it normalises to the clip.
+            a, b = self.relabeller.goal_start, self.relabeller.goal_start + self.relabeller.task.goal_size
+            achieved = data.observation.at[..., a:b].set(extras["achieved_goal"])
+            observed = jnp.concatenate([observed, achieved])
         state = state.replace(
             env_state=env_state,
-            normalizer=running_statistics.update(state.normalizer, data.observation),
+            normalizer=running_statistics.update(state.normalizer, observed),
             replay=self.buffer.insert(state.replay, rows),
             key=key,
         )
