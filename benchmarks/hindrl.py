@@ -36,7 +36,8 @@ class Args:
     """Which of: sac, her_final, her_future, hindrl."""
     seeds: int = 5
     num_envs: int = 256
-    unroll_length: int = 10
+    unroll_length: int = 0
+    """Env steps per update (0: the episode length: each stored row a whole episode)."""
     num_timesteps: int = 1_000_000
     grad_updates_per_step: int = 1
     batch_size: int = 256

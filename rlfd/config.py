@@ -135,8 +135,10 @@ class TrainConfig:
     """The learner: ppo (on-policy, Brax's PPO loss) or sac (off-policy, Brax's SAC losses, a replay buffer
     on the device). Both train the residual on the same base and the same envs."""
     # PPO (Brax's names); unroll_length, learning_rate, discounting, reward_scaling serve SAC too.
-    unroll_length: int = 20
-    """Env steps each env runs per update (the rollout length GAE sees)."""
+    unroll_length: int = 0
+    """Env steps each env runs per update: the rollout GAE sees, or SAC's rows of the replay ring (0: 20, or
+    with --relabel the episode length, so each stored row is a whole episode to draw final / future goals
+    from)."""
     num_minibatches: int = 8
     """Minibatches each update's batch (num_envs x unroll_length) is split into; must divide --num-envs."""
     num_updates_per_batch: int = 4
@@ -362,7 +364,7 @@ class ResolvedConfig(TrainConfig):
 def resolve(c: TrainConfig) -> ResolvedConfig:
     """`c` with the task's presets filled in where the user gave none: base "", episode_length 0 (the
     task's horizon, after --env-config), reward_scaling 0, entropy_cost None, num_demos 0 (bases fit to
-    several demonstrations only). Idempotent."""
+    several demonstrations, and HinDRL's goals, only), unroll_length 0. Idempotent."""
     presets = {**DEFAULTS, **envs.train_defaults(c.env)}
     fields = {}
     if not c.base:
@@ -374,8 +376,11 @@ def resolve(c: TrainConfig) -> ResolvedConfig:
         fields["reward_scaling"] = float(presets["reward_scaling"])
     if c.entropy_cost is None:
         fields["entropy_cost"] = float(presets["entropy_cost"])
-    if c.num_demos == 0 and fields.get("base", c.base) in ("msvf", "mlp"):
+    if c.num_demos == 0 and (fields.get("base", c.base) in ("msvf", "mlp") or c.relabel == "hindrl"):
         fields["num_demos"] = int(presets["num_demos"])
+    if c.unroll_length == 0:
+        episode_length = fields.get("episode_length", c.episode_length)
+        fields["unroll_length"] = episode_length if c.relabel != "none" else 20
     values = {f.name: getattr(c, f.name) for f in dataclasses.fields(TrainConfig)}
     return ResolvedConfig(**{**values, **fields})
 
