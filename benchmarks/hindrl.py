@@ -1,5 +1,6 @@
-"""Seed 000's HinDRL comparison (its Table 1) on our goal-conditioned tasks: SAC without relabelling, HER
-(final), HER (future) and HinDRL (goals from the demonstrations), N seeds each in one vmap, per task.
+"""Seed 000's HinDRL comparison (its Table 1) on our goal-conditioned tasks: SAC alone, SAC with the
+demonstrations replayed and cloned (sacfd, DPGfD's recipe), HER (final), HER (future) and HinDRL (goals
+from the demonstrations, which it replays and clones too), N seeds each in one vmap, per task.
 
     python -u benchmarks/hindrl.py --envs reach_waypoints --seeds 5 --num-envs 1024 \
         --num-timesteps 3000000 --out runs/hindrl
@@ -23,17 +24,27 @@ from rlfd import results as results_lib
 from rlfd.config import TrainConfig, resolve, validate
 from rlfd.training import train
 
-# method -> --relabel (all on --algo sac)
-METHODS = {"sac": "none", "her_final": "final", "her_future": "future", "hindrl": "hindrl"}
+# method -> its TrainConfig fields (all --algo sac). sacfd keeps the demonstrations in the replay with a
+# cloning term (DPGfD's recipe on SAC); HinDRL is demonstration-driven too, with its goals from them.
+DEMOS = {"demo_ratio": 0.25, "bc_weight": 1.0}
+METHODS = {
+    "sac": {"relabel": "none"},
+    "sacfd": {"relabel": "none", **DEMOS},
+    "her_final": {"relabel": "final"},
+    "her_future": {"relabel": "future"},
+    "hindrl": {"relabel": "hindrl", **DEMOS},
+}
 # Seed 000's Table 1, success % (mean over its seeds); our tasks' names.
-SEED_TABLE = {"reach_waypoints": {"her_final": 84.92, "her_future": 86.92, "hindrl": 92.61}}
+SEED_TABLE = {
+    "reach_waypoints": {"sacfd": 88.62, "her_final": 84.92, "her_future": 86.92, "hindrl": 92.61}
+}  # sacfd: DPGfD
 
 
 @dataclasses.dataclass(frozen=True)
 class Args:
     envs: tuple[str, ...] = ("reach_waypoints",)
     methods: tuple[str, ...] = tuple(METHODS)
-    """Which of: sac, her_final, her_future, hindrl."""
+    """Which of: sac, sacfd, her_final, her_future, hindrl."""
     seeds: int = 5
     num_envs: int = 256
     unroll_length: int = 0
@@ -55,7 +66,7 @@ def run_method(args: Args, env: str, method: str) -> dict:
     config = TrainConfig(
         env=env,
         algo="sac",
-        relabel=METHODS[method],
+        **METHODS[method],
         seeds=args.seeds,
         num_envs=args.num_envs,
         unroll_length=args.unroll_length,

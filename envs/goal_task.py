@@ -6,36 +6,73 @@ that tells progress through the task, not only a position), and the reward of ev
 `goal_reward(achieved_goal(next state), goal)`, the indicator 1[‖ψ(s') − ψ(g)‖ < ε] (docs/methods.md §12).
 So a stored transition can be given any other goal g' and its reward recomputed exactly as the task itself
 would have rewarded the step had g' been its goal. The auto-reset wrapper keeps ψ(s') of each step in
-`info["achieved_goal"]` (the step's own, before an episode end resets the state).
+`info["achieved_goal"]` (the step's own, before an episode end resets the state). `demonstrations` rolls
+the task's scripted expert: the transitions DPGfD keeps in the replay buffer, and the states HinDRL draws
+its goals from.
 """
 
 from __future__ import annotations
 
 import abc
+from typing import Any
 
 import jax
 import jax.numpy as jnp
 
 
 class GoalTask(abc.ABC):
-    """Mixin of a goal-conditioned task: set `goal_size` and `goal_epsilon`, implement `achieved_goal`, and
-    end the observation with the encoded goal."""
+    """Mixin of a goal-conditioned task: set `goal_size`, `goal_epsilon` and `horizon`, implement
+    `achieved_goal` and `demonstrator`, and end the observation with the encoded goal."""
 
     goal_size: int
     goal_epsilon: float
+    horizon: int
 
     @abc.abstractmethod
     def achieved_goal(self, state) -> jax.Array:
         """ψ(s): the state's encoding in goal space, [goal_size]."""
 
     @abc.abstractmethod
-    def demonstration_goals(self, rng: jax.Array, episodes: int) -> jax.Array:
-        """ψ of every state of `episodes` scripted demonstrations, [M, goal_size]: the goals HinDRL relabels
-        with (a task-constrained goal distribution)."""
+    def demonstrator(self) -> Any:
+        """The task's scripted expert: `init(rng) -> expert_state`, `act(expert_state, state) -> (expert_state,
+        action)`."""
 
     def goal_reward(self, achieved: jax.Array, goal: jax.Array) -> jax.Array:
         """1[‖achieved − goal‖ < goal_epsilon], over the last axis."""
         return (jnp.linalg.norm(achieved - goal, axis=-1) < self.goal_epsilon).astype(jnp.float32)
+
+    def demonstrations(self, rng: jax.Array, episodes: int) -> dict[str, jax.Array]:
+        """`episodes` expert episodes of `horizon` steps, [episodes, horizon, ...]: `observation`, `action`,
+        `reward`, `next_observation`, `achieved_goal` (ψ(s') of each step) and `done`: what a replay buffer
+        keeps beside the agent's own transitions (DPGfD), and whose states give HinDRL its goals."""
+        expert = self.demonstrator()
+
+        def episode(key):
+            k_reset, k_expert = jax.random.split(key)
+
+            def step(carry, _):
+                s, e = carry
+                e, action = expert.act(e, s)
+                n = self.step(s, action)
+                out = {
+                    "observation": s.obs,
+                    "action": action,
+                    "reward": n.reward,
+                    "next_observation": n.obs,
+                    "achieved_goal": self.achieved_goal(n),
+                    "done": n.done,
+                }
+                return (n, e), out
+
+            start = (self.reset(k_reset), expert.init(k_expert))
+            return jax.lax.scan(step, start, None, length=self.horizon)[1]
+
+        return jax.vmap(episode)(jax.random.split(rng, episodes))
+
+    def demonstration_goals(self, rng: jax.Array, episodes: int) -> jax.Array:
+        """ψ of every state the demonstrations reach, [episodes x horizon, goal_size]: the goals HinDRL
+        relabels with (a task-constrained goal distribution)."""
+        return self.demonstrations(rng, episodes)["achieved_goal"].reshape(-1, self.goal_size)
 
 
 def is_goal_task(env) -> bool:

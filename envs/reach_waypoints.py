@@ -101,17 +101,8 @@ class ReachWaypoints(GoalTask, MjxEnv):
         """ψ(g): at waypoint 2, waypoint 1 visited."""
         return self.encode(info["waypoints"][1], jnp.ones(()))
 
-    def demonstration_goals(self, rng: jax.Array, episodes: int) -> jax.Array:
-        expert = ReachWaypointsExpert(control_dt=self.dt)
-
-        def episode(key):
-            def step(s, _):
-                s = self.step(s, expert.act({}, s)[1])
-                return s, self.achieved_goal(s)
-
-            return jax.lax.scan(step, self.reset(key), None, length=self.horizon)[1]
-
-        return jax.vmap(episode)(jax.random.split(rng, episodes)).reshape(-1, self.goal_size)
+    def demonstrator(self) -> ReachWaypointsExpert:
+        return ReachWaypointsExpert(control_dt=self.dt, max_speed=self.config.max_speed)
 
     # ---------------------------------------------------------------- episodes
     def _sample_point(self, key: jax.Array, away_from: jax.Array) -> jax.Array:

@@ -173,6 +173,12 @@ class TrainConfig:
     state); future (a later state of the same episode, HER); hindrl (a state of the demonstrations)."""
     relabel_ratio: float = 0.8
     """SAC: the share of each batch given a new goal (HER's 4 future goals per transition: 0.8)."""
+    demo_ratio: float = 0.0
+    """SAC on a goal-conditioned task: the share of each batch drawn from --num-demos expert episodes kept
+    beside the agent's own transitions, as DPGfD keeps demonstrations in its replay buffer (relabelled too)."""
+    bc_weight: float = 0.0
+    """SAC with --demo-ratio: weight of a behaviour-cloning term, the squared distance between the policy's
+    mode and the demonstrated action, on the batch's demonstration transitions (DPGfD's L2 term)."""
     init_noise_std: float = 0.5
     """The policy's initial action noise std (Gaussian, learnable; the composition clips the action)."""
     policy_hidden: tuple[int, ...] = (256, 256)
@@ -376,13 +382,18 @@ def resolve(c: TrainConfig) -> ResolvedConfig:
         fields["reward_scaling"] = float(presets["reward_scaling"])
     if c.entropy_cost is None:
         fields["entropy_cost"] = float(presets["entropy_cost"])
-    if c.num_demos == 0 and (fields.get("base", c.base) in ("msvf", "mlp") or c.relabel == "hindrl"):
+    if c.num_demos == 0 and (fields.get("base", c.base) in ("msvf", "mlp") or uses_demonstrations(c)):
         fields["num_demos"] = int(presets["num_demos"])
     if c.unroll_length == 0:
         episode_length = fields.get("episode_length", c.episode_length)
         fields["unroll_length"] = episode_length if c.relabel != "none" else 20
     values = {f.name: getattr(c, f.name) for f in dataclasses.fields(TrainConfig)}
     return ResolvedConfig(**{**values, **fields})
+
+
+def uses_demonstrations(c: TrainConfig) -> bool:
+    """Whether the learner draws on the task's demonstrations: hindrl's goals, or DPGfD-style replay."""
+    return c.relabel == "hindrl" or c.demo_ratio > 0
 
 
 def require_resolved(c: TrainConfig) -> None:
@@ -420,14 +431,21 @@ def validate(c: TrainConfig) -> None:
         raise ConfigError(f"--tau {c.tau} must be in (0, 1]")
     if not 0.0 <= c.relabel_ratio <= 1.0:
         raise ConfigError(f"--relabel-ratio {c.relabel_ratio} must be in [0, 1]")
-    if c.relabel != "none":
+    if not 0.0 <= c.demo_ratio < 1.0 or c.bc_weight < 0:
+        raise ConfigError(f"--demo-ratio {c.demo_ratio} must be in [0, 1) and --bc-weight {c.bc_weight} >= 0")
+    if c.bc_weight > 0 and c.demo_ratio == 0:
+        raise ConfigError(f"--bc-weight {c.bc_weight} clones the batch's demonstrations: give --demo-ratio too")
+    replayed = [f"--relabel {c.relabel}"] if c.relabel != "none" else []
+    replayed += [f"--demo-ratio {c.demo_ratio}"] if c.demo_ratio > 0 else []
+    if replayed:
         from envs.goal_task import GoalTask
 
         if c.algo != "sac":
-            raise ConfigError(f"--relabel {c.relabel} relabels replayed transitions: use it with --algo sac")
+            raise ConfigError(f"{replayed[0]} works on replayed transitions: use it with --algo sac")
         if not issubclass(envs.task_class(c.env), GoalTask):
             raise ConfigError(
-                f"--relabel {c.relabel}: {c.env} is not goal-conditioned (envs.goal_task.GoalTask); use --relabel none"
+                f"{replayed[0]}: {c.env} is not goal-conditioned (envs.goal_task.GoalTask); goal-conditioned: "
+                f"{', '.join(n for n in envs.names() if issubclass(envs.task_class(n), GoalTask))}"
             )
     if (c.strategy == "refined") != (c.base == "mlp"):
         raise ConfigError(

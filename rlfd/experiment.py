@@ -19,7 +19,7 @@ import numpy as np
 
 import envs
 from envs.base import AssetError
-from rlfd.config import ConfigError, ResolvedConfig, env_overrides, require_resolved
+from rlfd.config import ConfigError, ResolvedConfig, env_overrides, require_resolved, uses_demonstrations
 from rlfd.priors import bases
 from rlfd.priors.demos import load_demo
 from rlfd.residual import PoseComposer, ResidualEnv, VelocityComposer
@@ -38,8 +38,9 @@ class Experiment:
     # The fitted MSVF (rlfd.msvf.MSVFPolicy) of an msvf base: exported with the policy, so a loaded policy
     # runs on the very field it was trained on instead of a refit.
     base_params: Any = None
-    # hindrl relabelling: ψ of the demonstrations' states [M, goal_size] (envs.goal_task), its goals.
-    demo_goals: Any = None
+    # A goal-conditioned task's expert episodes (envs.goal_task.GoalTask.demonstrations), [episodes,
+    # horizon, ...]: DPGfD-style replay beside the agent's transitions, and hindrl's goals.
+    demonstrations: Any = None
 
 
 def make_task(config: ResolvedConfig):
@@ -68,11 +69,19 @@ def build(config: ResolvedConfig, msvf_policy: Any = None) -> Experiment:
         experiment = _build_velocity(config, env, msvf_policy)
     else:
         experiment = Experiment(env, {"base": "none", "strategy": "direct"}, None, has_base=False)
-    if config.relabel != "hindrl":
+    if not uses_demonstrations(config):
         return experiment
-    goals = np.asarray(env.demonstration_goals(jax.random.PRNGKey(DEMO_KEY), config.num_demos), np.float32)
-    record = {**experiment.prior_record, "demo_goal_states": int(goals.shape[0]), "num_demos": config.num_demos}
-    return dataclasses.replace(experiment, demo_goals=goals, prior_record=record)
+    demos = jax.device_get(
+        jax.jit(env.demonstrations, static_argnums=1)(jax.random.PRNGKey(DEMO_KEY), config.num_demos)
+    )
+    final = demos["reward"][:, -1]
+    record = {
+        **experiment.prior_record,
+        "num_demos": config.num_demos,
+        "demo_transitions": int(demos["reward"].size),
+        "demo_successes": int((final > 0).sum()),
+    }
+    return dataclasses.replace(experiment, demonstrations=demos, prior_record=record)
 
 
 def _build_pose(config: ResolvedConfig, env) -> Experiment:

@@ -161,7 +161,7 @@ class Trainer:
         # over both axes, the rest over seeds; metrics come back replicated so every process can read them.
         self.mesh = sharding.make_mesh(sharding.num_devices(config), len(self.seeds))
         self.learner = make_learner(
-            config, self.env, self.mesh, self.experiment.initial_policy, self.experiment.demo_goals
+            config, self.env, self.mesh, self.experiment.initial_policy, self.experiment.demonstrations
         )
         self.keys = sharding.put(
             np.stack([np.asarray(jax.random.PRNGKey(s)) for s in self.seeds]), sharding.seed_sharding(self.mesh)

@@ -19,6 +19,7 @@ class PointGoal(GoalTask):
     action_size: int = 2
     goal_size: int = 2
     goal_epsilon: float = 0.1
+    horizon: int = 20
 
     @property
     def unwrapped(self):
@@ -38,15 +39,8 @@ class PointGoal(GoalTask):
     def achieved_goal(self, state):
         return state.data["pos"]
 
-    def demonstration_goals(self, rng, episodes):
-        """Positions along straight lines to the goals of `episodes` fresh episodes (the expert's path)."""
-
-        def episode(key):
-            start = self.reset(key)
-            step = lambda s, _: (self.step(s, 10 * (s.data["goal"] - s.data["pos"])), s.data["pos"])  # noqa: E731
-            return jax.lax.scan(step, start, None, length=20)[1]
-
-        return jax.vmap(episode)(jax.random.split(rng, episodes)).reshape(-1, 2)
+    def demonstrator(self):
+        return StraightToGoal()
 
     def _state(self, pos, goal, rng, reward):
         success = self.goal_reward(pos, goal)
@@ -58,3 +52,13 @@ class PointGoal(GoalTask):
             metrics={"success": success, "distance": jnp.linalg.norm(pos - goal)},
             info={"rng": rng},
         )
+
+
+class StraightToGoal:
+    """PointGoal's expert: full speed along the straight line to the goal, slowing within a step of it."""
+
+    def init(self, rng):
+        return {}
+
+    def act(self, expert_state, state):
+        return expert_state, jnp.clip(10 * (state.data["goal"] - state.data["pos"]), -1, 1)

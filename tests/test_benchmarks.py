@@ -463,7 +463,7 @@ def test_hindrl_sweep_writes_its_table_and_curves(tmp_path):
     assert row["curve"]["env_steps"] == [32, 64] and row["curve"]["episodes"] == [0, 0]
     assert row["success_mean"] == np.mean(row["per_seed"])
     results = json.loads((tmp_path / "reach_waypoints" / "hindrl" / "results.json").read_text())
-    assert results["prior"]["demo_goal_states"] == 2 * 80  # two demonstrations of the 80-step horizon
+    assert results["prior"]["demo_transitions"] == 2 * 80  # two demonstrations of the 80-step horizon
     table = (tmp_path / "table.md").read_text()
     assert "| reach_waypoints | hindrl |" in table and "| 92.6% |" in table
     assert (tmp_path / "curves.png").stat().st_size > 0

@@ -50,9 +50,14 @@ def test_a_physics_fault_ends_the_episode_and_keeps_the_last_good_state():
     assert np.all(np.isfinite(b["obs"][row, 0]))
 
 
-def test_demonstration_goals_follow_the_expert_to_the_goal(env):
-    goals = np.asarray(env.demonstration_goals(jax.random.PRNGKey(2), 3)).reshape(3, env.horizon, env.goal_size)
-    assert np.all(goals[:, 0, 3] == 0) and np.all(goals[:, -1, 3] == env.config.progress_scale)  # 1 visited
-    starts = jax.vmap(env.reset)(jax.random.split(jax.random.PRNGKey(2), 3))
-    final = np.asarray(jax.vmap(env.goal)(starts.info))
-    assert np.all(np.linalg.norm(goals[:, -1] - final, axis=-1) < env.goal_epsilon)
+def test_the_demonstrations_are_expert_episodes_that_reach_the_goal(env):
+    """What DPGfD replays and HinDRL draws its goals from: each step's observation, action, reward and ψ(s')
+    of the task's own expert, ending at the goal with waypoint 1 visited."""
+    demos = jax.device_get(env.demonstrations(jax.random.PRNGKey(2), 3))
+    assert demos["observation"].shape == (3, env.horizon, env.observation_size) and demos["action"].shape == (3, 80, 3)
+    goals = demos["achieved_goal"]
+    assert np.all(goals[:, 0, 3] == 0) and np.all(goals[:, -1, 3] == env.config.progress_scale)
+    np.testing.assert_array_equal(demos["observation"][:, 1:], demos["next_observation"][:, :-1])
+    np.testing.assert_array_equal(demos["reward"], env.goal_reward(goals, demos["observation"][..., -env.goal_size :]))
+    assert np.all(demos["reward"][:, -1] == 1) and np.all(demos["done"] == 0)
+    np.testing.assert_array_equal(env.demonstration_goals(jax.random.PRNGKey(2), 3), goals.reshape(-1, 4))

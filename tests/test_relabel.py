@@ -125,3 +125,41 @@ def test_relabelling_needs_sac_and_a_goal_conditioned_task():
         validate(TrainConfig(relabel="future"))
     with pytest.raises(ValueError, match="give demo_goals"):
         Relabeller("hindrl", PointGoal(), 2)
+    with pytest.raises(ConfigError, match="--bc-weight 1.0 clones the batch's demonstrations: give --demo-ratio"):
+        validate(TrainConfig(algo="sac", bc_weight=1.0))
+    with pytest.raises(ConfigError, match="--demo-ratio 0.5: peg_insertion is not goal-conditioned"):
+        validate(TrainConfig(algo="sac", demo_ratio=0.5))
+
+
+def test_a_batch_mixes_the_demonstrations_in_and_clones_them_under_their_own_goals(filled):
+    """--demo-ratio 0.25: a quarter of each batch are expert transitions, relabelled like the rest for the
+    critics, and the cloning term reads them with the goal they were demonstrated for."""
+    env, _, state = filled
+    demos = jax.device_get(env.demonstrations(jax.random.PRNGKey(5), 4))
+    config = _config("future", demo_ratio=0.25, bc_weight=1.0)
+    sac = SAC(config, env, demonstrations=demos)
+    replay = sac.buffer.init()  # an empty agent ring of this config's shape: only the demonstrations matter
+    batch, (is_demo, shown) = jax.jit(sac._sample)(replay, jax.random.PRNGKey(0))
+    assert sac.demo_batch == 64 and float(is_demo.sum()) == 64 and np.all(np.asarray(is_demo[-64:]) == 1)
+    demo_obs = demos["observation"].reshape(-1, 4)
+    shown = np.asarray(shown[-64:])
+    assert np.all(np.min(np.abs(shown[:, None] - demo_obs[None]).sum(-1), axis=1) == 0)  # as demonstrated
+    # For the critics they are relabelled like the agent's: each goal is the demonstrated one or a state
+    # the demonstrations reached; the state part is as demonstrated.
+    goals = np.asarray(batch.observation[-64:, 2:])
+    pool = np.concatenate([demos["achieved_goal"].reshape(-1, 2), demo_obs[:, 2:]])
+    assert np.all(np.min(np.abs(goals[:, None] - pool[None]).sum(-1), axis=1) == 0)
+    np.testing.assert_array_equal(batch.observation[-64:, :2], shown[:, :2])
+
+
+def test_demonstrations_in_the_replay_with_cloning_learn_what_sac_alone_does_not():
+    """No relabelling: SAC alone on the sparse PointGoal stays near chance, and with a quarter of each batch
+    from 10 expert episodes and the cloning term it reaches most goals, in the same 20 updates."""
+    env = PointGoal()
+    demos = jax.device_get(env.demonstrations(jax.random.PRNGKey(5), 10))
+    results = {}
+    for name, extra in (("alone", {}), ("demos", {"demo_ratio": 0.25, "bc_weight": 10.0})):
+        sac = SAC(_config("none", **extra), env, demonstrations=demos if extra else None)
+        state, _ = jax.jit(sac.train_updates)(sac.init(jax.random.PRNGKey(0)))
+        results[name] = float(jax.jit(sac.evaluate)(state)["success"])
+    assert results["demos"] > 0.8 and results["alone"] < 0.3, results

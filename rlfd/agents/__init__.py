@@ -7,13 +7,13 @@ from __future__ import annotations
 from typing import Any
 
 
-def make_learner(config, env, mesh=None, initial_policy=None, demo_goals=None) -> Any:
+def make_learner(config, env, mesh=None, initial_policy=None, demonstrations=None) -> Any:
     """The learner `config.algo` names (ppo: rlfd.agents.ppo.PPO, sac: rlfd.agents.sac.SAC) on `env`;
-    `demo_goals`: ψ of the demonstrations' states, which hindrl relabelling draws from."""
+    `demonstrations`: a goal-conditioned task's expert episodes (replayed, and hindrl's goals)."""
     if config.algo == "sac":
         from rlfd.agents.sac import SAC
 
-        return SAC(config, env, mesh, initial_policy, demo_goals)
+        return SAC(config, env, mesh, initial_policy, demonstrations)
     from rlfd.agents.ppo import PPO
 
     return PPO(config, env, mesh, initial_policy)

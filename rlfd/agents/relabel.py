@@ -58,9 +58,15 @@ class Relabeller:
     def sample(self, buffer, replay, key: jax.Array, size: int):
         """`size` transitions, drawn uniformly from `replay`, relabelled; returns (transitions, relabelled
         mask [size])."""
-        k_index, k_goal, k_mask = jax.random.split(key, 3)
+        k_index, k_relabel = jax.random.split(key)
         row, step = buffer.sample_index(replay, k_index, size)
-        batch = buffer.at(replay, row, step)
+        return self.relabel(buffer, replay, buffer.at(replay, row, step), row, step, k_relabel)
+
+    def relabel(self, buffer, replay, batch, row: jax.Array, step: jax.Array, key: jax.Array):
+        """`batch`, the transitions stored at (row, step) of `replay`, relabelled; returns (transitions,
+        relabelled mask)."""
+        size = row.shape[0]
+        k_goal, k_mask = jax.random.split(key)
         if self.strategy == "none":
             return batch, jnp.zeros(size, bool)
         extras = batch.extras["state_extras"]

@@ -63,6 +63,28 @@ def replay_rows(config: ResolvedConfig) -> int:
     return -(-config.replay_size // per_update) * config.num_envs
 
 
+def demonstration_ring(demos: dict, example: Transition) -> tuple[RingBuffer, ReplayState]:
+    """The task's expert episodes ([episodes, horizon, ...], envs.goal_task.GoalTask.demonstrations) as a
+    full, fixed ring of one row per episode, shaped like the agent's (so one relabeller draws from both)."""
+    episodes, steps = demos["reward"].shape
+    done = jnp.asarray(demos["done"], jnp.float32)
+    extras = {
+        "truncation": jnp.zeros_like(done).at[:, -1].set(1.0 - done[:, -1]),  # the horizon, as AutoReset
+        "achieved_goal": jnp.asarray(demos["achieved_goal"], jnp.float32),
+        "episode_last": episode_last_step(done.at[:, -1].set(1.0)),
+    }
+    rows = Transition(
+        observation=jnp.asarray(demos["observation"], jnp.float32),
+        action=jnp.asarray(demos["action"], jnp.float32),
+        reward=jnp.asarray(demos["reward"], jnp.float32),
+        discount=1.0 - done,
+        next_observation=jnp.asarray(demos["next_observation"], jnp.float32),
+        extras={"state_extras": extras, "policy_extras": {}},
+    )
+    ring = RingBuffer(episodes, episodes, steps, example)
+    return ring, ring.insert(ring.init(), rows)
+
+
 class SAC(Learner):
     """Residual SAC on `env` (a ResidualEnv): the tanh-Gaussian policy outputs the residual only."""
 
@@ -72,7 +94,7 @@ class SAC(Learner):
         env: Any,
         mesh: jax.sharding.Mesh | None = None,
         initial_policy: tuple[Any, Any] | None = None,
-        demo_goals: Any = None,
+        demonstrations: dict | None = None,
     ):
         super().__init__(config, env, mesh, initial_policy)
         c = config
@@ -84,7 +106,9 @@ class SAC(Learner):
         self.optimizer = optax.adam(c.learning_rate)
         self._alpha_update = gradients.gradient_update_fn(alpha_loss, self.optimizer, pmap_axis_name=None)
         self._critic_update = gradients.gradient_update_fn(critic_loss, self.optimizer, pmap_axis_name=None)
-        self._actor_update = gradients.gradient_update_fn(actor_loss, self.optimizer, pmap_axis_name=None)
+        self._actor_update = gradients.gradient_update_fn(
+            self._with_cloning(actor_loss), self.optimizer, pmap_axis_name=None
+        )
         task = getattr(env, "unwrapped", env)
         self.goal_task = is_goal_task(env)
         stored = {"truncation": jnp.zeros(())}
@@ -104,9 +128,57 @@ class SAC(Learner):
         if c.relabel != "none" and not self.goal_task:
             raise ValueError(f"--relabel {c.relabel} needs a goal-conditioned task (envs.goal_task.GoalTask)")
         goal_start = task.observation_size - task.goal_size if self.goal_task else 0
+        demo_goals = None
+        self.demo_buffer = self.demo_replay = None
+        if demonstrations is not None:
+            demo_goals = jnp.asarray(demonstrations["achieved_goal"]).reshape(-1, task.goal_size)
+            self.demo_buffer, self.demo_replay = demonstration_ring(demonstrations, example)
+        if (c.relabel == "hindrl" or c.demo_ratio > 0) and demonstrations is None:
+            raise ValueError(f"--relabel {c.relabel} / --demo-ratio {c.demo_ratio}: give the task's demonstrations")
         self.relabeller = Relabeller(
             c.relabel, task if self.goal_task else None, goal_start, c.relabel_ratio, demo_goals
         )
+        # Of each batch, the transitions drawn from the demonstrations (the rest from the agent's ring).
+        self.demo_batch = round(c.batch_size * c.demo_ratio) if demonstrations is not None else 0
+
+    def _with_cloning(self, actor_loss):
+        """Brax's actor loss, plus `bc_weight` times the mean squared distance between the policy's mode and
+        the demonstrated action over the batch's demonstration transitions (`is_demo`), each observed with
+        the goal it was demonstrated for."""
+        weight, networks = self.config.bc_weight, self.networks
+
+        def loss(policy_params, normalizer, q_params, alpha, transitions, key, demos):
+            value = actor_loss(policy_params, normalizer, q_params, alpha, transitions, key)
+            if weight == 0:
+                return value
+            is_demo, shown = demos  # the demonstrations' observations as shown (their own goals)
+            logits = networks.policy_network.apply(normalizer, policy_params, shown)
+            mode = networks.parametric_action_distribution.mode(logits)
+            error = jnp.sum(jnp.square(mode - transitions.action), axis=-1)
+            return value + weight * jnp.sum(is_demo * error) / jnp.maximum(jnp.sum(is_demo), 1.0)
+
+        return loss
+
+    def _sample(self, replay: ReplayState, key: jax.Array):
+        """A batch: `batch_size - demo_batch` transitions of the agent's ring and `demo_batch` of the
+        demonstrations, each relabelled alike; and (which of them are demonstrations, their observations
+        before relabelling)."""
+        c = self.config
+        k_agent, k_demo = jax.random.split(key)
+        batch, _ = self.relabeller.sample(self.buffer, replay, k_agent, c.batch_size - self.demo_batch)
+        if not self.demo_batch:
+            return batch, (jnp.zeros(c.batch_size), batch.observation)
+        k_index, k_relabel = jax.random.split(k_demo)
+        row, step = self.demo_buffer.sample_index(self.demo_replay, k_index, self.demo_batch)
+        shown = self.demo_buffer.at(self.demo_replay, row, step)
+        demo, _ = self.relabeller.relabel(self.demo_buffer, self.demo_replay, shown, row, step, k_relabel)
+        batch = jax.tree.map(lambda a, b: jnp.concatenate([a, b]), batch, demo)
+        # Behaviour cloning reads each demonstration under the goal it was shown for, not a relabelled one.
+        cloned = jnp.concatenate(
+            [jnp.zeros_like(batch.observation[: c.batch_size - self.demo_batch]), shown.observation]
+        )
+        is_demo = (jnp.arange(c.batch_size) >= c.batch_size - self.demo_batch).astype(jnp.float32)
+        return batch, (is_demo, cloned)
 
     # ------------------------------------------------------------------ init
     def init(self, key: jax.Array) -> SACState:
@@ -133,7 +205,7 @@ class SAC(Learner):
         critics), then the targets' Polyak step. Before the buffer holds a batch the step changes nothing."""
         c, p = self.config, state.params
         k_sample, k_alpha, k_critic, k_actor = jax.random.split(key, 4)
-        batch, relabelled = self.relabeller.sample(self.buffer, state.replay, k_sample, c.batch_size)
+        batch, demos = self._sample(state.replay, k_sample)
         alpha_loss, log_alpha, alpha_opt = self._alpha_update(
             p.log_alpha, p.policy, state.normalizer, batch, k_alpha, optimizer_state=state.alpha_opt
         )
@@ -142,7 +214,7 @@ class SAC(Learner):
             p.q, p.policy, state.normalizer, p.target_q, alpha, batch, k_critic, optimizer_state=state.q_opt
         )
         actor_loss, policy, policy_opt = self._actor_update(
-            p.policy, state.normalizer, q, alpha, batch, k_actor, optimizer_state=state.policy_opt
+            p.policy, state.normalizer, q, alpha, batch, k_actor, demos, optimizer_state=state.policy_opt
         )
         target_q = jax.tree.map(lambda t, s: (1 - c.tau) * t + c.tau * s, p.target_q, q)
         learned = (
