@@ -3,17 +3,18 @@ steer a 2-D point to a goal it observes, rewarded only within 0.1 of it (a spars
 
 import dataclasses
 
-import jax
 import jax.numpy as jnp
+from point_reach import PointReach
 
 from envs.base import State
 from envs.goal_task import GoalTask
 
 
 @dataclasses.dataclass(frozen=True)
-class PointGoal(GoalTask):
-    """ψ(s) is the point's position; the observation is [position, goal]; episodes never end on the goal
-    (a relabelled transition keeps its discount)."""
+class PointGoal(PointReach, GoalTask):
+    """PointReach's episodes (its reset) with a sparse goal reward: ψ(s) is the point's position, the
+    observation [position, goal]; episodes never end on the goal (a relabelled transition keeps its
+    discount)."""
 
     observation_size: int = 4
     action_size: int = 2
@@ -24,12 +25,6 @@ class PointGoal(GoalTask):
     @property
     def unwrapped(self):
         return self
-
-    def reset(self, rng):
-        rng, k1, k2 = jax.random.split(rng, 3)
-        pos = jax.random.uniform(k1, (2,), minval=-0.5, maxval=0.5)
-        goal = jax.random.uniform(k2, (2,), minval=-0.5, maxval=0.5)
-        return self._state(pos, goal, rng, jnp.zeros(()))
 
     def step(self, state, action):
         pos = state.data["pos"] + 0.1 * jnp.clip(action, -1, 1)

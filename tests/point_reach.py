@@ -39,3 +39,27 @@ class PointReach:
             metrics={"success": success, "distance": distance},
             info={"rng": rng},
         )
+
+
+def sac_config(updates: int = 20, **overrides):
+    """A resolved SAC config for the point tasks: 64 envs, `updates` updates of 10 steps (a ring that keeps
+    them all), small networks, 8 gradient steps per env step: what learns these tasks in seconds."""
+    from rlfd.config import TrainConfig, resolve
+
+    fields = dict(
+        algo="sac",
+        num_envs=64,
+        unroll_length=10,
+        num_timesteps=64 * 10 * updates,
+        num_evals=1,
+        episode_length=20,
+        eval_episodes=64,
+        learning_rate=1e-3,
+        policy_hidden=(32, 32),
+        value_hidden=(32, 32),
+        discounting=0.9,
+        batch_size=256,
+        grad_updates_per_step=8,
+        replay_size=64 * 10 * updates,
+    )
+    return resolve(TrainConfig(**{**fields, **overrides}))

@@ -9,37 +9,20 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 from point_goal import PointGoal
+from point_reach import sac_config
 
 from envs.base import State
 from envs.wrappers import AutoResetEnv
 from rlfd.agents.relabel import Relabeller, episode_last_step
 from rlfd.agents.sac import SAC
-from rlfd.config import ConfigError, TrainConfig, resolve, validate
+from rlfd.config import ConfigError, TrainConfig, validate
 
 # The module's fixture (a filled ring) is built once: all its tests run on one xdist worker.
 pytestmark = pytest.mark.xdist_group("relabel")
 
 
 def _config(relabel, updates=20, **kw):
-    base = dict(
-        algo="sac",
-        num_envs=64,
-        unroll_length=10,
-        num_timesteps=64 * 10 * updates,
-        num_evals=1,
-        episode_length=20,
-        eval_episodes=128,
-        learning_rate=1e-3,
-        policy_hidden=(32, 32),
-        value_hidden=(32, 32),
-        discounting=0.9,
-        batch_size=256,
-        grad_updates_per_step=8,
-        replay_size=64 * 10 * updates,
-        relabel=relabel,
-    )
-    base.update(kw)
-    return resolve(TrainConfig(**base))
+    return sac_config(updates, relabel=relabel, eval_episodes=128, **kw)
 
 
 def test_each_step_knows_the_last_step_of_its_episode_in_the_row():

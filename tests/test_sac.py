@@ -9,33 +9,15 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 from conftest import TINY
-from point_reach import PointReach
+from point_reach import PointReach, sac_config
 
 from rlfd import cli
 from rlfd.agents.replay import RingBuffer
 from rlfd.agents.sac import SAC
-from rlfd.config import TrainConfig, resolve
 
 
 def _config(updates=20, **kw):
-    base = dict(
-        algo="sac",
-        num_envs=64,
-        unroll_length=10,
-        num_timesteps=64 * 10 * updates,
-        num_evals=1,
-        episode_length=20,
-        eval_episodes=64,
-        learning_rate=1e-3,
-        policy_hidden=(32, 32),
-        value_hidden=(32, 32),
-        discounting=0.9,
-        batch_size=256,
-        grad_updates_per_step=8,
-        replay_size=64 * 10 * updates,
-    )
-    base.update(kw)
-    return resolve(TrainConfig(**base))
+    return sac_config(updates, **kw)
 
 
 def test_the_ring_keeps_the_newest_rows_in_order_and_samples_only_filled_slots():
