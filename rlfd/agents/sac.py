@@ -86,7 +86,9 @@ def demonstration_ring(demos: dict, example: Transition) -> tuple[RingBuffer, Re
 
 
 class SAC(Learner):
-    """Residual SAC on `env` (a ResidualEnv): the tanh-Gaussian policy outputs the residual only."""
+    """SAC on `env`: a ResidualEnv, whose base acts and whose tanh-Gaussian policy outputs the residual only,
+    or a task itself (a goal-conditioned one, with `demonstrations` its expert episodes for --demo-ratio and
+    hindrl's goals)."""
 
     def __init__(
         self,
@@ -114,7 +116,6 @@ class SAC(Learner):
         stored = {"truncation": jnp.zeros(())}
         if self.goal_task:  # what relabelling reads: each step's ψ(s') and where its episode ends in the row
             stored.update(achieved_goal=jnp.zeros(task.goal_size), episode_last=jnp.zeros((), jnp.int32))
-        self.stored_extras = tuple(stored)
         obs, act = jnp.zeros(env.observation_size), jnp.zeros(env.action_size)
         example = Transition(
             observation=obs,
