@@ -185,10 +185,6 @@ class Trainer:
         base, statistics = self.evaluate((state, self.base_only))
         return self.learner.with_prior_statistics(state, statistics), base
 
-    def part(self, state):
-        """`updates_per_checkpoint` updates: (state, metrics), both left on the device."""
-        return self.updates(state)
-
     def evaluate_policy(self, state):
         """The policy's evaluation on the seeds' fixed episodes (left on the device)."""
         evaluated, _ = self.evaluate((state, self.with_residual))
@@ -362,7 +358,7 @@ def _train(config: ResolvedConfig, progress: bool, resume: bool, run, stop, clea
         t0 = time.time()
         parts, resumed_parts = resumed_parts, []
         while len(parts) < parts_per_chunk:
-            state, part = trainer.part(state)
+            state, part = trainer.updates(state)  # a part: updates_per_checkpoint updates
             if len(parts) + 1 < parts_per_chunk:  # a checkpoint inside the chunk
                 parts.append(part_record(jax.device_get(part)))
                 _stop_if_nonfinite(config, seeds, i, parts, checkpointer, bar)

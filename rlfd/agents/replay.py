@@ -45,10 +45,6 @@ class RingBuffer:
         self.capacity, self.rows, self.steps = capacity, rows, steps
         self._example = jax.tree.map(lambda x: jax.ShapeDtypeStruct(jnp.shape(x), jnp.asarray(x).dtype), example)
 
-    @property
-    def transitions(self) -> int:
-        return self.capacity * self.steps
-
     def init(self) -> ReplayState:
         shape = (self.capacity, self.steps)
         data = jax.tree.map(lambda s: jnp.zeros((*shape, *s.shape), s.dtype), self._example)
