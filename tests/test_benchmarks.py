@@ -59,8 +59,9 @@ CASES = {
 }
 
 
-# These two each compile a whole training loop only to time it: `pytest -m slow` runs them.
-SLOW = {"compile_time", "profile_iteration"}
+# These each compile a whole training loop (brax_driver two: Brax's and ours) only to time it: `pytest -m slow`
+# runs them.
+SLOW = {"compile_time", "profile_iteration", "brax_driver"}
 
 
 @pytest.mark.parametrize("name", [pytest.param(n, marks=pytest.mark.slow) if n in SLOW else n for n in CASES])

@@ -267,7 +267,7 @@ def _rows(path):
 
 def test_two_seeds_over_two_processes(tmp_path):
     """`train.py --seeds 2 --coordinator 127.0.0.1:PORT --num-processes 2 --process-id I`, 2 CPU devices
-    each: peg's MJX state split over a 2 x 2 mesh (seeds x envs) spanning both processes (jax.distributed,
+    each: peg's MJX state (no prior) split over a 2 x 2 mesh (seeds x envs) spanning both processes (jax.distributed,
     gloo collectives). Both processes finish with the same numbers and only process 0 writes. (A sharded
     checkpoint restoring onto another device count: test_four_seeds_over_4_devices_match_each_seed_alone.)"""
     out = tmp_path / "two"
@@ -278,6 +278,8 @@ def test_two_seeds_over_two_processes(tmp_path):
                 sys.executable,
                 "train.py",
                 *TINY,
+                "--base",
+                "none",  # no DMP to fit in each process: the sharded MJX state is what this checks
                 "--out",
                 str(out),
                 "--seeds",
