@@ -40,9 +40,15 @@ Actions (config `discrete`):
               finger" is stated for one angle; the magnitude rule generalises it to both and contains the
               four discrete actions ((0, -1) is action 0, and so on).
 
-Observation: (theta_L, theta_R, object x, y, sin 4a, cos 4a, goal x, y, [goal sin 4a, cos 4a,] goal - object
-(2), friction state (left high, right high), distance, on_goal); the square looks the same every 90 deg,
-hence 4a. Goal config `goal`: "position" (x, y) or "pose" (x, y and the angle).
+Observation (config `observation`): "default" (theta_L, theta_R, object x, y, sin 4a, cos 4a, goal x, y,
+[goal sin 4a, cos 4a,] goal - object (2), friction state (left high, right high), distance, on_goal); the
+square looks the same every 90 deg, hence 4a. Goal config `goal`: "position" (x, y) or "pose" (x, y and
+the angle). "goal_conditioned": (theta_L, theta_R, object x, y, sin 4a, cos 4a, friction state (2), goal
+x, y), nothing else derived from the goal, so the task is an envs.goal_task.GoalTask (position goals,
+the sparse reward, episodes that do not end on the goal): achieved goal ψ(s) = the object's (x, y),
+goal_epsilon = success_pos_tol (10 mm), the goal term 0 on the goal and -1 elsewhere, weighted 0 at an
+infeasible end (whose failure_reward does not depend on the goal), so hindsight relabelling recomputes
+every stored reward exactly.
 
 Reward: sparse 0 on the goal (within 10 mm, and 5 deg in pose mode), -1 otherwise; dense
 -distance / dense_distance_scale (- |angle error| / dense_angle_scale in pose mode). An infeasible state
@@ -77,6 +83,7 @@ from envs.base import (
     validate_config,
     within,
 )
+from envs.goal_task import GoalTask
 
 # Geometry of envs/assets/friction_finger.xml (m).
 W_PALM = 0.062  # distance between the finger joints
@@ -93,7 +100,8 @@ LEFT, RIGHT = 0, 1
 ACTION_LEADER = np.array([RIGHT, RIGHT, LEFT, LEFT])
 ACTION_SIGN = np.array([-1.0, 1.0, 1.0, -1.0], np.float32)
 GOAL_MODES = ("position", "pose")
-OBS_SIZE = {"position": 14, "pose": 16}  # see FrictionFinger._obs
+OBSERVATIONS = ("default", "goal_conditioned")
+OBS_SIZE = {"position": 14, "pose": 16, "goal_conditioned": 10}  # see FrictionFinger._obs
 XML_JOINT_RANGE = (math.radians(10.0), math.radians(170.0))  # the hinges' limits in the XML
 
 
@@ -103,6 +111,8 @@ class FrictionFingerConfig(TaskConfig):
 
     discrete: bool = True  # 4 one-hot slide actions; False: (dtheta_left, dtheta_right) in [-1, 1]
     goal: str = "position"  # "position" (x, y) or "pose" (x, y, angle)
+    # "default", or "goal_conditioned": the goal only at the observation's end (a GoalTask, for relabelling)
+    observation: str = "default"
     dense_reward: bool = False
     horizon: int = 100  # control steps per episode: 4 s
     n_substeps: int = 20  # 20 x 2 ms physics = 25 Hz control
@@ -142,6 +152,14 @@ class FrictionFingerConfig(TaskConfig):
         """Raises ValueError naming the first field the hand cannot run with (TaskConfig.validate)."""
         super().validate()
         choice(self, "goal", GOAL_MODES)
+        choice(self, "observation", OBSERVATIONS)
+        if self.observation == "goal_conditioned":
+            why = "the goal-conditioned observation (hindsight relabelling) takes position goals"
+            require(self, "goal", self.goal == "position", why)
+            why = "relabelling recomputes the sparse goal term only: the goal-conditioned observation's reward"
+            require(self, "dense_reward", not self.dense_reward, why)
+            why = "an episode that ends on the goal would end differently under another goal: relabelling needs False"
+            require(self, "terminate_on_success", not self.terminate_on_success, why)
         positive(self, "horizon", "n_substeps", "kp", "closing_torque", "max_target_lead", "max_contact_gap")
         non_negative(self, "kd", "min_goal_distance")
         lead = f"the leader's target stays within max_target_lead ({self.max_target_lead:.4g}) of the finger"
@@ -241,8 +259,11 @@ def wrap_quarter(angle):
 
 
 # -------------------------------------------------------------------- the env
-class FrictionFinger(MjxEnv):
-    """MJX variable-friction hand. `step` takes a one-hot (4) or a (dtheta_L, dtheta_R) action."""
+class FrictionFinger(GoalTask, MjxEnv):
+    """MJX variable-friction hand. `step` takes a one-hot (4) or a (dtheta_L, dtheta_R) action. A GoalTask
+    with `observation="goal_conditioned"` only (`goal_conditioned`)."""
+
+    goal_size = 2  # the object's (x, y)
 
     # A new kind: the training code feeds the policy's action straight to the env (no base policy).
     action_kind = "joint_delta"
@@ -267,6 +288,33 @@ class FrictionFinger(MjxEnv):
     @property
     def pose_goal(self) -> bool:
         return self.config.goal == "pose"
+
+    # ---------------------------------------------------------------- the goal-conditioned task
+    @classmethod
+    def goal_conditioned(cls, config) -> bool:
+        return getattr(config, "observation", "default") == "goal_conditioned"
+
+    @property
+    def goal_epsilon(self) -> float:
+        return float(self.config.success_pos_tol)
+
+    def achieved_goal(self, state: State) -> jax.Array:
+        """ψ(s): the object's centre (x, y)."""
+        return jnp.nan_to_num(state.data.qpos)[2:4]
+
+    def goal_reward(self, achieved: jax.Array, goal: jax.Array) -> jax.Array:
+        """The sparse reward's goal term: 0 within success_pos_tol of the goal (inclusive, as `is_success`),
+        -1 elsewhere."""
+        distance = jnp.linalg.norm(goal - achieved, axis=-1)
+        return jnp.where(distance <= self.goal_epsilon, 0.0, -1.0)
+
+    def goal_reward_weight(self, state: State) -> jax.Array:
+        """0 at a failed state (its reward is failure_reward at the failing step, 0 after: neither depends on
+        the goal), else 1."""
+        return 1.0 - state.info["failed"].astype(jnp.float32)
+
+    def demonstrator(self) -> FrictionFingerExpert:
+        return FrictionFingerExpert(control_dt=self.dt, step_angle=self.config.step_angle)
 
     # ---------------------------------------------------------------- sampling
     def sample_configurations(self, rng: jax.Array, flat: jax.Array | None = None):
@@ -417,6 +465,9 @@ class FrictionFinger(MjxEnv):
         }
 
     def _obs(self, theta, center, angle, info, distance, success):
+        if self.config.observation == "goal_conditioned":
+            orientation = jnp.stack([jnp.sin(4 * angle), jnp.cos(4 * angle)])
+            return jnp.concatenate([theta, center, orientation, info["friction_high"], info["goal_pos"]])
         goal_angle = [jnp.sin(4 * info["goal_angle"]), jnp.cos(4 * info["goal_angle"])] if self.pose_goal else []
         return jnp.concatenate(
             [

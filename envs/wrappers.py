@@ -14,7 +14,7 @@ import jax
 import jax.numpy as jnp
 
 from envs.base import State
-from envs.goal_task import GoalTask
+from envs.goal_task import is_goal_task
 
 
 @runtime_checkable
@@ -39,7 +39,7 @@ def _select(pred: jax.Array, on_true: Any, on_false: Any) -> Any:
 class AutoResetEnv:
     """Ends an episode after `episode_length` steps (truncation) or on the env's own `done`,
     and resets it in place. `info` gains `steps`, `truncation`, `episode_end`, `episode_success` (and on a
-    goal-conditioned task `achieved_goal`, the step's ψ(s'), envs.goal_task).
+    goal-conditioned task `achieved_goal` and `goal_reward_weight`, the step's ψ(s') and w, envs.goal_task).
     `fixed_starts`: every reset of an env replays its first episode start (its first key, kept in
     `info["start_key"]`), as Brax's AutoResetWrapper does; otherwise each reset draws a fresh episode."""
 
@@ -62,7 +62,7 @@ class AutoResetEnv:
     @property
     def _goal_task(self) -> Any:
         task = getattr(self.env, "unwrapped", self.env)
-        return task if isinstance(task, GoalTask) else None
+        return task if is_goal_task(task) else None
 
     def _reset(self, rng: jax.Array, observed: bool) -> State:
         state = self.env.reset(rng) if observed else self.env.reset_unobserved(rng)
@@ -70,6 +70,7 @@ class AutoResetEnv:
         info = {**state.info, "steps": zero, "truncation": zero, "episode_end": zero, "episode_success": zero}
         if self._goal_task is not None:
             info["achieved_goal"] = self._goal_task.achieved_goal(state)
+            info["goal_reward_weight"] = self._goal_task.goal_reward_weight(state)
         if self.fixed_starts:
             info["start_key"] = rng
         return state.replace(info=info)
@@ -96,8 +97,9 @@ class AutoResetEnv:
             "episode_end": done,
             "episode_success": done * nstate.metrics["success"],
         }
-        if self._goal_task is not None:  # the step's own ψ(s'), not the fresh episode's
+        if self._goal_task is not None:  # the step's own ψ(s') and w, not the fresh episode's
             info["achieved_goal"] = self._goal_task.achieved_goal(nstate)
+            info["goal_reward_weight"] = self._goal_task.goal_reward_weight(nstate)
         # Reward, done and metrics describe the transition just taken; obs and data the next episode's start.
         out = nstate.replace(
             data=_select(done > 0, fresh.data, nstate.data),

@@ -22,9 +22,10 @@ BASES = {
     "cartesian_velocity": ("none", "linear", "dmp", "msvf", "mlp"),
     "joint_delta": ("none",),
 }
-Algo = Literal["ppo", "sac"]
+Algo = Literal["ppo", "sac", "dqn"]
 Relabel = Literal["none", "final", "future", "hindrl"]
-ALGOS: tuple[str, ...] = ("ppo", "sac")
+ALGOS: tuple[str, ...] = ("ppo", "sac", "dqn")
+OFF_POLICY: tuple[str, ...] = ("sac", "dqn")  # the learners with a replay buffer (relabelling, demonstrations)
 # Every base's name ("": the task's own); which of them a task takes is its action kind's, above.
 Base = Literal["", "none", "linear", "dmp", "msvf", "mlp"]
 NormalizerStart = Literal["prior", "empty"]
@@ -45,8 +46,11 @@ COUNT_LIMITS = {
     "grad_updates_per_step": 1000,
     "replay_size": 1 << 28,
     "num_updates_per_batch": 1000,
+    "epsilon_decay_steps": 10**12,
 }
 MAX_ENVS_PER_RUN = 1 << 22  # num_envs x seeds
+# Tasks goal-conditioned in some configs only (envs.goal_task.GoalTask.goal_conditioned): the overrides.
+GOAL_CONFIG_HINTS = {"friction_finger": "--env-config observation=goal_conditioned"}
 # What resolve() fills in where a task states no preset of its own (envs.train_defaults).
 DEFAULTS = {"base": "none", "episode_length": 50, "reward_scaling": 1.0, "entropy_cost": 1e-3, "num_demos": 10}
 
@@ -132,8 +136,9 @@ class TrainConfig:
     ~/.cache/rlfd/jax (JAX_COMPILATION_CACHE_DIR, where set, names another): a later launch of the same
     config, any seed, loads them instead of compiling. --no-compile-cache: no cache read or written."""
     algo: Algo = "ppo"
-    """The learner: ppo (on-policy, Brax's PPO loss) or sac (off-policy, Brax's SAC losses, a replay buffer
-    on the device). Both train the residual on the same base and the same envs."""
+    """The learner: ppo (on-policy, Brax's PPO loss), sac (off-policy, Brax's SAC losses, a replay buffer
+    on the device) or dqn (off-policy double DQN, tasks of discrete actions only: friction_finger's
+    discrete=true). PPO and SAC train the residual on the same base and the same envs."""
     # PPO (Brax's names); unroll_length, learning_rate, discounting, reward_scaling serve SAC too.
     unroll_length: int = 0
     """Env steps each env runs per update: the rollout GAE sees, or SAC's rows of the replay ring (0: 20, or
@@ -158,23 +163,31 @@ class TrainConfig:
     reward_scaling: float = 0.0
     """Multiplies the rewards PPO learns from (0: the task's own, 0.01 for box_insertion_2d,
     cube_insertion_3d and lrot, whose per-step rewards are -20 to -90; 1 otherwise)."""
-    # SAC (Brax's names).
+    # SAC and DQN (Brax's names).
     batch_size: int = 256
-    """SAC: transitions per gradient step, drawn uniformly from the replay buffer."""
+    """SAC / DQN: transitions per gradient step, drawn uniformly from the replay buffer."""
     grad_updates_per_step: int = 1
-    """SAC: gradient steps per env step of the num_envs envs (each adds num_envs transitions)."""
+    """SAC / DQN: gradient steps per env step of the num_envs envs (each adds num_envs transitions)."""
     replay_size: int = 262_144
-    """SAC: transitions each seed's replay buffer keeps on the device (rounded up to a multiple of
+    """SAC / DQN: transitions each seed's replay buffer keeps on the device (rounded up to a multiple of
     num_envs); the oldest are overwritten."""
     tau: float = 0.005
-    """SAC: the target critics move this fraction towards the critics after each gradient step."""
+    """SAC / DQN: the target critics (DQN's target Q-network) move this fraction towards the critics after
+    each gradient step."""
+    epsilon_start: float = 1.0
+    """DQN: the ε-greedy exploration's probability of a uniformly random action at the first env step."""
+    epsilon_end: float = 0.1
+    """DQN: ε after --epsilon-decay-steps env steps (and from then on); evaluation is greedy."""
+    epsilon_decay_steps: int = 200_000
+    """DQN: env steps (of a seed, all its envs) over which ε falls linearly from --epsilon-start to
+    --epsilon-end (0: --epsilon-end from the start)."""
     relabel: Relabel = "none"
-    """SAC on a goal-conditioned task: the replayed transitions' new goals. none; final (the episode's last
-    state); future (a later state of the same episode, HER); hindrl (a state of the demonstrations)."""
+    """SAC / DQN on a goal-conditioned task: the replayed transitions' new goals. none; final (the episode's
+    last state); future (a later state of the same episode, HER); hindrl (a state of the demonstrations)."""
     relabel_ratio: float = 0.8
-    """SAC: the share of each batch given a new goal (HER's 4 future goals per transition: 0.8)."""
+    """SAC / DQN: the share of each batch given a new goal (HER's 4 future goals per transition: 0.8)."""
     demo_ratio: float = 0.0
-    """SAC on a goal-conditioned task: the share of each batch drawn from --num-demos expert episodes kept
+    """SAC / DQN on a goal-conditioned task: the share of each batch drawn from --num-demos expert episodes kept
     beside the agent's own transitions, as DPGfD keeps demonstrations in its replay buffer (relabelled too)."""
     bc_weight: float = 0.0
     """SAC with --demo-ratio: weight of a behaviour-cloning term, the squared distance between the policy's
@@ -356,7 +369,9 @@ def with_default_physics(c: TrainConfig, backend: str, devices: int) -> TrainCon
 
 
 def discrete_actions(c: TrainConfig) -> bool:
-    """Whether the task takes one-hot discrete actions (friction_finger's `discrete`): a categorical head."""
+    """Whether the task takes one-hot discrete actions: a task declares them with a boolean `discrete` field
+    of its config (friction_finger's), True when its `step` takes a one-hot float vector of `action_size`
+    (PPO then has a categorical head; DQN needs it)."""
     defaults = envs.default_config(c.env)
     return bool(env_overrides(c).get("discrete", getattr(defaults, "discrete", False)))
 
@@ -427,6 +442,23 @@ def validate(c: TrainConfig) -> None:
     if c.algo == "sac" and (c.strategy == "refined" or discrete_actions(c)):
         what = "--strategy refined (PPO fine-tunes the cloned MLP)" if c.strategy == "refined" else "discrete actions"
         raise ConfigError(f"--algo sac with {what}: SAC trains a continuous residual; use --algo ppo")
+    if c.algo == "dqn" and not discrete_actions(c):
+        discrete = [n for n in envs.names() if hasattr(envs.default_config(n), "discrete")]
+        raise ConfigError(
+            f"--algo dqn: {c.env} takes continuous actions here, and DQN picks one of a discrete set; tasks "
+            f"with discrete actions: {', '.join(f'{n} (--env-config discrete=true)' for n in discrete) or 'none'}"
+            f"; or use --algo ppo / sac"
+        )
+    if c.algo == "dqn" and c.bc_weight > 0:
+        raise ConfigError(f"--bc-weight {c.bc_weight}: the cloning term is SAC's; --algo dqn takes --demo-ratio only")
+    if not 0.0 <= c.epsilon_end <= c.epsilon_start <= 1.0:
+        raise ConfigError(
+            f"--epsilon-start {c.epsilon_start} / --epsilon-end {c.epsilon_end}: need 0 <= end <= start <= 1"
+        )
+    if c.epsilon_decay_steps < 0:
+        raise ConfigError(
+            f"--epsilon-decay-steps {c.epsilon_decay_steps} must be >= 0 (0: --epsilon-end from the start)"
+        )
     if not 0.0 < c.tau <= 1.0:
         raise ConfigError(f"--tau {c.tau} must be in (0, 1]")
     if not 0.0 <= c.relabel_ratio <= 1.0:
@@ -438,14 +470,17 @@ def validate(c: TrainConfig) -> None:
     replayed = [f"--relabel {c.relabel}"] if c.relabel != "none" else []
     replayed += [f"--demo-ratio {c.demo_ratio}"] if c.demo_ratio > 0 else []
     if replayed:
-        from envs.goal_task import GoalTask
+        from envs.goal_task import is_goal_config
 
-        if c.algo != "sac":
-            raise ConfigError(f"{replayed[0]} works on replayed transitions: use it with --algo sac")
-        if not issubclass(envs.task_class(c.env), GoalTask):
+        if c.algo not in OFF_POLICY:
+            raise ConfigError(f"{replayed[0]} works on replayed transitions: use it with --algo sac or dqn")
+        task_config = replace_config(envs.default_config(c.env), env_overrides(c))
+        if not is_goal_config(envs.task_class(c.env), task_config):
+            hint = f" in this config: give {GOAL_CONFIG_HINTS[c.env]}" if c.env in GOAL_CONFIG_HINTS else ""
+            goal_tasks = [n for n in envs.names() if is_goal_config(envs.task_class(n), envs.default_config(n))]
             raise ConfigError(
-                f"{replayed[0]}: {c.env} is not goal-conditioned (envs.goal_task.GoalTask); goal-conditioned: "
-                f"{', '.join(n for n in envs.names() if issubclass(envs.task_class(n), GoalTask))}"
+                f"{replayed[0]}: {c.env} is not goal-conditioned (envs.goal_task.GoalTask){hint}; goal-conditioned: "
+                f"{', '.join(goal_tasks + [f'{n} ({h})' for n, h in GOAL_CONFIG_HINTS.items()])}"
             )
     if (c.strategy == "refined") != (c.base == "mlp"):
         raise ConfigError(

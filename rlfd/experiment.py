@@ -74,12 +74,13 @@ def build(config: ResolvedConfig, msvf_policy: Any = None) -> Experiment:
     demos = jax.device_get(
         jax.jit(env.demonstrations, static_argnums=1)(jax.random.PRNGKey(DEMO_KEY), config.num_demos)
     )
-    final = demos["reward"][:, -1]
+    goals = demos["achieved_goal"][:, -1]
+    final = demos["reward"][:, -1] == jax.device_get(env.goal_reward(goals, goals))  # the goal term's on-goal value
     record = {
         **experiment.prior_record,
         "num_demos": config.num_demos,
         "demo_transitions": int(demos["reward"].size),
-        "demo_successes": int((final > 0).sum()),
+        "demo_successes": int(final.sum()),
     }
     return dataclasses.replace(experiment, demonstrations=demos, prior_record=record)
 

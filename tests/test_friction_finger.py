@@ -311,3 +311,88 @@ def test_ppo_updates_with_the_categorical_head_raise_the_rewarded_actions_probab
     before, after = np.asarray(before), np.asarray(after)
     assert after[0] > before[0] + 0.05, (before, after)
     assert (after[1:] < before[1:]).all(), (before, after)
+
+
+# -------------------------------------------------------------------- the goal-conditioned task
+def test_the_goal_conditioned_observation_ends_with_the_goal_and_holds_nothing_else_of_it():
+    from envs.goal_task import is_goal_task
+
+    default, conditioned = envs.make(NAME), envs.make(NAME, observation="goal_conditioned")
+    assert not is_goal_task(default) and is_goal_task(conditioned)
+    assert conditioned.goal_size == 2 and conditioned.goal_epsilon == 0.01 and conditioned.observation_size == 10
+    a, b = default.reset(jax.random.PRNGKey(7)), conditioned.reset(jax.random.PRNGKey(7))
+    np.testing.assert_array_equal(b.obs[-2:], b.info["goal_pos"])
+    np.testing.assert_array_equal(b.obs[:6], a.obs[:6])  # joints, object position, 4 x its angle
+    np.testing.assert_array_equal(b.obs[6:8], a.obs[10:12])  # friction state
+    np.testing.assert_array_equal(conditioned.achieved_goal(b), b.data.qpos[2:4])
+    for bad, why in [
+        ({"goal": "pose"}, "takes position goals"),
+        ({"dense_reward": True}, "sparse goal term only"),
+        ({"terminate_on_success": True}, "relabelling needs False"),
+    ]:
+        with pytest.raises(ValueError, match=why):
+            envs.make(NAME, observation="goal_conditioned", **bad)
+
+
+def test_a_relabelled_reward_is_the_hands_own_for_the_new_goal_failures_included(rollout):
+    """Every step of the batch's rows, stored as a replay ring and relabelled with future goals (HER): the
+    relabelled reward equals the reward the goal-conditioned hand computes for that step's state under the
+    new goal (the goal enters a step only through its evaluation, `_evaluate`, not the physics), and an
+    infeasible end keeps its failure_reward whatever the goal."""
+    from brax.training.types import Transition
+
+    from rlfd.agents.relabel import Relabeller, episode_last_step
+    from rlfd.agents.replay import RingBuffer
+
+    first, (qpos, _, reward, done, metrics) = rollout
+    task = envs.make(NAME, observation="goal_conditioned")
+    rows, steps = reward.shape
+    failed_after = jnp.asarray(done, bool)  # terminate_on_success is False: done is failure
+    failed_before = jnp.concatenate([jnp.asarray(first.info["failed"])[:, None], failed_after[:, :-1]], axis=1)
+    goal = jnp.broadcast_to(jnp.asarray(first.info["goal_pos"])[:, None], (rows, steps, 2))
+    obs = jnp.concatenate([jnp.zeros((rows, steps, 8)), goal], -1)  # only the goal's entries matter here
+    weight = jax.vmap(jax.vmap(lambda f: task.goal_reward_weight(_failed_state(f))))(failed_after)
+    extras = {
+        "truncation": jnp.zeros((rows, steps)),
+        "achieved_goal": jnp.asarray(qpos)[..., 2:4],
+        "goal_reward_weight": weight,
+        "episode_last": episode_last_step(jnp.asarray(done)),
+    }
+    ring_rows = Transition(
+        obs,
+        jnp.zeros((rows, steps, 4)),
+        jnp.asarray(reward),
+        1.0 - jnp.asarray(done),
+        obs,
+        {"state_extras": extras, "policy_extras": {}},
+    )
+    example = jax.tree.map(lambda x: x[0, 0], ring_rows)
+    ring = RingBuffer(rows, rows, steps, example)
+    replay = ring.insert(ring.init(), ring_rows)
+    row, step = (x.ravel() for x in jnp.meshgrid(jnp.arange(rows), jnp.arange(steps), indexing="ij"))
+    relabeller = Relabeller("future", task, goal_start=8, ratio=1.0)
+    batch, _ = jax.jit(relabeller.relabel, static_argnums=0)(
+        ring, replay, ring.at(replay, row, step), row, step, jax.random.PRNGKey(0)
+    )
+    new_goal = batch.observation[:, 8:]
+
+    def own_reward(r, t, g):
+        """The hand's evaluation of step t's state of row r, with the goal g."""
+        info = jax.tree.map(lambda x: jnp.asarray(x)[r], first.info)
+        info = {**info, "goal_pos": g, "failed": failed_before[r, t]}
+        data = task._data0.replace(qpos=jnp.asarray(qpos)[r, t])
+        return task._evaluate(data, info, jnp.asarray(metrics["nan_resets"])[r, t] > 0).reward
+
+    own = jax.jit(jax.vmap(own_reward))
+    np.testing.assert_array_equal(own(row, step, goal[row, step]), np.asarray(reward).ravel())  # as stepped
+    relabelled = np.asarray(own(row, step, new_goal))
+    np.testing.assert_array_equal(batch.reward, relabelled)
+    values = set(np.unique(relabelled).tolist())
+    assert {task.config.failure_reward, -1.0, 0.0} <= values, values
+    hits = (relabelled == 0) & (np.asarray(reward).ravel() == -1)
+    assert hits.sum() > 50  # goals the rows did not reach before: the hindsight signal
+
+
+def _failed_state(failed):
+    """A stand-in state holding only what goal_reward_weight reads."""
+    return envs.State(data=None, obs=None, reward=None, done=None, metrics={}, info={"failed": failed})

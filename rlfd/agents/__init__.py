@@ -8,8 +8,13 @@ from typing import Any
 
 
 def make_learner(config, env, mesh=None, initial_policy=None, demonstrations=None) -> Any:
-    """The learner `config.algo` names (ppo: rlfd.agents.ppo.PPO, sac: rlfd.agents.sac.SAC) on `env`;
-    `demonstrations`: a goal-conditioned task's expert episodes (replayed, and hindrl's goals)."""
+    """The learner `config.algo` names (ppo: rlfd.agents.ppo.PPO, sac: rlfd.agents.sac.SAC, dqn:
+    rlfd.agents.dqn.DQN) on `env`; `demonstrations`: a goal-conditioned task's expert episodes (replayed,
+    and hindrl's goals)."""
+    if config.algo == "dqn":
+        from rlfd.agents.dqn import DQN
+
+        return DQN(config, env, mesh, initial_policy, demonstrations)
     if config.algo == "sac":
         from rlfd.agents.sac import SAC
 
@@ -23,6 +28,11 @@ def policy_networks(config, observation_size: int, action_size: int) -> tuple[An
     """(networks, make_policy) of the policy `config.algo` trains: what an exported policy is rebuilt from."""
     from rlfd.config import discrete_actions
 
+    if config.algo == "dqn":
+        from rlfd.agents.dqn import make_dqn_networks, make_inference_fn
+
+        networks = make_dqn_networks(config, observation_size, action_size)
+        return networks, make_inference_fn(networks)
     if config.algo == "sac":
         from brax.training.agents.sac import networks as sac_networks
 

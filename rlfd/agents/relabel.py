@@ -1,7 +1,11 @@
 """Hindsight goal relabelling of replayed transitions, as strategies of one mechanism (docs/methods.md §12).
 
-A sampled transition (s, a, s', g) of a goal-conditioned task (envs.goal_task) gets, with probability
-`ratio`, another goal g' and the reward the task gives that step for g', r = 1[‖ψ(s') − g'‖ < ε]:
+A sampled transition (s, a, s', g, r) of a goal-conditioned task (envs.goal_task) gets, with probability
+`ratio`, another goal g' and the reward the task gives that step for g': only the goal's term is
+recomputed, r' = r + w · (goal_reward(ψ(s'), g') − goal_reward(ψ(s'), g)), with w the step's stored
+`goal_reward_weight` (0 where the reward does not depend on the goal, e.g. an infeasible end's failure
+reward), so the goal-independent rest of r is kept as the task gave it. For a two-valued goal term and
+w in {0, 1} this is the task's reward exactly. New goals:
 - none: no relabelling;
 - final: g' = ψ of the last state of the transition's episode (within its stored row);
 - future: g' = ψ of a state reached at this step or later in the same episode (HER's "future");
@@ -36,7 +40,8 @@ class Relabeller:
 
     Args:
       strategy: one of RELABELS.
-      task: the goal-conditioned task (goal_size, goal_reward); None with strategy none.
+      task: the goal-conditioned task (goal_size, goal_reward); None with strategy none. The ring's
+        transitions hold `achieved_goal` and `goal_reward_weight` in extras["state_extras"].
       goal_start: where the goal's `goal_size` entries start in the policy's observation.
       ratio: the share of each batch given a new goal (HER's k = 4 future goals per transition: 0.8).
       demo_goals: ψ of the demonstrations' states [M, goal_size], for hindrl.
@@ -80,7 +85,9 @@ class Relabeller:
         a, b = self.goal_start, self.goal_start + self.task.goal_size
         old = batch.observation[:, a:b]
         goal = jnp.where(relabel[:, None], goal, old)
-        reward = jnp.where(relabel, self.task.goal_reward(extras["achieved_goal"], goal), batch.reward)
+        achieved, weight = extras["achieved_goal"], extras["goal_reward_weight"]
+        goal_term = self.task.goal_reward(achieved, goal) - self.task.goal_reward(achieved, old)
+        reward = jnp.where(relabel, batch.reward + weight * goal_term, batch.reward)
         batch = batch._replace(
             observation=batch.observation.at[:, a:b].set(goal),
             next_observation=batch.next_observation.at[:, a:b].set(goal),

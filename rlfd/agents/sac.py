@@ -1,5 +1,6 @@
 """SAC from Brax's parts (networks, the alpha / critic / actor losses, gradient updates, observation
-normaliser, actor step), with the replay buffer on the device (rlfd.agents.replay), as pure functions.
+normaliser, actor step), with the replay buffer on the device (rlfd.agents.replay, rlfd.agents.off_policy),
+as pure functions.
 
 `SAC(config, env)` gives `init(key) -> SACState` and `update(state)`: `unroll_length` steps of the
 `num_envs` envs, written to the seed's replay ring as one row per env, then `unroll_length x
@@ -17,21 +18,15 @@ import flax.struct
 import jax
 import jax.numpy as jnp
 import optax
-from brax.training import acting, gradients
+from brax.training import gradients
 from brax.training.acme import running_statistics
 from brax.training.agents.sac import losses as sac_losses
 from brax.training.agents.sac import networks as sac_networks
-from brax.training.types import Transition
 
-from envs.goal_task import is_goal_task
-from rlfd import sharding
-from rlfd.agents.learner import Learner
 from rlfd.agents.networks import make_sac_networks
-from rlfd.agents.relabel import Relabeller, episode_last_step
-from rlfd.agents.replay import ReplayState, RingBuffer
+from rlfd.agents.off_policy import OffPolicy
+from rlfd.agents.replay import ReplayState
 from rlfd.config import ResolvedConfig
-
-EXTRA_FIELDS = ("truncation", "episode_end", "episode_success")
 
 
 @flax.struct.dataclass
@@ -56,36 +51,7 @@ class SACState:
     env_steps: jax.Array
 
 
-def replay_rows(config: ResolvedConfig) -> int:
-    """The replay ring's rows (one env's unroll each): `replay_size` transitions rounded up to whole updates
-    (an update writes `num_envs` rows of `unroll_length` steps)."""
-    per_update = config.num_envs * config.unroll_length
-    return -(-config.replay_size // per_update) * config.num_envs
-
-
-def demonstration_ring(demos: dict, example: Transition) -> tuple[RingBuffer, ReplayState]:
-    """The task's expert episodes ([episodes, horizon, ...], envs.goal_task.GoalTask.demonstrations) as a
-    full, fixed ring of one row per episode, shaped like the agent's (so one relabeller draws from both)."""
-    episodes, steps = demos["reward"].shape
-    done = jnp.asarray(demos["done"], jnp.float32)
-    extras = {
-        "truncation": jnp.zeros_like(done).at[:, -1].set(1.0 - done[:, -1]),  # the horizon, as AutoReset
-        "achieved_goal": jnp.asarray(demos["achieved_goal"], jnp.float32),
-        "episode_last": episode_last_step(done.at[:, -1].set(1.0)),
-    }
-    rows = Transition(
-        observation=jnp.asarray(demos["observation"], jnp.float32),
-        action=jnp.asarray(demos["action"], jnp.float32),
-        reward=jnp.asarray(demos["reward"], jnp.float32),
-        discount=1.0 - done,
-        next_observation=jnp.asarray(demos["next_observation"], jnp.float32),
-        extras={"state_extras": extras, "policy_extras": {}},
-    )
-    ring = RingBuffer(episodes, episodes, steps, example)
-    return ring, ring.insert(ring.init(), rows)
-
-
-class SAC(Learner):
+class SAC(OffPolicy):
     """SAC on `env`: a ResidualEnv, whose base acts and whose tanh-Gaussian policy outputs the residual only,
     or a task itself (a goal-conditioned one, with `demonstrations` its expert episodes for --demo-ratio and
     hindrl's goals)."""
@@ -98,7 +64,7 @@ class SAC(Learner):
         initial_policy: tuple[Any, Any] | None = None,
         demonstrations: dict | None = None,
     ):
-        super().__init__(config, env, mesh, initial_policy)
+        super().__init__(config, env, mesh, initial_policy, demonstrations)
         c = config
         self.networks = make_sac_networks(c, env.observation_size, env.action_size)
         self.make_policy = sac_networks.make_inference_fn(self.networks)
@@ -111,36 +77,6 @@ class SAC(Learner):
         self._actor_update = gradients.gradient_update_fn(
             self._with_cloning(actor_loss), self.optimizer, pmap_axis_name=None
         )
-        task = getattr(env, "unwrapped", env)
-        self.goal_task = is_goal_task(env)
-        stored = {"truncation": jnp.zeros(())}
-        if self.goal_task:  # what relabelling reads: each step's ψ(s') and where its episode ends in the row
-            stored.update(achieved_goal=jnp.zeros(task.goal_size), episode_last=jnp.zeros((), jnp.int32))
-        obs, act = jnp.zeros(env.observation_size), jnp.zeros(env.action_size)
-        example = Transition(
-            observation=obs,
-            action=act,
-            reward=jnp.zeros(()),
-            discount=jnp.zeros(()),
-            next_observation=obs,
-            extras={"state_extras": stored, "policy_extras": {}},
-        )
-        self.buffer = RingBuffer(replay_rows(c), c.num_envs, c.unroll_length, example)
-        if c.relabel != "none" and not self.goal_task:
-            raise ValueError(f"--relabel {c.relabel} needs a goal-conditioned task (envs.goal_task.GoalTask)")
-        goal_start = task.observation_size - task.goal_size if self.goal_task else 0
-        demo_goals = None
-        self.demo_buffer = self.demo_replay = None
-        if demonstrations is not None:
-            demo_goals = jnp.asarray(demonstrations["achieved_goal"]).reshape(-1, task.goal_size)
-            self.demo_buffer, self.demo_replay = demonstration_ring(demonstrations, example)
-        if (c.relabel == "hindrl" or c.demo_ratio > 0) and demonstrations is None:
-            raise ValueError(f"--relabel {c.relabel} / --demo-ratio {c.demo_ratio}: give the task's demonstrations")
-        self.relabeller = Relabeller(
-            c.relabel, task if self.goal_task else None, goal_start, c.relabel_ratio, demo_goals
-        )
-        # Of each batch, the transitions drawn from the demonstrations (the rest from the agent's ring).
-        self.demo_batch = round(c.batch_size * c.demo_ratio) if demonstrations is not None else 0
 
     def _with_cloning(self, actor_loss):
         """Brax's actor loss, plus `bc_weight` times the mean squared distance between the policy's mode and
@@ -159,27 +95,6 @@ class SAC(Learner):
             return value + weight * jnp.sum(is_demo * error) / jnp.maximum(jnp.sum(is_demo), 1.0)
 
         return loss
-
-    def _sample(self, replay: ReplayState, key: jax.Array):
-        """A batch: `batch_size - demo_batch` transitions of the agent's ring and `demo_batch` of the
-        demonstrations, each relabelled alike; and (which of them are demonstrations, their observations
-        before relabelling)."""
-        c = self.config
-        k_agent, k_demo = jax.random.split(key)
-        batch, _ = self.relabeller.sample(self.buffer, replay, k_agent, c.batch_size - self.demo_batch)
-        if not self.demo_batch:
-            return batch, (jnp.zeros(c.batch_size), batch.observation)
-        k_index, k_relabel = jax.random.split(k_demo)
-        row, step = self.demo_buffer.sample_index(self.demo_replay, k_index, self.demo_batch)
-        shown = self.demo_buffer.at(self.demo_replay, row, step)
-        demo, _ = self.relabeller.relabel(self.demo_buffer, self.demo_replay, shown, row, step, k_relabel)
-        batch = jax.tree.map(lambda a, b: jnp.concatenate([a, b]), batch, demo)
-        # Behaviour cloning reads each demonstration under the goal it was shown for, not a relabelled one.
-        cloned = jnp.concatenate(
-            [jnp.zeros_like(batch.observation[: c.batch_size - self.demo_batch]), shown.observation]
-        )
-        is_demo = (jnp.arange(c.batch_size) >= c.batch_size - self.demo_batch).astype(jnp.float32)
-        return batch, (is_demo, cloned)
 
     # ------------------------------------------------------------------ init
     def init(self, key: jax.Array) -> SACState:
@@ -224,7 +139,7 @@ class SAC(Learner):
             q_opt,
             alpha_opt,
         )
-        ready = state.replay.count * self.buffer.steps >= c.batch_size  # transitions stored
+        ready = self.ready(state.replay)
         kept = (p, state.policy_opt, state.q_opt, state.alpha_opt)
         params, policy_opt, q_opt, alpha_opt = jax.tree.map(lambda n, o: jnp.where(ready, n, o), learned, kept)
         metrics = {
@@ -245,38 +160,10 @@ class SAC(Learner):
         c = self.config
         key, k_unroll, k_grad = jax.random.split(state.key, 3)
         policy = self.make_policy((state.normalizer, state.params.policy))
-        fields = EXTRA_FIELDS + (("achieved_goal",) if self.goal_task else ())
-        env_state, data = acting.generate_unroll(
-            self.train_env, state.env_state, policy, k_unroll, c.unroll_length, extra_fields=fields
-        )
-        env_state = sharding.constrain_envs(env_state, self.mesh)
-        data = jax.tree.map(lambda x: jnp.swapaxes(x, 0, 1), data)  # [T, envs] -> [envs, T]: a row per env
-        extras = data.extras["state_extras"]
-        kept = {"truncation": extras["truncation"]}
-        if self.goal_task:
-            kept.update(achieved_goal=extras["achieved_goal"], episode_last=episode_last_step(extras["episode_end"]))
-        rows = data._replace(extras={"state_extras": kept, "policy_extras": {}})
-        observed = data.observation
-        if self.relabeller.strategy != "none":
-            # The critics see relabelled goals too: the statistics include the steps' own achieved goals in
-            # the goal's place, else a goal entry that is constant in the task's goals (a progress flag) has
-            # a zero std and every relabelled value in it normalises to the clip.
-            a, b = self.relabeller.goal_start, self.relabeller.goal_start + self.relabeller.task.goal_size
-            achieved = data.observation.at[..., a:b].set(extras["achieved_goal"])
-            observed = jnp.concatenate([observed, achieved])
-        state = state.replace(
-            env_state=env_state,
-            normalizer=running_statistics.update(state.normalizer, observed),
-            replay=self.buffer.insert(state.replay, rows),
-            key=key,
-        )
+        state, collected = self.collect(state, policy, k_unroll)
+        state = state.replace(key=key)
         keys = jax.random.split(k_grad, c.unroll_length * c.grad_updates_per_step)
         state, losses = jax.lax.scan(self._gradient_step, state, keys)
         metrics = {k: jnp.mean(v) for k, v in losses.items()}
-        metrics.update(
-            episodes=jnp.sum(extras["episode_end"]),
-            episode_successes=jnp.sum(extras["episode_success"]),
-            reward=jnp.mean(data.reward),
-            replay_fill=state.replay.count / self.buffer.capacity,
-        )
+        metrics.update(collected)
         return state.replace(env_steps=state.env_steps + c.env_steps_per_update), metrics
