@@ -22,10 +22,10 @@ BASES = {
     "cartesian_velocity": ("none", "linear", "dmp", "msvf", "mlp"),
     "joint_delta": ("none",),
 }
-Algo = Literal["ppo", "sac", "dqn"]
+Algo = Literal["ppo", "sac", "dqn", "dpgfd"]
 Relabel = Literal["none", "final", "future", "hindrl"]
-ALGOS: tuple[str, ...] = ("ppo", "sac", "dqn")
-OFF_POLICY: tuple[str, ...] = ("sac", "dqn")  # the learners with a replay buffer (relabelling, demonstrations)
+ALGOS: tuple[str, ...] = ("ppo", "sac", "dqn", "dpgfd")
+OFF_POLICY: tuple[str, ...] = ("sac", "dqn", "dpgfd")  # the learners with a replay buffer (relabelling, demonstrations)
 # Every base's name ("": the task's own); which of them a task takes is its action kind's, above.
 Base = Literal["", "none", "linear", "dmp", "msvf", "mlp"]
 NormalizerStart = Literal["prior", "empty"]
@@ -138,7 +138,9 @@ class TrainConfig:
     algo: Algo = "ppo"
     """The learner: ppo (on-policy, Brax's PPO loss), sac (off-policy, Brax's SAC losses, a replay buffer
     on the device) or dqn (off-policy double DQN, tasks of discrete actions only: friction_finger's
-    discrete=true). PPO and SAC train the residual on the same base and the same envs."""
+    discrete=true) or dpgfd (off-policy DDPG with twin critics, the task's demonstrations replayed with
+    --demo-ratio and cloned with --bc-weight). PPO, SAC and DPGfD train the residual on the same base and
+    the same envs."""
     # PPO (Brax's names); unroll_length, learning_rate, discounting, reward_scaling serve SAC too.
     unroll_length: int = 0
     """Env steps each env runs per update: the rollout GAE sees, or SAC's rows of the replay ring (0: 20, or
@@ -174,6 +176,8 @@ class TrainConfig:
     tau: float = 0.005
     """SAC / DQN: the target critics (DQN's target Q-network) move this fraction towards the critics after
     each gradient step."""
+    action_noise: float = 0.2
+    """DPGfD: std of the Gaussian noise added to the deterministic action while training (clipped to [-1, 1])."""
     epsilon_start: float = 1.0
     """DQN: the ε-greedy exploration's probability of a uniformly random action at the first env step."""
     epsilon_end: float = 0.1
@@ -187,10 +191,10 @@ class TrainConfig:
     relabel_ratio: float = 0.8
     """SAC / DQN: the share of each batch given a new goal (HER's 4 future goals per transition: 0.8)."""
     demo_ratio: float = 0.0
-    """SAC / DQN on a goal-conditioned task: the share of each batch drawn from --num-demos expert episodes kept
+    """SAC / DQN / DPGfD on a goal-conditioned task: the share of each batch drawn from --num-demos expert episodes kept
     beside the agent's own transitions, as DPGfD keeps demonstrations in its replay buffer (relabelled too)."""
     bc_weight: float = 0.0
-    """SAC with --demo-ratio: weight of a behaviour-cloning term, the squared distance between the policy's
+    """SAC / DPGfD with --demo-ratio: weight of a behaviour-cloning term, the squared distance between the policy's
     mode and the demonstrated action, on the batch's demonstration transitions (DPGfD's L2 term)."""
     init_noise_std: float = 0.5
     """The policy's initial action noise std (Gaussian, learnable; the composition clips the action)."""
@@ -439,9 +443,12 @@ def validate(c: TrainConfig) -> None:
         raise ConfigError(f"--strategy {c.strategy!r} is not valid; valid: {', '.join(STRATEGIES)}")
     if c.algo not in ALGOS:
         raise ConfigError(f"--algo {c.algo!r} is not valid; valid: {', '.join(ALGOS)}")
-    if c.algo == "sac" and (c.strategy == "refined" or discrete_actions(c)):
+    if c.algo in ("sac", "dpgfd") and (c.strategy == "refined" or discrete_actions(c)):
         what = "--strategy refined (PPO fine-tunes the cloned MLP)" if c.strategy == "refined" else "discrete actions"
-        raise ConfigError(f"--algo sac with {what}: SAC trains a continuous residual; use --algo ppo")
+        fix = "--algo ppo" if c.strategy == "refined" else "--algo ppo or dqn"
+        raise ConfigError(f"--algo {c.algo} with {what}: {c.algo.upper()} trains a continuous residual; use {fix}")
+    if not 0.0 <= c.action_noise <= 2.0:
+        raise ConfigError(f"--action-noise {c.action_noise} must be in [0, 2]")
     if c.algo == "dqn" and not discrete_actions(c):
         discrete = [n for n in envs.names() if hasattr(envs.default_config(n), "discrete")]
         raise ConfigError(
@@ -450,7 +457,9 @@ def validate(c: TrainConfig) -> None:
             f"; or use --algo ppo / sac"
         )
     if c.algo == "dqn" and c.bc_weight > 0:
-        raise ConfigError(f"--bc-weight {c.bc_weight}: the cloning term is SAC's; --algo dqn takes --demo-ratio only")
+        raise ConfigError(
+            f"--bc-weight {c.bc_weight}: the cloning term is SAC's and DPGfD's; --algo dqn takes --demo-ratio only"
+        )
     if not 0.0 <= c.epsilon_end <= c.epsilon_start <= 1.0:
         raise ConfigError(
             f"--epsilon-start {c.epsilon_start} / --epsilon-end {c.epsilon_end}: need 0 <= end <= start <= 1"

@@ -3,6 +3,9 @@ the task's own for the new goal (a failure's goal-independent reward kept), expl
 schedule and evaluation is greedy, a seed sweep is one vmapped program, a checkpointed state resumes to the
 same numbers, and a config without discrete actions is refused."""
 
+import json
+import shutil
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -10,6 +13,7 @@ import pytest
 from point_goal import PointGoalDiscrete, dqn_config
 
 from envs.base import State
+from rlfd import cli
 from rlfd.agents.dqn import DQN, epsilon_at
 from rlfd.agents.relabel import Relabeller
 from rlfd.checkpoint import Checkpointer
@@ -129,3 +133,36 @@ def test_dqn_needs_a_task_of_discrete_actions():
         validate(TrainConfig(**finger, epsilon_decay_steps=-1))
     with pytest.raises(ValueError, match="DQN needs a task of discrete actions"):
         DQN(dqn_config(2, relabel="none"), PointGoalDiscrete(discrete=False))
+
+
+def _rows(path):
+    return [
+        {k: v for k, v in json.loads(line).items() if k != "wall_time_s"}
+        for line in (path / "metrics.jsonl").read_text().splitlines()
+    ]
+
+
+@pytest.mark.slow  # MJX physics: the hand's unroll and its evaluation, compiled
+def test_a_dqn_run_on_the_hand_resumes_with_its_replay_buffer_to_the_uninterrupted_numbers(tmp_path):
+    """train.py --algo dqn --relabel future on the goal-conditioned hand: a run resumed from a checkpoint
+    inside a chunk ends on the same numbers, and its exported greedy policy evaluates."""
+    whole = tmp_path / "whole"
+    args = [
+        *("--env", "friction_finger", "--env-config", "discrete=true", "observation=goal_conditioned"),
+        *("--algo", "dqn", "--relabel", "future", "--num-envs", "8", "--episode-length", "10"),
+        *("--num-timesteps", "240", "--num-evals", "3", "--eval-episodes", "4", "--checkpoints-per-eval", "2"),
+        *("--batch-size", "32", "--replay-size", "160", "--policy-hidden", "32", "32"),
+    ]
+    assert cli.main([*args, "--seeds", "2", "--out", str(whole)]) == 0
+    done = json.loads((whole / "results.json").read_text())
+    assert done["config"]["algo"] == "dqn" and done["env_steps"] == 480
+    rows = _rows(whole)
+    assert all(np.isfinite(r["q_loss"]) for r in rows) and rows[-1]["replay_fill"] == 1.0
+    cut = tmp_path / "cut"
+    shutil.copytree(whole, cut)
+    shutil.rmtree(cut / "checkpoints" / "6")  # as if stopped after part 1 of chunk 3
+    (cut / "results.json").unlink()
+    assert cli.main(["--resume", str(cut)]) == 0
+    assert _rows(cut) == rows  # bitwise: the buffer, target network and ε's count came back with the state
+    assert json.loads((cut / "results.json").read_text())["success_rate"] == done["success_rate"]
+    assert cli.main(["eval", "--checkpoint", str(whole), "--episodes", "4"]) == 0

@@ -8,13 +8,17 @@ from typing import Any
 
 
 def make_learner(config, env, mesh=None, initial_policy=None, demonstrations=None) -> Any:
-    """The learner `config.algo` names (ppo: rlfd.agents.ppo.PPO, sac: rlfd.agents.sac.SAC, dqn:
-    rlfd.agents.dqn.DQN) on `env`; `demonstrations`: a goal-conditioned task's expert episodes (replayed,
-    and hindrl's goals)."""
+    """The learner `config.algo` names on `env` (ppo: rlfd.agents.ppo.PPO, sac: rlfd.agents.sac.SAC, dqn:
+    rlfd.agents.dqn.DQN, dpgfd: rlfd.agents.dpgfd.DPGfD); `demonstrations`: a goal-conditioned task's expert
+    episodes (replayed, and hindrl's goals)."""
     if config.algo == "dqn":
         from rlfd.agents.dqn import DQN
 
         return DQN(config, env, mesh, initial_policy, demonstrations)
+    if config.algo == "dpgfd":
+        from rlfd.agents.dpgfd import DPGfD
+
+        return DPGfD(config, env, mesh, initial_policy, demonstrations)
     if config.algo == "sac":
         from rlfd.agents.sac import SAC
 
@@ -33,6 +37,12 @@ def policy_networks(config, observation_size: int, action_size: int) -> tuple[An
 
         networks = make_dqn_networks(config, observation_size, action_size)
         return networks, make_inference_fn(networks)
+    if config.algo == "dpgfd":
+        from rlfd.agents.dpgfd import make_dpgfd_networks
+        from rlfd.agents.dpgfd import make_inference_fn as make_dpgfd_inference
+
+        networks = make_dpgfd_networks(config, observation_size, action_size)
+        return networks, make_dpgfd_inference(networks)
     if config.algo == "sac":
         from brax.training.agents.sac import networks as sac_networks
 
