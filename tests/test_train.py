@@ -98,7 +98,15 @@ def test_reported_numbers_agree_with_each_other_and_the_metrics(tiny_run):
             ["--env", "lrot", "--strategy", "stacked"],
             "invalid choice 'stacked' for argument '--strategy'. Expected one of ('additive', 'combined', 'refined')",
         ),
-        (["--algo", "dqn"], "invalid choice 'dqn' for argument '--algo'. Expected one of ('ppo', 'sac')"),
+        (
+            ["--algo", "a2c"],
+            "invalid choice 'a2c' for argument '--algo'. Expected one of ('ppo', 'sac', 'dqn', 'dpgfd')",
+        ),
+        (["--algo", "dqn"], "--algo dqn: peg_insertion takes continuous actions here, and DQN picks one of a discrete"),
+        (
+            ["--env", "friction_finger", "--env-config", "observation=goal_conditioned", "goal=pose"],
+            "goal 'pose': the goal-conditioned observation (hindsight relabelling) takes position goals",
+        ),
         (
             ["--algo", "sac", "--env", "box_insertion_2d", "--base", "mlp", "--strategy", "refined"],
             "--algo sac with --strategy refined (PPO fine-tunes the cloned MLP): SAC trains a continuous residual",
