@@ -14,9 +14,8 @@ infeasible end's fixed failure reward) and `b` the goal-independent rest (0 by d
 g' and its reward recomputed exactly as the task itself would have rewarded the step had g' been its goal:
 r' = r + w · (goal_reward(ψ(s'), g') − goal_reward(ψ(s'), g)) (docs/methods.md §12). The auto-reset
 wrapper keeps ψ(s') and w of each step in `info["achieved_goal"]` and `info["goal_reward_weight"]` (the
-step's own, before an episode end resets the state). `demonstrations` rolls
-the task's scripted expert: the transitions DPGfD keeps in the replay buffer, and the states HinDRL draws
-its goals from.
+step's own, before an episode end resets the state). `demonstrations` rolls the task's scripted expert:
+the transitions DPGfD keeps in the replay buffer, and the states HinDRL draws its goals from.
 """
 
 from __future__ import annotations
@@ -67,8 +66,8 @@ class GoalTask(abc.ABC):
     def demonstrations(self, rng: jax.Array, episodes: int) -> dict[str, jax.Array]:
         """`episodes` expert episodes of `horizon` steps, [episodes, horizon, ...]: `observation`, `action`,
         `reward`, `next_observation`, `achieved_goal` (ψ(s') of each step), `goal_reward_weight` (w of each
-        step) and `done`: what a replay buffer
-        keeps beside the agent's own transitions (DPGfD), and whose states give HinDRL its goals."""
+        step) and `done`: what a replay buffer keeps beside the agent's own transitions (DPGfD), and whose
+        states give HinDRL its goals."""
         expert = self.demonstrator()
 
         def episode(key):
