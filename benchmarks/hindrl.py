@@ -2,7 +2,7 @@
 demonstrations replayed and cloned (sacfd, DPGfD's recipe), HER (final), HER (future) and HinDRL (goals
 from the demonstrations, which it replays and clones too), N seeds each in one vmap, per task.
 
-    python -u benchmarks/hindrl.py --envs reach_waypoints --seeds 5 --num-envs 1024 \
+    python -u benchmarks/hindrl.py --envs reach_waypoints bring_near bring_near_orient --seeds 5 --num-envs 1024 \
         --num-timesteps 3000000 --out runs/hindrl
 
 Writes every run's outputs under OUT/ENV/METHOD/, then OUT/table.json, OUT/table.md (success, mean ± std
@@ -20,6 +20,8 @@ from pathlib import Path
 import common
 import numpy as np
 
+import envs
+from envs.goal_task import GoalTask
 from rlfd import results as results_lib
 from rlfd.config import TrainConfig, resolve, validate
 from rlfd.training import train
@@ -36,13 +38,16 @@ METHODS = {
 }
 # Seed 000's Table 1, success % (mean over its seeds); our tasks' names.
 SEED_TABLE = {
-    "reach_waypoints": {"sacfd": 88.62, "her_final": 84.92, "her_future": 86.92, "hindrl": 92.61}
-}  # sacfd: DPGfD
+    "reach_waypoints": {"sacfd": 88.62, "her_final": 84.92, "her_future": 86.92, "hindrl": 92.61},  # sacfd: DPGfD
+    "bring_near": {"hindrl": 98.79},
+    "bring_near_orient": {"hindrl": 90.77},
+}
 
 
 @dataclasses.dataclass(frozen=True)
 class Args:
     envs: tuple[str, ...] = ("reach_waypoints",)
+    """Which of the goal-conditioned tasks: reach_waypoints, bring_near, bring_near_orient."""
     methods: tuple[str, ...] = tuple(METHODS)
     """Which of: sac, sacfd, her_final, her_future, hindrl."""
     seeds: int = 5
@@ -167,6 +172,10 @@ def main(args: Args) -> list[dict]:
     unknown = [m for m in args.methods if m not in METHODS]
     if unknown:
         raise SystemExit(f"error: unknown method(s) {unknown}; valid: {', '.join(METHODS)}")
+    goal_tasks = [n for n in envs.names() if issubclass(envs.task_class(n), GoalTask)]
+    bad = [e for e in args.envs if e not in goal_tasks]
+    if bad:
+        raise SystemExit(f"error: {bad} not goal-conditioned task(s); valid: {', '.join(goal_tasks)}")
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     rows = []

@@ -12,6 +12,7 @@ The entry points are loaded once, the first time a name is looked up or the name
 
 from __future__ import annotations
 
+import functools
 import importlib.metadata
 import types
 from collections.abc import Callable
@@ -187,6 +188,16 @@ def _register_builtin() -> None:
         reach_waypoints.ReachWaypoints,
         reach_waypoints.default_config,
         reach_waypoints.ReachWaypointsExpert,
+    )
+
+    from envs import bring_near
+
+    register("bring_near", bring_near.BringNear, bring_near.default_config, bring_near.BringNearExpert)
+    register(
+        "bring_near_orient",
+        bring_near.BringNear,
+        bring_near.orient_config,
+        functools.partial(bring_near.BringNearExpert, orient=True),
     )
 
 

@@ -12,6 +12,7 @@ from __future__ import annotations
 import dataclasses
 import functools
 
+import bring_helpers
 import finger_helpers
 import goal_helpers
 import insertion_helpers
@@ -35,6 +36,8 @@ EXPERT_SUCCESS = {
     "lrot": 1.0,  # 64 of 64 by step 230 (215)
     "friction_finger": 5 / 6,  # 63 of 64 by step 100 (53): one in six may miss
     "reach_waypoints": 1.0,  # 64 of 64 by step 80 (53)
+    "bring_near": 1.0,  # 64 of 64 by step 80 (54)
+    "bring_near_orient": 1.0,  # 64 of 64 by step 80 (59)
 }
 # What the tasks' actions are, and what the code built on them reads of every state's info.
 ACTION_SIZES = {"target_pose": 7, "cartesian_velocity": 6}
@@ -92,6 +95,13 @@ def episodes(name: str) -> dict:
     elif name == goal_helpers.NAME:
         b = goal_helpers.batch()
         rows = goal_helpers.ROWS
+        take = np.concatenate([rows["expert"], rows["random"], [rows["repeat"]]])
+        out = {k: _take(b[k], take) for k in ("first", "last", "obs", "reward", "done", "metrics")}
+        out["reset_keys"] = b["keys"][take]
+        n_expert, n_random = len(rows["expert"]), len(rows["random"])
+    elif name in bring_helpers.TASKS:
+        b = bring_helpers.batch(name)
+        rows = bring_helpers.ROWS
         take = np.concatenate([rows["expert"], rows["random"], [rows["repeat"]]])
         out = {k: _take(b[k], take) for k in ("first", "last", "obs", "reward", "done", "metrics")}
         out["reset_keys"] = b["keys"][take]
