@@ -314,9 +314,8 @@ class BringNear(GoalTask, MjxEnv):
         c = self.config
         hand, yaw = self._hand(data)
         obj, theta = self._object(data)
-        grasped = self.grasped(data)
+        grasped, held = self.grasped(data), self.held(data)
         lift = obj[2] - self._half[2]
-        held = (grasped & (lift > c.lift_height)).astype(jnp.float32)
         # What the expert reads of the state (and nothing of the goal but the target it carries to).
         info = {
             **info,
@@ -345,6 +344,7 @@ class BringNear(GoalTask, MjxEnv):
         metrics = {
             "success": terms["at_goal"],
             "goal_distance": jnp.linalg.norm(achieved - goal),
+            "distance": jnp.linalg.norm(obj - info["target"]),  # m, the object's centre from the target
             "held": held,
             "object_height": lift,
             "nan_resets": fault.astype(jnp.float32),
