@@ -1,6 +1,6 @@
-"""Seed 000's HinDRL comparison (its Table 1) on our goal-conditioned tasks: SAC alone, SAC with the
-demonstrations replayed and cloned (sacfd, DPGfD's recipe), HER (final), HER (future) and HinDRL (goals
-from the demonstrations, which it replays and clones too), N seeds each in one vmap, per task.
+"""Seed 000's HinDRL comparison (its Table 1) on our goal-conditioned tasks: SAC alone, the demonstrations
+replayed and cloned on DDPG (dpgfd, the seed's DPGfD) and on SAC (sacfd), HER (final), HER (future) and
+HinDRL (goals from the demonstrations, which it replays and clones too), N seeds each in one vmap, per task.
 
     python -u benchmarks/hindrl.py --envs reach_waypoints bring_near bring_near_orient --seeds 5 --num-envs 1024 \
         --num-timesteps 3000000 --out runs/hindrl
@@ -26,11 +26,13 @@ from rlfd import results as results_lib
 from rlfd.config import TrainConfig, resolve, validate
 from rlfd.training import train
 
-# method -> its TrainConfig fields (all --algo sac). sacfd keeps the demonstrations in the replay with a
-# cloning term (DPGfD's recipe on SAC); HinDRL is demonstration-driven too, with its goals from them.
+# method -> its TrainConfig fields (--algo sac unless it says). dpgfd keeps the demonstrations in the replay
+# with a cloning term on DDPG (the seed's baseline), sacfd the same on SAC; HinDRL is demonstration-driven
+# too, with its goals from them.
 DEMOS = {"demo_ratio": 0.25, "bc_weight": 1.0}
 METHODS = {
     "sac": {"relabel": "none"},
+    "dpgfd": {"algo": "dpgfd", "relabel": "none", **DEMOS},
     "sacfd": {"relabel": "none", **DEMOS},
     "her_final": {"relabel": "final"},
     "her_future": {"relabel": "future"},
@@ -38,7 +40,7 @@ METHODS = {
 }
 # Seed 000's Table 1, success % (mean over its seeds); our tasks' names.
 SEED_TABLE = {
-    "reach_waypoints": {"sacfd": 88.62, "her_final": 84.92, "her_future": 86.92, "hindrl": 92.61},  # sacfd: DPGfD
+    "reach_waypoints": {"dpgfd": 88.62, "her_final": 84.92, "her_future": 86.92, "hindrl": 92.61},
     "bring_near": {"hindrl": 98.79},
     "bring_near_orient": {"hindrl": 90.77},
 }
@@ -49,7 +51,7 @@ class Args:
     envs: tuple[str, ...] = ("reach_waypoints",)
     """Which of the goal-conditioned tasks: reach_waypoints, bring_near, bring_near_orient."""
     methods: tuple[str, ...] = tuple(METHODS)
-    """Which of: sac, sacfd, her_final, her_future, hindrl."""
+    """Which of: sac, dpgfd, sacfd, her_final, her_future, hindrl."""
     seeds: int = 5
     num_envs: int = 256
     unroll_length: int = 0
@@ -70,8 +72,7 @@ class Args:
 def run_method(args: Args, env: str, method: str) -> dict:
     config = TrainConfig(
         env=env,
-        algo="sac",
-        **METHODS[method],
+        **{"algo": "sac", **METHODS[method]},
         seeds=args.seeds,
         num_envs=args.num_envs,
         unroll_length=args.unroll_length,
