@@ -147,19 +147,13 @@ class DPGfD(OffPolicy):
 
     # ------------------------------------------------------------------ init
     def init(self, key: jax.Array) -> DPGfDState:
-        c = self.config
         k_policy, k_q, k_env, k_eval, key = jax.random.split(key, 5)
         policy, q = self.networks.policy_network.init(k_policy), self.networks.q_network.init(k_q)
         return DPGfDState(
             params=DPGfDParams(policy=policy, q=q, target_policy=policy, target_q=q),
             policy_opt=self.optimizer.init(policy),
             q_opt=self.optimizer.init(q),
-            normalizer=running_statistics.init_state(jax.ShapeDtypeStruct((self.env.observation_size,), jnp.float32)),
-            env_state=self.train_env.reset(jax.random.split(k_env, c.num_envs)),
-            replay=self.buffer.init(),
-            key=key,
-            eval_key=k_eval,
-            env_steps=jnp.zeros((), jnp.int32),
+            **self.start_fields(k_env, k_eval, key),
         )
 
     # ------------------------------------------------------------------ one gradient step

@@ -146,18 +146,12 @@ class DQN(OffPolicy):
 
     # ------------------------------------------------------------------ init
     def init(self, key: jax.Array) -> DQNState:
-        c = self.config
         k_q, k_env, k_eval, key = jax.random.split(key, 4)
         q = self.networks.q_network.init(k_q)
         return DQNState(
             params=DQNParams(policy=q, target=q),
             opt=self.optimizer.init(q),
-            normalizer=running_statistics.init_state(jax.ShapeDtypeStruct((self.env.observation_size,), jnp.float32)),
-            env_state=self.train_env.reset(jax.random.split(k_env, c.num_envs)),
-            replay=self.buffer.init(),
-            key=key,
-            eval_key=k_eval,
-            env_steps=jnp.zeros((), jnp.int32),
+            **self.start_fields(k_env, k_eval, key),
         )
 
     # ------------------------------------------------------------------ one gradient step

@@ -133,6 +133,18 @@ class OffPolicy(Learner):
         is_demo = (jnp.arange(c.batch_size) >= c.batch_size - self.demo_batch).astype(jnp.float32)
         return batch, (is_demo, cloned)
 
+    def start_fields(self, k_env: jax.Array, k_eval: jax.Array, key: jax.Array) -> dict[str, Any]:
+        """What every off-policy state starts with beside its parameters and optimisers: an empty normaliser
+        and ring, the envs reset from `k_env`, the evaluation key and the state's own key."""
+        return dict(
+            normalizer=running_statistics.init_state(jax.ShapeDtypeStruct((self.env.observation_size,), jnp.float32)),
+            env_state=self.train_env.reset(jax.random.split(k_env, self.config.num_envs)),
+            replay=self.buffer.init(),
+            key=key,
+            eval_key=k_eval,
+            env_steps=jnp.zeros((), jnp.int32),
+        )
+
     def ready(self, replay: ReplayState) -> jax.Array:
         """Whether the ring holds a batch of transitions (before that, a gradient step changes nothing)."""
         return replay.count * self.buffer.steps >= self.config.batch_size

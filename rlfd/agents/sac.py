@@ -98,7 +98,6 @@ class SAC(OffPolicy):
 
     # ------------------------------------------------------------------ init
     def init(self, key: jax.Array) -> SACState:
-        c = self.config
         k_policy, k_q, k_env, k_eval, key = jax.random.split(key, 5)
         q = self.networks.q_network.init(k_q)
         params = SACParams(policy=self.networks.policy_network.init(k_policy), q=q, target_q=q, log_alpha=jnp.zeros(()))
@@ -107,12 +106,7 @@ class SAC(OffPolicy):
             policy_opt=self.optimizer.init(params.policy),
             q_opt=self.optimizer.init(params.q),
             alpha_opt=self.optimizer.init(params.log_alpha),
-            normalizer=running_statistics.init_state(jax.ShapeDtypeStruct((self.env.observation_size,), jnp.float32)),
-            env_state=self.train_env.reset(jax.random.split(k_env, c.num_envs)),
-            replay=self.buffer.init(),
-            key=key,
-            eval_key=k_eval,
-            env_steps=jnp.zeros((), jnp.int32),
+            **self.start_fields(k_env, k_eval, key),
         )
 
     # ------------------------------------------------------------------ one gradient step
