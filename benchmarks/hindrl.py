@@ -175,7 +175,7 @@ def main(args: Args) -> list[dict]:
     goal_tasks = [n for n in envs.names() if issubclass(envs.task_class(n), GoalTask)]
     bad = [e for e in args.envs if e not in goal_tasks]
     if bad:
-        raise SystemExit(f"error: {bad} not goal-conditioned task(s); valid: {', '.join(goal_tasks)}")
+        raise SystemExit(f"error: --envs {', '.join(bad)}: not goal-conditioned; valid: {', '.join(goal_tasks)}")
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     rows = []

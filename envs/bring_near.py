@@ -20,9 +20,10 @@ held (thrown there) is progress_scale from the goal, and a bar whose yaw is off 
 horizon (or on a physics fault), so relabelled transitions keep their discount.
 
 goal_epsilon (0.02) is taken from the demonstrations, as the paper does: the expert's final states lie
-within a few millimetres of ψ(g) (docs/tasks.md gives the measured distances), and 0.02 admits them with
-room while still needing the object held (progress_scale 0.1 > ε), within 2 cm of the target and, with
-`orient`, its yaw within about 0.1 rad (asin(ε / (2 orient_scale)) at orient_scale 0.1).
+within 2 mm of ψ(g), and three in four of its steps that move ψ move it under 0.016 (docs/tasks.md gives
+the measured numbers); 0.02 admits the final states with room while still needing the object held
+(progress_scale 0.1 > ε), within 2 cm of the target and, with `orient`, its yaw within about 0.1 rad
+(asin(ε / (2 orient_scale)) at orient_scale 0.1).
 """
 
 from __future__ import annotations
