@@ -2,8 +2,12 @@
 replayed and cloned on DDPG (dpgfd, the seed's DPGfD) and on SAC (sacfd), HER (final), HER (future) and
 HinDRL (goals from the demonstrations, which it replays and clones too), N seeds each in one vmap, per task.
 
-    python -u benchmarks/hindrl.py --envs reach_waypoints bring_near bring_near_orient --seeds 5 --num-envs 1024 \
-        --num-timesteps 3000000 --out runs/hindrl
+    python -u benchmarks/hindrl.py --envs reach_waypoints bring_near bring_near_orient --seeds 5 --num-envs 128 \
+        --grad-updates-per-step 16 --num-timesteps 1000000 --out runs/hindrl
+
+Off-policy learning is bound by gradient steps, not env steps: a run takes `num_timesteps / num_envs x
+grad_updates_per_step` of them per seed, so a wide batch needs more per step (512 envs at 2 per step,
+4,000 gradient steps in 1M env steps, learnt nothing on reach_waypoints; 128 at 16, 77,000 in 614K, did).
 
 Writes every run's outputs under OUT/ENV/METHOD/, then OUT/table.json, OUT/table.md (success, mean ± std
 over seeds and its standard error, episodes to 90% success, wall clock, device) and OUT/curves.png
@@ -53,11 +57,11 @@ class Args:
     methods: tuple[str, ...] = tuple(METHODS)
     """Which of: sac, dpgfd, sacfd, her_final, her_future, hindrl."""
     seeds: int = 5
-    num_envs: int = 256
+    num_envs: int = 128
     unroll_length: int = 0
     """Env steps per update (0: the episode length: each stored row a whole episode)."""
     num_timesteps: int = 1_000_000
-    grad_updates_per_step: int = 1
+    grad_updates_per_step: int = 16
     batch_size: int = 256
     replay_size: int = 1_000_000
     num_evals: int = 10
@@ -128,7 +132,7 @@ def write_table(out: Path, rows: list[dict]) -> str:
     (out / "table.json").write_text(json.dumps(rows, indent=2))
     lines = [
         "| task | method | success, mean ± std (SE) | per seed | episodes to 90% | env steps per seed | wall clock "
-        "| device | seed 000 |",
+        "| device | the seed's success |",
         "|---|---|---|---|---|---|---|---|---|",
     ]
     for r in rows:

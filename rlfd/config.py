@@ -187,9 +187,13 @@ class TrainConfig:
     --epsilon-end (0: --epsilon-end from the start)."""
     relabel: Relabel = "none"
     """SAC / DQN on a goal-conditioned task: the replayed transitions' new goals. none; final (the episode's
-    last state); future (a later state of the same episode, HER); hindrl (a state of the demonstrations)."""
+    last state); future (a later state of the same episode, HER); hindrl (a state of the demonstrations, or a
+    future goal: --hindrl-demo-share)."""
     relabel_ratio: float = 0.8
     """SAC / DQN: the share of each batch given a new goal (HER's 4 future goals per transition: 0.8)."""
+    hindrl_demo_share: float = 0.5
+    """--relabel hindrl: the share of the new goals drawn from the demonstrations' states; the rest are future
+    goals (1: the demonstrations' alone)."""
     demo_ratio: float = 0.0
     """SAC / DQN / DPGfD on a goal-conditioned task: the share of each batch drawn from --num-demos expert episodes kept
     beside the agent's own transitions, as DPGfD keeps demonstrations in its replay buffer (relabelled too)."""
@@ -472,6 +476,8 @@ def validate(c: TrainConfig) -> None:
         raise ConfigError(f"--tau {c.tau} must be in (0, 1]")
     if not 0.0 <= c.relabel_ratio <= 1.0:
         raise ConfigError(f"--relabel-ratio {c.relabel_ratio} must be in [0, 1]")
+    if not 0.0 <= c.hindrl_demo_share <= 1.0:
+        raise ConfigError(f"--hindrl-demo-share {c.hindrl_demo_share} must be in [0, 1]")
     if not 0.0 <= c.demo_ratio < 1.0 or c.bc_weight < 0:
         raise ConfigError(f"--demo-ratio {c.demo_ratio} must be in [0, 1) and --bc-weight {c.bc_weight} >= 0")
     if c.bc_weight > 0 and c.demo_ratio == 0:

@@ -45,7 +45,7 @@ def filled():
 def test_a_relabelled_transition_gets_the_reward_the_task_gives_its_new_goal(filled, strategy):
     env, sac, state = filled
     demo_goals = env.demonstration_goals(jax.random.PRNGKey(5), 4)
-    relabeller = Relabeller(strategy, env, goal_start=2, ratio=0.5, demo_goals=demo_goals)
+    relabeller = Relabeller(strategy, env, goal_start=2, ratio=0.5, demo_goals=demo_goals, demo_share=0.5)
     batch, relabelled = jax.jit(lambda r, k: relabeller.sample(sac.buffer, r, k, 512))(
         state.replay, jax.random.PRNGKey(3)
     )
@@ -64,12 +64,16 @@ def test_a_relabelled_transition_gets_the_reward_the_task_gives_its_new_goal(fil
     assert batch.reward[relabelled].sum() > 0  # some relabelled goals are reached: the reward is not all 0
 
     # Where the goals come from: a state the same episode reached at or after the step (future), its last
-    # state (final), a demonstration's state (hindrl).
+    # state (final), a demonstration's state or a future one (hindrl, half each).
     data = jax.device_get(state.replay.data)
     achieved = data.extras["state_extras"]["achieved_goal"].reshape(-1, 2)
-    pool = np.asarray(demo_goals) if strategy == "hindrl" else achieved
     new = np.asarray(goal)[relabelled]
-    assert np.all(np.min(np.linalg.norm(new[:, None] - pool[None], axis=-1), axis=1) == 0)
+    in_pool = lambda pool: np.min(np.linalg.norm(new[:, None] - pool[None], axis=-1), axis=1) == 0  # noqa: E731
+    if strategy == "hindrl":
+        from_demo = in_pool(np.asarray(demo_goals))
+        assert np.all(from_demo | in_pool(achieved)) and 0.3 < from_demo.mean() < 0.7
+    else:
+        assert np.all(in_pool(achieved))
     if strategy == "final":
         last = data.extras["state_extras"]["achieved_goal"][:, -1]  # each row is one whole episode
         assert np.all(np.min(np.linalg.norm(new[:, None] - last[None], axis=-1), axis=1) == 0)

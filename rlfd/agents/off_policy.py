@@ -107,7 +107,7 @@ class OffPolicy(Learner):
         if (c.relabel == "hindrl" or c.demo_ratio > 0) and demonstrations is None:
             raise ValueError(f"--relabel {c.relabel} / --demo-ratio {c.demo_ratio}: give the task's demonstrations")
         self.relabeller = Relabeller(
-            c.relabel, task if self.goal_task else None, goal_start, c.relabel_ratio, demo_goals
+            c.relabel, task if self.goal_task else None, goal_start, c.relabel_ratio, demo_goals, c.hindrl_demo_share
         )
         # Of each batch, the transitions drawn from the demonstrations (the rest from the agent's ring).
         self.demo_batch = round(c.batch_size * c.demo_ratio) if demonstrations is not None else 0

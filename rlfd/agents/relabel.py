@@ -9,7 +9,9 @@ w in {0, 1} this is the task's reward exactly. New goals:
 - none: no relabelling;
 - final: g' = ψ of the last state of the transition's episode (within its stored row);
 - future: g' = ψ of a state reached at this step or later in the same episode (HER's "future");
-- hindrl: g' = ψ of a state of the demonstrations (HinDRL's task-constrained goal distribution).
+- hindrl: g' = ψ of a state of the demonstrations (HinDRL's task-constrained goal distribution) for a share
+  `demo_share` of the relabelled transitions, a future goal for the rest (HER's goals are kept: on a
+  parameterised task the demonstrations' states belong to other episodes' parameters, seldom reached).
 """
 
 from __future__ import annotations
@@ -45,19 +47,28 @@ class Relabeller:
       goal_start: where the goal's `goal_size` entries start in the policy's observation.
       ratio: the share of each batch given a new goal (HER's k = 4 future goals per transition: 0.8).
       demo_goals: ψ of the demonstrations' states [M, goal_size], for hindrl.
+      demo_share: hindrl: the share of the relabelled transitions whose goal is a demonstration's state (the
+        rest get future goals); 1: the demonstrations' alone.
 
     Raises:
       ValueError: an unknown strategy, or hindrl without demo_goals.
     """
 
     def __init__(
-        self, strategy: str = "none", task: Any = None, goal_start: int = 0, ratio: float = 0.8, demo_goals=None
+        self,
+        strategy: str = "none",
+        task: Any = None,
+        goal_start: int = 0,
+        ratio: float = 0.8,
+        demo_goals=None,
+        demo_share: float = 1.0,
     ):
         if strategy not in RELABELS:
             raise ValueError(f"relabel strategy {strategy!r} is not valid; valid: {', '.join(RELABELS)}")
         if strategy == "hindrl" and demo_goals is None:
             raise ValueError("hindrl relabelling draws its goals from the demonstrations: give demo_goals")
         self.strategy, self.task, self.goal_start, self.ratio = strategy, task, goal_start, ratio
+        self.demo_share = demo_share
         self.demo_goals = None if demo_goals is None else jnp.asarray(demo_goals, jnp.float32)
 
     def sample(self, buffer, replay, key: jax.Array, size: int):
@@ -75,12 +86,14 @@ class Relabeller:
         if self.strategy == "none":
             return batch, jnp.zeros(size, bool)
         extras = batch.extras["state_extras"]
+        last = extras["episode_last"]
+        at = last if self.strategy == "final" else jax.random.randint(k_goal, (size,), step, last + 1)
+        goal = buffer.at(replay, row, at).extras["state_extras"]["achieved_goal"]
         if self.strategy == "hindrl":
-            goal = self.demo_goals[jax.random.randint(k_goal, (size,), 0, self.demo_goals.shape[0])]
-        else:
-            last = extras["episode_last"]
-            at = last if self.strategy == "final" else jax.random.randint(k_goal, (size,), step, last + 1)
-            goal = buffer.at(replay, row, at).extras["state_extras"]["achieved_goal"]
+            k_demo, k_share = jax.random.split(jax.random.fold_in(key, 1))
+            demo = self.demo_goals[jax.random.randint(k_demo, (size,), 0, self.demo_goals.shape[0])]
+            from_demo = jax.random.uniform(k_share, (size,)) < self.demo_share
+            goal = jnp.where(from_demo[:, None], demo, goal)
         relabel = jax.random.uniform(k_mask, (size,)) < self.ratio
         a, b = self.goal_start, self.goal_start + self.task.goal_size
         old = batch.observation[:, a:b]
