@@ -160,7 +160,7 @@ class DPGfD(OffPolicy):
     def _gradient_step(self, state: DPGfDState, key: jax.Array) -> tuple[DPGfDState, dict[str, jax.Array]]:
         """The critics, the actor (at the new critics), then the targets' Polyak step; none before the ring
         holds a batch."""
-        c, p = self.config, state.params
+        p = state.params
         batch, demos = self._sample(state.replay, key)
         critic_loss, q, q_opt = self._critic_update(
             p.q, state.normalizer, p.target_policy, p.target_q, batch, optimizer_state=state.q_opt
@@ -168,20 +168,18 @@ class DPGfD(OffPolicy):
         actor_loss, policy, policy_opt = self._actor_update(
             p.policy, state.normalizer, q, batch, demos, optimizer_state=state.policy_opt
         )
-        polyak = lambda t, s: (1 - c.tau) * t + c.tau * s  # noqa: E731
         learned = (
             DPGfDParams(
                 policy=policy,
                 q=q,
-                target_policy=jax.tree.map(polyak, p.target_policy, policy),
-                target_q=jax.tree.map(polyak, p.target_q, q),
+                target_policy=self.polyak(p.target_policy, policy),
+                target_q=self.polyak(p.target_q, q),
             ),
             policy_opt,
             q_opt,
         )
-        ready = self.ready(state.replay)
         kept = (p, state.policy_opt, state.q_opt)
-        params, policy_opt, q_opt = jax.tree.map(lambda n, o: jnp.where(ready, n, o), learned, kept)
+        params, policy_opt, q_opt = self.once_ready(state.replay, learned, kept)
         metrics = {
             "critic_loss": critic_loss,
             "actor_loss": actor_loss,
@@ -191,16 +189,6 @@ class DPGfD(OffPolicy):
         return state.replace(params=params, policy_opt=policy_opt, q_opt=q_opt), metrics
 
     # ------------------------------------------------------------------ one update
-    def update(self, state: DPGfDState) -> tuple[DPGfDState, dict[str, jax.Array]]:
-        """`unroll_length` noisy steps of every env, written to the ring as one row per env, then
-        `unroll_length x grad_updates_per_step` gradient steps."""
-        c = self.config
-        key, k_unroll, k_grad = jax.random.split(state.key, 3)
-        policy = self._explore((state.normalizer, state.params.policy))
-        state, collected = self.collect(state, policy, k_unroll)
-        state = state.replace(key=key)
-        keys = jax.random.split(k_grad, c.unroll_length * c.grad_updates_per_step)
-        state, losses = jax.lax.scan(self._gradient_step, state, keys)
-        metrics = {k: jnp.mean(v) for k, v in losses.items()}
-        metrics.update(collected)
-        return state.replace(env_steps=state.env_steps + c.env_steps_per_update), metrics
+    def behaviour_policy(self, state: DPGfDState) -> tuple[Any, dict[str, jax.Array]]:
+        """The deterministic actor plus its Gaussian noise."""
+        return self._explore((state.normalizer, state.params.policy)), {}

@@ -157,29 +157,17 @@ class DQN(OffPolicy):
     # ------------------------------------------------------------------ one gradient step
     def _gradient_step(self, state: DQNState, key: jax.Array) -> tuple[DQNState, dict[str, jax.Array]]:
         """A Q step on a relabelled batch, then the target's Polyak step; before the ring holds a batch, none."""
-        c, p = self.config, state.params
+        p = state.params
         batch, _ = self._sample(state.replay, key)
         loss, q, opt = self._q_update(p.policy, p.target, state.normalizer, batch, optimizer_state=state.opt)
-        target = jax.tree.map(lambda t, s: (1 - c.tau) * t + c.tau * s, p.target, q)
-        ready = self.ready(state.replay)
-        params, opt = jax.tree.map(
-            lambda n, o: jnp.where(ready, n, o), (DQNParams(policy=q, target=target), opt), (p, state.opt)
-        )
+        learned = (DQNParams(policy=q, target=self.polyak(p.target, q)), opt)
+        params, opt = self.once_ready(state.replay, learned, (p, state.opt))
         metrics = {"q_loss": loss, "total_loss": loss, "batch_reward": jnp.mean(batch.reward)}
         return state.replace(params=params, opt=opt), metrics
 
     # ------------------------------------------------------------------ one update
-    def update(self, state: DQNState) -> tuple[DQNState, dict[str, jax.Array]]:
-        """`unroll_length` ε-greedy steps of every env, written to the ring as one row per env, then
-        `unroll_length x grad_updates_per_step` gradient steps."""
-        c = self.config
-        key, k_unroll, k_grad = jax.random.split(state.key, 3)
-        epsilon = epsilon_at(c, state.env_steps)
+    def behaviour_policy(self, state: DQNState) -> tuple[Any, dict[str, jax.Array]]:
+        """ε-greedy, ε decayed over the seed's env steps."""
+        epsilon = epsilon_at(self.config, state.env_steps)
         policy = self.make_policy((state.normalizer, state.params.policy), epsilon=epsilon)
-        state, collected = self.collect(state, policy, k_unroll)
-        state = state.replace(key=key)
-        keys = jax.random.split(k_grad, c.unroll_length * c.grad_updates_per_step)
-        state, losses = jax.lax.scan(self._gradient_step, state, keys)
-        metrics = {k: jnp.mean(v) for k, v in losses.items()}
-        metrics.update(collected, epsilon=jnp.asarray(epsilon, jnp.float32))
-        return state.replace(env_steps=state.env_steps + c.env_steps_per_update), metrics
+        return policy, {"epsilon": jnp.asarray(epsilon, jnp.float32)}

@@ -145,6 +145,35 @@ class OffPolicy(Learner):
             env_steps=jnp.zeros((), jnp.int32),
         )
 
+    def polyak(self, target: Any, online: Any) -> Any:
+        """The target networks' step towards the online ones: (1 − tau) target + tau online."""
+        tau = self.config.tau
+        return jax.tree.map(lambda t, s: (1 - tau) * t + tau * s, target, online)
+
+    def once_ready(self, replay: ReplayState, learned: Any, kept: Any) -> Any:
+        """`learned` where the ring holds a batch, else `kept` (a gradient step before then changes nothing)."""
+        ready = self.ready(replay)
+        return jax.tree.map(lambda n, o: jnp.where(ready, n, o), learned, kept)
+
+    def behaviour_policy(self, state: Any) -> tuple[Any, dict[str, jax.Array]]:
+        """The policy that collects `update`'s unroll from `state`, and metrics of it (e.g. DQN's ε)."""
+        raise NotImplementedError
+
+    def update(self, state: Any) -> tuple[Any, dict[str, jax.Array]]:
+        """`unroll_length` steps of every env under `behaviour_policy`, written to the ring as one row per env,
+        then `unroll_length x grad_updates_per_step` gradient steps (`_gradient_step`: Brax's ratio of
+        gradient to env steps)."""
+        c = self.config
+        key, k_unroll, k_grad = jax.random.split(state.key, 3)
+        policy, policy_metrics = self.behaviour_policy(state)
+        state, collected = self.collect(state, policy, k_unroll)
+        state = state.replace(key=key)
+        keys = jax.random.split(k_grad, c.unroll_length * c.grad_updates_per_step)
+        state, losses = jax.lax.scan(self._gradient_step, state, keys)
+        metrics = {k: jnp.mean(v) for k, v in losses.items()}
+        metrics.update(collected, **policy_metrics)
+        return state.replace(env_steps=state.env_steps + c.env_steps_per_update), metrics
+
     def ready(self, replay: ReplayState) -> jax.Array:
         """Whether the ring holds a batch of transitions (before that, a gradient step changes nothing)."""
         return replay.count * self.buffer.steps >= self.config.batch_size

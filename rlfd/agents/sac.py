@@ -113,7 +113,7 @@ class SAC(OffPolicy):
     def _gradient_step(self, state: SACState, key: jax.Array) -> tuple[SACState, dict[str, jax.Array]]:
         """Brax's order: the temperature, the critics (at the old temperature), the actor (at the new
         critics), then the targets' Polyak step. Before the buffer holds a batch the step changes nothing."""
-        c, p = self.config, state.params
+        p = state.params
         k_sample, k_alpha, k_critic, k_actor = jax.random.split(key, 4)
         batch, demos = self._sample(state.replay, k_sample)
         alpha_loss, log_alpha, alpha_opt = self._alpha_update(
@@ -126,16 +126,15 @@ class SAC(OffPolicy):
         actor_loss, policy, policy_opt = self._actor_update(
             p.policy, state.normalizer, q, alpha, batch, k_actor, demos, optimizer_state=state.policy_opt
         )
-        target_q = jax.tree.map(lambda t, s: (1 - c.tau) * t + c.tau * s, p.target_q, q)
+        target_q = self.polyak(p.target_q, q)
         learned = (
             SACParams(policy=policy, q=q, target_q=target_q, log_alpha=log_alpha),
             policy_opt,
             q_opt,
             alpha_opt,
         )
-        ready = self.ready(state.replay)
         kept = (p, state.policy_opt, state.q_opt, state.alpha_opt)
-        params, policy_opt, q_opt, alpha_opt = jax.tree.map(lambda n, o: jnp.where(ready, n, o), learned, kept)
+        params, policy_opt, q_opt, alpha_opt = self.once_ready(state.replay, learned, kept)
         metrics = {
             "critic_loss": critic_loss,
             "actor_loss": actor_loss,
@@ -148,16 +147,6 @@ class SAC(OffPolicy):
         return new, metrics
 
     # ------------------------------------------------------------------ one update
-    def update(self, state: SACState) -> tuple[SACState, dict[str, jax.Array]]:
-        """`unroll_length` steps of every env, written to the ring as one row per env, then
-        `unroll_length x grad_updates_per_step` gradient steps (Brax's ratio of gradient to env steps)."""
-        c = self.config
-        key, k_unroll, k_grad = jax.random.split(state.key, 3)
-        policy = self.make_policy((state.normalizer, state.params.policy))
-        state, collected = self.collect(state, policy, k_unroll)
-        state = state.replace(key=key)
-        keys = jax.random.split(k_grad, c.unroll_length * c.grad_updates_per_step)
-        state, losses = jax.lax.scan(self._gradient_step, state, keys)
-        metrics = {k: jnp.mean(v) for k, v in losses.items()}
-        metrics.update(collected)
-        return state.replace(env_steps=state.env_steps + c.env_steps_per_update), metrics
+    def behaviour_policy(self, state: SACState) -> tuple[Any, dict[str, jax.Array]]:
+        """The stochastic policy."""
+        return self.make_policy((state.normalizer, state.params.policy)), {}
