@@ -456,7 +456,7 @@ def test_hindrl_sweep_writes_its_table_and_curves(tmp_path):
         replay_size=64,
         num_evals=2,
         eval_episodes=4,
-        num_demos=2,
+        num_demos=(2,),
         out=str(tmp_path),
     )
     (row,) = hindrl.main(args)
@@ -468,3 +468,22 @@ def test_hindrl_sweep_writes_its_table_and_curves(tmp_path):
     table = (tmp_path / "table.md").read_text()
     assert "| reach_waypoints | hindrl |" in table and "| 92.6% |" in table
     assert (tmp_path / "curves.png").stat().st_size > 0
+
+
+def test_hindrl_bc_cell_clones_the_demonstrations(tmp_path):
+    """hindrl.py's BC row: per seed an MLP fit to the same expert episode the learners get (one: it trains
+    and validates on itself), its training loss falling well below where it started, evaluated on fresh
+    episodes; one results.json and a table row with the seed's BC number."""
+    import hindrl
+
+    args = hindrl.Args(methods=("bc",), seeds=2, eval_episodes=4, num_demos=(1,), bc_epochs=40, out=str(tmp_path))
+    (row,) = hindrl.main(args)
+    assert row["num_demos"] == 1 and len(row["per_seed"]) == 2 and row["env_steps"] == 0
+    results = json.loads((tmp_path / "reach_waypoints" / "bc" / "results.json").read_text())
+    assert results["config"]["num_demos"] == 1 and results["success_rate"] == row["per_seed"]
+    assert results["demo_successes"] == 1
+    for fit in results["fits"]:
+        assert fit["train_demos"] == fit["val_demos"] == [0]
+        assert fit["final_train_loss"] < 0.3 * fit["first_train_loss"]
+    table = (tmp_path / "table.md").read_text()
+    assert "| reach_waypoints | bc | 1 |" in table and "| 82.0% |" in table

@@ -1,5 +1,6 @@
 """Behaviour cloning on the velocity tasks (seed 002 §4.3.1): expert demonstrations, the MSVF base policy
-and the MLP that refined RL starts from, and the success of either alone (no RL).
+and the MLP that refined RL starts from, and the success of either alone (no RL); and on the goal-conditioned
+tasks, the seed 000 BC baseline (`fit_goal_policy`).
 
 - Demonstrations: jit + vmap rollouts of the task's scripted expert; a step is recorded while the
   episode has not yet succeeded.
@@ -377,6 +378,71 @@ def mlp_act(
         return jnp.clip(mean, -1.0, 1.0) * limit
 
     return act
+
+
+def fit_goal_policy(
+    demos: dict,
+    key: jax.Array,
+    epochs: int = 100,
+    batch_size: int = 256,
+    learning_rate: float = 1e-3,
+    max_grad_norm: float = 1.0,
+    hidden: Sequence[int] = (64, 64),
+) -> tuple[ppo_networks.PPONetworks, Any, Any, dict]:
+    """Behaviour cloning on a goal-conditioned task's expert episodes (envs.goal_task.GoalTask.demonstrations:
+    `observation` [episodes, T, obs] ending with the goal, `action` [episodes, T, act] in [-1, 1]): the
+    seed's BC baseline, the goal-conditioned MLP fit to every step of the episodes (on these tasks the
+    expert keeps acting after success: holding the object at the target is part of what it shows).
+
+    Split 80/20 by episode where there are two or more; one episode trains and validates on itself. The
+    small network and short fit are what generalised best to held-out episodes of the parameterised reach
+    (docs/performance.md): a few demonstrations of random goals are memorised, not learnt, by a wide one.
+    Returns (networks, normalizer_state, policy_params, report): `mlp_act(networks, normalizer_state,
+    policy_params, np.ones(act))` is the cloned policy.
+    """
+    t0 = time.perf_counter()
+    obs, act = np.asarray(demos["observation"], np.float32), np.asarray(demos["action"], np.float32)
+    if act.ndim != 3 or obs.shape[:2] != act.shape[:2]:
+        raise ValueError(f"demonstrations: observation {obs.shape} and action {act.shape} must be [episodes, T, ...]")
+    data = {"obs": obs, "actions": act, "valid": np.ones(obs.shape[:2], bool)}
+    k_split, k_init, k_fit = jax.random.split(key, 3)
+    if obs.shape[0] >= 2:
+        train_idx, val_idx = split_demonstrations(data, k_split)
+    else:
+        train_idx = val_idx = np.arange(obs.shape[0])
+    (obs_train, act_train), (obs_val, act_val) = flat_steps(data, train_idx), flat_steps(data, val_idx)
+    networks = make_policy_networks(obs.shape[-1], act.shape[-1], hidden)
+    normalizer = running_statistics.init_state(jax.ShapeDtypeStruct((obs.shape[-1],), jnp.float32))
+    normalizer = running_statistics.update(normalizer, jnp.asarray(obs_train))
+    params = networks.policy_network.init(k_init)
+
+    def loss(policy_params, batch):
+        mean, _ = networks.policy_network.apply(normalizer, policy_params, batch["obs"])
+        return jnp.mean(smooth_l1(mean - batch["target"]))
+
+    split = lambda o, a: {"obs": jnp.asarray(o), "target": jnp.clip(jnp.asarray(a), -1.0, 1.0)}  # noqa: E731
+    optimizer = _optimizer(learning_rate, max_grad_norm, epochs * _steps_per_epoch(obs_train.shape[0], batch_size))
+    params, report = _fit(
+        loss,
+        params,
+        split(obs_train, act_train),
+        split(obs_val, act_val),
+        k_fit,
+        optimizer,
+        epochs,
+        batch_size,
+        trainable=lambda p: p,
+        merge=lambda _, t: t,
+    )
+    report.update(
+        train_steps=int(obs_train.shape[0]),
+        val_steps=int(obs_val.shape[0]),
+        train_demos=train_idx.tolist(),
+        val_demos=val_idx.tolist(),
+        epochs=epochs,
+        wall_time_s=time.perf_counter() - t0,
+    )
+    return networks, normalizer, params, report
 
 
 # -------------------------------------------------------------------- imitation alone
