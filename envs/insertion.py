@@ -12,7 +12,9 @@ Conventions, shared by every task:
 - Observations are in the frame of the *estimated* receptacle; the true pose only enters the reward.
 - `info` holds start_pos/quat, goal_pos/quat (true inserted pose), goal_estimate_pos/quat (what a prior
   aims at), frame_quat (the estimated frame) and wrench (mean contact wrench on the part).
-- Metrics: success, distance, contact_force, nan_resets.
+- Metrics: success, distance, contact_force (the contact force on the part, N, averaged over the control
+  period), commanded_force / commanded_torque (the impedance controller's, gravity compensation left out,
+  N and N m, averaged over the control period), nan_resets.
 """
 
 from __future__ import annotations
@@ -205,6 +207,8 @@ class InsertionEnv(MjxEnv):
             "success": jnp.zeros(()),
             "distance": distance,
             "contact_force": jnp.zeros(()),
+            "commanded_force": jnp.zeros(()),
+            "commanded_torque": jnp.zeros(()),
             "nan_resets": jnp.zeros(()),
         }
         return State(data, self._obs(data, info), jnp.zeros(()), jnp.zeros(()), metrics, info)
@@ -215,20 +219,18 @@ class InsertionEnv(MjxEnv):
         target_rot = jaxlie.SO3(action[3:7] / jnp.linalg.norm(action[3:7]))
 
         def substep(data, _):
-            data = data.replace(
-                xfrc_applied=data.xfrc_applied.at[self._part_body].set(
-                    self._impedance_wrench(data, target_pos, target_rot)
-                )
-            )
-            data = self._physics_step(data)
-            return data, data.qfrc_constraint[:6]
+            command = self._impedance_wrench(data, target_pos, target_rot)
+            data = self._physics_step(data.replace(xfrc_applied=data.xfrc_applied.at[self._part_body].set(command)))
+            return data, (data.qfrc_constraint[:6], command)
 
-        data, qfrc = jax.lax.scan(substep, state.data, None, length=self.n_substeps)
+        data, (qfrc, command) = jax.lax.scan(substep, state.data, None, length=self.n_substeps)
 
         # A faulty env keeps its last good state and ends its episode; the batch is never poisoned.
         fault = physics_fault(data)
         data = jax.tree.map(lambda old, new: jnp.where(fault, old, new), state.data, data)
         qfrc = jnp.where(fault, 0.0, qfrc)
+        # The controller's own effort, gravity compensation left out: what a gentler correction lowers.
+        command = jnp.where(fault, 0.0, command.at[:, 2].add(-self._mass * GRAVITY))
 
         # Force/torque-like signal: mean constraint wrench on the part over the control period, world frame
         # (the free joint's rotational dofs are in the body frame, hence the rotation).
@@ -245,6 +247,8 @@ class InsertionEnv(MjxEnv):
             "success": success,
             "distance": distance,
             "contact_force": jnp.linalg.norm(wrench[:3]),
+            "commanded_force": jnp.linalg.norm(command[:, :3], axis=-1).mean(),
+            "commanded_torque": jnp.linalg.norm(command[:, 3:], axis=-1).mean(),
             "nan_resets": fault.astype(jnp.float32),
         }
         obs = jnp.where(

@@ -1,7 +1,7 @@
 """Deterministic rollouts of a policy on a residual env: what training's evaluations and
 `train.py eval` both measure. An episode ends at its last step or at the first step that is `done` (an
 absorbing goal, a fault), as it does in training: success is judged there, and the return and the
-metric means count the steps up to it."""
+metric means count the steps up to it. Force and torque metrics also give their episode's peak."""
 
 from __future__ import annotations
 
@@ -13,6 +13,8 @@ import jax.numpy as jnp
 
 # obs -> residual action (deterministic)
 ActFn = Callable[[jax.Array], jax.Array]
+# Per-step metrics whose episode peak is reported beside their mean (`peak_<name>`): how gently it went.
+FORCE_SUFFIXES = ("_force", "_torque")
 
 
 def rollout(
@@ -89,6 +91,10 @@ def _summary(reward, metrics, done, episode_length: int):
         for k, v in metrics.items()
         if k not in ("success", "nan_resets")
     }
+    # Gentleness: the largest force or torque a step of the episode saw, beside its mean.
+    out.update(
+        {f"peak_{k}": jnp.max(jnp.where(alive > 0, v, 0.0)) for k, v in metrics.items() if k.endswith(FORCE_SUFFIXES)}
+    )
     out.update(success=metrics["success"][last], **{"return": jnp.sum(reward * alive)})
     # Control steps until the goal was first reached (the episode's length if never): seed 002's
     # "steps to goal".

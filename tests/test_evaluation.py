@@ -71,3 +71,15 @@ def test_depend_on_batches_a_scans_carry_from_the_start_under_vmap(monkeypatch):
     tied = _scan_batching_passes(monkeypatch, jax.vmap(lambda k: run(k, True)), keys)
     assert untied == 2 and tied == 1, (untied, tied)
     np.testing.assert_array_equal(jax.vmap(lambda k: run(k, True))(keys)[1], jax.vmap(lambda k: run(k, False))(keys)[1])
+
+
+def test_force_metrics_report_their_episode_peak_up_to_its_end():
+    """peak_<force> is the largest value of the steps up to the episode's first done, beside its mean;
+    other metrics get no peak."""
+    force = jnp.array([1.0, 4.0, 2.0, 9.0])  # the 9 N comes after the episode ended
+    metrics = {"success": jnp.zeros(4), "contact_force": force, "commanded_torque": force / 2, "distance": force}
+    out, alive = evaluation._summary(jnp.zeros(4), metrics, jnp.array([0.0, 0.0, 1.0, 0.0]), 4)
+    np.testing.assert_array_equal(alive, [1, 1, 1, 0])
+    assert out["peak_contact_force"] == 4.0 and out["peak_commanded_torque"] == 2.0
+    np.testing.assert_allclose(out["mean_contact_force"], 7.0 / 3)
+    assert "peak_distance" not in out and "peak_success" not in out

@@ -39,6 +39,9 @@ def test_expert_seats_the_peg(batch):
     b = batch["expert"]
     assert np.abs(b["dz"][:, -1]).max() < 5e-4
     assert b["contact_force"][:, -1].min() > 0.1  # seated: the peg presses on the bottom of the hole
+    # At rest the controller's push (its gravity compensation left out) is what the hole pushes back with:
+    # the gentleness metrics measure the same force from both sides.
+    np.testing.assert_allclose(b["commanded_force"][:, -1], b["contact_force"][:, -1], rtol=1e-3)
 
 
 def test_contacts_are_stiff_enough_to_block_a_misaligned_peg(batch):
