@@ -110,6 +110,10 @@ class TrainConfig:
     config: str = ""
     """Start a new run from a saved config (a run's config.json, or its results.json or policy/policy.json),
     the flags given beside it overriding its values; --out and --resume are not taken from it."""
+    init_from: str = ""
+    """Start PPO's policy, its observation normaliser included, from another run's exported policy (its run
+    directory or policy/): transfer to another task or fine-tuning. The observation and action sizes and
+    the hidden layers must match this run's; the value network starts fresh."""
     dense_reward: bool = False
     """Add a distance term to the sparse success indicator."""
     demo: str = ""
@@ -497,6 +501,9 @@ def validate(c: TrainConfig) -> None:
                 f"{replayed[0]}: {c.env} is not goal-conditioned (envs.goal_task.GoalTask){hint}; goal-conditioned: "
                 f"{', '.join(goal_tasks + [f'{n} ({h})' for n, h in GOAL_CONFIG_HINTS.items()])}"
             )
+    if c.init_from and (c.algo != "ppo" or c.strategy == "refined"):
+        what = f"--algo {c.algo}" if c.algo != "ppo" else "--strategy refined (which starts from the cloned MLP)"
+        raise ConfigError(f"--init-from {c.init_from} starts PPO's policy from an exported one; not with {what}")
     if (c.strategy == "refined") != (c.base == "mlp"):
         raise ConfigError(
             f"--strategy {c.strategy} with --base {c.base}: refined RL fine-tunes the behaviour-cloned "

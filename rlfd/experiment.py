@@ -69,6 +69,13 @@ def build(config: ResolvedConfig, msvf_policy: Any = None) -> Experiment:
         experiment = _build_velocity(config, env, msvf_policy)
     else:
         experiment = Experiment(env, {"base": "none", "strategy": "direct"}, None, has_base=False)
+    if config.init_from:
+        from rlfd.policy import load_policy_params
+
+        sizes = (experiment.env.observation_size, experiment.env.action_size)
+        start = load_policy_params(config.init_from, *sizes, config)
+        record = {**experiment.prior_record, "init_from": str(config.init_from)}
+        experiment = dataclasses.replace(experiment, initial_policy=start, prior_record=record)
     if not uses_demonstrations(config):
         return experiment
     demos = jax.device_get(

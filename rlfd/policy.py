@@ -140,16 +140,16 @@ def export_policy(
     return directory
 
 
-def _policy_dir(path: str | pathlib.Path) -> pathlib.Path:
+def _policy_dir(path: str | pathlib.Path, flag: str = "--checkpoint") -> pathlib.Path:
     path = pathlib.Path(path)
     if (path / "policy.json").is_file():
         return path
     if (path / "policy" / "policy.json").is_file():
         return path / "policy"
     if not path.exists():
-        raise PolicyError(f"--checkpoint {path} does not exist")
+        raise PolicyError(f"{flag} {path} does not exist")
     raise PolicyError(
-        f"--checkpoint {path} holds no exported policy (policy.json or policy/policy.json); "
+        f"{flag} {path} holds no exported policy (policy.json or policy/policy.json); "
         f"a run writes one when it finishes: give its --out directory"
     )
 
@@ -324,6 +324,38 @@ def _deterministic_act(config, observation_size: int, action_size: int, params_p
     _require_finite(params, params_path)
     normalizer = flax.serialization.from_state_dict(empty_normalizer, params["normalizer"])
     return _inference(networks, normalizer, params["policy"])
+
+
+def load_policy_params(path: str | pathlib.Path, observation_size: int, action_size: int, config) -> tuple[Any, Any]:
+    """(normaliser state, policy params) of the policy exported in `path`, to start a run of `config` on an
+    env of these sizes from (--init-from).
+
+    Raises:
+      PolicyError: the export is missing, changed or incomplete, was trained by another learner, or its
+        observation / action sizes or hidden layers differ from the run's (the message names both).
+    """
+    directory = _policy_dir(path, "--init-from")
+    verify_checksums(directory)
+    meta, source = _read_policy_json(directory)
+    theirs = (meta["observation_size"], meta["action_size"], tuple(resolve(source).policy_layers))
+    ours = (int(observation_size), int(action_size), tuple(config.policy_layers))
+    if resolve(source).algo != "ppo":
+        raise PolicyError(f"--init-from {path}: trained with --algo {source.algo}; a PPO policy is needed")
+    if theirs != ours:
+        raise PolicyError(
+            f"--init-from {path}: its policy ({source.env}) has observation size {theirs[0]}, action size "
+            f"{theirs[1]}, hidden layers {list(theirs[2])}; this run's ({config.env}) {ours[0]}, {ours[1]}, "
+            f"{list(ours[2])}: transfer needs the same layout (--policy-hidden sets the layers)"
+        )
+    networks = _networks(config, observation_size, action_size)
+    empty_normalizer = running_statistics.init_state(jax.ShapeDtypeStruct((observation_size,), jnp.float32))
+    template = {
+        "normalizer": flax.serialization.to_state_dict(empty_normalizer),
+        "policy": networks[0].policy_network.init(jax.random.PRNGKey(0)),
+    }
+    params = _restore(directory / "params.msgpack", template, "parameter")
+    _require_finite(params, directory / "params.msgpack")
+    return flax.serialization.from_state_dict(empty_normalizer, params["normalizer"]), params["policy"]
 
 
 def _load_msvf(directory: pathlib.Path, meta: dict):

@@ -291,3 +291,41 @@ def test_eval_from_a_checkpoint_of_any_seed_and_chunk(tiny_run, tmp_path, capsys
     assert cli.main(["eval", "--checkpoint", str(tiny_run), "--run-seed", "5"]) == 2
     err = capsys.readouterr().err
     assert "--run-seed 5: " in err and "trained seeds [0, 1]" in err
+
+
+def test_init_from_starts_ppo_on_another_task_from_an_exported_policy(tiny_run, tiny_args):
+    """--init-from: peg's exported policy moved to gear (the same observation layout) starts PPO's state
+    with that policy's parameters and normaliser, acting bitwise as the export does on gear's observations;
+    the run records where it started from."""
+    from rlfd.config import resolve
+    from rlfd.experiment import build
+
+    config = resolve(cli.parse_train_config([*tiny_args, "--env", "gear_insertion", "--init-from", str(tiny_run)]))
+    experiment = build(config)
+    assert experiment.prior_record["init_from"] == str(tiny_run)
+    ppo = PPO(config, experiment.env, initial_policy=experiment.initial_policy)
+    state = jax.jit(ppo.init)(jax.random.PRNGKey(3))
+    obs = jax.vmap(experiment.env.reset)(jax.random.split(jax.random.PRNGKey(7), 5)).obs
+    started, _ = ppo.make_policy((state.normalizer, state.params.policy), deterministic=True)(
+        obs, jax.random.PRNGKey(0)
+    )
+    np.testing.assert_array_equal(np.asarray(started), np.asarray(load_policy(tiny_run).act(obs)))
+    assert np.any(np.asarray(started) != 0)  # the trained residual, not a fresh one
+
+
+def test_init_from_refuses_what_it_cannot_start_from(tiny_run, tiny_args, tmp_path, capsys):
+    """A missing export, another learner, another layout: exit 2 with both sides named, nothing written."""
+    out = tmp_path / "run"
+    cases = [
+        (["--init-from", str(tmp_path / "none")], f"--init-from {tmp_path / 'none'} does not exist"),
+        (
+            ["--init-from", str(tiny_run), "--algo", "sac"],
+            "starts PPO's policy from an exported one; not with --algo sac",
+        ),
+        (["--init-from", str(tiny_run), "--policy-hidden", "32", "32"], "hidden layers [256, 256]; this run's"),
+        (["--init-from", str(tiny_run), "--env", "box_insertion_2d", "--base", "linear"], "(box_insertion_2d) 19, 6,"),
+    ]
+    for flags, message in cases:
+        assert cli.main([*tiny_args, *flags, "--out", str(out)]) == 2, flags
+        assert message in capsys.readouterr().err, flags
+        assert not out.exists()
