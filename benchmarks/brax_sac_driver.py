@@ -20,7 +20,8 @@ and replays each env's first episode after an auto-reset. Without relabelling on
 HER). Compatibility: brax 0.14.2 calls `jax.device_put_replicated`, removed in jax 0.10
 (brax_driver.install_jax_shims adds it back in this process only).
 
-Writes OUT/brax_sac_driver.json (both sides, the ratio, the machine and its load average before and after).
+Writes OUT/brax_sac_driver.json (both sides, the ratio, the machine and its load average before and after)
+and OUT/brax_sac_driver.png (env steps/s per chunk / epoch, and the final success, of both).
 """
 
 from __future__ import annotations
@@ -137,6 +138,33 @@ def run_brax(config, env) -> dict:
     }
 
 
+def plot(record: dict, path: Path) -> None:
+    plt = common.pyplot()
+    ours, brax = record["ours"], record["brax"]
+    ours_rates = [
+        record["ours"]["env_steps"] / record["args"]["num_evals"] / t for t in ours["train_s"]
+    ]  # per chunk, training alone
+    fig, (ax_rate, ax_success) = plt.subplots(1, 2, figsize=(10, 3.8))
+    ax_rate.plot(range(1, len(ours_rates) + 1), ours_rates, marker="o", label="ours (per chunk)")
+    ax_rate.plot(range(1, len(brax["sps_per_epoch"]) + 1), brax["sps_per_epoch"], marker="s", label="Brax (per epoch)")
+    ax_rate.set(xlabel="chunk / epoch (the first holds the compile)", ylabel="env steps/s, training alone")
+    ax_rate.set_yscale("log")
+    ax_rate.legend(fontsize=8)
+    ax_rate.grid(alpha=0.3)
+    ax_success.bar(["ours", "Brax"], [100 * ours["final_success"], 100 * brax["final_success"]], color=["C0", "C1"])
+    ax_success.set(ylabel="final success on the same fresh episodes (%)", ylim=(0, 100))
+    ratio = record["ratio_env_steps_per_s"]
+    fig.suptitle(
+        f"{record['machine']['device']}: our SAC loop vs Brax's sac.train, {record['args']['env']}, "
+        f"{record['args']['num_envs']} envs; ours / Brax {ratio:.2f}"
+        if ratio
+        else record["machine"]["device"]
+    )
+    fig.tight_layout()
+    fig.savefig(path, dpi=130)
+    plt.close(fig)
+
+
 def main(args: Args) -> dict:
     brax_driver.install_jax_shims()
     config = train_config(args)
@@ -151,6 +179,7 @@ def main(args: Args) -> dict:
     record["ratio_env_steps_per_s"] = ours / brax if ours and brax else None
     record["targets"] = {"ours_over_brax_env_steps_per_s": record["ratio_env_steps_per_s"], "target": 0.95}
     path = common.write_json(Path(args.out), "brax_sac_driver", record)
+    plot(record, Path(args.out) / "brax_sac_driver.png")
     print(json.dumps({"ours": ours, "brax": brax, **record["targets"]}, indent=1), flush=True)
     print(f"wrote {path}")
     return record

@@ -56,12 +56,17 @@ CASES = {
         ],
         "brax_driver_single",
     ),
+    "brax_sac_driver": (
+        ["--num-envs", "4", "--grad-updates-per-step", "1", "--num-timesteps", "640", "--num-evals", "2"]
+        + ["--eval-episodes", "4", "--replay-size", "1024", "--batch-size", "16"],
+        "brax_sac_driver",
+    ),
 }
 
 
 # These each compile a whole training loop (brax_driver two: Brax's and ours) only to time it: `pytest -m slow`
 # runs them.
-SLOW = {"compile_time", "profile_iteration", "brax_driver"}
+SLOW = {"compile_time", "profile_iteration", "brax_driver", "brax_sac_driver"}
 
 
 @pytest.mark.parametrize("name", [pytest.param(n, marks=pytest.mark.slow) if n in SLOW else n for n in CASES])
@@ -82,6 +87,11 @@ def test_benchmark_runs_and_writes_outputs(name, tmp_path):
         _check_cpu_physics(record, wall)
     if name == "brax_driver":
         _check_brax_driver(record["single"], record["args"], wall)
+    if name == "brax_sac_driver":
+        ours, brax = record["ours"], record["brax"]
+        assert ours["env_steps"] == brax["env_steps"] == 640  # the same budget on both sides
+        assert record["ratio_env_steps_per_s"] == pytest.approx(ours["env_steps_per_s"] / brax["env_steps_per_s"])
+        assert 0 <= ours["final_success"] <= 1 and 0 <= brax["final_success"] <= 1
 
 
 def _check_scaling(record: dict, wall: float) -> None:
