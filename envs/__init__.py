@@ -200,6 +200,15 @@ def _register_builtin() -> None:
         functools.partial(bring_near.BringNearExpert, orient=True),
     )
 
+    from envs import bimanual_insertion
+
+    register(
+        "bimanual_insertion",
+        bimanual_insertion.BimanualInsertion,
+        bimanual_insertion.default_config,
+        bimanual_insertion.BimanualInsertionExpert,
+    )
+
 
 _register_builtin()
 
