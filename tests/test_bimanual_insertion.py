@@ -84,7 +84,7 @@ def test_the_only_contacts_are_the_peg_with_the_socket(env):
     socket = {m.geom(n).id for n in ("wall_left", "wall_right", "wall_top", "wall_bottom", "socket_floor")}
     pairs = {(int(a), int(b)) for a, b in zip(m.pair_geom1, m.pair_geom2)}
     assert pairs == {(peg, g) for g in socket}
-    geoms = np.asarray(batch()["last"].data._impl.contact.geom[0])
+    geoms = np.asarray(batch()["last"].data._impl.contact.geom[0])  # MJX keeps its contacts in `_impl`
     assert len(geoms) <= 20 and {tuple(g) for g in geoms.tolist()} <= pairs
     # A seated peg touches: some of the candidates are active contacts (distance <= 0).
     dist = np.asarray(batch()["last"].data._impl.contact.dist[ROWS["expert"]])
