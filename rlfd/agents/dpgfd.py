@@ -26,7 +26,6 @@ from brax.training.acme import running_statistics
 
 from rlfd.agents.off_policy import OffPolicy
 from rlfd.agents.replay import ReplayState
-from rlfd.config import ResolvedConfig
 
 
 @dataclasses.dataclass(frozen=True)
@@ -101,20 +100,16 @@ class DPGfD(OffPolicy):
     itself), with `demonstrations` (a goal-conditioned task's expert episodes) replayed beside the agent's
     transitions (--demo-ratio) and cloned (--bc-weight)."""
 
-    def __init__(
-        self,
-        config: ResolvedConfig,
-        env: Any,
-        mesh: jax.sharding.Mesh | None = None,
-        initial_policy: tuple[Any, Any] | None = None,
-        demonstrations: dict | None = None,
-    ):
-        if initial_policy is not None:
+    @classmethod
+    def policy_networks(cls, config, observation_size: int, action_size: int):
+        networks = make_dpgfd_networks(config, observation_size, action_size)
+        return networks, make_inference_fn(networks)
+
+    def __init__(self, *args, **kwargs):  # Learner's
+        super().__init__(*args, **kwargs)
+        if self.initial_policy is not None:
             raise ValueError("DPGfD starts from its own actor: refined RL's cloned policy is PPO's")
-        super().__init__(config, env, mesh, initial_policy, demonstrations)
-        c = config
-        self.networks = make_dpgfd_networks(c, env.observation_size, env.action_size)
-        self.make_policy = make_inference_fn(self.networks)
+        c = self.config
         self._explore = make_inference_fn(self.networks, c.action_noise)
         self.optimizer = optax.adam(c.learning_rate)
         self._critic_update = gradients.gradient_update_fn(self._critic_loss, self.optimizer, pmap_axis_name=None)

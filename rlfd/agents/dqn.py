@@ -109,23 +109,19 @@ class DQN(OffPolicy):
       ValueError: `env`'s task does not take discrete actions; or as OffPolicy.
     """
 
-    def __init__(
-        self,
-        config: ResolvedConfig,
-        env: Any,
-        mesh: jax.sharding.Mesh | None = None,
-        initial_policy: tuple[Any, Any] | None = None,
-        demonstrations: dict | None = None,
-    ):
-        task = getattr(env, "unwrapped", env)
+    @classmethod
+    def policy_networks(cls, config, observation_size: int, action_size: int):
+        networks = make_dqn_networks(config, observation_size, action_size)
+        return networks, make_inference_fn(networks)
+
+    def __init__(self, *args, **kwargs):  # Learner's
+        super().__init__(*args, **kwargs)
+        task = getattr(self.env, "unwrapped", self.env)
         if not getattr(getattr(task, "config", None), "discrete", getattr(task, "discrete", False)):
             raise ValueError(f"DQN needs a task of discrete actions (a config with discrete=True); got {task!r:.80}")
-        if initial_policy is not None:
+        if self.initial_policy is not None:
             raise ValueError("DQN starts from its own Q-network: refined RL's cloned policy is PPO's")
-        super().__init__(config, env, mesh, initial_policy, demonstrations)
-        c = config
-        self.networks = make_dqn_networks(c, env.observation_size, env.action_size)
-        self.make_policy = make_inference_fn(self.networks)
+        c = self.config
         self.optimizer = optax.adam(c.learning_rate)
         self._q_update = gradients.gradient_update_fn(self._loss, self.optimizer, pmap_axis_name=None)
 

@@ -1,8 +1,9 @@
 """What every learner shares: the train envs, the evaluation on the seed's fixed episodes, the normaliser
 seeded from the prior's, and `train_updates`, the compiled part of a chunk (a scan over `update`).
 
-A learner subclass gives `init(key) -> state` and `update(state) -> (state, metrics)`, and sets
-`make_policy` ((normaliser, policy params), deterministic -> policy). Its state has `params.policy`,
+A learner subclass gives `policy_networks(config, observation_size, action_size) -> (networks,
+make_policy)` (what its policy is, and what an exported policy is rebuilt from), `init(key) -> state` and
+`update(state) -> (state, metrics)`; every learner takes the constructor arguments below. Its state has `params.policy`,
 `normalizer`, `env_state`, `eval_key` and `env_steps`; `update`'s metrics have `total_loss`, `episodes`
 and `episode_successes`.
 """
@@ -26,10 +27,11 @@ class Learner(abc.ABC):
     config: the resolved run config.
     env: the residual env (rlfd.residual.ResidualEnv) or any env of the Brax protocol.
     mesh: the run's ('seed', 'env') mesh (rlfd.sharding); None: one device.
-    initial_policy: refined RL's (normaliser state, policy params) of the cloned MLP to start from.
+    initial_policy: (normaliser state, policy params) to start the policy from (refined RL's cloned MLP,
+      --init-from's exported policy); PPO only.
+    demonstrations: a goal-conditioned task's expert episodes (envs.goal_task.GoalTask.demonstrations),
+      replayed beside the agent's transitions and hindrl's goals; the off-policy learners only.
     """
-
-    make_policy: Any
 
     def __init__(
         self,
@@ -37,13 +39,22 @@ class Learner(abc.ABC):
         env: Any,
         mesh: jax.sharding.Mesh | None = None,
         initial_policy: tuple[Any, Any] | None = None,
+        demonstrations: dict | None = None,
     ):
         require_resolved(config)
         self.config = c = config
         self.env = env
         self.mesh = mesh
         self.initial_policy = initial_policy
+        self.demonstrations = demonstrations
         self.train_env = VmapEnv(AutoResetEnv(env, c.episode_length, c.fixed_starts))
+        self.networks, self.make_policy = self.policy_networks(c, env.observation_size, env.action_size)
+
+    @classmethod
+    @abc.abstractmethod
+    def policy_networks(cls, config: ResolvedConfig, observation_size: int, action_size: int) -> tuple[Any, Any]:
+        """(networks, make_policy): the learner's networks, and ((normaliser, policy params), deterministic)
+        -> policy."""
 
     @abc.abstractmethod
     def init(self, key: jax.Array) -> Any:

@@ -67,16 +67,9 @@ class OffPolicy(Learner):
         demonstrations.
     """
 
-    def __init__(
-        self,
-        config: ResolvedConfig,
-        env: Any,
-        mesh: jax.sharding.Mesh | None = None,
-        initial_policy: tuple[Any, Any] | None = None,
-        demonstrations: dict | None = None,
-    ):
-        super().__init__(config, env, mesh, initial_policy)
-        c = config
+    def __init__(self, *args, **kwargs):  # Learner's
+        super().__init__(*args, **kwargs)
+        c, env, demonstrations = self.config, self.env, self.demonstrations
         task = getattr(env, "unwrapped", env)
         self.goal_task = is_goal_task(env)
         stored = {"truncation": jnp.zeros(())}

@@ -24,7 +24,7 @@ from brax.training.agents.ppo import networks as ppo_networks
 from rlfd import sharding
 from rlfd.agents.learner import Learner
 from rlfd.agents.networks import make_networks
-from rlfd.config import ResolvedConfig, discrete_actions
+from rlfd.config import discrete_actions
 
 
 @flax.struct.dataclass
@@ -42,17 +42,14 @@ class PPO(Learner):
     """Residual PPO on `env` (a ResidualEnv): the policy outputs the residual only. With a `mesh`
     (rlfd.sharding), each seed's env batch stays split over the mesh's env axis inside the update."""
 
-    def __init__(
-        self,
-        config: ResolvedConfig,
-        env: Any,
-        mesh: jax.sharding.Mesh | None = None,
-        initial_policy: tuple[Any, Any] | None = None,
-    ):
-        super().__init__(config, env, mesh, initial_policy)
-        c = config
-        self.networks = make_networks(c, env.observation_size, env.action_size, discrete_actions(c))
-        self.make_policy = ppo_networks.make_inference_fn(self.networks)
+    @classmethod
+    def policy_networks(cls, config, observation_size: int, action_size: int):
+        networks = make_networks(config, observation_size, action_size, discrete_actions(config))
+        return networks, ppo_networks.make_inference_fn(networks)
+
+    def __init__(self, *args, **kwargs):  # Learner's
+        super().__init__(*args, **kwargs)
+        c = self.config
         self.optimizer = optax.chain(optax.clip_by_global_norm(c.max_grad_norm), optax.adam(c.learning_rate))
         self._loss = functools.partial(
             ppo_losses.compute_ppo_loss,

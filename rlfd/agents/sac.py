@@ -26,7 +26,6 @@ from brax.training.agents.sac import networks as sac_networks
 from rlfd.agents.networks import make_sac_networks
 from rlfd.agents.off_policy import OffPolicy
 from rlfd.agents.replay import ReplayState
-from rlfd.config import ResolvedConfig
 
 
 @flax.struct.dataclass
@@ -56,20 +55,16 @@ class SAC(OffPolicy):
     or a task itself (a goal-conditioned one, with `demonstrations` its expert episodes for --demo-ratio and
     hindrl's goals)."""
 
-    def __init__(
-        self,
-        config: ResolvedConfig,
-        env: Any,
-        mesh: jax.sharding.Mesh | None = None,
-        initial_policy: tuple[Any, Any] | None = None,
-        demonstrations: dict | None = None,
-    ):
-        super().__init__(config, env, mesh, initial_policy, demonstrations)
-        c = config
-        self.networks = make_sac_networks(c, env.observation_size, env.action_size)
-        self.make_policy = sac_networks.make_inference_fn(self.networks)
+    @classmethod
+    def policy_networks(cls, config, observation_size: int, action_size: int):
+        networks = make_sac_networks(config, observation_size, action_size)
+        return networks, sac_networks.make_inference_fn(networks)
+
+    def __init__(self, *args, **kwargs):  # Learner's
+        super().__init__(*args, **kwargs)
+        c = self.config
         alpha_loss, critic_loss, actor_loss = sac_losses.make_losses(
-            self.networks, reward_scaling=c.reward_scaling, discounting=c.discounting, action_size=env.action_size
+            self.networks, reward_scaling=c.reward_scaling, discounting=c.discounting, action_size=self.env.action_size
         )
         self.optimizer = optax.adam(c.learning_rate)
         self._alpha_update = gradients.gradient_update_fn(alpha_loss, self.optimizer, pmap_axis_name=None)
