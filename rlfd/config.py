@@ -667,6 +667,10 @@ class EvalConfig:
     env_config: tuple[str, ...] = ()
     """Evaluate under shifted task conditions: NAME=VALUE overrides of the task's config on top of those the
     policy was trained with (e.g. estimate_xy_error=0.004 hole_xy_range=0.01)."""
+    env: str = ""
+    """Evaluate on this task instead (zero-shot transfer, e.g. peg's residual on gear_insertion): the task's
+    own default config and prior (a DMP fit to its own expert), the policy's residual unchanged; the
+    observation and action layouts must match."""
     compile_cache: bool = True
     """Keep compiled programs in JAX's persistent compilation cache, as training does (--no-compile-cache:
     none read or written)."""

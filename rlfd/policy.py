@@ -84,12 +84,13 @@ class LoadedPolicy:
     metadata: dict[str, Any]
     directory: pathlib.Path
     msvf_policy: Any = None  # the exported MSVF of an msvf base
+    env: Any = None  # the residual env already built for it (a transferred policy's), else built on demand
 
     def make_env(self):
         """The residual env (task + prior) this policy was trained on, with its exported MSVF base."""
         from rlfd.experiment import build
 
-        return build(self.config, msvf_policy=self.msvf_policy).env
+        return self.env if self.env is not None else build(self.config, msvf_policy=self.msvf_policy).env
 
 
 def export_policy(
@@ -326,6 +327,44 @@ def _deterministic_act(config, observation_size: int, action_size: int, params_p
     return _inference(networks, normalizer, params["policy"])
 
 
+def transferred(policy: LoadedPolicy, env: str, env_config: tuple[str, ...] = ()) -> LoadedPolicy:
+    """`policy` moved to task `env` as it is (zero-shot transfer): the task's own defaults and base (its
+    prior fit to its own expert, not the source's demonstration), with `env_config` overrides only.
+
+    Raises:
+      PolicyError: `env` is not a task, its config does not validate, or its observation / action sizes
+        differ from the policy's (the message names both).
+    """
+    from rlfd.experiment import build
+
+    if env not in envs.names():
+        raise PolicyError(f"--env {env!r} is not a task; valid: {', '.join(envs.names())}")
+    c = policy.config
+    target = dataclasses.replace(
+        TrainConfig(**{f.name: getattr(c, f.name) for f in dataclasses.fields(TrainConfig)}),
+        env=env,
+        env_config=tuple(env_config),
+        demo="",
+        base="",
+        episode_length=0,
+        num_demos=0,
+    )
+    try:
+        validate(target)
+    except ConfigError as e:
+        raise PolicyError(f"--env {env}: {e}") from None
+    target = resolve(target)
+    built = build(target)
+    theirs = (policy.metadata["observation_size"], policy.metadata["action_size"])
+    ours = (built.env.observation_size, built.env.action_size)
+    if theirs != ours:
+        raise PolicyError(
+            f"--env {env}: its observation / action sizes are {ours[0]} / {ours[1]}, the policy's ({c.env}) "
+            f"{theirs[0]} / {theirs[1]}: a policy moves only between tasks of one layout (the insertion family)"
+        )
+    return dataclasses.replace(policy, config=target, msvf_policy=built.base_params, env=built.env)
+
+
 def load_policy_params(path: str | pathlib.Path, observation_size: int, action_size: int, config) -> tuple[Any, Any]:
     """(normaliser state, policy params) of the policy exported in `path`, to start a run of `config` on an
     env of these sizes from (--init-from).
@@ -422,6 +461,9 @@ def evaluate_exported(config: EvalConfig) -> dict:
         )
     else:
         policy = load_policy(config.checkpoint, config.env_config, config.imports)
+    trained_on = policy.config.env
+    if config.env:
+        policy = transferred(policy, config.env, config.env_config)
     env = policy.make_env()
     length = policy.config.episode_length
     if config.video:  # fail before evaluating if offscreen rendering is unavailable
@@ -437,6 +479,7 @@ def evaluate_exported(config: EvalConfig) -> dict:
         "source": policy.metadata.get("source", "exported policy"),
         "run_seed": policy.metadata.get("seed"),
         "env": policy.config.env,
+        "trained_on": trained_on,
         "episodes": config.episodes,
         "seed": config.seed,
         "success_rate": float(residual["success"]),

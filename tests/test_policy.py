@@ -329,3 +329,23 @@ def test_init_from_refuses_what_it_cannot_start_from(tiny_run, tiny_args, tmp_pa
         assert cli.main([*tiny_args, *flags, "--out", str(out)]) == 2, flags
         assert message in capsys.readouterr().err, flags
         assert not out.exists()
+
+
+def test_eval_on_another_task_is_zero_shot_transfer(tiny_run, tmp_path, capsys):
+    """`train.py eval --env gear_insertion`: peg's residual as it is on gear, over gear's own DMP (fit to
+    gear's expert); a task of another layout, or no task, is refused naming it (exit 2)."""
+    out = tmp_path / "gear.json"
+    assert (
+        cli.main(
+            ["eval", "--checkpoint", str(tiny_run), "--env", "gear_insertion", "--episodes", "4", "--out", str(out)]
+        )
+        == 0
+    )
+    record = json.loads(out.read_text())
+    assert (record["env"], record["trained_on"], record["episodes"]) == ("gear_insertion", "peg_insertion", 4)
+    assert 0 <= record["success_rate"] <= 1 and 0 <= record["base_success_rate"] <= 1
+    assert record["metrics"]["mean_distance"] > 0
+    assert cli.main(["eval", "--checkpoint", str(tiny_run), "--env", "friction_finger", "--out", str(out)]) == 2
+    assert "--env friction_finger: its observation / action sizes are" in capsys.readouterr().err
+    assert cli.main(["eval", "--checkpoint", str(tiny_run), "--env", "gear", "--out", str(out)]) == 2
+    assert "--env 'gear' is not a task; valid:" in capsys.readouterr().err
