@@ -348,6 +348,7 @@ def transferred(policy: LoadedPolicy, env: str, env_config: tuple[str, ...] = ()
         base="",
         episode_length=0,
         num_demos=0,
+        init_from="",  # the policy's own parameters are what moves
     )
     try:
         validate(target)
