@@ -195,7 +195,8 @@ def _read_policy_json(directory: pathlib.Path, imports: tuple[str, ...] = ()) ->
         if not (directory / "demo.npz").is_file():
             raise PolicyError(f"{directory} lacks demo.npz, the demonstration its DMP prior is fit to")
         config = dataclasses.replace(config, demo=str(directory / "demo.npz"))
-    return meta, dataclasses.replace(config, resume="", out=str(directory))
+    # Its own parameters are loaded: the export it was started from (--init-from) is not needed again.
+    return meta, dataclasses.replace(config, resume="", init_from="", out=str(directory))
 
 
 def load_policy(
@@ -275,7 +276,8 @@ def load_checkpoint_policy(
     if step not in steps:
         checkpointer.close()
         raise PolicyError(f"--chunk {chunk}: {run} keeps the checkpoints after chunks {chunks} (-1: the newest)")
-    trainer = Trainer(resolve(dataclasses.replace(saved, resume="", out=str(run))))
+    # The checkpoint holds the parameters: the export a run was started from (--init-from) is not reread.
+    trainer = Trainer(resolve(dataclasses.replace(saved, resume="", init_from="", out=str(run))))
     like = jax.eval_shape(over_seeds(trainer.learner.init, len(seeds), sharding.SEED_AXIS), trainer.keys)
     state, _ = checkpointer.restore(like, step)
     checkpointer.close()
