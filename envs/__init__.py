@@ -200,6 +200,10 @@ def _register_builtin() -> None:
         functools.partial(bring_near.BringNearExpert, orient=True),
     )
 
+    from envs import placing
+
+    register("placing", placing.Placing, placing.default_config, placing.PlacingExpert)
+
 
 _register_builtin()
 

@@ -19,6 +19,7 @@ import insertion_helpers
 import jax
 import jax.numpy as jnp
 import numpy as np
+import placing_helpers
 import pytest
 import velocity_helpers
 
@@ -38,6 +39,7 @@ EXPERT_SUCCESS = {
     "reach_waypoints": 1.0,  # 64 of 64 by step 80 (53)
     "bring_near": 1.0,  # 64 of 64 by step 80 (54)
     "bring_near_orient": 1.0,  # 64 of 64 by step 80 (59)
+    "placing": 1.0,  # 64 of 64 by step 30 (21)
 }
 # What the tasks' actions are, and what the code built on them reads of every state's info.
 ACTION_SIZES = {"target_pose": 7, "cartesian_velocity": 6}
@@ -102,6 +104,13 @@ def episodes(name: str) -> dict:
     elif name in bring_helpers.TASKS:
         b = bring_helpers.batch(name)
         rows = bring_helpers.ROWS
+        take = np.concatenate([rows["expert"], rows["random"], [rows["repeat"]]])
+        out = {k: _take(b[k], take) for k in ("first", "last", "obs", "reward", "done", "metrics")}
+        out["reset_keys"] = b["keys"][take]
+        n_expert, n_random = len(rows["expert"]), len(rows["random"])
+    elif name == placing_helpers.NAME:
+        b = placing_helpers.batch()
+        rows = placing_helpers.ROWS
         take = np.concatenate([rows["expert"], rows["random"], [rows["repeat"]]])
         out = {k: _take(b[k], take) for k in ("first", "last", "obs", "reward", "done", "metrics")}
         out["reset_keys"] = b["keys"][take]

@@ -1,0 +1,298 @@
+"""Placing (seed 000, MBIRL's object-placement task): carry a held object to a placement and lower it onto
+the table.
+
+A floating end effector (envs/assets/placing.xml) holds a capsule rigidly: the object is a child body of
+the hand, without a joint. So the place is a transport-and-lower motion that ends in one contact, the
+capsule on the table; holding it rigidly rather than pushing it keeps the contact set to that one pair and
+the state to the hand's four dofs, which keeps a rollout cheap to differentiate and its keypoints a nearly
+Markov state (what a learned keypoint model needs). The hand follows a Cartesian velocity command through
+a force m k_v (v_cmd − v) plus the weight of hand and object (and a yaw torque I k_v (ω_cmd − ω)), as an
+arm's gravity-compensated velocity controller would; its joints have no limits, so the only constraint
+rows are the capsule's two contacts with the table. One Newton iteration: MJX differentiates its solver in
+reverse mode only with one (more run in a while loop).
+
+What a learned cost sees are keypoints, world coordinates `keypoints(state) -> [K, 3]`: the capsule's two
+ends and the palm's centre. The goal keypoints are the same points with the capsule resting at the
+placement (`goal_keypoints()`). Success: the capsule within `place_tolerance` of the placement, its yaw
+within `yaw_tolerance`, and resting on the table (its lowest point within `contact_tolerance` of it).
+
+`reset(rng)` draws the start in a box (for learners that need fresh episodes); `start(index)` gives the
+two deterministic starts the cost learning uses: 0 is the demonstration's, 1 an unseen one.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import ClassVar
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+
+from envs.base import (
+    ASSETS,
+    GRAVITY,
+    MjxEnv,
+    State,
+    TaskConfig,
+    load_model,
+    mjx,
+    ordered,
+    physics_fault,
+    positive,
+    require,
+    validate_config,
+)
+
+RADIUS = 0.02  # m: the capsule's radius (envs/assets/placing.xml); its centre rests this high
+HALF_LENGTH = 0.05  # m: half the distance between its end caps' centres
+PALM = 0.035  # m: the palm's centre above the hand's origin (the capsule's centre)
+# The keypoints in the hand frame: the capsule's two ends, then the palm's centre.
+KEYPOINTS = np.array([[HALF_LENGTH, 0.0, 0.0], [-HALF_LENGTH, 0.0, 0.0], [0.0, 0.0, PALM]])
+
+
+@dataclasses.dataclass(frozen=True)
+class PlacingConfig(TaskConfig):
+    horizon: int = 30  # control steps per episode (1.2 s at 25 Hz)
+    n_substeps: int = 4  # 4 x 10 ms physics = 25 Hz control
+    max_speed: float = 0.4  # m/s per axis at an action of +-1
+    max_yaw_rate: float = 2.0  # rad/s at an action of +-1
+    kv: float = 40.0  # 1/s: force = mass kv (v_command - v), a velocity time constant of 25 ms
+    target: tuple[float, float] = (0.1, 0.08)  # m: the placement's x, y on the table
+    target_yaw: float = 0.6  # rad: the placement's yaw
+    # The two deterministic starts (x, y, z, yaw): the demonstration's and an unseen one.
+    demo_start: tuple[float, float, float, float] = (-0.12, -0.1, 0.14, 0.0)
+    test_start: tuple[float, float, float, float] = (0.16, -0.12, 0.1, -0.3)
+    start_range: float = 0.15  # m: reset draws the start's x, y in [-r, r] ...
+    start_height: tuple[float, float] = (0.08, 0.16)  # m: ... its centre's height in this range ...
+    start_yaw: float = 0.5  # rad: ... and its yaw in [-r, r]
+    place_tolerance: float = 0.01  # m: the capsule's centre from the placement, horizontally
+    yaw_tolerance: float = 0.1  # rad
+    contact_tolerance: float = 0.004  # m: the capsule's lowest point above the table, at most
+    distance_weight: float = 1.0  # the dense term's weight: -weight x mean keypoint distance to the goal (m)
+
+    def validate(self) -> None:
+        super().validate()
+        positive(self, "horizon", "n_substeps", "max_speed", "max_yaw_rate", "kv", "start_range")
+        positive(self, "place_tolerance", "yaw_tolerance", "contact_tolerance")
+        require(self, "distance_weight", self.distance_weight >= 0, "must be >= 0")
+        ordered(self, "start_height", RADIUS + 0.01, 0.4, "the capsule starts clear of the table")
+        for name in ("demo_start", "test_start"):
+            z = getattr(self, name)[2]
+            require(self, name, z >= RADIUS + 0.01, f"its height {z} must be >= {RADIUS + 0.01} (clear of the table)")
+        require(self, "target", all(abs(v) <= 0.3 for v in self.target), "must lie on the table, |x|, |y| <= 0.3")
+        require(self, "start_yaw", 0 <= self.start_yaw <= np.pi, "must be in [0, π]")
+        require(
+            self,
+            "kv",
+            self.kv * self.dt_physics < 1.0,
+            f"kv x timestep ({self.dt_physics} s) must be < 1 for a stable explicit velocity loop",
+        )
+
+    @property
+    def dt_physics(self) -> float:
+        return 0.01  # envs/assets/placing.xml's timestep
+
+
+def default_config() -> PlacingConfig:
+    return PlacingConfig()
+
+
+def _rotation_z(yaw: jax.Array) -> jax.Array:
+    c, s = jnp.cos(yaw), jnp.sin(yaw)
+    zero, one = jnp.zeros_like(c), jnp.ones_like(c)
+    return jnp.array([[c, -s, zero], [s, c, zero], [zero, zero, one]])
+
+
+def _wrap(angle: jax.Array) -> jax.Array:
+    """An angle into [-π, π)."""
+    return jnp.mod(angle + jnp.pi, 2 * jnp.pi) - jnp.pi
+
+
+class Placing(MjxEnv):
+    """`step` takes [v_x, v_y, v_z, ω_z] in [-1, 1] (x max_speed, max_yaw_rate). Observation (27): the hand's
+    position, (cos, sin) of its yaw, its four velocities, the keypoints (9) and the goal keypoints minus
+    the keypoints (9)."""
+
+    action_kind = "cartesian_yaw_velocity"
+    train_defaults: ClassVar[dict] = {"base": "none", "episode_length": 30}
+
+    def __init__(self, config: PlacingConfig | None = None):
+        self.config = c = config or default_config()
+        validate_config(c)
+        super().__init__(load_model(ASSETS / "placing.xml"), c.n_substeps)
+        m = self.mj_model
+        d = mujoco.MjData(m)
+        mujoco.mj_forward(m, d)
+        dense = np.zeros((m.nv, m.nv))
+        mujoco.mj_fullM(m, d, dense)
+        # The controller's masses: the mass matrix's diagonal (the hand with its object for the slides,
+        # their inertia about z for the yaw), and the weight it cancels.
+        self._inertia = jnp.asarray(np.diag(dense))
+        self._weight = float(m.body_subtreemass[m.body("hand").id] * GRAVITY)
+        self._keypoints = jnp.asarray(KEYPOINTS, jnp.float32)
+
+    @property
+    def action_size(self) -> int:
+        return 4
+
+    @property
+    def horizon(self) -> int:
+        return int(self.config.horizon)
+
+    @property
+    def num_keypoints(self) -> int:
+        return len(KEYPOINTS)
+
+    # ---------------------------------------------------------------- keypoints
+    def keypoints_of(self, qpos: jax.Array) -> jax.Array:
+        """The keypoints [K, 3] in world coordinates of a hand pose qpos (x, y, z, yaw)."""
+        return qpos[:3] + self._keypoints @ _rotation_z(qpos[3]).T
+
+    def keypoints(self, state: State) -> jax.Array:
+        """The capsule's two ends and the palm's centre in world coordinates, [K, 3] (K = 3)."""
+        return self.keypoints_of(state.data.qpos)
+
+    def goal_pose(self) -> jax.Array:
+        """The hand pose (x, y, z, yaw) that rests the capsule at the placement."""
+        c = self.config
+        return jnp.array([c.target[0], c.target[1], RADIUS, c.target_yaw], jnp.float32)
+
+    def goal_keypoints(self) -> jax.Array:
+        """The keypoints with the capsule resting at the placement, [K, 3]."""
+        return self.keypoints_of(self.goal_pose())
+
+    def demonstrator(self) -> PlacingExpert:
+        c = self.config
+        return PlacingExpert(
+            control_dt=self.dt,
+            max_speed=c.max_speed,
+            max_yaw_rate=c.max_yaw_rate,
+            target=c.target,
+            target_yaw=c.target_yaw,
+        )
+
+    # ---------------------------------------------------------------- episodes
+    def _reset_at(self, pose: jax.Array, rng: jax.Array) -> State:
+        data = self._data0.replace(qpos=pose, mocap_pos=self.goal_pose()[None, :3])
+        quat = jnp.array([jnp.cos(self.config.target_yaw / 2), 0.0, 0.0, jnp.sin(self.config.target_yaw / 2)])
+        data = data.replace(mocap_quat=quat[None].astype(data.mocap_quat.dtype))
+        # Poses only: the first step computes the contacts and forces itself.
+        data = mjx.kinematics(self.mjx_model, data)
+        return self._evaluate(data, {"rng": rng}, jnp.zeros((), bool), jnp.zeros(()))
+
+    def start(self, index: int) -> State:
+        """Deterministic start `index`: 0 the demonstration's (config.demo_start), 1 an unseen one
+        (config.test_start), the hand at rest.
+
+        Raises:
+          ValueError: index is neither 0 nor 1.
+        """
+        if index not in (0, 1):
+            raise ValueError(f"start index {index!r}: valid are 0 (the demonstration's) and 1 (unseen)")
+        pose = self.config.demo_start if index == 0 else self.config.test_start
+        return self._reset_at(jnp.asarray(pose, jnp.float32), jax.random.PRNGKey(index))
+
+    def reset(self, rng: jax.Array) -> State:
+        c = self.config
+        rng, k_xy, k_z, k_yaw = jax.random.split(rng, 4)
+        xy = jax.random.uniform(k_xy, (2,), minval=-c.start_range, maxval=c.start_range)
+        z = jax.random.uniform(k_z, (1,), minval=c.start_height[0], maxval=c.start_height[1])
+        yaw = jax.random.uniform(k_yaw, (1,), minval=-c.start_yaw, maxval=c.start_yaw)
+        return self._reset_at(jnp.concatenate([xy, z, yaw]), rng)
+
+    def step(self, state: State, action: jax.Array) -> State:
+        c = self.config
+        scale = jnp.array([c.max_speed] * 3 + [c.max_yaw_rate])
+        command = scale * jnp.clip(action, -1.0, 1.0)
+
+        def substep(_, d):
+            force = (self._inertia * c.kv * (command - d.qvel)).at[2].add(self._weight)
+            return mjx.step(self.mjx_model, d.replace(ctrl=force))
+
+        data = jax.lax.fori_loop(0, c.n_substeps, substep, state.data)
+        fault = physics_fault(data)
+        data = jax.tree.map(lambda old, new: jnp.where(fault, old, new), state.data, data)
+        return self._evaluate(data, state.info, fault, None)
+
+    def placed(self, qpos: jax.Array) -> jax.Array:
+        """1 where the capsule rests at the placement within the tolerances, else 0."""
+        c = self.config
+        goal = self.goal_pose()
+        near = jnp.linalg.norm(qpos[:2] - goal[:2]) < c.place_tolerance
+        turned = jnp.abs(_wrap(qpos[3] - goal[3])) < c.yaw_tolerance
+        resting = qpos[2] - RADIUS < c.contact_tolerance
+        return (near & turned & resting).astype(jnp.float32)
+
+    def reward_terms(self, keypoints: jax.Array, placed: jax.Array) -> dict[str, jax.Array]:
+        """Named reward terms; the reward is their sum: the placement's indicator and minus
+        `distance_weight` times the keypoints' mean distance to the goal keypoints (m)."""
+        distance = jnp.linalg.norm(keypoints - self.goal_keypoints(), axis=-1).mean()
+        return {"placed": placed, "keypoint_distance": -self.config.distance_weight * distance}
+
+    def _evaluate(self, data, info: dict, fault: jax.Array, reward: jax.Array | None) -> State:
+        qpos = data.qpos
+        keypoints = self.keypoints_of(qpos)
+        placed = self.placed(qpos)
+        terms = self.reward_terms(keypoints, placed)
+        goal = self.goal_pose()
+        info = {**info, "pose": qpos, "keypoints": keypoints}
+        obs = jnp.concatenate(
+            [
+                qpos[:3],
+                jnp.stack([jnp.cos(qpos[3]), jnp.sin(qpos[3])]),
+                data.qvel,
+                keypoints.ravel(),
+                (self.goal_keypoints() - keypoints).ravel(),
+            ]
+        )
+        obs = jnp.nan_to_num(obs)  # a faulty state (kept, ended) must not poison a batch
+        metrics = {
+            "success": placed,
+            "distance": jnp.linalg.norm(qpos[:2] - goal[:2]),  # m, the capsule's centre from the placement
+            "height": qpos[2] - RADIUS,  # m, the capsule's lowest point above the table
+            "keypoint_distance": jnp.linalg.norm(keypoints - self.goal_keypoints(), axis=-1).mean(),
+            "nan_resets": fault.astype(jnp.float32),
+            **{f"reward_{k}": v for k, v in terms.items()},
+        }
+        reward = jnp.where(fault, 0.0, sum(terms.values())) if reward is None else reward
+        return State(
+            data, obs.astype(jnp.float32), jnp.asarray(reward, jnp.float32), fault.astype(jnp.float32), metrics, info
+        )
+
+
+@dataclasses.dataclass(frozen=True)
+class PlacingExpert:
+    """Knows the placement: carries the capsule toward it at `carry` above its resting height, turning it to
+    the placement's yaw, and lowers it as the horizontal error shrinks below `approach` and the yaw error
+    below `yaw_approach` (a smooth blend),
+    aiming `press` below the resting height so that it ends on the table. Velocities are `gain` times the
+    remaining error, saturated at the task's limits. Stateless."""
+
+    control_dt: float
+    max_speed: float = 0.4  # m/s: the task's action scale
+    max_yaw_rate: float = 2.0  # rad/s
+    target: tuple[float, float] = (0.1, 0.08)
+    target_yaw: float = 0.6
+    gain: float = 8.0  # 1/s
+    yaw_gain: float = 8.0  # 1/s
+    carry: float = 0.06  # m above the resting height while far from the placement
+    approach: float = 0.06  # m: horizontally closer than this, the capsule is lowered ...
+    yaw_approach: float = 0.3  # rad: ... and turned closer than this (friction on the table resists turning)
+    press: float = 0.002  # m below the resting height: the lowering ends in contact
+
+    def init(self, rng: jax.Array) -> dict:
+        return {}
+
+    def act(self, expert_state: dict, state: State) -> tuple[dict, jax.Array]:
+        pose = state.info["pose"]
+        error_xy = jnp.asarray(self.target) - pose[:2]
+        error_yaw = _wrap(self.target_yaw - pose[3])
+        far = jnp.maximum(jnp.linalg.norm(error_xy) / self.approach, jnp.abs(error_yaw) / self.yaw_approach)
+        far = jnp.clip(far, 0.0, 1.0)
+        height = RADIUS - self.press + self.carry * far * far * (3 - 2 * far)  # smoothstep of the distance
+        v = self.gain * jnp.concatenate([error_xy, (height - pose[2])[None]])
+        w = self.yaw_gain * error_yaw
+        action = jnp.concatenate([v / self.max_speed, (w / self.max_yaw_rate)[None]])
+        return expert_state, jnp.clip(action, -1.0, 1.0)
