@@ -163,6 +163,21 @@ class Placing(MjxEnv):
         """The keypoints with the capsule resting at the placement, [K, 3]."""
         return self.keypoints_of(self.goal_pose())
 
+    def commanded_keypoints(self, pose: jax.Array, actions: jax.Array) -> jax.Array:
+        """The keypoints [T, K, 3] of the motion the actions [T, A] command from hand pose `pose` (x, y, z,
+        yaw): each control period adds dt times the commanded velocity, with the table as a floor. A cheap
+        analytic model of the task (exact but for the velocity loop's lag and the contact's give), for
+        checks of the cost learning that need no MJX compile."""
+        c = self.config
+        scale = self.dt * jnp.array([c.max_speed] * 3 + [c.max_yaw_rate])
+
+        def body(p, a):
+            n = p + scale * jnp.clip(a, -1.0, 1.0)
+            n = n.at[2].set(jnp.maximum(n[2], RADIUS))
+            return n, self.keypoints_of(n)
+
+        return jax.lax.scan(body, pose, actions)[1]
+
     def demonstrator(self) -> PlacingExpert:
         c = self.config
         return PlacingExpert(
@@ -174,7 +189,9 @@ class Placing(MjxEnv):
         )
 
     # ---------------------------------------------------------------- episodes
-    def _reset_at(self, pose: jax.Array, rng: jax.Array) -> State:
+    def reset_to(self, pose: jax.Array, rng: jax.Array | None = None) -> State:
+        """The state with the hand at rest at `pose` (x, y, z, yaw); `rng` becomes info["rng"]."""
+        rng = jax.random.PRNGKey(0) if rng is None else rng
         data = self._data0.replace(qpos=pose, mocap_pos=self.goal_pose()[None, :3])
         quat = jnp.array([jnp.cos(self.config.target_yaw / 2), 0.0, 0.0, jnp.sin(self.config.target_yaw / 2)])
         data = data.replace(mocap_quat=quat[None].astype(data.mocap_quat.dtype))
@@ -192,7 +209,7 @@ class Placing(MjxEnv):
         if index not in (0, 1):
             raise ValueError(f"start index {index!r}: valid are 0 (the demonstration's) and 1 (unseen)")
         pose = self.config.demo_start if index == 0 else self.config.test_start
-        return self._reset_at(jnp.asarray(pose, jnp.float32), jax.random.PRNGKey(index))
+        return self.reset_to(jnp.asarray(pose, jnp.float32), jax.random.PRNGKey(index))
 
     def reset(self, rng: jax.Array) -> State:
         c = self.config
@@ -200,7 +217,7 @@ class Placing(MjxEnv):
         xy = jax.random.uniform(k_xy, (2,), minval=-c.start_range, maxval=c.start_range)
         z = jax.random.uniform(k_z, (1,), minval=c.start_height[0], maxval=c.start_height[1])
         yaw = jax.random.uniform(k_yaw, (1,), minval=-c.start_yaw, maxval=c.start_yaw)
-        return self._reset_at(jnp.concatenate([xy, z, yaw]), rng)
+        return self.reset_to(jnp.concatenate([xy, z, yaw]), rng)
 
     def step(self, state: State, action: jax.Array) -> State:
         c = self.config
