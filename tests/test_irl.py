@@ -10,7 +10,7 @@ import pytest
 from placing_helpers import NAME, ROWS, batch, env
 
 from envs.placing import RADIUS
-from rlfd.irl import bilevel, costs
+from rlfd.irl import bilevel, costs, dynamics
 
 pytestmark = pytest.mark.xdist_group(NAME)  # the placing batch: one worker compiles it
 
@@ -185,3 +185,30 @@ def test_a_learned_cost_ranks_the_demonstration_below_perturbed_trajectories(lea
         for n, c in out.items()
     }
     assert loss["time_dependent"] < 0.2 * loss["default"] and loss["rbf"] < 0.2 * loss["default"], loss
+
+
+def test_the_keypoint_model_predicts_held_out_transitions():
+    """The learned keypoint model, fit to the batch's other episodes (random and expert ones, 390
+    transitions), predicts the demonstration's one-step keypoint motion far better than standing still,
+    and its rollout is what the inner loop takes (actions [T, A] -> keypoints [T, K, 3])."""
+    b = batch()
+    demo_row = ROWS["starts"][0]
+    first = b["first"].data.qpos
+    e = env()
+    z0 = np.stack([np.asarray(e.keypoints_of(jnp.asarray(q))) for q in first])
+    z_all = np.concatenate([z0[:, None], b["keypoints"]], axis=1)  # [rows, T + 1, K, 3]
+    train = [r for r in range(len(b["keys"])) if r not in (demo_row, ROWS["fault"], ROWS["repeat"])]
+    data = {
+        "z": jnp.asarray(z_all[train, :-1].reshape(-1, 3, 3)),
+        "action": jnp.asarray(b["action"][train].reshape(-1, 4)),
+        "z_next": jnp.asarray(z_all[train, 1:].reshape(-1, 3, 3)),
+    }
+    model, losses = jax.jit(lambda key, d: dynamics.fit(key, d, steps=600, batch_size=128))(jax.random.PRNGKey(0), data)
+    assert losses[-20:].mean() < 0.2 * losses[:20].mean()
+    z_prev, z_next = z_all[demo_row, :-1], z_all[demo_row, 1:]
+    predicted = np.asarray(jax.vmap(model.step)(jnp.asarray(z_prev), jnp.asarray(b["action"][demo_row])))
+    error = np.linalg.norm(predicted - z_next, axis=-1).mean()
+    still = np.linalg.norm(z_prev - z_next, axis=-1).mean()
+    assert error < 0.3 * still, (error, still)
+    z = model.rollout(jnp.asarray(z0[demo_row]))(jnp.asarray(b["action"][demo_row]))
+    assert z.shape == (e.horizon, 3, 3)

@@ -147,7 +147,7 @@ def weight_programs(rollout_of: Callable[..., Rollout], config: BilevelConfig):
 
     - `value_and_grad(W [N, T, K, 3], origin [N, ...], z_goal [N, K, 3], z_demo [N, T, K, 3], u0 [N, T, A])`
       -> (L [N], dL/dW [N, T, K, 3]), the bi-level loss of QuadraticCost(W) and its gradient;
-    - `reproduce(W, origin, z_goal, u0)` -> τ̂(u*) [N, T, K, 3].
+    - `solve(W, origin, z_goal, u0)` -> the inner loop's actions tanh(u*) [N, T, A], what an env executes.
 
     `rollout_of(origin)` is the rollout from an origin: a start State for MJX (`lambda s: mjx_rollout(env,
     s)`), start keypoints for a learned model (`model.rollout`).
@@ -157,10 +157,10 @@ def weight_programs(rollout_of: Callable[..., Rollout], config: BilevelConfig):
         f = lambda w: outer_loss(costs_lib.QuadraticCost(w), rollout_of(origin), z_goal, z_demo, u0, config)
         return jax.value_and_grad(f)(weights)
 
-    def reproduce_w(weights, origin, z_goal, u0):
-        return reproduce(costs_lib.QuadraticCost(weights), rollout_of(origin), z_goal, u0, config)
+    def solve(weights, origin, z_goal, u0):
+        return jnp.tanh(inner_solve(costs_lib.QuadraticCost(weights), rollout_of(origin), z_goal, u0, config))
 
-    return jax.jit(jax.vmap(value_and_grad)), jax.jit(jax.vmap(reproduce_w))
+    return jax.jit(jax.vmap(value_and_grad)), jax.jit(jax.vmap(solve))
 
 
 def learn_costs(initial: dict, programs, origin, z_goal, z_demo, u0: jax.Array, config: BilevelConfig):
