@@ -184,6 +184,10 @@ def main(args: Args) -> dict:
             if name in losses:
                 lo = np.asarray(losses[name])
                 results[model][name]["outer_loss_first_last"] = [float(lo[:, 0].mean()), float(lo[:, -1].mean())]
+                # A non-finite outer gradient leaves ψ NaN: the inner loop's actions are then NaN, which the
+                # env's fault guard refuses (it keeps the start state), so the row's distances mean nothing.
+                finite = all(bool(np.isfinite(np.asarray(v)).all()) for v in jax.tree.leaves(learned[name]))
+                results[model][name]["parameters_finite"] = finite
         trajectories[model] = z[:, :, 0]  # seed 0: [cost, start, T, K, 3]
         _write(out, args, settings, config, results, timings, model_info, demo_success, t_start)
     _plot(out, z_demo, trajectories)
@@ -213,6 +217,8 @@ def _write(out, args, settings, config, results, timings, model_info, demo_succe
         for name in COSTS:
             r = per_cost[name]
             cells = [f"{r[s]['final_mean']:.2f} ± {r[s]['final_std']:.2f}" for s in ("start1", "start2")]
+            if not r.get("parameters_finite", True):
+                cells = [c + " (ψ NaN)" for c in cells]
             path = f"{r['start1']['trajectory_cm_mean']:.2f} / {r['start2']['trajectory_cm_mean']:.2f}"
             lines.append(f"| {model} | {name} | {cells[0]} | {cells[1]} | {path} | {SEED[name][0]} / {SEED[name][1]} |")
     m = record["machine"]

@@ -41,7 +41,7 @@ Rollout = Callable[[jax.Array], jax.Array]
 @dataclasses.dataclass(frozen=True)
 class BilevelConfig:
     inner_steps: int = 10  # gradient steps on u per inner solve
-    inner_lr: float = 0.5  # SGD's step on u (the cost's scale sets the rest: ψ also learns how far u moves)
+    inner_lr: float = 0.05  # SGD's step on u (the cost's scale sets the rest: ψ also learns how far u moves)
     outer_steps: int = 60  # Adam steps on ψ
     outer_lr: float = 0.1
     init_noise: float = 0.05  # u0 ~ N(0, init_noise²) per entry: what the seeds change
