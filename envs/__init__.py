@@ -209,6 +209,10 @@ def _register_builtin() -> None:
         bimanual_insertion.BimanualInsertionExpert,
     )
 
+    from envs import placing
+
+    register("placing", placing.Placing, placing.default_config, placing.PlacingExpert)
+
 
 _register_builtin()
 

@@ -20,6 +20,7 @@ import insertion_helpers
 import jax
 import jax.numpy as jnp
 import numpy as np
+import placing_helpers
 import pytest
 import velocity_helpers
 
@@ -40,6 +41,7 @@ EXPERT_SUCCESS = {
     "bring_near": 1.0,  # 64 of 64 by step 80 (54)
     "bring_near_orient": 1.0,  # 64 of 64 by step 80 (59)
     "bimanual_insertion": 1.0,  # 256 of 256 by step 100 (47); the batch runs 60 steps
+    "placing": 1.0,  # 64 of 64 by step 30 (21)
 }
 # What the tasks' actions are, and what the code built on them reads of every state's info.
 ACTION_SIZES = {"target_pose": 7, "cartesian_velocity": 6}
@@ -108,9 +110,10 @@ def episodes(name: str) -> dict:
         out = {k: _take(b[k], take) for k in ("first", "last", "obs", "reward", "done", "metrics")}
         out["reset_keys"] = b["keys"][take]
         n_expert, n_random = len(rows["expert"]), len(rows["random"])
-    elif name == bimanual_helpers.NAME:
-        b = bimanual_helpers.batch()
-        rows = bimanual_helpers.ROWS
+    elif name in (bimanual_helpers.NAME, placing_helpers.NAME):
+        helpers = bimanual_helpers if name == bimanual_helpers.NAME else placing_helpers
+        b = helpers.batch()
+        rows = helpers.ROWS
         take = np.concatenate([rows["expert"], rows["random"], [rows["repeat"]]])
         out = {k: _take(b[k], take) for k in ("first", "last", "obs", "reward", "done", "metrics")}
         out["reset_keys"] = b["keys"][take]
