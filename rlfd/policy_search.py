@@ -125,8 +125,9 @@ def make_episode(task: Any, prior: DMPPrior, horizon: int, length_scale: float =
 
     def episode(weights_pos, coupling, noise_std, rng):
         base = dataclasses.replace(prior, dmp=prior.dmp.replace(weights_pos=weights_pos))
-        k_env, k_noise = jax.random.split(rng)
-        state = task.reset(k_env)
+        # The task's episode is the one `task.reset(rng)` draws, as a ResidualEnv's on the same key.
+        state = task.reset(rng)
+        k_noise = jax.random.fold_in(rng, 1)
         base_state = base.init(state.obs, state.info)
         noise = jax.random.normal(k_noise, (horizon, 3))
 
