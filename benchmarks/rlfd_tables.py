@@ -15,7 +15,7 @@ the hole is off by up to 4 mm or 10 mm in the plane; the peg's clearance is 0.5 
   command written into table.md).
 
 The policy-search rows spend `--episodes` episodes per seed (`--rollouts` per iteration, N seeds in one
-vmap), reward exp(-L1 / 1 cm) of the final position error (docs/methods.md §14); every row's success is
+vmap), reward exp(-L1 / 1 cm) of the final position error (docs/methods.md §13); every row's success is
 1[L2 <= kappa] at the episode's last step, of the final parameters on `--eval-episodes` noise-free episodes
 per seed. Physics: MuJoCo's C engine (`--physics c`, the CPU's fast path) or MJX.
 

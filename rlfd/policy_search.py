@@ -1,4 +1,4 @@
-"""Episodic policy search on the DMP prior itself (rLfD's Table 4.1, docs/methods.md §14): PoWER and
+"""Episodic policy search on the DMP prior itself (rLfD's Table 4.1, docs/methods.md §13): PoWER and
 finite-difference gradients (FDG) on the forcing-term weights, episodic natural actor-critic (eNAC) on a
 phase-modulated coupling term.
 
