@@ -42,12 +42,13 @@ from rlfd.config import TrainConfig, resolve, validate
 # The estimate error (m, radius) that makes each variant; measured DMP-alone success on 256 episodes
 # (2-core CPU, C physics): 24.2% at 4 mm, 8.2% at 10 mm (the seed's 24.0% / 8.0%); 42.6% at the default 2.5 mm.
 VARIANTS = {"easy": {"estimate_xy_error": 0.004}, "hard": {"estimate_xy_error": 0.010}}
-# Exploration and step sizes per method (forcing-weight units; the fitted weights' std is ~300).
+# Exploration and step sizes per method (forcing-weight units, tau^2 m/s^2; the fitted weights' std is ~300).
+# PoWER at sigma 10 explored so wildly that its rollouts succeeded 4% of the time on easy (the prior 24%).
 DEFAULTS = {
     "none": {},
-    "power": {"sigma": 10.0, "n_best": 16},
-    "fdg": {"sigma": 10.0, "step_size": 10.0},
-    "enac": {"sigma": 20.0, "step_size": 10.0},
+    "power": {"sigma": 2.0, "n_best": 16},
+    "fdg": {"sigma": 2.0, "step_size": 2.0},
+    "enac": {"sigma": 2.0, "step_size": 2.0},
 }
 SEARCH_METHODS = ("none", "enac", "fdg", "power")
 LABELS = {
@@ -95,7 +96,8 @@ def search_config(args: Args, method: str) -> ps.SearchConfig:
     return ps.SearchConfig(
         method=method,
         rollouts=args.rollouts,
-        iterations=ps.iterations_for(args.episodes, args.rollouts),
+        # The prior alone learns nothing: one batch of its episodes is its curve.
+        iterations=1 if method == "none" else ps.iterations_for(args.episodes, args.rollouts),
         eval_episodes=args.eval_episodes,
         **fields,
     )
@@ -228,6 +230,10 @@ def plot(out: Path, rows: list[dict]) -> None:
             if r["variant"] != variant or "curve" not in r:
                 continue
             y = np.asarray(r["curve"]["success"])  # [seeds, iterations]
+            if r["method"] == "none":  # one batch: a level line across the searches' budget
+                mean = 100 * y.mean()
+                ax.axhline(mean, color="k", ls="--", lw=1, label=f"{LABELS['none']} ({mean:.1f}%)")
+                continue
             ax.plot(r["curve"]["episodes"], 100 * y.mean(axis=0), label=LABELS[r["method"]])
             ax.fill_between(r["curve"]["episodes"], 100 * y.min(axis=0), 100 * y.max(axis=0), alpha=0.2)
         ax.set(title=f"peg, {variant}", xlabel="episodes per seed", ylabel="exploring episodes' success (%)")
