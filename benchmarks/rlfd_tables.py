@@ -128,7 +128,7 @@ def run_search_row(args: Args, prior, horizon: int, variant: str, method: str) -
     compiled = program.lower(keys).compile()
     compile_s = time.perf_counter() - t0
     t1 = time.perf_counter()
-    _, curves, final = jax.device_get(jax.block_until_ready(compiled(keys)))
+    params, curves, final = jax.device_get(jax.block_until_ready(compiled(keys)))
     run_s = time.perf_counter() - t1
     success = np.asarray(final["success"])
     episodes = ps.episodes_per_seed(config) if method != "none" else 0
@@ -139,9 +139,15 @@ def run_search_row(args: Args, prior, horizon: int, variant: str, method: str) -
         "success_mean": float(success.mean()),
         "success_std": float(success.std(ddof=1)) if success.size > 1 else 0.0,
         "final_return_mean": float(np.mean(final["return"])),
+        "final_l1_mean_m": float(np.mean(final["l1"])),
         "final_l2_mean_m": float(np.mean(final["l2"])),
         "episodes_per_seed": episodes,
         "eval_episodes_per_seed": args.eval_episodes,
+        # How far each seed's search moved the forcing weights (max |change|) and its coupling (max |W|).
+        "weights_change_max": np.abs(params["weights_pos"] - np.asarray(prior.dmp.weights_pos))
+        .max(axis=(1, 2))
+        .tolist(),
+        "coupling_max": np.abs(params["coupling"]).max(axis=(1, 2)).tolist(),
         "search": dataclasses.asdict(config),
         "curve": {
             "episodes": np.asarray(curves["episodes"][0]).tolist(),

@@ -4,6 +4,9 @@ no expert rollout compiles) whose episodes are the zero-residual ResidualEnv's."
 
 from __future__ import annotations
 
+import json
+from pathlib import Path
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -92,17 +95,36 @@ def test_an_episode_is_the_zero_residual_prior(peg):
     np.testing.assert_allclose(ours, residual, rtol=1e-5, atol=1e-6)
 
 
-def test_a_tiny_power_search_on_peg_runs_and_moves_the_forcing_weights(peg):
+def test_table_4_1_runs_a_tiny_power_search_on_peg(peg, tmp_path, monkeypatch):
+    """benchmarks/rlfd_tables.py --table 4.1 end to end at a tiny size (PoWER on the easy variant, two
+    seeds in one vmap), on the synthetic DMP so that no expert demonstration compiles."""
+    import sys
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
+    import rlfd_tables
+
     task, prior = peg
-    config = ps.SearchConfig(method="power", rollouts=4, iterations=2, n_best=3, sigma=5.0, eval_episodes=4)
-    params, curves, final = jax.device_get(ps.run_search(task, prior, HORIZON, config, seeds=2))
-    assert curves["return"].shape == (2, 2) and curves["success"].shape == (2, 2)
-    np.testing.assert_array_equal(curves["episodes"][0], [4, 8])
-    assert np.all((curves["return"] > 0) & (curves["return"] <= 1))
-    assert np.all((final["success"] >= 0) & (final["success"] <= 1))
-    # The return is exp(-L1 / 1 cm) per episode: its mean is at least exp of the mean L1 (Jensen).
-    assert np.all(final["return"] >= np.exp(-final["l1"] / 0.01) * (1 - 1e-5))
+    monkeypatch.setattr(rlfd_tables, "prior_for_table", lambda: (prior, HORIZON))
+    monkeypatch.setitem(rlfd_tables.DEFAULTS, "power", {"sigma": 5.0, "n_best": 3})
+    args = rlfd_tables.Args(
+        methods=("power", "residual"),
+        variants=("easy",),
+        episodes=8,
+        rollouts=4,
+        seeds=2,
+        eval_episodes=4,
+        out=str(tmp_path),
+    )
+    (row,) = rlfd_tables.main(args)  # the residual row, without a budget, is only its command
+    assert row["method"] == "power" and row["episodes_per_seed"] == 8 and len(row["success_per_seed"]) == 2
+    assert row["curve"]["episodes"] == [4, 8] and np.asarray(row["curve"]["return"]).shape == (2, 2)
+    assert np.all((np.asarray(row["curve"]["return"]) > 0) & (np.asarray(row["curve"]["return"]) <= 1))
+    # exp(-L1 / 1 cm) per episode: its mean is at least exp of the mean L1 (Jensen), and L2 <= L1.
+    assert row["final_return_mean"] >= np.exp(-row["final_l1_mean_m"] / 0.01) * (1 - 1e-5)
+    assert 0 < row["final_l2_mean_m"] <= row["final_l1_mean_m"]
     # PoWER averaged explored parameters: the weights moved, by about the exploration's size, not more.
-    step = np.abs(params["weights_pos"] - np.asarray(prior.dmp.weights_pos)[None])
-    assert np.all(step.max(axis=(1, 2)) > 0) and np.all(step.max(axis=(1, 2)) < 5 * 5.0)
-    assert not np.any(params["coupling"])
+    assert all(0 < change < 5 * 5.0 for change in row["weights_change_max"]) and row["coupling_max"] == [0, 0]
+    table = (tmp_path / "table.md").read_text()
+    assert "| PoWER, forcing-term weights | easy |" in table and "--corrections translation" in table
+    assert json.loads((tmp_path / "table.json").read_text())["rows"][0]["method"] == "power"
+    assert (tmp_path / "curves.png").stat().st_size > 0
