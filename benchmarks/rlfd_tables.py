@@ -84,6 +84,8 @@ class Args:
     """Env steps per seed of the residual row (700 episodes of 50 steps: 35000); 0 leaves it out."""
     physics: Literal["c", "mjx"] = "c"
     """Physics of the searches' episodes."""
+    power_memory: bool = True
+    """PoWER keeps its best rollouts from every iteration (False: of the current batch alone)."""
     out: str = "runs/table_4_1"
 
 
@@ -93,6 +95,8 @@ def search_config(args: Args, method: str) -> ps.SearchConfig:
         fields["sigma"] = args.sigma
     if args.step_size > 0 and "step_size" in fields:
         fields["step_size"] = args.step_size
+    if method == "power":
+        fields["power_memory"] = args.power_memory
     return ps.SearchConfig(
         method=method,
         rollouts=args.rollouts,

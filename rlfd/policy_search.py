@@ -43,13 +43,20 @@ class SearchConfig:
     # per-step coupling acceleration (eNAC, same units).
     sigma: float = 2.0
     step_size: float = 1.0  # FDG, eNAC: length of the normalised step in parameter space
-    n_best: int = 16  # PoWER: rollouts (current + past) the update averages over
+    n_best: int = 16  # PoWER: rollouts the update averages over
+    # PoWER: pick them from the current and all past rollouts (Kober & Peters' importance sampling), or
+    # from the current batch alone. Past rollouts whose episodes were lucky stay in the pool for good.
+    power_memory: bool = True
     length_scale: float = 0.01  # m: the return is exp(-L1 / length_scale)
     eval_episodes: int = 256  # noise-free episodes of the final parameters
 
     def __post_init__(self):
         if self.method not in METHODS:
             raise ValueError(f"method {self.method!r}; valid: {', '.join(METHODS)}")
+        if not self.power_memory and self.n_best > self.rollouts:
+            raise ValueError(
+                f"n_best {self.n_best} > rollouts {self.rollouts}: without power_memory PoWER keeps the best of a batch"
+            )
         for name in ("rollouts", "iterations", "n_best", "eval_episodes"):
             if int(getattr(self, name)) < 1:
                 raise ValueError(f"{name} {getattr(self, name)} must be a positive integer")
@@ -177,8 +184,10 @@ def make_search(task: Any, prior: DMPPrior, horizon: int, config: SearchConfig):
             theta, kept_params, kept_returns = carry
             params = theta + sigma * jax.random.normal(k_eps, (k, d))
             out = episode(params.reshape(k, *shape), zeros, 0.0, jax.random.split(k_env, k))
-            pool_params = jnp.concatenate([kept_params, params])
-            pool_returns = jnp.concatenate([kept_returns, out["return"]])
+            pool_params, pool_returns = params, out["return"]
+            if c.power_memory:
+                pool_params = jnp.concatenate([kept_params, pool_params])
+                pool_returns = jnp.concatenate([kept_returns, pool_returns])
             kept_params, kept_returns = power_select(pool_params, pool_returns, c.n_best)
             carry = (power_update(theta, kept_params, kept_returns), kept_params, kept_returns)
         elif c.method == "fdg":
