@@ -327,19 +327,31 @@ def fit_mlp(
     t0 = time.perf_counter()
     k_split, k_init, k_fit = jax.random.split(key, 3)
     train_idx, val_idx = split_demonstrations(demos, k_split)
+    limit = velocity_limits(env, action_limit)
+    networks = networks or make_policy_networks(demos["obs"].shape[-1], demos["actions"].shape[-1], hidden)
+    normalizer, params, report = _clone(
+        networks, demos, (train_idx, val_idx), limit, (k_init, k_fit), epochs, batch_size, learning_rate, max_grad_norm
+    )
+    return normalizer, params, {**report, "wall_time_s": time.perf_counter() - t0}
+
+
+def _clone(networks, demos, split, limit, keys, epochs, batch_size, learning_rate, max_grad_norm):
+    """The policy network's mean fit to action / limit (clipped to [-1, 1]) on the valid steps of the
+    demonstrations `split` = (train, validation) indices by SmoothL1; its normaliser built from the training
+    observations; `keys` = (init, fit). Returns (normalizer_state, policy_params, report)."""
+    (train_idx, val_idx), (k_init, k_fit) = split, keys
     (obs_train, act_train), (obs_val, act_val) = flat_steps(demos, train_idx), flat_steps(demos, val_idx)
     obs_size = obs_train.shape[-1]
-    networks = networks or make_policy_networks(obs_size, act_train.shape[-1], hidden)
     normalizer = running_statistics.init_state(jax.ShapeDtypeStruct((obs_size,), jnp.float32))
     normalizer = running_statistics.update(normalizer, jnp.asarray(obs_train))
-    limit = jnp.asarray(velocity_limits(env, action_limit), jnp.float32)
+    limit = jnp.asarray(limit, jnp.float32)
     params = networks.policy_network.init(k_init)
 
     def loss(policy_params, batch):
         mean, _ = networks.policy_network.apply(normalizer, policy_params, batch["obs"])
         return jnp.mean(smooth_l1(mean - batch["target"]))
 
-    data = lambda o, a: {"obs": jnp.asarray(o), "target": jnp.clip(jnp.asarray(a) / limit, -1.0, 1.0)}
+    data = lambda o, a: {"obs": jnp.asarray(o), "target": jnp.clip(jnp.asarray(a) / limit, -1.0, 1.0)}  # noqa: E731
     optimizer = _optimizer(learning_rate, max_grad_norm, epochs * _steps_per_epoch(obs_train.shape[0], batch_size))
     params, report = _fit(
         loss,
@@ -359,7 +371,6 @@ def fit_mlp(
         train_demos=train_idx.tolist(),
         val_demos=val_idx.tolist(),
         epochs=epochs,
-        wall_time_s=time.perf_counter() - t0,
     )
     return normalizer, params, report
 
@@ -407,42 +418,15 @@ def fit_goal_policy(
     data = {"obs": obs, "actions": act, "valid": np.ones(obs.shape[:2], bool)}
     k_split, k_init, k_fit = jax.random.split(key, 3)
     if obs.shape[0] >= 2:
-        train_idx, val_idx = split_demonstrations(data, k_split)
+        split = split_demonstrations(data, k_split)
     else:
-        train_idx = val_idx = np.arange(obs.shape[0])
-    (obs_train, act_train), (obs_val, act_val) = flat_steps(data, train_idx), flat_steps(data, val_idx)
+        split = (np.arange(obs.shape[0]), np.arange(obs.shape[0]))
     networks = make_policy_networks(obs.shape[-1], act.shape[-1], hidden)
-    normalizer = running_statistics.init_state(jax.ShapeDtypeStruct((obs.shape[-1],), jnp.float32))
-    normalizer = running_statistics.update(normalizer, jnp.asarray(obs_train))
-    params = networks.policy_network.init(k_init)
-
-    def loss(policy_params, batch):
-        mean, _ = networks.policy_network.apply(normalizer, policy_params, batch["obs"])
-        return jnp.mean(smooth_l1(mean - batch["target"]))
-
-    split = lambda o, a: {"obs": jnp.asarray(o), "target": jnp.clip(jnp.asarray(a), -1.0, 1.0)}  # noqa: E731
-    optimizer = _optimizer(learning_rate, max_grad_norm, epochs * _steps_per_epoch(obs_train.shape[0], batch_size))
-    params, report = _fit(
-        loss,
-        params,
-        split(obs_train, act_train),
-        split(obs_val, act_val),
-        k_fit,
-        optimizer,
-        epochs,
-        batch_size,
-        trainable=lambda p: p,
-        merge=lambda _, t: t,
+    limit = np.ones(act.shape[-1])
+    normalizer, params, report = _clone(
+        networks, data, split, limit, (k_init, k_fit), epochs, batch_size, learning_rate, max_grad_norm
     )
-    report.update(
-        train_steps=int(obs_train.shape[0]),
-        val_steps=int(obs_val.shape[0]),
-        train_demos=train_idx.tolist(),
-        val_demos=val_idx.tolist(),
-        epochs=epochs,
-        wall_time_s=time.perf_counter() - t0,
-    )
-    return networks, normalizer, params, report
+    return networks, normalizer, params, {**report, "wall_time_s": time.perf_counter() - t0}
 
 
 # -------------------------------------------------------------------- imitation alone
