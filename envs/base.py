@@ -116,6 +116,15 @@ def physics_fault(data: mjx.Data, max_speed: float = 1e3) -> jax.Array:
     return ~finite | (jnp.max(jnp.abs(data.qvel)) > max_speed)
 
 
+def finished_state(data, obs, terms: dict, fault, metrics: dict, info: dict, reward=None) -> State:
+    """The State a step (or reset) ends in: the reward is the sum of the named `terms` (0 on a fault) unless
+    `reward` is given, the terms are also the metrics `reward_<name>`, and done is the fault."""
+    reward = jnp.where(fault, 0.0, sum(terms.values())) if reward is None else reward
+    metrics = {**metrics, **{f"reward_{k}": v for k, v in terms.items()}}
+    done = fault.astype(jnp.float32)
+    return State(data, obs.astype(jnp.float32), jnp.asarray(reward, jnp.float32), done, metrics, info)
+
+
 def replace_config(config: Any, overrides: dict[str, Any]) -> Any:
     """dataclasses.replace that names an unknown field and lists the valid ones."""
     valid = {f.name for f in dataclasses.fields(config)}

@@ -69,6 +69,7 @@ from envs.base import (
     MjxEnv,
     State,
     TaskConfig,
+    finished_state,
     load_model,
     mjx,
     physics_fault,
@@ -328,12 +329,8 @@ class BimanualInsertion(GoalTask, MjxEnv):
             "misalignment": jnp.arccos(jnp.clip(axis[0], -1.0, 1.0)),  # rad between the peg's axis and the hole's
             "inserted": ((tip[0] > DEPTH / 2) & (lateral < HALF_WIDTH)).astype(jnp.float32),
             "nan_resets": fault.astype(jnp.float32),
-            **{f"reward_{k}": v for k, v in terms.items()},
         }
-        reward = jnp.where(fault, 0.0, sum(terms.values())) if reward is None else reward
-        return State(
-            data, obs.astype(jnp.float32), jnp.asarray(reward, jnp.float32), fault.astype(jnp.float32), metrics, info
-        )
+        return finished_state(data, obs, terms, fault, metrics, info, reward)
 
 
 @dataclasses.dataclass(frozen=True)

@@ -43,6 +43,7 @@ from envs.base import (
     MjxEnv,
     State,
     TaskConfig,
+    finished_state,
     mjx,
     ordered,
     physics_fault,
@@ -349,12 +350,8 @@ class BringNear(GoalTask, MjxEnv):
             "held": held,
             "object_height": lift,
             "nan_resets": fault.astype(jnp.float32),
-            **{f"reward_{k}": v for k, v in terms.items()},
         }
-        reward = jnp.where(fault, 0.0, sum(terms.values())) if reward is None else reward
-        return State(
-            data, obs.astype(jnp.float32), jnp.asarray(reward, jnp.float32), fault.astype(jnp.float32), metrics, info
-        )
+        return finished_state(data, obs, terms, fault, metrics, info, reward)
 
 
 @dataclasses.dataclass(frozen=True)

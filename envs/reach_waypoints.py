@@ -22,6 +22,7 @@ from envs.base import (
     MjxEnv,
     State,
     TaskConfig,
+    finished_state,
     load_model,
     mjx,
     ordered,
@@ -155,12 +156,8 @@ class ReachWaypoints(GoalTask, MjxEnv):
             "goal_distance": jnp.linalg.norm(achieved - goal),
             "visited": info["visited"],
             "nan_resets": fault.astype(jnp.float32),
-            **{f"reward_{k}": v for k, v in terms.items()},
         }
-        reward = jnp.where(fault, 0.0, sum(terms.values())) if reward is None else reward
-        return State(
-            data, obs.astype(jnp.float32), jnp.asarray(reward, jnp.float32), fault.astype(jnp.float32), metrics, info
-        )
+        return finished_state(data, obs, terms, fault, metrics, info, reward)
 
 
 @dataclasses.dataclass(frozen=True)
