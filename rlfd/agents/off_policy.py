@@ -8,6 +8,7 @@ then takes gradient steps on `sample`'s batches. Its state has `normalizer`, `en
 
 from __future__ import annotations
 
+import abc
 from typing import Any
 
 import jax
@@ -148,9 +149,13 @@ class OffPolicy(Learner):
         ready = self.ready(replay)
         return jax.tree.map(lambda n, o: jnp.where(ready, n, o), learned, kept)
 
+    @abc.abstractmethod
     def behaviour_policy(self, state: Any) -> tuple[Any, dict[str, jax.Array]]:
         """The policy that collects `update`'s unroll from `state`, and metrics of it (e.g. DQN's ε)."""
-        raise NotImplementedError
+
+    @abc.abstractmethod
+    def _gradient_step(self, state: Any, key: jax.Array) -> tuple[Any, dict[str, jax.Array]]:
+        """One gradient step on a batch sampled from the rings (`_sample`): the new state and its losses."""
 
     def update(self, state: Any) -> tuple[Any, dict[str, jax.Array]]:
         """`unroll_length` steps of every env under `behaviour_policy`, written to the ring as one row per env,
