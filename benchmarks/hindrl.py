@@ -86,6 +86,8 @@ class Args:
     grad_updates_per_step: int = 16
     batch_size: int = 256
     replay_size: int = 1_000_000
+    n_step: int = 1
+    """Steps of the learners' replayed returns (TrainConfig.n_step; the seed's DPGfD uses n-step returns)."""
     num_evals: int = 10
     eval_episodes: int = 128
     num_demos: tuple[int, ...] = (10,)
@@ -111,6 +113,7 @@ def run_method(args: Args, env: str, method: str, num_demos: int, out: Path) -> 
         grad_updates_per_step=args.grad_updates_per_step,
         batch_size=args.batch_size,
         replay_size=args.replay_size,
+        n_step=args.n_step,
         num_evals=args.num_evals,
         eval_episodes=args.eval_episodes,
         num_demos=num_demos,
@@ -206,6 +209,7 @@ def row_from_run(env: str, method: str, run_dir: Path, threshold: float) -> dict
     return {
         "env": env,
         "method": method,
+        "n_step": r["config"].get("n_step", 1),
         "success_mean": float(final.mean()),
         "success_std": float(final.std()),
         # Of the mean over seeds: the seeds' spread, which holds each seed's episode noise too.
@@ -243,9 +247,10 @@ def write_table(out: Path, rows: list[dict]) -> str:
         to = "not reached" if r["episodes_to_threshold"] is None else f"{r['episodes_to_threshold']:,}"
         seed = seed_success(r)
         demos = "" if r.get("num_demos") is None else str(r["num_demos"])
+        n_step = f" (n-step {r['n_step']})" if r.get("n_step", 1) > 1 else ""
         success = f"{100 * r['success_mean']:.1f}% ± {100 * r['success_std']:.1f}{se}"
         lines.append(
-            f"| {r['env']} | {r['method']} | {demos} | {success} "
+            f"| {r['env']} | {r['method']}{n_step} | {demos} | {success} "
             f"| {per_seed} | {to} | {r['env_steps'] / 1e6:.2f}M | {r['wall_time_s'] / 60:.1f} min | {r['device']} "
             f"| {'' if seed is None else f'{seed:.1f}%'} |"
         )

@@ -47,6 +47,7 @@ COUNT_LIMITS = {
     "replay_size": 1 << 28,
     "num_updates_per_batch": 1000,
     "epsilon_decay_steps": 10**12,
+    "n_step": 1000,
 }
 MAX_ENVS_PER_RUN = 1 << 22  # num_envs x seeds
 # Tasks goal-conditioned in some configs only (envs.goal_task.GoalTask.goal_conditioned): the overrides.
@@ -180,6 +181,13 @@ class TrainConfig:
     tau: float = 0.005
     """SAC / DQN: the target critics (DQN's target Q-network) move this fraction towards the critics after
     each gradient step."""
+    n_step: int = 1
+    """SAC / DQN / DPGfD: steps of each replayed transition's return. The critics' target becomes
+    S Σ_{k<m} γ^k r_{t+k} + γ^m (1 − d) Q̄(s_{t+m}), read along the transition's stored row of the replay
+    ring (and of the demonstrations' ring, whose rows are whole episodes), with m <= N the steps taken
+    before the episode ends (a termination's reward kept, its bootstrap zero; a truncation stops the window
+    before the cut step) or the row does (--unroll-length); a relabelled transition's N rewards are all
+    recomputed for its new goal. 1: one-step targets (docs/methods.md §11). At most --unroll-length."""
     action_noise: float = 0.2
     """DPGfD: std of the Gaussian noise added to the deterministic action while training (clipped to [-1, 1])."""
     epsilon_start: float = 1.0
@@ -475,6 +483,17 @@ def validate(c: TrainConfig) -> None:
     if c.epsilon_decay_steps < 0:
         raise ConfigError(
             f"--epsilon-decay-steps {c.epsilon_decay_steps} must be >= 0 (0: --epsilon-end from the start)"
+        )
+    if c.n_step < 1:
+        raise ConfigError(f"--n-step {c.n_step} must be a positive integer (1: one-step targets)")
+    if c.n_step > 1 and c.algo not in OFF_POLICY:
+        raise ConfigError(
+            f"--n-step {c.n_step}: n-step returns are read from a replay ring; use --algo {', '.join(OFF_POLICY)}"
+        )
+    if c.n_step > max(c.unroll_length, 1):
+        raise ConfigError(
+            f"--n-step {c.n_step} is longer than a replay row (--unroll-length {c.unroll_length}): a return "
+            f"ends at its row's end; give at most {c.unroll_length}"
         )
     if not 0.0 < c.tau <= 1.0:
         raise ConfigError(f"--tau {c.tau} must be in (0, 1]")

@@ -7,7 +7,10 @@ with SAC and DQN (rlfd.agents.off_policy), as pure functions.
 [-1, 1]), written to the replay ring, then `unroll_length x grad_updates_per_step` gradient steps on
 batches of the agent's transitions and a share `demo_ratio` of the task's demonstrations: the critics
 towards r + γ d min_i Q̄_i(s', π̄(s')) (target actor and critics Polyak-averaged with `tau`), the actor up
-the first critic, plus `bc_weight` times the squared distance to the demonstrated actions. docs/methods.md §11.
+the first critic, plus `bc_weight` times the squared distance to the demonstrated actions. With `n_step`
+N > 1 (DPGfD's n-step returns) the critics' target is Σ_{k<m} γ^k r_{t+k} + γ^m (1 − d) min_i Q̄_i(s_{t+m},
+π̄(s_{t+m})) along the stored rows, m <= N (rlfd.agents.n_step), for the agent's transitions and the
+demonstrations' alike. docs/methods.md §11.
 """
 
 from __future__ import annotations
@@ -119,7 +122,9 @@ class DPGfD(OffPolicy):
         return jnp.tanh(self.networks.policy_network.apply(normalizer, actor_params, obs))
 
     def _critic_loss(self, q_params, normalizer, target_policy, target_q, transitions):
-        """½ Σ_i mean((Q_i(s, a) − y)²) over the untruncated steps, y = S r + γ d min_i Q̄_i(s', π̄(s'))."""
+        """½ Σ_i mean((Q_i(s, a) − y)²) over the untruncated steps, y = S r + γ d min_i Q̄_i(s', π̄(s')):
+        with n-step transitions (rlfd.agents.n_step: r their discounted sum, d = γ^{m−1} (1 − d_{t+m−1}),
+        s' = s_{t+m}) the n-step target."""
         c, q = self.config, self.networks.q_network
         value = q.apply(normalizer, q_params, transitions.observation, transitions.action)
         next_action = self._act(normalizer, target_policy, transitions.next_observation)

@@ -1,6 +1,7 @@
-"""What the off-policy learners (SAC, DQN) share: collecting an unroll into the device replay ring
+"""What the off-policy learners (SAC, DQN, DPGfD) share: collecting an unroll into the device replay ring
 (rlfd.agents.replay), the observation statistics it updates, and sampling a batch from the ring (and the
-task's demonstrations), relabelled with other goals on a goal-conditioned task (rlfd.agents.relabel).
+task's demonstrations), relabelled with other goals on a goal-conditioned task (rlfd.agents.relabel) and,
+with `n_step` > 1, made n-step transitions (rlfd.agents.n_step) that every learner's one-step loss reads.
 
 A subclass builds its networks and losses, and in its `update` calls `collect` with its behaviour policy,
 then takes gradient steps on `sample`'s batches. Its state has `normalizer`, `env_state` and `replay`.
@@ -20,6 +21,7 @@ from brax.training.types import Transition
 from envs.goal_task import is_goal_task
 from rlfd import sharding
 from rlfd.agents.learner import Learner
+from rlfd.agents.n_step import n_step_transitions
 from rlfd.agents.relabel import Relabeller, episode_last_step
 from rlfd.agents.replay import ReplayState, RingBuffer
 from rlfd.config import ResolvedConfig
@@ -106,19 +108,30 @@ class OffPolicy(Learner):
         # Of each batch, the transitions drawn from the demonstrations (the rest from the agent's ring).
         self.demo_batch = round(c.batch_size * c.demo_ratio) if demonstrations is not None else 0
 
+    def _draw(self, buffer: RingBuffer, replay: ReplayState, key: jax.Array, size: int):
+        """`size` transitions drawn uniformly from a ring, relabelled, and with `n_step` > 1 made n-step
+        transitions along their rows (rlfd.agents.n_step); returns (them, the transitions as stored)."""
+        k_index, k_relabel = jax.random.split(key)
+        row, step = buffer.sample_index(replay, k_index, size)
+        shown = buffer.at(replay, row, step)
+        batch, relabelled = self.relabeller.relabel(buffer, replay, shown, row, step, k_relabel)
+        if self.config.n_step > 1:
+            c = self.config
+            batch = n_step_transitions(
+                buffer, replay, batch, row, step, relabelled, c.n_step, c.discounting, self.relabeller
+            )
+        return batch, shown
+
     def _sample(self, replay: ReplayState, key: jax.Array):
         """A batch: `batch_size - demo_batch` transitions of the agent's ring and `demo_batch` of the
-        demonstrations, each relabelled alike; and (which of them are demonstrations, their observations
-        before relabelling)."""
+        demonstrations (their ring's rows are whole episodes, so they get n-step returns too), each relabelled
+        alike; and (which of them are demonstrations, their observations before relabelling)."""
         c = self.config
         k_agent, k_demo = jax.random.split(key)
-        batch, _ = self.relabeller.sample(self.buffer, replay, k_agent, c.batch_size - self.demo_batch)
+        batch, _ = self._draw(self.buffer, replay, k_agent, c.batch_size - self.demo_batch)
         if not self.demo_batch:
             return batch, (jnp.zeros(c.batch_size), batch.observation)
-        k_index, k_relabel = jax.random.split(k_demo)
-        row, step = self.demo_buffer.sample_index(self.demo_replay, k_index, self.demo_batch)
-        shown = self.demo_buffer.at(self.demo_replay, row, step)
-        demo, _ = self.relabeller.relabel(self.demo_buffer, self.demo_replay, shown, row, step, k_relabel)
+        demo, shown = self._draw(self.demo_buffer, self.demo_replay, k_demo, self.demo_batch)
         batch = jax.tree.map(lambda a, b: jnp.concatenate([a, b]), batch, demo)
         # Behaviour cloning reads each demonstration under the goal it was shown for, not a relabelled one.
         cloned = jnp.concatenate(

@@ -71,6 +71,12 @@ class Relabeller:
         self.demo_share = demo_share
         self.demo_goals = None if demo_goals is None else jnp.asarray(demo_goals, jnp.float32)
 
+    def reward_for(self, reward, achieved, weight, old, goal) -> jax.Array:
+        """The task's reward of steps for `goal` instead of `old`, the goal they were rewarded for:
+        r + w (goal_reward(ψ(s'), goal) − goal_reward(ψ(s'), old)), from the steps' reward r, ψ(s')
+        `achieved` and goal weight w (any leading axes, the goal's last)."""
+        return reward + weight * (self.task.goal_reward(achieved, goal) - self.task.goal_reward(achieved, old))
+
     def sample(self, buffer, replay, key: jax.Array, size: int):
         """`size` transitions, drawn uniformly from `replay`, relabelled; returns (transitions, relabelled
         mask [size])."""
@@ -98,9 +104,8 @@ class Relabeller:
         a, b = self.goal_start, self.goal_start + self.task.goal_size
         old = batch.observation[:, a:b]
         goal = jnp.where(relabel[:, None], goal, old)
-        achieved, weight = extras["achieved_goal"], extras["goal_reward_weight"]
-        goal_term = self.task.goal_reward(achieved, goal) - self.task.goal_reward(achieved, old)
-        reward = jnp.where(relabel, batch.reward + weight * goal_term, batch.reward)
+        reward = self.reward_for(batch.reward, extras["achieved_goal"], extras["goal_reward_weight"], old, goal)
+        reward = jnp.where(relabel, reward, batch.reward)
         batch = batch._replace(
             observation=batch.observation.at[:, a:b].set(goal),
             next_observation=batch.next_observation.at[:, a:b].set(goal),
