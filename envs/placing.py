@@ -9,7 +9,9 @@ Markov state (what a learned keypoint model needs). The hand follows a Cartesian
 a force m k_v (v_cmd − v) plus the weight of hand and object (and a yaw torque I k_v (ω_cmd − ω)), as an
 arm's gravity-compensated velocity controller would; its joints have no limits, so the only constraint
 rows are the capsule's two contacts with the table. One Newton iteration: MJX differentiates its solver in
-reverse mode only with one (more run in a while loop).
+reverse mode only with one (more run in a while loop). The solver runs only where a contact row is active
+(`_physics_step`): clear of the table its second derivative is NaN, though its result is the unconstrained
+step.
 
 What a learned cost sees are keypoints, world coordinates `keypoints(state) -> [K, 3]`: the capsule's two
 ends and the palm's centre. The goal keypoints are the same points with the capsule resting at the
@@ -227,12 +229,46 @@ class Placing(MjxEnv):
 
         def substep(_, d):
             force = (self._inertia * c.kv * (command - d.qvel)).at[2].add(self._weight)
-            return mjx.step(self.mjx_model, d.replace(ctrl=force))
+            return self._physics_step(d.replace(ctrl=force))
 
         data = jax.lax.fori_loop(0, c.n_substeps, substep, state.data)
         fault = physics_fault(data)
         data = jax.tree.map(lambda old, new: jnp.where(fault, old, new), state.data, data)
         return self._evaluate(data, state.info, fault, None)
+
+    def _physics_step(self, d):
+        """One mjx.step, through MJX's constraint solver only where a constraint row is active.
+
+        The only rows are the capsule's contacts with the table, active while its lowest point is below the
+        table (qpos z < RADIUS: it stays horizontal, so both end caps are at that height). Clear of the table
+        the solver returns the unconstrained acceleration qacc_smooth, so `_free_step` gives the same
+        state. But there its search direction is zero and its line search divides by a curvature that MJX
+        floors at mjMINVAL (1e-15) (solver._linesearch's Newton steps -deriv_0 / deriv_1): its first
+        derivative multiplies 1e15 by exact zeros and stays finite, its second overflows float32 to inf and
+        0 · inf = NaN, which is what a gradient through an unrolled optimiser of actions differentiates.
+        So the solver runs on a pose pushed 1 mm into the table where the capsule is clear (a double where:
+        the value is discarded, and its derivatives are then finite, so the discarded branch's zero
+        cotangents stay zero)."""
+        touching = d.qpos[2] < RADIUS
+        pushed = d.qpos.at[2].set(jnp.where(touching, d.qpos[2], RADIUS - 1e-3))
+        contact = mjx.step(self.mjx_model, d.replace(qpos=pushed))
+        free = self._free_step(d)
+        return jax.tree.map(lambda a, b: jnp.where(touching, a, b), contact, free)
+
+    def _free_step(self, d):
+        """mjx.step with the constraint solver left out: qacc = qacc_smooth, no constraint force (what
+        mjx.step gives when no constraint row is active)."""
+        m = self.mjx_model
+        for stage in (mjx.fwd_position, mjx.fwd_velocity, mjx.fwd_actuation, mjx.fwd_acceleration):
+            d = stage(m, d)
+        d = d.tree_replace(
+            {
+                "qacc": d.qacc_smooth,
+                "qfrc_constraint": jnp.zeros_like(d.qfrc_constraint),
+                "_impl.efc_force": jnp.zeros_like(d._impl.efc_force),
+            }
+        )
+        return mjx.euler(m, d)
 
     def placed(self, qpos: jax.Array) -> jax.Array:
         """1 where the capsule rests at the placement within the tolerances, else 0."""

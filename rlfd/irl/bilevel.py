@@ -15,6 +15,12 @@ would be that of another problem; unrolling differentiates the procedure that is
 `inner_steps` times a rollout's backward pass (a second-order term through each step) and needs no
 Hessian solve. Everything is jitted; seeds are one vmap (`learn_cost_seeds`).
 
+Through MJX the unrolled gradient differentiates MJX's step twice. Clear of the table MJX's constraint
+solver has a zero search direction and its line search divides by a curvature floored at 1e-15, whose
+second derivative overflows float32 (NaN); the placing task therefore runs the solver only where a
+contact row is active (envs/placing.py `Placing._physics_step`), which leaves the physics and this exact
+gradient as they are (docs/methods.md §13), rather than approximating the inner loop to first order.
+
 Through MJX the second-order program is slow to compile (minutes on a CPU), so `weight_programs` and
 `learn_costs` compile it once for all costs: each cost is C_ψ = Σ W_ψ ⊙ (ẑ − z_goal)² (costs.QuadraticCost),
 so the bi-level loss depends on ψ only through W_ψ [T, K, 3] and dL/dψ = (∂W_ψ/∂ψ)ᵀ dL/dW: one jitted
