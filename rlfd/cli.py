@@ -1,4 +1,5 @@
-"""The command line: `python train.py [flags]` trains, `python train.py eval --checkpoint DIR` evaluates.
+"""The command line: `python train.py [flags]` trains, `python train.py eval --checkpoint DIR` evaluates,
+`python train.py irl [flags]` learns a cost from a demonstration (model-based inverse RL).
 
 Parsing (tyro, over rlfd.config's dataclasses), dispatch and exit codes; the work is rlfd.training.train
 and rlfd.policy.evaluate_exported. Exit status: 0 done, 2 a user error (one line naming the bad value,
@@ -22,7 +23,13 @@ from rlfd import compile_cache
 TRAIN_DESCRIPTION = (
     "Train a residual policy by PPO on top of a behavioural prior, in one compiled loop. "
     "Evaluate or film a trained policy with `train.py eval --checkpoint DIR` "
-    "(see `train.py eval --help`)."
+    "(see `train.py eval --help`); learn a cost from the placing demonstration by model-based inverse RL "
+    "with `train.py irl` (see `train.py irl --help`)."
+)
+IRL_DESCRIPTION = (
+    "Learn a cost over keypoints from the placing expert's demonstration by model-based inverse RL (a bi-level "
+    "loop through a differentiable rollout), then reproduce the demonstration from each start in MJX. Writes "
+    "OUT/results.json, OUT/trajectories.png and, with --video, a video of the reproductions."
 )
 EXIT_USER_ERROR = 2
 EXIT_NAN = 3
@@ -112,6 +119,36 @@ def evaluate(argv: list[str]) -> int:
     print(
         f"{r['env']}: success {r['success_rate']:.3f} +- {r['success_rate_se']:.3f} (standard error; prior alone "
         f"{r['base_success_rate']:.3f}) over {r['episodes']} episodes{video}; written to {r['json']}"
+    )
+    return 0
+
+
+def irl(argv: list[str]) -> int:
+    """`train.py irl`: validate everything, then learn the cost and reproduce."""
+    from rlfd.config import ConfigError, IrlConfig, validate_irl
+    from rlfd.render import RenderError
+    from rlfd.run_dir import check_writable
+
+    config = parse(IrlConfig, argv, "train.py irl", IRL_DESCRIPTION)
+    validate_irl(config)
+    check_writable(pathlib.Path(config.out))
+    if config.video:
+        check_writable(pathlib.Path(config.video).parent, "--video")
+    compile_cache.enable(config.compile_cache)  # before the first compile
+    from rlfd.irl.run import run
+
+    try:
+        r = run(config)
+    except RenderError as e:
+        raise ConfigError(str(e)) from None
+    finals = "; ".join(
+        f"{name}: {v['final_distance_cm_mean']:.2f} +- {v['final_distance_cm_std']:.2f} cm"
+        for name, v in r["results"].items()
+    )
+    video = f"; video {r['video']['path']}" if "video" in r else ""
+    print(
+        f"{r['cost']} cost through {r['model']}: final keypoint distance to the expert {finals} "
+        f"(std over {config.seeds} seeds){video}; written to {r['json']}"
     )
     return 0
 
@@ -247,7 +284,7 @@ def main(argv: list[str] | None = None) -> int:
     """Runs the command in `argv` (default: sys.argv[1:]); returns the exit status."""
     argv = sys.argv[1:] if argv is None else list(argv)
     avoid_xla_cpu_scheduler_hang()
-    if argv[:1] == ["eval"] and any(a.split("=")[0] == "--video" for a in argv):
+    if argv[:1] in (["eval"], ["irl"]) and any(a.split("=")[0] == "--video" for a in argv):
         # Before anything imports mujoco: its GL backend is fixed then, and a missing library fails the import.
         from rlfd.render import RenderError, import_mujoco_for_rendering
 
@@ -262,6 +299,8 @@ def main(argv: list[str] | None = None) -> int:
     from rlfd.run_dir import Interrupted
 
     try:
+        if argv[:1] == ["irl"]:
+            return irl(argv[1:])
         return evaluate(argv[1:]) if argv[:1] == ["eval"] else train(argv)
     except (ConfigError, AssetError, EntryPointError) as e:  # a task's XML is bad; an installed task fails to load
         print(f"error: {e}", file=sys.stderr)

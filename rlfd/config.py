@@ -690,3 +690,81 @@ def validate_eval(c: EvalConfig) -> None:
         raise ConfigError(f"--video {c.video}: the file must end in .mp4 or .gif")
     if c.width > 4096 or c.height > 4096:
         raise ConfigError(f"--width {c.width} / --height {c.height}: at most 4096 pixels")
+
+
+IrlCost = Literal["weighted", "time_dependent", "rbf", "default"]
+IrlModel = Literal["mjx", "learned", "commanded"]
+
+
+@dataclasses.dataclass(frozen=True)
+class IrlConfig:
+    """Learn a cost from the placing expert's demonstration by model-based inverse RL
+    (`python train.py irl`, docs/methods.md §13), then reproduce the demonstration from each start."""
+
+    cost: IrlCost = "time_dependent"
+    """The cost representation learnt (rlfd/irl/costs.py); default has no parameters and is not learnt."""
+    model: IrlModel = "learned"
+    """The inner loop's differentiable rollout: mjx (MJX itself; its second-order program compiles for
+    minutes on a CPU), learned (a keypoint MLP fit to random rollouts first) or commanded (the commanded
+    motion, integrated)."""
+    starts: tuple[int, ...] = (0, 1)
+    """The deterministic starts reproduced from: 0 the demonstration's, 1 an unseen one."""
+    seeds: int = 3
+    """Seeds (initial action sequences of the inner loop), learnt in one vmap."""
+    seed: int = 0
+    """The seeds' root random key (and the learned model's data and fit)."""
+    outer_steps: int = 60
+    """Adam steps on the cost's parameters."""
+    outer_lr: float = 0.1
+    """The outer loop's Adam step size."""
+    inner_steps: int = 10
+    """SGD steps on the action sequence per inner solve."""
+    inner_lr: float = 0.05
+    """The inner loop's SGD step size."""
+    init_noise: float = 0.05
+    """Standard deviation of the inner loop's initial actions (pre-tanh)."""
+    model_episodes: int = 1024
+    """--model learned: random episodes the keypoint model is fit to."""
+    model_steps: int = 4000
+    """--model learned: the keypoint model's Adam steps."""
+    env_config: tuple[str, ...] = ()
+    """Overrides of the placing task's default_config(), as NAME=VALUE (e.g. horizon=10 n_substeps=2)."""
+    out: str = "runs/irl"
+    """Directory for results.json, trajectories.png and the video."""
+    video: str = ""
+    """Write a video of the reproduced executions (seed 0, each start in turn) here (.mp4 or .gif)."""
+    width: int = 480
+    """Video width, pixels."""
+    height: int = 360
+    """Video height, pixels."""
+    compile_cache: bool = True
+    """Keep compiled programs in JAX's persistent compilation cache (--no-compile-cache: none read or written)."""
+
+    @property
+    def env(self) -> str:
+        return "placing"
+
+
+def validate_irl(c: IrlConfig) -> None:
+    """Raises ConfigError naming the first bad flag of `train.py irl`."""
+    import pathlib
+
+    for name in ["seeds", "outer_steps", "inner_steps", "model_episodes", "model_steps", "width", "height"]:
+        if getattr(c, name) < 1:
+            raise ConfigError(f"--{name.replace('_', '-')} {getattr(c, name)} must be a positive integer")
+    for name in ["outer_lr", "inner_lr"]:
+        if not (math.isfinite(getattr(c, name)) and getattr(c, name) > 0):
+            raise ConfigError(f"--{name.replace('_', '-')} {getattr(c, name)} must be a finite number > 0")
+    if not (math.isfinite(c.init_noise) and c.init_noise >= 0):
+        raise ConfigError(f"--init-noise {c.init_noise} must be a finite number >= 0")
+    if c.seed < 0:
+        raise ConfigError(f"--seed {c.seed} must be >= 0")
+    if not c.starts or any(s not in (0, 1) for s in c.starts) or len(set(c.starts)) != len(c.starts):
+        raise ConfigError(
+            f"--starts {' '.join(map(str, c.starts)) or '(none)'}: give 0 (the demonstration's), 1 (unseen) or both"
+        )
+    if c.video and pathlib.Path(c.video).suffix.lower() not in (".mp4", ".gif"):
+        raise ConfigError(f"--video {c.video}: the file must end in .mp4 or .gif")
+    if c.width > 4096 or c.height > 4096:
+        raise ConfigError(f"--width {c.width} / --height {c.height}: at most 4096 pixels")
+    env_overrides(c)  # raises naming a bad NAME=VALUE

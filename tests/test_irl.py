@@ -3,12 +3,15 @@ differences, with and without contact; the bi-level (outer) gradient against fin
 learned cost that ranks the demonstration below perturbed trajectories. The demonstration is the placing
 expert's episode from the demonstration's start in tests/placing_helpers.py's batch."""
 
+import json
+
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
 from placing_helpers import NAME, ROWS, batch, env
 
+import envs
 from envs.placing import RADIUS
 from rlfd.irl import bilevel, costs, dynamics
 
@@ -16,6 +19,7 @@ pytestmark = pytest.mark.xdist_group(NAME)  # the placing batch: one worker comp
 
 T_GRAD = 6  # steps of the rollout whose gradient is checked
 EPS = 1e-3  # the central differences' step in action units
+OUTER_FD = {"inner_lr": 100.0, "eps": 0.05, "tolerance": 0.02}  # the outer gradient's check through MJX
 
 
 def _demo():
@@ -127,6 +131,33 @@ def test_the_outer_gradient_matches_finite_differences():
     assert np.linalg.norm(grad - fd) / np.linalg.norm(grad) < 1e-6
 
 
+def test_the_outer_gradient_through_mjx_is_finite_and_matches_finite_differences():
+    """dL/dW through MJX itself, the inner loop's 2 SGD steps unrolled (the second, through the first's
+    rollout, is where MJX's step is differentiated twice), against central differences along 3 random
+    directions of W, on 2 control steps of one physics step each from the demonstration's start (the
+    capsule clear of the table, where MJX's constraint solver has a zero search direction: without
+    Placing._physics_step's free-space step this gradient is NaN). One compiled program: value_and_grad
+    vmapped over W and its perturbations. float32."""
+    e = envs.make(NAME, horizon=2, n_substeps=1)
+    start = e.start(0)
+    config = bilevel.BilevelConfig(inner_steps=2, inner_lr=OUTER_FD["inner_lr"])
+    z_demo = jnp.broadcast_to(e.keypoints(start), (2, 3, 3)) + jnp.array([0.004, -0.003, -0.002])
+    u0 = 0.05 * jax.random.normal(jax.random.PRNGKey(0), (2, 4))
+    rollout = bilevel.mjx_rollout(e, start)
+    loss = lambda w: bilevel.outer_loss(costs.QuadraticCost(w), rollout, e.goal_keypoints(), z_demo, u0, config)
+    w = jnp.ones((2, 3, 3))
+    directions = jax.random.normal(jax.random.PRNGKey(1), (3, *w.shape))
+    directions = directions / jnp.linalg.norm(directions.reshape(3, -1), axis=1)[:, None, None, None]
+    eps = OUTER_FD["eps"]
+    rows = jnp.concatenate([w[None], w + eps * directions, w - eps * directions])
+    values, grads = jax.device_get(jax.jit(jax.vmap(jax.value_and_grad(loss)))(rows))
+    assert np.all(np.isfinite(values)) and np.all(np.isfinite(grads)), grads
+    ad = np.einsum("dtkx,tkx->d", np.asarray(directions), grads[0])
+    fd = (values[1:4] - values[4:7]) / (2 * eps)
+    assert np.abs(ad).max() > 1e-7  # not a trivial zero
+    assert np.abs(ad - fd).max() < OUTER_FD["tolerance"] * np.abs(ad).max(), (ad, fd)
+
+
 @pytest.fixture(scope="module")
 def learned():
     """The time-dependent and RBF costs learnt on the demonstration (its 30 steps) by the bi-level loop
@@ -212,3 +243,32 @@ def test_the_keypoint_model_predicts_held_out_transitions():
     assert error < 0.3 * still, (error, still)
     z = model.rollout(jnp.asarray(z0[demo_row]))(jnp.asarray(b["action"][demo_row]))
     assert z.shape == (e.horizon, 3, 3)
+
+
+def test_train_py_irl_learns_a_cost_reproduces_and_writes_its_outputs(tmp_path, capsys):
+    """`train.py irl` end to end, tiny: an RBF cost learnt through the commanded-motion model (2 seeds,
+    5 outer steps, 10-step episodes), reproduced from both starts and executed in MJX; results.json holds
+    each start's final distances per seed with their mean and std, the cost's parameters per seed and an
+    outer loss that fell; the plot and the video are written."""
+    import imageio.v3 as iio
+
+    from rlfd import cli
+
+    out = tmp_path / "irl"
+    video = out / "reproduction.gif"
+    argv = ["irl", "--model", "commanded", "--cost", "rbf", "--seeds", "2", "--outer-steps", "5"]
+    argv += ["--inner-steps", "3", "--env-config", "horizon=10", "--out", str(out), "--video", str(video)]
+    assert cli.main([*argv, "--width", "96", "--height", "72"]) == 0
+    assert "rbf cost through commanded" in capsys.readouterr().out
+    r = json.loads((out / "results.json").read_text())
+    assert (r["cost"], r["model"], r["horizon"]) == ("rbf", "commanded", 10)
+    for start in ("start0", "start1"):
+        final = r["results"][start]["final_distance_cm"]
+        assert len(final) == 2 and all(np.isfinite(final))
+        assert r["results"][start]["final_distance_cm_mean"] == pytest.approx(np.mean(final))
+        assert r["results"][start]["final_distance_cm_std"] == pytest.approx(np.std(final))
+    assert r["parameters_finite"] and np.shape(r["parameters"]["log_weights"]) == (2, 5, 3, 3)
+    assert np.all(np.asarray(r["outer_loss"]["last"]) < np.asarray(r["outer_loss"]["first"]))
+    assert (out / "trajectories.png").stat().st_size > 1000
+    hold = round(0.5 / 0.04)
+    assert iio.imread(video).shape == (2 * (10 + 1 + hold), 72, 96, 3) == (r["video"]["frames"], 72, 96, 3)

@@ -174,6 +174,12 @@ def test_reported_numbers_agree_with_each_other_and_the_metrics(tiny_run):
         (["eval", "--checkpoint", "/nonexistent/run"], "--checkpoint /nonexistent/run does not exist"),
         (["eval", "--checkpoint", ".", "--video", "out.avi"], "--video out.avi: the file must end in .mp4 or .gif"),
         (["eval", "--checkpoint", ".", "--episodes", "0"], "--episodes 0 must be a positive integer"),
+        (["irl", "--cost", "foo"], "invalid choice 'foo' for argument '--cost'"),
+        (["irl", "--starts", "2"], "--starts 2: give 0 (the demonstration's), 1 (unseen) or both"),
+        (["irl", "--outer-steps", "0"], "--outer-steps 0 must be a positive integer"),
+        (["irl", "--video", "out.avi"], "--video out.avi: the file must end in .mp4 or .gif"),
+        (["irl", "--env-config", "horizon=0"], "--env-config: horizon 0: must be > 0"),
+        (["irl", "--out", "/proc/version"], "--out /proc/version is a file, not a directory"),
     ],
 )
 def test_bad_flags_exit_2_with_one_line(args, message, capsys):
