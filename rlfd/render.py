@@ -74,9 +74,15 @@ def _marker(scene, pos, rgba, size):
 
 
 def render_frames(
-    mj_model, frames: dict[str, np.ndarray], width: int, height: int, lookat: np.ndarray | None = None
+    mj_model,
+    frames: dict[str, np.ndarray],
+    width: int,
+    height: int,
+    lookat: np.ndarray | None = None,
+    distance: float = 0.28,
 ) -> np.ndarray:
-    """Images (N, H, W, 3) of the states in `frames`: `qpos` (N, nq), `mocap_pos` (N, nmocap, 3),
+    """Images (N, H, W, 3) of the states in `frames`, seen from `distance` (m) at `lookat` (default: just
+    above the first mocap body): `qpos` (N, nq), `mocap_pos` (N, nmocap, 3),
     `mocap_quat` (N, nmocap, 4), optional `target` (N, 3) (the commanded pose, drawn green),
     `estimate` (N, 3) (where the prior aims, drawn blue) and `success` (N,) (a bar at the top:
     green once the episode succeeds, grey before)."""
@@ -86,7 +92,7 @@ def render_frames(
     data = mujoco.MjData(mj_model)
     camera = mujoco.MjvCamera()
     camera.type = mujoco.mjtCamera.mjCAMERA_FREE
-    camera.distance, camera.azimuth, camera.elevation = 0.28, 135.0, -30.0
+    camera.distance, camera.azimuth, camera.elevation = distance, 135.0, -30.0
     images = []
     try:
         for i in range(len(frames["qpos"])):

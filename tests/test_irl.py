@@ -131,6 +131,8 @@ def test_the_outer_gradient_matches_finite_differences():
     assert np.linalg.norm(grad - fd) / np.linalg.norm(grad) < 1e-6
 
 
+# Its second-order MJX program compiles for minutes on two cores (971 s wall at load average 7): slow.
+@pytest.mark.slow
 def test_the_outer_gradient_through_mjx_is_finite_and_matches_finite_differences():
     """dL/dW through MJX itself, the inner loop's 2 SGD steps unrolled (the second, through the first's
     rollout, is where MJX's step is differentiated twice), against central differences along 3 random
@@ -255,7 +257,7 @@ def test_train_py_irl_learns_a_cost_reproduces_and_writes_its_outputs(tmp_path, 
     from rlfd import cli
 
     out = tmp_path / "irl"
-    video = out / "reproduction.gif"
+    video = out / "reproduction.mp4"
     argv = ["irl", "--model", "commanded", "--cost", "rbf", "--seeds", "2", "--outer-steps", "5"]
     argv += ["--inner-steps", "3", "--env-config", "horizon=10", "--out", str(out), "--video", str(video)]
     assert cli.main([*argv, "--width", "96", "--height", "72"]) == 0

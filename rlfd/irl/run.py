@@ -208,8 +208,8 @@ def run(config: IrlConfig) -> dict:
 
 def _plot(path: pathlib.Path, z_demo: np.ndarray, z: np.ndarray, config: IrlConfig) -> None:
     """Per start: the keypoints' x-y paths and their heights against the step, the expert's episode from
-    that start (black) against the reproductions (seed 0 solid, the other seeds faint); a capsule end
-    and the palm."""
+    that start (black) against the reproductions (seed 0 full colour, the other seeds faint); a capsule
+    end solid, the palm dotted."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -227,7 +227,7 @@ def _plot(path: pathlib.Path, z_demo: np.ndarray, z: np.ndarray, config: IrlConf
                 name = f"reproduced ({config.cost}, {config.model})" if seed == 0 and kp == 0 else None
                 xy.plot(z[i, seed, :, kp, 0], z[i, seed, :, kp, 1], style, label=name, **kw)
                 height.plot(z[i, seed, :, kp, 2], style, **kw)
-        xy.set_title(f"start {s}: keypoints x-y (m); solid a capsule end, dotted the palm")
+        xy.set_title(f"start {s}: keypoints x-y (m)")
         height.set_title(f"start {s}: keypoint height (m) against step")
         xy.set_aspect("equal")
         xy.legend(fontsize=8)
@@ -256,7 +256,7 @@ def _video(env, config: IrlConfig, demos, done, starts, shape) -> dict:
             parts.append((k, np.concatenate([seq, np.repeat(seq[-1:], hold, 0)])))
     fields = ("qpos", "mocap_pos", "mocap_quat", "success")
     frames = {k: np.concatenate([v for name, v in parts if name == k]) for k in fields}
-    lookat = np.array([0.0, 0.0, 0.06])
-    images = render_frames(env.mj_model, frames, config.width, config.height, lookat=lookat)
+    # The whole workspace in view: the starts and the placement lie within 0.2 m of its centre.
+    images = render_frames(env.mj_model, frames, config.width, config.height, np.array([0.02, -0.02, 0.04]), 0.65)
     path = write_video(config.video, images, fps=1.0 / env.dt)
     return {"path": str(path), "frames": int(len(images)), "fps": 1.0 / env.dt, "starts": list(config.starts)}
