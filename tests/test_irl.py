@@ -139,7 +139,8 @@ def test_the_outer_gradient_through_mjx_is_finite_and_matches_finite_differences
     directions of W, on 2 control steps of one physics step each from the demonstration's start (the
     capsule clear of the table, where MJX's constraint solver has a zero search direction: without
     Placing._physics_step's free-space step this gradient is NaN). One compiled program: value_and_grad
-    vmapped over W and its perturbations. float32."""
+    vmapped over W and its perturbations. float32. Measured (2-core CPU): max |g_AD − g_FD| / max |g_AD| =
+    5.4e-4 along the 3 directions, ‖dL/dW‖ = 4.3e-6."""
     e = envs.make(NAME, horizon=2, n_substeps=1)
     start = e.start(0)
     config = bilevel.BilevelConfig(inner_steps=2, inner_lr=OUTER_FD["inner_lr"])
