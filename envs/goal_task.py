@@ -68,6 +68,14 @@ class GoalTask(abc.ABC):
         `reward`, `next_observation`, `achieved_goal` (ψ(s') of each step), `goal_reward_weight` (w of each
         step) and `done`: what a replay buffer keeps beside the agent's own transitions (DPGfD), and whose
         states give HinDRL its goals."""
+        # One compiled program per task instance: run eagerly, the reset's hundreds of small ops would each
+        # be dispatched (and the scan recompiled) on every call.
+        run = self.__dict__.get("_demonstrations_program")
+        if run is None:
+            run = self.__dict__["_demonstrations_program"] = jax.jit(self._demonstrations, static_argnums=1)
+        return run(rng, episodes)
+
+    def _demonstrations(self, rng: jax.Array, episodes: int) -> dict[str, jax.Array]:
         expert = self.demonstrator()
 
         def episode(key):

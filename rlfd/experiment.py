@@ -78,9 +78,7 @@ def build(config: ResolvedConfig, msvf_policy: Any = None) -> Experiment:
         experiment = dataclasses.replace(experiment, initial_policy=start, prior_record=record)
     if not uses_demonstrations(config):
         return experiment
-    demos = jax.device_get(
-        jax.jit(env.demonstrations, static_argnums=1)(jax.random.PRNGKey(DEMO_KEY), config.num_demos)
-    )
+    demos = jax.device_get(env.demonstrations(jax.random.PRNGKey(DEMO_KEY), config.num_demos))
     goals = demos["achieved_goal"][:, -1]
     final = demos["reward"][:, -1] == jax.device_get(env.goal_reward(goals, goals))  # the goal term's on-goal value
     record = {

@@ -116,7 +116,7 @@ def _seed(state, i=0):
     return jax.tree.map(lambda x: x[i], state)
 
 
-def test_one_step_is_todays_one_step_transition_exactly(runs):
+def test_one_step_is_the_plain_one_step_transition_exactly(runs):
     """n = 1: the n-step transition is the relabelled transition bit for bit, and a learner's batch is
     what relabelling alone draws with the same keys (the agent's ring, then the demonstrations')."""
     env, demos, out = runs
