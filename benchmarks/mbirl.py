@@ -37,7 +37,7 @@ import jax.numpy as jnp
 import numpy as np
 
 import envs
-from rlfd.irl import bilevel, costs, dynamics
+from rlfd.irl import bilevel, costs
 
 COSTS = ("weighted", "time_dependent", "rbf", "default")
 # The seed's table (final distance to the demonstration, its units; start 1 / start 2): for reference.
@@ -81,7 +81,7 @@ def _stack(a, b, rows):
 
 def main(args: Args) -> dict:
     settings = _settings(args)
-    unknown = set(settings["models"]) - {"mjx", "learned", "commanded"}
+    unknown = set(settings["models"]) - set(bilevel.MODELS)
     if unknown:
         raise SystemExit(f"--models {sorted(unknown)}: valid are mjx, learned, commanded")
     config = bilevel.BilevelConfig(
@@ -123,24 +123,12 @@ def main(args: Args) -> dict:
     results, trajectories, model_info = {}, {}, {}
     for model in settings["models"]:
         t0 = time.perf_counter()
-        if model == "mjx":
-            origins = starts
-            rollout_of = lambda s: bilevel.mjx_rollout(env, s)
-        elif model == "commanded":
-            origins = tuple(s.data.qpos for s in starts)
-            rollout_of = lambda pose: lambda actions: env.commanded_keypoints(pose, actions)
-        else:
-            k_data, k_fit = jax.random.split(jax.random.fold_in(jax.random.PRNGKey(args.seed), 1))
-            data = jax.jit(lambda key: dynamics.random_transitions(env, key, settings["model_episodes"]))(k_data)
-            fit = jax.jit(lambda key, d: dynamics.fit(key, d, steps=settings["model_steps"]))
-            keypoint_model, fit_losses = fit(k_fit, data)
-            model_info[model] = {
-                "episodes": settings["model_episodes"],
-                "steps": settings["model_steps"],
-                "final_training_loss": float(fit_losses[-50:].mean()),
-            }
-            origins = tuple(env.keypoints(s) for s in starts)
-            rollout_of = keypoint_model.rollout
+        key = jax.random.fold_in(jax.random.PRNGKey(args.seed), 1)
+        origins, rollout_of, info = bilevel.inner_model(
+            env, model, starts, key, settings["model_episodes"], settings["model_steps"]
+        )
+        if info:
+            model_info[model] = info
         programs = bilevel.weight_programs(rollout_of, config)
         learned, losses = bilevel.learn_costs(initial, programs, origins[0], z_goal, jnp.asarray(z_demo[0]), u0, config)
         jax.block_until_ready(losses)

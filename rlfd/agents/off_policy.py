@@ -111,10 +111,7 @@ class OffPolicy(Learner):
     def _draw(self, buffer: RingBuffer, replay: ReplayState, key: jax.Array, size: int):
         """`size` transitions drawn uniformly from a ring, relabelled, and with `n_step` > 1 made n-step
         transitions along their rows (rlfd.agents.n_step); returns (them, the transitions as stored)."""
-        k_index, k_relabel = jax.random.split(key)
-        row, step = buffer.sample_index(replay, k_index, size)
-        shown = buffer.at(replay, row, step)
-        batch, relabelled = self.relabeller.relabel(buffer, replay, shown, row, step, k_relabel)
+        batch, relabelled, (row, step), shown = self.relabeller.draw(buffer, replay, key, size)
         if self.config.n_step > 1:
             c = self.config
             batch = n_step_transitions(

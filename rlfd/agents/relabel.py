@@ -77,12 +77,20 @@ class Relabeller:
         `achieved` and goal weight w (any leading axes, the goal's last)."""
         return reward + weight * (self.task.goal_reward(achieved, goal) - self.task.goal_reward(achieved, old))
 
+    def draw(self, buffer, replay, key: jax.Array, size: int):
+        """`size` transitions, drawn uniformly from `replay`, relabelled; returns (transitions, relabelled
+        mask [size], their (row, step) in the ring, the transitions as stored)."""
+        k_index, k_relabel = jax.random.split(key)
+        row, step = buffer.sample_index(replay, k_index, size)
+        shown = buffer.at(replay, row, step)
+        batch, relabelled = self.relabel(buffer, replay, shown, row, step, k_relabel)
+        return batch, relabelled, (row, step), shown
+
     def sample(self, buffer, replay, key: jax.Array, size: int):
         """`size` transitions, drawn uniformly from `replay`, relabelled; returns (transitions, relabelled
         mask [size])."""
-        k_index, k_relabel = jax.random.split(key)
-        row, step = buffer.sample_index(replay, k_index, size)
-        return self.relabel(buffer, replay, buffer.at(replay, row, step), row, step, k_relabel)
+        batch, relabelled, _, _ = self.draw(buffer, replay, key, size)
+        return batch, relabelled
 
     def relabel(self, buffer, replay, batch, row: jax.Array, step: jax.Array, key: jax.Array):
         """`batch`, the transitions stored at (row, step) of `replay`, relabelled; returns (transitions,

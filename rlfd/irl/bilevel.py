@@ -39,6 +39,7 @@ import optax
 
 from envs.base import State
 from rlfd.irl import costs as costs_lib
+from rlfd.irl import dynamics
 
 # actions [T, A] in [-1, 1] -> keypoints [T, K, 3] (of the states each action reaches)
 Rollout = Callable[[jax.Array], jax.Array]
@@ -75,6 +76,29 @@ def mjx_rollout(env, start: State) -> Rollout:
         return jax.lax.scan(body, start, actions)[1]
 
     return rollout
+
+
+MODELS = ("mjx", "learned", "commanded")
+
+
+def inner_model(env, model: str, starts: tuple, key: jax.Array, episodes: int, steps: int):
+    """The inner loop's differentiable rollout for `model` (one of MODELS) from each of `starts` (placing's
+    reset states).
+
+    Returns:
+      (origins: what each start's rollout begins from (the state, the hand's pose or its keypoints),
+      rollout_of: origin -> Rollout, info: the learned model's fit (its episodes, steps and final training
+      loss), empty for the others).
+    """
+    if model == "mjx":
+        return starts, lambda s: mjx_rollout(env, s), {}
+    if model == "commanded":
+        return tuple(s.data.qpos for s in starts), lambda pose: lambda a: env.commanded_keypoints(pose, a), {}
+    k_data, k_fit = jax.random.split(key)
+    data = jax.jit(lambda k: dynamics.random_transitions(env, k, episodes))(k_data)
+    keypoint_model, fit_losses = jax.jit(lambda k, d: dynamics.fit(k, d, steps=steps))(k_fit, data)
+    info = {"episodes": episodes, "steps": steps, "final_training_loss": float(jnp.mean(fit_losses[-50:]))}
+    return tuple(env.keypoints(s) for s in starts), keypoint_model.rollout, info
 
 
 def imitation_loss(z: jax.Array, z_demo: jax.Array) -> jax.Array:

@@ -25,7 +25,7 @@ import numpy as np
 import envs
 from rlfd import results as results_lib
 from rlfd.config import IrlConfig, env_overrides
-from rlfd.irl import bilevel, costs, dynamics
+from rlfd.irl import bilevel, costs
 
 
 def _stack(items, rows):
@@ -110,25 +110,11 @@ def run(config: IrlConfig) -> dict:
     timings = {"demonstrations_s": time.perf_counter() - t_start}
 
     t0 = time.perf_counter()
-    model_info = {}
-    if config.model == "mjx":
-        origins = starts
-        rollout_of = lambda s: bilevel.mjx_rollout(env, s)
-    elif config.model == "commanded":
-        origins = tuple(s.data.qpos for s in starts)
-        rollout_of = lambda pose: lambda actions: env.commanded_keypoints(pose, actions)
-    else:
-        k_data, k_fit = jax.random.split(jax.random.fold_in(jax.random.PRNGKey(config.seed), 1))
-        data = jax.jit(lambda key: dynamics.random_transitions(env, key, config.model_episodes))(k_data)
-        fit = jax.jit(lambda key, d: dynamics.fit(key, d, steps=config.model_steps))
-        keypoint_model, fit_losses = fit(k_fit, data)
-        model_info = {
-            "episodes": config.model_episodes,
-            "steps": config.model_steps,
-            "final_training_loss": float(np.asarray(fit_losses)[-50:].mean()),
-        }
-        origins = tuple(env.keypoints(s) for s in starts)
-        rollout_of = keypoint_model.rollout
+    key = jax.random.fold_in(jax.random.PRNGKey(config.seed), 1)
+    origins, rollout_of, model_info = bilevel.inner_model(
+        env, config.model, starts, key, config.model_episodes, config.model_steps
+    )
+    if model_info:
         timings["model_fit_s"] = time.perf_counter() - t0
 
     t0 = time.perf_counter()
