@@ -497,3 +497,57 @@ def test_hindrl_bc_cell_clones_the_demonstrations(tmp_path):
         assert fit["final_train_loss"] < 0.3 * fit["first_train_loss"]
     table = (tmp_path / "table.md").read_text()
     assert "| reach_waypoints | bc | 1 |" in table and "| 82.0% |" in table
+
+
+def test_rlfd_transfer_shifts_the_task_defaults_and_refuses_bad_arguments_before_writing(tmp_path):
+    """benchmarks/rlfd_transfer.py: a shift is the task's default times its factors (whatever the policy was
+    trained with), the shifted config is one the task accepts, and a bad argument exits before OUT exists."""
+    import rlfd_transfer
+
+    import envs
+
+    assert rlfd_transfer.shifted_config("peg_insertion", "nominal") == ()
+    gear = envs.make("gear_insertion").config
+    both = {
+        k: float(v) for k, v in (item.split("=") for item in rlfd_transfer.shifted_config("gear_insertion", "both_x2"))
+    }
+    assert both == pytest.approx(
+        {
+            "estimate_xy_error": 2 * gear.estimate_xy_error,
+            "estimate_yaw_error": 2 * gear.estimate_yaw_error,
+            "hole_xy_range": 2 * gear.hole_xy_range,
+        },
+        rel=1e-5,
+    )
+    assert envs.make("gear_insertion", **both).config.hole_xy_range == pytest.approx(2 * gear.hole_xy_range)
+    out = tmp_path / "out"
+    cases = [
+        ({"table": "4.7"}, "--source ''"),
+        ({"table": "4.7", "source": str(tmp_path), "rows": ("full", "two_shot")}, "--rows two_shot: valid: full"),
+        ({"table": "4.7", "source": str(tmp_path), "targets": ("gear",)}, "--targets gear: valid:"),
+        ({"table": "robustness"}, "needs --policies"),
+        ({"table": "robustness", "policies": (f"a={tmp_path}",)}, "not a run directory"),
+        ({"table": "robustness", "policies": (str(tmp_path),)}, "expected NAME=PATH"),
+        ({"table": "4.7", "source": str(tmp_path), "seeds": 0}, "must be >= 1"),
+    ]
+    for fields, message in cases:
+        with pytest.raises(SystemExit, match=message):
+            rlfd_transfer.main(rlfd_transfer.Args(**fields, out=str(out)))
+    assert not out.exists()
+
+
+def test_rlfd_transfer_table_4_7_reads_the_fully_trained_rows_from_their_records(tmp_path):
+    """Table 4.7's π_targ rows come from the runs' own results.json: every seed, the prior beside it, the
+    episodes their env steps make; table.md puts the document's real-robot number beside ours."""
+    import rlfd_transfer
+
+    rows = rlfd_transfer.main(rlfd_transfer.Args(table="4.7", source=str(tmp_path), rows=("full",), out=str(tmp_path)))
+    assert [r["target"] for r in rows] == ["gear_insertion", "rj45_insertion"]
+    for r in rows:
+        record = json.loads((rlfd_transfer.H100_RUNS[r["target"]] / "results.json").read_text())
+        assert r["success_per_seed"] == pytest.approx(record["success_rate"])
+        assert r["prior_mean"] == pytest.approx(np.mean(record["base_success_rate"]))
+        assert r["episodes_per_seed"] == record["env_steps"] // record["config"]["episode_length"]
+    table = (tmp_path / "table.md").read_text()
+    assert "| gear_insertion | π_targ (full training) | 100.0% ± 0.0 (0.0)" in table and "| 92.2% |" in table
+    assert (tmp_path / "table.png").stat().st_size > 0 and json.loads((tmp_path / "table.json").read_text())["rows"]
