@@ -50,6 +50,28 @@ from envs.base import (
 )
 
 PHYSICS = ("mjx", "c")  # the `physics` backends
+# The observation's fields in the order `InsertionEnv._obs` concatenates them, with their sizes; force and
+# torque are the contact wrench in the estimated hole frame, divided by force_scale (and torque_lever).
+OBS_FIELDS = (
+    ("position", 3),
+    ("orientation", 4),
+    ("velocity", 3),
+    ("angular_velocity", 3),
+    ("force", 3),
+    ("torque", 3),
+    ("estimate", 5),
+)
+
+
+def obs_slice(name: str) -> slice:
+    """Where field `name` of OBS_FIELDS lies in an insertion task's observation (and a residual env's, which
+    appends its features after the task's)."""
+    start = 0
+    for field, size in OBS_FIELDS:
+        if field == name:
+            return slice(start, start + size)
+        start += size
+    raise KeyError(f"observation field {name!r}; valid: {', '.join(f for f, _ in OBS_FIELDS)}")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -287,7 +309,7 @@ class InsertionEnv(MjxEnv):
 
     def _obs(self, data: mjx.Data, info: dict) -> jax.Array:
         """Part pose, velocity and contact wrench in the estimated hole frame, plus the estimate itself
-        (its yaw as cos/sin of yaw_symmetry x yaw: the same for every admissible yaw)."""
+        (its yaw as cos/sin of yaw_symmetry x yaw: the same for every admissible yaw); OBS_FIELDS's order."""
         c = self.config
         frame = jaxlie.SO3(info["frame_quat"]).inverse()
         part_rot = jaxlie.SO3(data.qpos[3:7])
