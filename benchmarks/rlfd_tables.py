@@ -4,6 +4,12 @@
     python -u benchmarks/rlfd_tables.py --table 4.1 --episodes 8192 --seeds 3 --out runs/table_4_1
     python -u benchmarks/rlfd_tables.py --table 4.1 --episodes 1024 --methods none power fdg --variants easy
     python -u benchmarks/rlfd_tables.py --table 4.5 --sweep --eval-episodes 256 --eval-seeds 4 --out runs/table_4_5
+    python -u benchmarks/rlfd_tables.py --table all --out runs/rlfd_tables
+
+`--table 4.7` and `--table robustness` are benchmarks/rlfd_transfer.py's tables, on `--source` (peg's
+full-pose residual run; empty: trained first into OUT/source as `python train.py` trains it) and, for the
+robustness table, the source beside any `--policies NAME=RUN`. `--table all` runs 4.1, 4.5, 4.7 and the
+robustness table one after another into OUT/table_4_1, OUT/table_4_5, OUT/table_4_7 and OUT/robustness.
 
 Table 4.1's rows, on an easy and a hard variant of peg_insertion (`VARIANTS`: the camera-like estimate of
 the hole is off by up to 4 mm or 10 mm in the plane; the peg's clearance is 0.5 mm a side either way):
@@ -80,8 +86,9 @@ LABELS = {
 
 @dataclasses.dataclass
 class Args:
-    table: Literal["4.1", "4.5"] = "4.1"
-    """Which table (4.1: adapting the DMP itself on peg; 4.5: hand-designed corrections on the insertion tasks)."""
+    table: Literal["4.1", "4.5", "4.7", "robustness", "all"] = "4.1"
+    """Which table: 4.1 (adapting the DMP itself on peg), 4.5 (hand-designed corrections on the insertion
+    tasks), 4.7 (peg's residual moved to gear and RJ-45), robustness (policies under world changes), all."""
     methods: tuple[str, ...] = ("none", "enac", "fdg", "power", "residual")
     """Rows to run: none, enac, fdg, power, residual."""
     variants: tuple[str, ...] = ("easy", "hard")
@@ -117,8 +124,13 @@ class Args:
     ppo_results: tuple[str, ...] = ()
     """Table 4.5: PPO rows, TASK=results.json of a train.py run (its corrections from its config) or
     TASK:CORRECTIONS=eval.json of `train.py eval`."""
+    source: str = ""
+    """Tables 4.7 and robustness: peg's full-pose residual run (empty: trained first into OUT/source)."""
+    policies: tuple[str, ...] = ()
+    """Robustness: NAME=RUN policies measured beside the source (e.g. randomised=runs/peg_randomised)."""
     out: str = ""
-    """Output directory (default runs/table_4_1 or runs/table_4_5)."""
+    """Output directory (default runs/table_4_1, runs/table_4_5, runs/table_4_7, runs/robustness or
+    runs/rlfd_tables)."""
 
 
 def search_config(args: Args, method: str) -> ps.SearchConfig:
@@ -286,9 +298,61 @@ def plot(out: Path, rows: list[dict]) -> None:
     plt.close(fig)
 
 
+def train_source(out: Path) -> Path:
+    """Peg's full-pose residual as `python train.py` trains it (its defaults and default physics), in `out`."""
+    from rlfd import sharding
+    from rlfd.config import with_default_physics
+    from rlfd.training import train
+
+    config = TrainConfig(out=str(out))
+    validate(config)
+    config = resolve(config)
+    train(with_default_physics(config, jax.default_backend(), sharding.num_devices(config)))
+    return out
+
+
+def check_transfer(args: Args) -> None:
+    """Exits naming a --source or --policies that is not a run directory, before anything is trained."""
+    import rlfd_transfer
+
+    named = rlfd_transfer.named_paths(args.policies, "--policies")
+    missing = [f"{n}={p}" for n, p in named.items() if not (p / "results.json").exists()]
+    if args.source and not Path(args.source).exists():
+        missing.insert(0, f"--source {args.source}")
+    if missing:
+        raise SystemExit(f"error: {' '.join(missing)}: not a run directory (no results.json)")
+
+
+def main_transfer(args: Args, table: str, out: Path) -> list[dict]:
+    """Table 4.7 or the robustness table (benchmarks/rlfd_transfer.py) on `--source`, trained first if empty."""
+    import rlfd_transfer
+
+    check_transfer(args)
+    source = Path(args.source) if args.source else train_source(out.parent / "source")
+    transfer = rlfd_transfer.Args(
+        table=table,
+        source=str(source),
+        policies=(f"source={source}", *args.policies),
+        eval_episodes=args.eval_episodes,
+        out=str(out),
+    )
+    return rlfd_transfer.main(transfer)
+
+
 def main(args: Args) -> list[dict]:
     if args.table == "4.5":
         return main_4_5(args)
+    if args.table in ("4.7", "robustness"):
+        default = "runs/table_4_7" if args.table == "4.7" else "runs/robustness"
+        return main_transfer(args, args.table, Path(args.out or default))
+    if args.table == "all":
+        check_transfer(args)
+        root = Path(args.out or "runs/rlfd_tables")
+        rows = main(dataclasses.replace(args, table="4.1", out=str(root / "table_4_1")))
+        rows += main(dataclasses.replace(args, table="4.5", out=str(root / "table_4_5")))
+        source = args.source or str(train_source(root / "source"))
+        rows += main_transfer(dataclasses.replace(args, source=source), "4.7", root / "table_4_7")
+        return rows + main_transfer(dataclasses.replace(args, source=source), "robustness", root / "robustness")
     unknown = [m for m in args.methods if m not in (*SEARCH_METHODS, "residual")]
     if unknown:
         raise SystemExit(f"error: --methods {' '.join(unknown)}: valid: {', '.join((*SEARCH_METHODS, 'residual'))}")

@@ -96,7 +96,7 @@ class Args:
     out: str = "runs/table_4_7"
 
 
-def _named_paths(items: tuple[str, ...], flag: str) -> dict[str, Path]:
+def named_paths(items: tuple[str, ...], flag: str) -> dict[str, Path]:
     named = {}
     for item in items:
         name, sep, path = item.partition("=")
@@ -183,9 +183,9 @@ def check(args: Args) -> None:
         bad = [t for t in args.targets if t not in envs.names()]
         if bad:
             raise SystemExit(f"error: --targets {' '.join(bad)}: valid: {', '.join(envs.names())}")
-        _named_paths(args.targ_results, "--targ-results")
+        named_paths(args.targ_results, "--targ-results")
     else:
-        policies = _named_paths(args.policies, "--policies")
+        policies = named_paths(args.policies, "--policies")
         if not policies:
             raise SystemExit("error: --table robustness needs --policies NAME=RUN ...")
         missing = [f"{n}={p}" for n, p in policies.items() if not (p / "results.json").exists()]
@@ -197,7 +197,7 @@ def check(args: Args) -> None:
 
 
 def table_4_7(args: Args, out: Path, machine: dict) -> list[dict]:
-    full_runs = {**H100_RUNS, **_named_paths(args.targ_results, "--targ-results")}
+    full_runs = {**H100_RUNS, **named_paths(args.targ_results, "--targ-results")}
     rows: list[dict] = []
     for target in args.targets:
         for kind in args.rows:
@@ -281,7 +281,7 @@ def shifted_config(env: str, shift: str) -> tuple[str, ...]:
 
 def robustness(args: Args, out: Path, machine: dict) -> list[dict]:
     rows: list[dict] = []
-    for name, run in _named_paths(args.policies, "--policies").items():
+    for name, run in named_paths(args.policies, "--policies").items():
         config = _results(run)["config"]
         env = config["env"]
         for shift in args.shifts:

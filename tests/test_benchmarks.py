@@ -533,6 +533,14 @@ def test_rlfd_transfer_shifts_the_task_defaults_and_refuses_bad_arguments_before
     for fields, message in cases:
         with pytest.raises(SystemExit, match=message):
             rlfd_transfer.main(rlfd_transfer.Args(**fields, out=str(out)))
+    import rlfd_tables  # its --table 4.7 / robustness / all: the same checks before a source is trained
+
+    for fields, message in [
+        ({"table": "robustness", "policies": (f"a={tmp_path}",)}, f"a={tmp_path}: not a run directory"),
+        ({"table": "all", "source": str(tmp_path / "none")}, "none: not a run directory"),
+    ]:
+        with pytest.raises(SystemExit, match=message):
+            rlfd_tables.main(rlfd_tables.Args(**fields, out=str(out)))
     assert not out.exists()
 
 
