@@ -48,6 +48,7 @@ COUNT_LIMITS = {
     "num_updates_per_batch": 1000,
     "epsilon_decay_steps": 10**12,
     "n_step": 1000,
+    "burn_in_steps": 10**12,
 }
 MAX_ENVS_PER_RUN = 1 << 22  # num_envs x seeds
 # Tasks goal-conditioned in some configs only (envs.goal_task.GoalTask.goal_conditioned): the overrides.
@@ -188,6 +189,17 @@ class TrainConfig:
     before the episode ends (a termination's reward kept, its bootstrap zero; a truncation stops the window
     before the cut step) or the row does (--unroll-length); a relabelled transition's N rewards are all
     recomputed for its new goal. 1: one-step targets (docs/methods.md §11). At most --unroll-length."""
+    init_alpha: float = 1.0
+    """SAC: the entropy temperature α at the start (log α starts at its log; Brax's: 1). A residual on a sparse
+    0/1 reward wants a small one, else the entropy bonus outweighs the reward and the first policy only
+    randomises the prior (docs/methods.md §11)."""
+    target_entropy: float | None = None
+    """SAC: the policy entropy H̄ the temperature is tuned towards, nats (None: Brax's −½ dim(a)). Lower keeps
+    the residual's exploration narrow: a tanh-Gaussian of std σ per dimension has about dim(a) (log σ + 1.42)."""
+    burn_in_steps: int = 0
+    """SAC / DPGfD: env steps of a seed (all its envs) during which only the critics learn, the actor (and
+    SAC's temperature) held, as residual policy learning burns its critic in: an actor that follows an
+    untrained critic only drifts the residual off the prior before any reward is seen (0: none)."""
     action_noise: float = 0.2
     """DPGfD: std of the Gaussian noise added to the deterministic action while training (clipped to [-1, 1])."""
     epsilon_start: float = 1.0
@@ -463,6 +475,18 @@ def validate(c: TrainConfig) -> None:
         what = "--strategy refined (PPO fine-tunes the cloned MLP)" if c.strategy == "refined" else "discrete actions"
         fix = "--algo ppo" if c.strategy == "refined" else "--algo ppo or dqn"
         raise ConfigError(f"--algo {c.algo} with {what}: {c.algo.upper()} trains a continuous residual; use {fix}")
+    if not (math.isfinite(c.init_alpha) and 0.0 < c.init_alpha <= 1e3):
+        raise ConfigError(f"--init-alpha {c.init_alpha} must be in (0, 1000] (SAC's starting temperature; Brax's: 1)")
+    if c.target_entropy is not None and not (math.isfinite(c.target_entropy) and abs(c.target_entropy) <= 1e3):
+        raise ConfigError(f"--target-entropy {c.target_entropy} must be a finite number of nats in [-1000, 1000]")
+    temperature = [f"--init-alpha {c.init_alpha}"] if c.init_alpha != TrainConfig.init_alpha else []
+    temperature += [f"--target-entropy {c.target_entropy}"] if c.target_entropy is not None else []
+    if temperature and c.algo != "sac":
+        raise ConfigError(f"{temperature[0]}: only SAC has an entropy temperature; use --algo sac, or drop it")
+    if c.burn_in_steps < 0:
+        raise ConfigError(f"--burn-in-steps {c.burn_in_steps} must be >= 0 (0: the actor learns from the start)")
+    if c.burn_in_steps > 0 and c.algo not in ("sac", "dpgfd"):
+        raise ConfigError(f"--burn-in-steps {c.burn_in_steps}: a burn-in holds an actor; use --algo sac or dpgfd")
     if not 0.0 <= c.action_noise <= 2.0:
         raise ConfigError(f"--action-noise {c.action_noise} must be in [0, 2]")
     if c.algo == "dqn" and not discrete_actions(c):

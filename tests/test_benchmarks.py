@@ -61,12 +61,13 @@ CASES = {
         + ["--eval-episodes", "4", "--replay-size", "1024", "--batch-size", "16"],
         "brax_sac_driver",
     ),
+    "residual_ceiling": (["--episodes", "8", "--policies", "prior", "oracle"], "residual_ceiling"),
 }
 
 
-# These each compile a whole training loop (brax_driver two: Brax's and ours) only to time it: `pytest -m slow`
-# runs them.
-SLOW = {"compile_time", "profile_iteration", "brax_driver", "brax_sac_driver"}
+# These each compile a whole training loop (brax_driver two: Brax's and ours) only to time it, or
+# (residual_ceiling) the prior's expert rollout and fit: `pytest -m slow` runs them.
+SLOW = {"compile_time", "profile_iteration", "brax_driver", "brax_sac_driver", "residual_ceiling"}
 
 
 @pytest.mark.parametrize("name", [pytest.param(n, marks=pytest.mark.slow) if n in SLOW else n for n in CASES])
@@ -87,6 +88,10 @@ def test_benchmark_runs_and_writes_outputs(name, tmp_path):
         _check_cpu_physics(record, wall)
     if name == "brax_driver":
         _check_brax_driver(record["single"], record["args"], wall)
+    if name == "residual_ceiling":
+        policies = record["policies"]
+        assert set(policies) == {"prior", "oracle"}
+        assert policies["oracle"]["success_rate"] == 1.0  # told the true hole, the residual seats every peg
     if name == "brax_sac_driver":
         ours, brax = record["ours"], record["brax"]
         assert ours["env_steps"] == brax["env_steps"] == 640  # the same budget on both sides

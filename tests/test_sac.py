@@ -114,3 +114,54 @@ def test_a_sac_run_resumes_with_its_replay_buffer_to_the_uninterrupted_numbers(t
     assert _rows(cut) == rows  # bitwise: the buffer came back with the state
     assert json.loads((cut / "results.json").read_text())["success_rate"] == done["success_rate"]
     assert cli.main(["eval", "--checkpoint", str(whole), "--episodes", "4"]) == 0
+
+
+def _changed(a, b) -> bool:
+    return any(not np.array_equal(x, y) for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b)))
+
+
+@pytest.mark.parametrize("algo", ["sac", "dpgfd"])
+def test_a_burn_in_holds_the_actor_while_the_critics_learn(algo):
+    """--burn-in-steps 640 (one update of 64 envs x 10 steps): the first update changes the critics only, the
+    second the actor too; SAC's temperature starts at --init-alpha, is held with the actor, then falls
+    towards a target entropy far below the policy's."""
+    from rlfd.agents.dpgfd import DPGfD
+
+    if algo == "sac":
+        learner = SAC(_config(2, burn_in_steps=640, init_alpha=0.01, target_entropy=-20.0), PointReach())
+    else:
+        learner = DPGfD(_config(2, algo=algo, burn_in_steps=640), PointReach())
+    update = jax.jit(learner.update)
+    start = learner.init(jax.random.PRNGKey(0))
+    first, _ = update(start)
+    second, _ = update(first)
+    assert _changed(start.params.q, first.params.q)
+    assert not _changed(start.params.policy, first.params.policy)
+    assert _changed(first.params.policy, second.params.policy)
+    if algo == "sac":
+        alphas = [float(jnp.exp(s.params.log_alpha)) for s in (start, first, second)]
+        np.testing.assert_allclose(alphas[:2], 0.01, rtol=1e-6)
+        assert alphas[2] < 0.0097, alphas
+
+
+def test_a_target_entropy_above_the_policys_raises_the_temperature():
+    """Brax's alpha loss, given --target-entropy 20 (far above the policy's): α rises from --init-alpha."""
+    sac = SAC(_config(2, init_alpha=0.01, target_entropy=20.0), PointReach())
+    state, _ = jax.jit(sac.train_updates)(sac.init(jax.random.PRNGKey(0)))
+    assert float(jnp.exp(state.params.log_alpha)) > 0.0105
+
+
+def test_temperature_and_burn_in_flags_are_checked():
+    from rlfd.config import ConfigError, TrainConfig, validate
+
+    for bad, match in [
+        (dict(algo="sac", init_alpha=0.0), "--init-alpha 0.0 must be in"),
+        (dict(algo="sac", target_entropy=float("nan")), "--target-entropy nan must be a finite"),
+        (dict(algo="ppo", init_alpha=0.1), "--init-alpha 0.1: only SAC has an entropy temperature"),
+        (dict(algo="dpgfd", target_entropy=-3.0), "--target-entropy -3.0: only SAC"),
+        (dict(algo="sac", burn_in_steps=-1), "--burn-in-steps -1 must be >= 0"),
+        (dict(algo="ppo", burn_in_steps=100), "--burn-in-steps 100: a burn-in holds an actor"),
+    ]:
+        with pytest.raises(ConfigError, match=match):
+            validate(TrainConfig(**bad))
+    validate(TrainConfig(algo="sac", init_alpha=0.01, target_entropy=-6.0, burn_in_steps=5000))

@@ -168,6 +168,10 @@ class DPGfD(OffPolicy):
         actor_loss, policy, policy_opt = self._actor_update(
             p.policy, state.normalizer, q, batch, demos, optimizer_state=state.policy_opt
         )
+        # During the burn-in the actor (and its target) is held; the critics learn.
+        policy, policy_opt = self.once_ready(
+            state.replay, (policy, policy_opt), (p.policy, state.policy_opt), also=self.burnt_in(state)
+        )
         learned = (
             DPGfDParams(
                 policy=policy,

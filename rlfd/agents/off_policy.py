@@ -154,10 +154,16 @@ class OffPolicy(Learner):
         tau = self.config.tau
         return jax.tree.map(lambda t, s: (1 - tau) * t + tau * s, target, online)
 
-    def once_ready(self, replay: ReplayState, learned: Any, kept: Any) -> Any:
-        """`learned` where the ring holds a batch, else `kept` (a gradient step before then changes nothing)."""
-        ready = self.ready(replay)
+    def once_ready(self, replay: ReplayState, learned: Any, kept: Any, also: jax.Array | bool = True) -> Any:
+        """`learned` where the ring holds a batch (and `also` holds), else `kept` (a gradient step before then
+        changes nothing)."""
+        ready = jnp.logical_and(self.ready(replay), also)
         return jax.tree.map(lambda n, o: jnp.where(ready, n, o), learned, kept)
+
+    def burnt_in(self, state: Any) -> jax.Array:
+        """Whether the seed's env steps before this update reach `burn_in_steps` (until then an actor is held
+        and only the critics learn)."""
+        return state.env_steps >= self.config.burn_in_steps
 
     @abc.abstractmethod
     def behaviour_policy(self, state: Any) -> tuple[Any, dict[str, jax.Array]]:

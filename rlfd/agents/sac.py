@@ -63,8 +63,11 @@ class SAC(OffPolicy):
     def __init__(self, *args, **kwargs):  # Learner's
         super().__init__(*args, **kwargs)
         c = self.config
+        # Brax's losses read the action size only for their target entropy, H̄ = −½ size: a given H̄ is the
+        # size −2 H̄ (the three losses stay Brax's own).
+        size = self.env.action_size if c.target_entropy is None else -2.0 * c.target_entropy
         alpha_loss, critic_loss, actor_loss = sac_losses.make_losses(
-            self.networks, reward_scaling=c.reward_scaling, discounting=c.discounting, action_size=self.env.action_size
+            self.networks, reward_scaling=c.reward_scaling, discounting=c.discounting, action_size=size
         )
         self.optimizer = optax.adam(c.learning_rate)
         self._alpha_update = gradients.gradient_update_fn(alpha_loss, self.optimizer, pmap_axis_name=None)
@@ -93,9 +96,15 @@ class SAC(OffPolicy):
 
     # ------------------------------------------------------------------ init
     def init(self, key: jax.Array) -> SACState:
+        c = self.config
         k_policy, k_q, k_env, k_eval, key = jax.random.split(key, 5)
         q = self.networks.q_network.init(k_q)
-        params = SACParams(policy=self.networks.policy_network.init(k_policy), q=q, target_q=q, log_alpha=jnp.zeros(()))
+        params = SACParams(
+            policy=self.networks.policy_network.init(k_policy),
+            q=q,
+            target_q=q,
+            log_alpha=jnp.log(jnp.float32(c.init_alpha)),
+        )
         return SACState(
             params=params,
             policy_opt=self.optimizer.init(params.policy),
@@ -122,12 +131,15 @@ class SAC(OffPolicy):
             p.policy, state.normalizer, q, alpha, batch, k_actor, demos, optimizer_state=state.policy_opt
         )
         target_q = self.polyak(p.target_q, q)
-        learned = (
-            SACParams(policy=policy, q=q, target_q=target_q, log_alpha=log_alpha),
-            policy_opt,
-            q_opt,
-            alpha_opt,
+        # During the burn-in the actor and the temperature are held; the critics learn.
+        actor = self.once_ready(
+            state.replay,
+            (policy, log_alpha, policy_opt, alpha_opt),
+            (p.policy, p.log_alpha, state.policy_opt, state.alpha_opt),
+            also=self.burnt_in(state),
         )
+        policy, log_alpha, policy_opt, alpha_opt = actor
+        learned = (SACParams(policy=policy, q=q, target_q=target_q, log_alpha=log_alpha), policy_opt, q_opt, alpha_opt)
         kept = (p, state.policy_opt, state.q_opt, state.alpha_opt)
         params, policy_opt, q_opt, alpha_opt = self.once_ready(state.replay, learned, kept)
         metrics = {
