@@ -199,15 +199,18 @@ def part_record(metrics: dict) -> dict[str, list]:
 
 def chunk_metrics(parts: list[dict[str, list]], evaluated: dict, updates_per_part: int) -> dict[str, np.ndarray]:
     """A chunk's metrics from its parts' (part_record) and its evaluation's: the parts' means, the last
-    part's env step count, and per seed the chunk's first update with a non-finite loss (-1: none)."""
+    part's env step count, the training episodes that ended in the chunk (`train_episodes`, a sum), and
+    per seed the chunk's first update with a non-finite loss (-1: none)."""
     stacked = {k: np.array([p[k] for p in parts], np.float64) for k in parts[0]}
     bad = stacked.pop("first_nonfinite_update")  # [parts, seeds], each counted within its part
+    episodes = {"train_episodes": stacked.pop("train_episodes").sum(axis=0)} if "train_episodes" in stacked else {}
     offsets = np.arange(len(parts))[:, None] * updates_per_part
     counted = np.where(bad >= 0, bad + offsets, np.inf).min(axis=0)
     env_steps = stacked.pop("env_steps")[-1]
     return {
         **{k: v.mean(axis=0) for k, v in stacked.items()},
         "env_steps": env_steps,
+        **episodes,
         "first_nonfinite_update": np.where(np.isfinite(counted), counted, -1).astype(int),
         **{f"eval_{k}": np.asarray(v) for k, v in evaluated.items()},
     }

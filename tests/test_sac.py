@@ -106,6 +106,8 @@ def test_a_sac_run_resumes_with_its_replay_buffer_to_the_uninterrupted_numbers(t
     assert done["config"]["algo"] == "sac" and done["env_steps"] == 960
     rows = _rows(whole)
     assert all(np.isfinite(r["critic_loss"]) for r in rows) and rows[-1]["replay_fill"] == 1.0
+    for seed in (0, 1):  # 16 envs x 960 / 16 steps each, episodes of 20 steps, none ended early
+        assert sum(r["train_episodes"] for r in rows if r["seed"] == seed) == 16 * 60 // 20
     cut = tmp_path / "cut"
     shutil.copytree(whole, cut)
     shutil.rmtree(cut / "checkpoints" / "6")  # as if stopped after part 1 of chunk 3

@@ -135,6 +135,7 @@ class Learner(abc.ABC):
         successes = metrics.pop("episode_successes").sum()
         out = {k: v.mean() for k, v in metrics.items()}
         out["train_success"] = successes / jnp.maximum(episodes, 1.0)
+        out["train_episodes"] = episodes
         out["env_steps"] = state.env_steps
         out["first_nonfinite_update"] = first_bad
         return state, out
