@@ -13,6 +13,10 @@ qfrc_constraint's content: [-F, R^T(-(T + (P - x) x F))] (free joint: world-fram
 torque about the body origin x); checked against MjData.qfrc_constraint to 1e-13 relative.
 
 The batch crosses to the host in float32 (MJX's dtype) and is stepped in float64.
+
+Domain randomisation: given `variants` (MjModels of the same sizes, envs/randomise.py), `step(data,
+variant)` steps each env with the MjModel its int index names; the set is fixed at construction, so C
+physics randomises over those K models (an insertion env's MJX path swaps in the same K models' fields).
 """
 
 from __future__ import annotations
@@ -46,9 +50,17 @@ def with_part_contact_sensor(xml_path: str, part_body: str) -> mujoco.MjModel:
 
 
 class CPhysics:
-    """Batched `mj_step` of a single-free-body scene through `mujoco.rollout` on `nthread` threads."""
+    """Batched `mj_step` of a single-free-body scene through `mujoco.rollout` on `nthread` threads.
 
-    def __init__(self, c_model: mujoco.MjModel, nthread: int | None = None):
+    Args:
+        c_model: the model (from with_part_contact_sensor).
+        nthread: rollout's threads (default: every core).
+        variants: optional models of `c_model`'s sizes that `step(data, variant)` picks from per env.
+    """
+
+    def __init__(
+        self, c_model: mujoco.MjModel, nthread: int | None = None, variants: list[mujoco.MjModel] | None = None
+    ):
         m = self.model = c_model
         if m.nq != 7 or m.nv != 6 or m.jnt_type[0] != mujoco.mjtJoint.mjJNT_FREE:
             raise ValueError("CPhysics steps one free body (nq 7, nv 6)")
@@ -58,6 +70,13 @@ class CPhysics:
             raise ValueError("CPhysics needs warmstart disabled: rollout returns no qacc_warmstart")
         if m.nsensordata != 16 or m.sensor_type[0] != mujoco.mjtSensor.mjSENS_CONTACT:
             raise ValueError("CPhysics needs the model of with_part_contact_sensor")
+        self.variants = None
+        if variants:
+            size = lambda v: (v.nq, v.nv, v.ngeom, v.npair, v.nbody, v.nsensordata)  # noqa: E731
+            if any(size(v) != size(m) for v in variants):
+                raise ValueError("CPhysics variants must have the sizes of c_model")
+            self.variants = np.empty(len(variants), dtype=object)  # gathered by index per step
+            self.variants[:] = variants
         self.nthread = nthread or os.cpu_count() or 1
         self._rollout = rollout.Rollout(nthread=self.nthread)
         self._datas = [mujoco.MjData(m) for _ in range(self.nthread)]
@@ -82,8 +101,9 @@ class CPhysics:
             }
         return self._buffer_cache[n]
 
-    def step_batch(self, time, qpos, qvel, ctrl, qfrc_applied, xfrc_applied, mocap_pos, mocap_quat):
-        """One mj_step of each env in the batch (leading dims anything); numpy in, numpy out."""
+    def step_batch(self, time, qpos, qvel, ctrl, qfrc_applied, xfrc_applied, mocap_pos, mocap_quat, variant=None):
+        """One mj_step of each env in the batch (leading dims anything), each with model `variants[variant]`
+        where `variant` (int, the batch's leading dims) is given; numpy in, numpy out."""
         m = self.model
         lead = qpos.shape[:-1]
         n = int(np.prod(lead, dtype=np.int64))
@@ -97,9 +117,10 @@ class CPhysics:
             width = a.size // n if n else 0
             control[:, column : column + width] = a.reshape(n, width)
             column += width
+        models = b["models"] if variant is None else self.variants[variant.reshape(n)].tolist()
         with self._lock:
             self._rollout.rollout(
-                b["models"],
+                models,
                 self._datas,
                 state0,
                 b["control"],
@@ -115,23 +136,18 @@ class CPhysics:
         return as_out(state[:, 0]), as_out(state[:, 1 : 1 + m.nq]), as_out(state[:, 1 + m.nq :]), as_out(qfrc)
 
     # ------------------------------------------------------------ traced side
-    def step(self, data):
-        """`mjx.step` for time, qpos, qvel, qfrc_constraint; works under jit and any number of vmaps."""
+    def step(self, data, variant=None):
+        """`mjx.step` for time, qpos, qvel, qfrc_constraint; works under jit and any number of vmaps.
+        `variant`: the index (int32, per env) of the variant model to step with (needs `variants`)."""
         f32 = lambda *shape: jax.ShapeDtypeStruct(shape, jnp.float32)  # noqa: E731
         out_shapes = (f32(), f32(self.model.nq), f32(self.model.nv), f32(self.model.nv))
-        time, qpos, qvel, qfrc = jax.pure_callback(
-            self.step_batch,
-            out_shapes,
-            data.time,
-            data.qpos,
-            data.qvel,
-            data.ctrl,
-            data.qfrc_applied,
-            data.xfrc_applied,
-            data.mocap_pos,
-            data.mocap_quat,
-            vmap_method="broadcast_all",
-        )
+        args = (data.time, data.qpos, data.qvel, data.ctrl, data.qfrc_applied, data.xfrc_applied)
+        args += (data.mocap_pos, data.mocap_quat)
+        if variant is not None:
+            if self.variants is None:
+                raise ValueError("CPhysics.step: a variant index needs the variants given at construction")
+            args += (jnp.asarray(variant, jnp.int32),)
+        time, qpos, qvel, qfrc = jax.pure_callback(self.step_batch, out_shapes, *args, vmap_method="broadcast_all")
         return data.replace(time=time, qpos=qpos, qvel=qvel, qfrc_constraint=qfrc)
 
 

@@ -52,6 +52,8 @@ class GearInsertion(InsertionEnv):
     part = "gear"
     goal_height = GOAL_HEIGHT
     yaw_symmetry = 2  # a double-flat shaft: every 180 degrees
+    clearance_geom = "shaft"  # the 16 x 8 mm shaft in the 16.6 x 8.6 mm bore
+    clearance = 0.0003  # m per side
 
     def __init__(self, config: GearInsertionConfig | None = None):
         super().__init__(config or default_config())

@@ -12,6 +12,9 @@ Conventions, shared by every task:
 - Observations are in the frame of the *estimated* receptacle; the true pose only enters the reward.
 - `info` holds start_pos/quat, goal_pos/quat (true inserted pose), goal_estimate_pos/quat (what a prior
   aims at), frame_quat (the estimated frame) and wrench (mean contact wrench on the part).
+- Domain randomisation (off by default): per-episode scales of friction, part mass, controller stiffness
+  and clearance (one of `physics_variants` models, envs/randomise.py) and of the estimate's error; `info`
+  then holds them under "domain" (never in the observation).
 - Metrics: success, distance, contact_force (the contact force on the part, N, averaged over the control
   period), commanded_force / commanded_torque (the impedance controller's, gravity compensation left out,
   N and N m, averaged over the control period), nan_resets.
@@ -48,8 +51,11 @@ from envs.base import (
     validate_config,
     within,
 )
+from envs.randomise import PHYSICS_SCALES, draw_scales, make_variant, varying_fields
 
 PHYSICS = ("mjx", "c")  # the `physics` backends
+ESTIMATE_SHAPES = ("radius", "disc", "edge")  # the estimate error's shapes
+DOMAIN_STREAM = 0x0D0  # folded into the reset key for the domain's draws: the episode's other draws stay as they are
 
 
 @dataclasses.dataclass(frozen=True)
@@ -86,6 +92,32 @@ class InsertionConfig(TaskConfig):
     # Physics backend: "mjx" (default), or "c": MuJoCo's C engine on all CPU cores through a host
     # callback (envs/c_physics.py; CPU only, ~10x MJX's speed there; float64 inside each physics step).
     physics: str = "mjx"
+    # Domain randomisation: per-episode scales, each drawn uniformly from its (low, high); (1, 1) is off,
+    # and with every range (1, 1) and shape "radius" the task is exactly the unrandomised one.
+    # The physics scales (envs/randomise.py) pick one of `physics_variants` models drawn once, at
+    # construction, from `physics_variant_seed`: both backends step the same K models.
+    friction_scale: tuple[float, float] = (1.0, 1.0)  # x the friction of the part's contact pairs
+    mass_scale: tuple[float, float] = (1.0, 1.0)  # x the part's mass and inertia (gravity compensation: nominal)
+    stiffness_scale: tuple[float, float] = (1.0, 1.0)  # x stiffness_pos and stiffness_rot (damping ~ sqrt)
+    clearance_scale: tuple[float, float] = (1.0, 1.0)  # x the fit's clearance per side (0: line-to-line)
+    physics_variants: int = 64  # K, the number of model variants the physics scales pick from
+    physics_variant_seed: int = 0  # the variants' draw: another seed gives K other models
+    # The estimate's error: estimate_xy_error and estimate_yaw_error both x one per-episode scale, and the
+    # error's shape: "radius" (radius uniform in [0, max], yaw uniform in +-max), "disc" (uniform over the
+    # disc of radius max, yaw uniform in +-max) or "edge" (radius and |yaw| exactly max: the worst case).
+    estimate_error_scale: tuple[float, float] = (1.0, 1.0)
+    estimate_error_shape: str = "radius"
+
+    @property
+    def randomises_physics(self) -> bool:
+        """Whether any physics scale range is other than (1, 1): the env then steps model variants."""
+        return any(getattr(self, f"{name}_scale") != (1.0, 1.0) for name in PHYSICS_SCALES)
+
+    @property
+    def randomises(self) -> bool:
+        """Whether any domain randomisation is on (physics or the estimate's error)."""
+        estimate = self.estimate_error_scale != (1.0, 1.0) or self.estimate_error_shape != "radius"
+        return self.randomises_physics or estimate
 
     def validate(self) -> None:
         """Raises ValueError naming the first field an insertion task cannot run with (TaskConfig.validate)."""
@@ -99,6 +131,10 @@ class InsertionConfig(TaskConfig):
         reach = f"the part reaches {self.part_depth:g} m below its origin and must start clear of the rim"
         ordered(self, "start_height", low=self.part_depth, why=reach)
         choice(self, "physics", PHYSICS)
+        for name in (*(f"{n}_scale" for n in PHYSICS_SCALES), "estimate_error_scale"):
+            ordered(self, name, low=0.0, why="a scale of the nominal value")
+        positive(self, "mass_scale", "stiffness_scale", "physics_variants")
+        choice(self, "estimate_error_shape", ESTIMATE_SHAPES)
 
 
 def canonical(quat: jax.Array) -> jax.Array:
@@ -127,6 +163,10 @@ class InsertionEnv(MjxEnv):
     goal_height: ClassVar[float]  # m, part origin above the hole frame when inserted
     yaw_symmetry: ClassVar[int]  # n: the receptacle admits the part every 360/n degrees about z
     torque_lever: ClassVar[float] = 0.02  # m: torque observation scaled as force_scale at this lever
+    # The fit that clearance_scale varies: a box geom whose x/y half-widths are the inserted side of the
+    # fit (None: the task's clearance cannot vary), and the nominal clearance per side, m.
+    clearance_geom: ClassVar[str | None] = None
+    clearance: ClassVar[float] = 0.0
 
     def __init__(self, config: InsertionConfig):
         validate_config(config)
@@ -145,15 +185,67 @@ class InsertionEnv(MjxEnv):
         super().__init__(mj_model, c.n_substeps)
         self._part_body = mj_model.body(self.part).id
         self._physics_step = functools.partial(mjx.step, self.mjx_model)
+        self._variant_scales = self._variant_fields = None
+        if c.randomises_physics:
+            self._variant_scales = draw_scales(
+                {n: getattr(c, f"{n}_scale") for n in PHYSICS_SCALES}, c.physics_variants, c.physics_variant_seed
+            )
+            self._check_clearance()
         if c.physics == "c":
-            self._physics_step = self._make_c_physics().step
+            self._c_physics = self._make_c_physics()
+            self._physics_step = self._c_physics.step
+        elif c.randomises_physics:
+            # MJX: the fields the variants change, one row per variant; step swaps in its env's row.
+            fields = varying_fields(mj_model, self._variants(mj_model))
+            self._variant_fields = {
+                k: jnp.asarray(v, getattr(self.mjx_model, k).dtype)
+                for k, v in fields.items()
+                if isinstance(getattr(self.mjx_model, k, None), jax.Array)
+            }
+        if self._variant_scales is not None:
+            self._variant_scales = {k: jnp.asarray(v, jnp.float32) for k, v in self._variant_scales.items()}
+
+    def _check_clearance(self) -> None:
+        """Raises ValueError where clearance_scale cannot be applied to this task's geometry."""
+        c = self.config
+        if c.clearance_scale == (1.0, 1.0):
+            return
+        if self.clearance_geom is None:
+            raise ValueError(f"clearance_scale {c.clearance_scale}: {type(self).__name__} names no clearance_geom")
+        geom = self.mj_model.geom(self.clearance_geom)
+        if geom.type[0] != mujoco.mjtGeom.mjGEOM_BOX:
+            raise AssetError(f"{self.xml}: clearance_geom {self.clearance_geom!r} must be a box")
+        high = 1.0 + float(geom.size[:2].min()) / self.clearance
+        if c.clearance_scale[1] >= high:
+            raise ValueError(
+                f"clearance_scale {c.clearance_scale}: the high end must be below {high:.6g}, where "
+                f"{self.clearance_geom!r} ({self.clearance * 1e3:g} mm clearance per side) would vanish"
+            )
+
+    def _variants(self, base: mujoco.MjModel) -> list[mujoco.MjModel]:
+        """The K physics variants of `base` (the MJX model or the C one: the same scales for both)."""
+        s = self._variant_scales
+        geom = None if self.clearance_geom is None else base.geom(self.clearance_geom).id
+        return [
+            make_variant(base, {k: float(v[i]) for k, v in s.items()}, self._part_body, geom, self.clearance)
+            for i in range(self.config.physics_variants)
+        ]
 
     def _make_c_physics(self):
         from envs.c_physics import CPhysics, with_part_contact_sensor
 
         c_model = with_part_contact_sensor(self.assets / self.xml, self.part)
         c_model.dof_damping[:] = self.mj_model.dof_damping  # the controller's damping, set above
-        return CPhysics(c_model)
+        variants = self._variants(c_model) if self.config.randomises_physics else None
+        return CPhysics(c_model, variants=variants)
+
+    def _variant_physics(self, variant: jax.Array):
+        """The physics step of model variant `variant` (an int32 per env): MJX with the variant's fields
+        swapped into the model, C physics with its MjModel."""
+        if self.config.physics == "c":
+            return functools.partial(self._c_physics.step, variant=variant)
+        model = self.mjx_model.replace(**{k: v[variant] for k, v in self._variant_fields.items()})
+        return functools.partial(mjx.step, model)
 
     @property
     def action_size(self) -> int:
@@ -168,11 +260,18 @@ class InsertionEnv(MjxEnv):
         hole_yaw = jax.random.uniform(k[1], (), minval=-c.hole_yaw_range, maxval=c.hole_yaw_range)
         hole_rot = jaxlie.SO3.from_z_radians(hole_yaw)
 
-        # Estimate error: radius uniform in [0, max], direction uniform.
-        err_r = c.estimate_xy_error * jax.random.uniform(k[2], ())
+        domain = self._draw_domain(rng)
+        # Estimate error: radius in [0, max] by estimate_error_shape ("radius": uniform), direction uniform.
+        u = jax.random.uniform(k[2], ())
+        err_r = c.estimate_xy_error * {"radius": u, "disc": jnp.sqrt(u), "edge": 1.0}[c.estimate_error_shape]
         err_a = jax.random.uniform(k[3], (), maxval=2 * math.pi)
+        err_yaw = jax.random.uniform(k[4], (), minval=-c.estimate_yaw_error, maxval=c.estimate_yaw_error)
+        if c.estimate_error_shape == "edge":
+            err_yaw = jnp.where(err_yaw < 0, -c.estimate_yaw_error, c.estimate_yaw_error)
+        if domain is not None:
+            err_r, err_yaw = err_r * domain["estimate_error"], err_yaw * domain["estimate_error"]
         est_pos = hole_pos + jnp.array([err_r * jnp.cos(err_a), err_r * jnp.sin(err_a), 0.0])
-        est_yaw = hole_yaw + jax.random.uniform(k[4], (), minval=-c.estimate_yaw_error, maxval=c.estimate_yaw_error)
+        est_yaw = hole_yaw + err_yaw
 
         start_xy = jax.random.uniform(k[5], (2,), minval=-c.start_xy_range, maxval=c.start_xy_range)
         start_z = jax.random.uniform(k[6], (), minval=c.start_height[0], maxval=c.start_height[1])
@@ -202,6 +301,8 @@ class InsertionEnv(MjxEnv):
             "frame_quat": jaxlie.SO3.from_z_radians(est_yaw).wxyz,  # the estimated hole frame
             "wrench": jnp.zeros(6),
         }
+        if domain is not None:
+            info["domain"] = domain
         distance = jnp.linalg.norm(start_pos - info["goal_pos"])
         metrics = {
             "success": jnp.zeros(()),
@@ -217,10 +318,14 @@ class InsertionEnv(MjxEnv):
     def step(self, state: State, action: jax.Array) -> State:
         target_pos = action[:3]
         target_rot = jaxlie.SO3(action[3:7] / jnp.linalg.norm(action[3:7]))
+        physics_step, stiffness = self._physics_step, 1.0
+        if self._variant_scales is not None:
+            physics_step = self._variant_physics(state.info["domain"]["variant"])
+            stiffness = state.info["domain"]["stiffness"]
 
         def substep(data, _):
-            command = self._impedance_wrench(data, target_pos, target_rot)
-            data = self._physics_step(data.replace(xfrc_applied=data.xfrc_applied.at[self._part_body].set(command)))
+            command = self._impedance_wrench(data, target_pos, target_rot, stiffness)
+            data = physics_step(data.replace(xfrc_applied=data.xfrc_applied.at[self._part_body].set(command)))
             return data, (data.qfrc_constraint[:6], command)
 
         data, (qfrc, command) = jax.lax.scan(substep, state.data, None, length=self.n_substeps)
@@ -276,14 +381,32 @@ class InsertionEnv(MjxEnv):
         return terms
 
     # ---------------------------------------------------------------- helpers
-    def _impedance_wrench(self, data: mjx.Data, target_pos: jax.Array, target_rot: jaxlie.SO3) -> jax.Array:
-        """Cartesian spring toward the target plus gravity compensation; damping lives in dof_damping."""
+    def _impedance_wrench(
+        self, data: mjx.Data, target_pos: jax.Array, target_rot: jaxlie.SO3, stiffness: float | jax.Array = 1.0
+    ) -> jax.Array:
+        """Cartesian spring toward the target plus gravity compensation (the nominal mass); damping lives in
+        dof_damping. `stiffness` scales both stiffnesses (an episode's stiffness_scale draw)."""
         c = self.config
-        force = c.stiffness_pos * (target_pos - data.qpos[:3]) + jnp.array([0.0, 0.0, self._mass * GRAVITY])
+        force = c.stiffness_pos * stiffness * (target_pos - data.qpos[:3]) + jnp.array([0.0, 0.0, self._mass * GRAVITY])
         norm = jnp.linalg.norm(force)
         force = force * jnp.minimum(1.0, c.max_force / jnp.maximum(norm, 1e-9))
         rot_error = (target_rot @ jaxlie.SO3(data.qpos[3:7]).inverse()).log()  # world-frame rotation vector
-        return jnp.concatenate([force, c.stiffness_rot * rot_error])
+        return jnp.concatenate([force, c.stiffness_rot * stiffness * rot_error])
+
+    def _draw_domain(self, rng: jax.Array) -> dict[str, jax.Array] | None:
+        """An episode's domain scales from its reset key (None where nothing is randomised): the estimate
+        error's scale, and the physics variant with its four scales (1 where the physics is nominal). The
+        draws come from a key of their own, so the episode's other draws are those of the unrandomised task."""
+        c = self.config
+        if not c.randomises:
+            return None
+        k_variant, k_estimate = jax.random.split(jax.random.fold_in(rng, DOMAIN_STREAM))
+        low, high = c.estimate_error_scale
+        domain = {"estimate_error": jax.random.uniform(k_estimate, (), minval=low, maxval=high)}
+        if self._variant_scales is None:
+            return {**domain, **{name: jnp.ones(()) for name in PHYSICS_SCALES}}
+        variant = jax.random.randint(k_variant, (), 0, c.physics_variants)
+        return {**domain, "variant": variant, **{k: v[variant] for k, v in self._variant_scales.items()}}
 
     def _obs(self, data: mjx.Data, info: dict) -> jax.Array:
         """Part pose, velocity and contact wrench in the estimated hole frame, plus the estimate itself

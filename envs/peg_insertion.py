@@ -37,6 +37,8 @@ class PegInsertion(InsertionEnv):
     part = "peg"
     goal_height = GOAL_HEIGHT
     yaw_symmetry = 4  # a square: every 90 degrees
+    clearance_geom = "peg"  # the peg's 20 mm square in the 21 mm hole
+    clearance = 0.0005  # m per side
 
     def __init__(self, config: PegInsertionConfig | None = None):
         super().__init__(config or default_config())

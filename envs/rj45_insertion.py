@@ -48,6 +48,8 @@ class RJ45Insertion(InsertionEnv):
     part = "plug"
     goal_height = GOAL_HEIGHT
     yaw_symmetry = 1  # the latch tab fits its slot one way round only
+    clearance_geom = "plug"  # the 12 x 8 mm body in the 12.6 x 8.6 mm opening (the tab's slot keeps its fit)
+    clearance = 0.0003  # m per side
 
     def __init__(self, config: RJ45InsertionConfig | None = None):
         super().__init__(config or default_config())
