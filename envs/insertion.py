@@ -134,6 +134,7 @@ class InsertionConfig(TaskConfig):
         for name in (*(f"{n}_scale" for n in PHYSICS_SCALES), "estimate_error_scale"):
             ordered(self, name, low=0.0, why="a scale of the nominal value")
         positive(self, "mass_scale", "stiffness_scale", "physics_variants")
+        non_negative(self, "physics_variant_seed")  # numpy's generator takes no negative seed
         choice(self, "estimate_error_shape", ESTIMATE_SHAPES)
 
 
@@ -223,7 +224,7 @@ class InsertionEnv(MjxEnv):
             )
 
     def _variants(self, base: mujoco.MjModel) -> list[mujoco.MjModel]:
-        """The K physics variants of `base` (the MJX model or the C one: the same scales for both)."""
+        """The K physics variants of `base` (the task's MjModel, or C physics' with its sensor: the same scales)."""
         s = self._variant_scales
         geom = None if self.clearance_geom is None else base.geom(self.clearance_geom).id
         return [

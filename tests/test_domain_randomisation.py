@@ -180,6 +180,7 @@ def test_expert_solves_peg_under_moderate_randomisation():
         ({"mass_scale": (0.0, 1.0)}, "mass_scale (0, 1): must be > 0"),
         ({"stiffness_scale": (1.0,)}, "stiffness_scale (1): must be a tuple of 2 numbers"),
         ({"physics_variants": 0}, "physics_variants 0: must be > 0"),
+        ({"physics_variant_seed": -1}, "physics_variant_seed -1: must be >= 0"),
         ({"estimate_error_shape": "gauss"}, "estimate_error_shape 'gauss': must be one of 'radius', 'disc', 'edge'"),
         ({"clearance_scale": (0.5, 30.0)}, "clearance_scale (0.5, 30.0): the high end must be below 21"),
     ],
@@ -188,3 +189,10 @@ def test_bad_ranges_name_the_field(overrides, message):
     with pytest.raises(ValueError) as e:
         envs.make("peg_insertion", **overrides)
     assert message in str(e.value)
+
+
+def test_a_task_without_a_clearance_geom_refuses_clearance_scale():
+    no_fit = type("NoFit", (PegInsertion,), {"clearance_geom": None})
+    no_fit(PegInsertionConfig(friction_scale=(0.5, 1.5)))  # the other scales need no geometry
+    with pytest.raises(ValueError, match=r"clearance_scale \(0.5, 1.5\): NoFit names no clearance_geom"):
+        no_fit(PegInsertionConfig(clearance_scale=(0.5, 1.5)))
