@@ -11,13 +11,12 @@ import jax.numpy as jnp
 import jaxlie
 import numpy as np
 import pytest
+from straight_descent import straight_descent_prior
 
 import envs
-from envs.base import min_jerk
 from envs.insertion import obs_slice
 from rlfd import evaluation
 from rlfd import hand_designed as hd
-from rlfd.priors import bases
 from rlfd.priors import dmp as dmp_lib
 from rlfd.residual import PoseComposer, ResidualEnv
 
@@ -28,11 +27,7 @@ HORIZON = 50  # the task's episode: the synthetic DMP reaches the rim at about 1
 def peg():
     """Peg on C physics under a synthetic DMP (a straight descent to the seat; no expert demo compiles)."""
     task = envs.make("peg_insertion", physics="c")
-    times = np.linspace(0.0, 2.2, 45)
-    s = np.asarray(min_jerk(times / times[-1]))
-    positions = np.stack([np.zeros_like(s), np.zeros_like(s), 0.095 - 0.09 * s], axis=1)
-    quaternions = np.tile([1.0, 0.0, 0.0, 0.0], (len(times), 1))
-    prior = bases.DMPPrior(bases.fit_dmp({"times": times, "positions": positions, "quaternions": quaternions}), task.dt)
+    prior = straight_descent_prior(task.dt)
     full = ResidualEnv(task, prior, PoseComposer("full_pose"), HORIZON)
     translation = ResidualEnv(task, prior, PoseComposer("translation"), HORIZON)
     return task, prior, full, translation

@@ -11,11 +11,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from straight_descent import straight_descent_prior
 
 import envs
-from envs.base import min_jerk
 from rlfd import policy_search as ps
-from rlfd.priors import bases
 from rlfd.residual import PoseComposer, ResidualEnv
 
 
@@ -67,12 +66,7 @@ def test_config_refuses_bad_values():
 @pytest.fixture(scope="module")
 def peg():
     task = envs.make("peg_insertion", physics="c")
-    # A straight descent from 9 cm above the seat, in 2.2 s: the DMP's shape; start and goal are the episode's.
-    times = np.linspace(0.0, 2.2, 45)
-    s = np.asarray(min_jerk(times / times[-1]))
-    positions = np.stack([np.zeros_like(s), np.zeros_like(s), 0.095 - 0.09 * s], axis=1)
-    quaternions = np.tile([1.0, 0.0, 0.0, 0.0], (len(times), 1))
-    prior = bases.DMPPrior(bases.fit_dmp({"times": times, "positions": positions, "quaternions": quaternions}), task.dt)
+    prior = straight_descent_prior(task.dt)
     return task, prior
 
 
