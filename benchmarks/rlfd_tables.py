@@ -311,6 +311,34 @@ def train_source(out: Path) -> Path:
     return out
 
 
+def check_4_1(args: Args) -> None:
+    """Exits naming the first bad Table 4.1 argument, before anything is written."""
+    unknown = [m for m in args.methods if m not in (*SEARCH_METHODS, "residual")]
+    if unknown:
+        raise SystemExit(f"error: --methods {' '.join(unknown)}: valid: {', '.join((*SEARCH_METHODS, 'residual'))}")
+    bad = [v for v in args.variants if v not in VARIANTS]
+    if bad:
+        raise SystemExit(f"error: --variants {' '.join(bad)}: valid: {', '.join(VARIANTS)}")
+    if args.episodes < 1 or args.rollouts < 2 or args.seeds < 1:
+        raise SystemExit("error: --episodes >= 1, --rollouts >= 2 and --seeds >= 1 are needed")
+
+
+def check_4_5(args: Args) -> None:
+    """Exits naming the first bad Table 4.5 argument, before anything is written."""
+    bad = [r for r in args.rows if r not in hd.ROWS]
+    if bad:
+        raise SystemExit(f"error: --rows {' '.join(bad)}: valid: {', '.join(hd.ROWS)}")
+    bad = (
+        [t for t in args.tasks if envs.action_kind(t) != "target_pose"]
+        if all(t in envs.names() for t in args.tasks)
+        else args.tasks
+    )
+    if bad:
+        raise SystemExit(f"error: --tasks {' '.join(bad)}: valid: the pose tasks, e.g. {', '.join(TASKS_4_5)}")
+    if args.eval_episodes < 1 or args.eval_seeds < 1 or args.sweep_episodes < 1:
+        raise SystemExit("error: --eval-episodes, --eval-seeds and --sweep-episodes must be >= 1")
+
+
 def check_transfer(args: Args) -> None:
     """Exits naming a --source or --policies that is not a run directory, before anything is trained."""
     import rlfd_transfer
@@ -345,7 +373,9 @@ def main(args: Args) -> list[dict]:
     if args.table in ("4.7", "robustness"):
         default = "runs/table_4_7" if args.table == "4.7" else "runs/robustness"
         return main_transfer(args, args.table, Path(args.out or default))
-    if args.table == "all":
+    if args.table == "all":  # every table's arguments checked before the first is run
+        check_4_1(args)
+        check_4_5(args)
         check_transfer(args)
         root = Path(args.out or "runs/rlfd_tables")
         rows = main(dataclasses.replace(args, table="4.1", out=str(root / "table_4_1")))
@@ -353,14 +383,7 @@ def main(args: Args) -> list[dict]:
         source = args.source or str(train_source(root / "source"))
         rows += main_transfer(dataclasses.replace(args, source=source), "4.7", root / "table_4_7")
         return rows + main_transfer(dataclasses.replace(args, source=source), "robustness", root / "robustness")
-    unknown = [m for m in args.methods if m not in (*SEARCH_METHODS, "residual")]
-    if unknown:
-        raise SystemExit(f"error: --methods {' '.join(unknown)}: valid: {', '.join((*SEARCH_METHODS, 'residual'))}")
-    bad = [v for v in args.variants if v not in VARIANTS]
-    if bad:
-        raise SystemExit(f"error: --variants {' '.join(bad)}: valid: {', '.join(VARIANTS)}")
-    if args.episodes < 1 or args.rollouts < 2 or args.seeds < 1:
-        raise SystemExit("error: --episodes >= 1, --rollouts >= 2 and --seeds >= 1 are needed")
+    check_4_1(args)
     out = Path(args.out or "runs/table_4_1")
     out.mkdir(parents=True, exist_ok=True)
     machine = common.machine()
@@ -689,18 +712,7 @@ def plot_4_5(out: Path, record: dict) -> None:
 
 
 def main_4_5(args: Args) -> list[dict]:
-    bad = [r for r in args.rows if r not in hd.ROWS]
-    if bad:
-        raise SystemExit(f"error: --rows {' '.join(bad)}: valid: {', '.join(hd.ROWS)}")
-    bad = (
-        [t for t in args.tasks if envs.action_kind(t) != "target_pose"]
-        if all(t in envs.names() for t in args.tasks)
-        else args.tasks
-    )
-    if bad:
-        raise SystemExit(f"error: --tasks {' '.join(bad)}: valid: the pose tasks, e.g. {', '.join(TASKS_4_5)}")
-    if args.eval_episodes < 1 or args.eval_seeds < 1 or args.sweep_episodes < 1:
-        raise SystemExit("error: --eval-episodes, --eval-seeds and --sweep-episodes must be >= 1")
+    check_4_5(args)
     out = Path(args.out or "runs/table_4_5")
     out.mkdir(parents=True, exist_ok=True)
     record = {

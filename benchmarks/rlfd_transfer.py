@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import math
 import time
 from pathlib import Path
 from typing import Literal
@@ -44,12 +45,10 @@ from rlfd.results import standard_error
 ROOT = Path(__file__).resolve().parent
 # π_targ fully trained: the full-pose residual PPO runs of docs/performance.md §2.3 (5 seeds, 5.12M env steps).
 H100_RUNS = {env: ROOT / "results" / "h100" / "insertion" / env for env in ("gear_insertion", "rj45_insertion")}
-# The document's real-robot Table 4.7 (gear, RJ-45): success and episodes.
+# The document's real-robot Table 4.7: success per task and row (its full rows 500 episodes, 3-shot 60).
 SEED_4_7 = {
-    "full": ("92.2%", "70.6%", 500),
-    "zero_shot": ("85.4%", "54.5%", 500),
-    "scratch": ("70.3%", "59.1%", 60),
-    "fine_tune": ("92.0%", "70.6%", 60),
+    "gear_insertion": {"full": "92.2%", "zero_shot": "85.4%", "scratch": "70.3%", "fine_tune": "92.0%"},
+    "rj45_insertion": {"full": "70.6%", "zero_shot": "54.5%", "scratch": "59.1%", "fine_tune": "70.6%"},
 }
 LABELS_4_7 = {
     "full": "π_targ (full training)",
@@ -152,7 +151,7 @@ def few_shot(args: Args, env: str, init_from: str, out: Path) -> dict:
         seeds=args.seeds,
         num_envs=args.few_shot_envs,
         unroll_length=length,  # each update: every env's whole episode
-        num_minibatches=min(2, args.few_shot_envs),
+        num_minibatches=math.gcd(2, args.few_shot_envs),  # minibatches must divide the envs
         num_timesteps=args.few_shot_episodes * length,
         num_evals=1,
         eval_episodes=args.eval_episodes,
@@ -237,7 +236,7 @@ def write_4_7(args: Args, out: Path, rows: list[dict], machine: dict) -> None:
         "|---|---|---|---|---|---|---|---|",
     ]
     for r in rows:
-        seed = SEED_4_7[r["row"]][0 if r["target"].startswith("gear") else 1] if r["target"] in H100_RUNS else ""
+        seed = SEED_4_7.get(r["target"], {}).get(r["row"], "")
         per_seed = ", ".join(f"{100 * s:.0f}" for s in r["success_per_seed"])
         spread = f" ± {100 * r['success_std']:.1f}" if len(r["success_per_seed"]) > 1 else ""  # one policy: SE alone
         wall = f"{r['wall_s']:.0f}" if r.get("wall_s") is not None else "—"

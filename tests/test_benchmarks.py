@@ -543,6 +543,8 @@ def test_rlfd_transfer_shifts_the_task_defaults_and_refuses_bad_arguments_before
     for fields, message in [
         ({"table": "robustness", "policies": (f"a={tmp_path}",)}, f"a={tmp_path}: not a run directory"),
         ({"table": "all", "source": str(tmp_path / "none")}, "none: not a run directory"),
+        ({"table": "all", "rows": ("linear_wobble",)}, "--rows linear_wobble: valid:"),
+        ({"table": "all", "variants": ("medium",)}, "--variants medium: valid:"),
     ]:
         with pytest.raises(SystemExit, match=message):
             rlfd_tables.main(rlfd_tables.Args(**fields, out=str(out)))
