@@ -20,11 +20,20 @@ within `yaw_tolerance`, and resting on the table (its lowest point within `conta
 
 `reset(rng)` draws the start in a box (for learners that need fresh episodes); `start(index)` gives the
 two deterministic starts the cost learning uses: 0 is the demonstration's, 1 an unseen one.
+
+The reward is the task's (`reward="task"`: the placement's indicator minus the mean keypoint distance) or
+a learned keypoint cost's (`reward="learned_cost"`): minus the cost's own term for the step, Σ_{k,x}
+W_{t,k,x} (z_{t,k,x} − z_goal,k,x)², with W [T, K, 3] the weights of a cost `python train.py irl` learnt
+(rlfd/irl/costs.py: every cost there is Σ W ⊙ (ẑ − z_goal)²), read from its results.json (`cost_from`) or
+given (`cost_weights`). Summed over an episode it is minus C_ψ of the episode's keypoints. Success stays the
+placement either way.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import json
+import pathlib
 from typing import ClassVar
 
 import jax
@@ -35,6 +44,7 @@ import numpy as np
 from envs.base import (
     ASSETS,
     GRAVITY,
+    choice,
     MjxEnv,
     State,
     TaskConfig,
@@ -74,9 +84,23 @@ class PlacingConfig(TaskConfig):
     yaw_tolerance: float = 0.1  # rad
     contact_tolerance: float = 0.004  # m: the capsule's lowest point above the table, at most
     distance_weight: float = 1.0  # the dense term's weight: -weight x mean keypoint distance to the goal (m)
+    # "task": the terms above; "learned_cost": minus a learned keypoint cost's term for the step (`cost_weights_of`).
+    reward: str = "task"
+    cost_from: str = ""  # reward=learned_cost: a `train.py irl` run's results.json (or its directory) ...
+    cost_seed: int = 0  # ... and which of its seeds' costs
+    cost_weights: tuple | None = None  # or the weights W [T][K][3] themselves, nested tuples (cost_from empty)
 
     def validate(self) -> None:
         super().validate()
+        choice(self, "reward", REWARDS)
+        require(self, "cost_seed", self.cost_seed >= 0, "must be >= 0")
+        if self.reward == "learned_cost":
+            given = bool(self.cost_from) + (self.cost_weights is not None)
+            require(self, "cost_from", given == 1, "reward=learned_cost takes one of cost_from and cost_weights")
+            cost_weights_of(self)  # raises naming a missing file or weights of the wrong shape
+        else:
+            require(self, "cost_from", not self.cost_from, "is read only with reward=learned_cost")
+            require(self, "cost_weights", self.cost_weights is None, "are read only with reward=learned_cost")
         positive(self, "horizon", "n_substeps", "max_speed", "max_yaw_rate", "kv", "start_range")
         positive(self, "place_tolerance", "yaw_tolerance", "contact_tolerance")
         require(self, "distance_weight", self.distance_weight >= 0, "must be >= 0")
@@ -98,8 +122,61 @@ class PlacingConfig(TaskConfig):
         return 0.01  # envs/assets/placing.xml's timestep
 
 
+REWARDS = ("task", "learned_cost")
+
+
 def default_config() -> PlacingConfig:
     return PlacingConfig()
+
+
+def _irl_results(path: str) -> pathlib.Path:
+    """The results.json `path` names (the file, or a run directory holding it)."""
+    p = pathlib.Path(path)
+    return p / "results.json" if p.is_dir() else p
+
+
+def cost_weights_of(config: PlacingConfig) -> np.ndarray:
+    """The learned cost's weights W [T, K, 3] (T = config.horizon, K = 3) for reward=learned_cost: those
+    given (`cost_weights`), or seed `cost_seed`'s of the `train.py irl` run `cost_from` (its results.json's
+    "weights" [seeds, T, K, 3], the cost's W_ψ = rlfd.irl.costs.weights_of).
+
+    Raises:
+      ValueError: naming the bad field: a missing or unreadable file, one without weights, a seed it does
+        not hold, or weights that are not [horizon, 3, 3] of finite numbers >= 0.
+    """
+    shape = (config.horizon, len(KEYPOINTS), 3)
+    if config.cost_weights is not None:
+        name, source = "cost_weights", "given"
+        try:
+            weights = np.asarray(config.cost_weights, np.float64)
+        except (TypeError, ValueError):
+            weights = np.zeros(0)
+    else:
+        name, path = "cost_from", _irl_results(config.cost_from)
+        try:
+            record = json.loads(path.read_text())
+        except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
+            raise ValueError(
+                f"cost_from {config.cost_from!r}: not a readable JSON file ({type(e).__name__}); give a "
+                f"`train.py irl` run's results.json or its directory"
+            ) from None
+        stacked = record.get("weights") if isinstance(record, dict) else None
+        if stacked is None:
+            raise ValueError(
+                f"cost_from {config.cost_from!r}: {path} holds no cost weights; give a `train.py irl` run's results.json"
+            )
+        stacked = np.asarray(stacked, np.float64)
+        if not 0 <= config.cost_seed < len(stacked):
+            raise ValueError(f"cost_seed {config.cost_seed}: {path} holds the costs of seeds 0 to {len(stacked) - 1}")
+        weights, source = stacked[config.cost_seed], f"in {path}"
+    if weights.shape != shape:
+        raise ValueError(
+            f"{name}: the weights {source} have shape {weights.shape}; this task needs [horizon, keypoints, 3] = "
+            f"{shape} (horizon={config.horizon})"
+        )
+    if not (np.isfinite(weights).all() and (weights >= 0).all()):
+        raise ValueError(f"{name}: the weights {source} must be finite numbers >= 0")
+    return weights
 
 
 def _rotation_z(yaw: jax.Array) -> jax.Array:
@@ -135,6 +212,9 @@ class Placing(MjxEnv):
         self._inertia = jnp.asarray(np.diag(dense))
         self._weight = float(m.body_subtreemass[m.body("hand").id] * GRAVITY)
         self._keypoints = jnp.asarray(KEYPOINTS, jnp.float32)
+        self._cost_weights = (
+            jnp.asarray(cost_weights_of(c), jnp.float32) if c.reward == "learned_cost" else None
+        )
 
     @property
     def action_size(self) -> int:
@@ -200,7 +280,7 @@ class Placing(MjxEnv):
         data = data.replace(mocap_quat=quat[None].astype(data.mocap_quat.dtype))
         # Poses only: the first step computes the contacts and forces itself.
         data = mjx.kinematics(self.mjx_model, data)
-        return self._evaluate(data, {"rng": rng}, jnp.zeros((), bool), jnp.zeros(()))
+        return self._evaluate(data, {"rng": rng, "step": jnp.zeros((), jnp.int32)}, jnp.zeros((), bool), jnp.zeros(()))
 
     def start(self, index: int) -> State:
         """Deterministic start `index`: 0 the demonstration's (config.demo_start), 1 an unseen one
@@ -234,7 +314,7 @@ class Placing(MjxEnv):
         data = jax.lax.fori_loop(0, c.n_substeps, substep, state.data)
         fault = physics_fault(data)
         data = jax.tree.map(lambda old, new: jnp.where(fault, old, new), state.data, data)
-        return self._evaluate(data, state.info, fault, None)
+        return self._evaluate(data, {**state.info, "step": state.info["step"] + 1}, fault, None)
 
     def _physics_step(self, d):
         """One mjx.step, through MJX's constraint solver only where a constraint row is active.
@@ -279,17 +359,32 @@ class Placing(MjxEnv):
         resting = qpos[2] - RADIUS < c.contact_tolerance
         return (near & turned & resting).astype(jnp.float32)
 
-    def reward_terms(self, keypoints: jax.Array, placed: jax.Array) -> dict[str, jax.Array]:
-        """Named reward terms; the reward is their sum: the placement's indicator and minus
-        `distance_weight` times the keypoints' mean distance to the goal keypoints (m)."""
-        distance = jnp.linalg.norm(keypoints - self.goal_keypoints(), axis=-1).mean()
+    def reward_terms(self, keypoints: jax.Array, placed: jax.Array, step: jax.Array) -> dict[str, jax.Array]:
+        """Named reward terms; the reward is their sum.
+
+        Args:
+          keypoints: the keypoints [K, 3] of the state the step reached.
+          placed: its placement indicator.
+          step: the control steps taken to reach it (1 after the first).
+
+        Returns:
+          reward="task": the placement's indicator and minus `distance_weight` times the keypoints' mean
+          distance to the goal keypoints (m). reward="learned_cost": {"learned_cost": −Σ_{k,x} W_{t,k,x}
+          (z_{k,x} − z_goal,k,x)²}, t = step − 1 (the cost's index of the state reached by the t-th action,
+          rlfd.irl.bilevel's rollouts), held at T − 1 beyond the horizon.
+        """
+        goal = self.goal_keypoints()
+        if self._cost_weights is not None:
+            t = jnp.clip(step - 1, 0, self._cost_weights.shape[0] - 1)
+            return {"learned_cost": -jnp.sum(self._cost_weights[t] * jnp.square(keypoints - goal))}
+        distance = jnp.linalg.norm(keypoints - goal, axis=-1).mean()
         return {"placed": placed, "keypoint_distance": -self.config.distance_weight * distance}
 
     def _evaluate(self, data, info: dict, fault: jax.Array, reward: jax.Array | None) -> State:
         qpos = data.qpos
         keypoints = self.keypoints_of(qpos)
         placed = self.placed(qpos)
-        terms = self.reward_terms(keypoints, placed)
+        terms = self.reward_terms(keypoints, placed, info["step"])
         goal = self.goal_pose()
         info = {**info, "pose": qpos, "keypoints": keypoints}
         obs = jnp.concatenate(

@@ -175,6 +175,9 @@ def run(config: IrlConfig) -> dict:
         # the start state: then the distances above mean nothing.
         "parameters_finite": finite,
         "parameters": _parameters(learned),
+        # W_ψ [seeds, T, K, 3] (costs.weights_of): what a learned-cost reward reads (envs/placing.py's
+        # reward=learned_cost cost_from=...), the same for every cost representation.
+        "weights": np.asarray(weights).tolist(),
         "weights_mean_per_step": np.asarray(weights).mean((-1, -2)).tolist(),  # [seeds, T]
         "outer_loss": None if losses is None else {"first": losses[:, 0].tolist(), "last": losses[:, -1].tolist()},
         "keypoint_model": model_info,
