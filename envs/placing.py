@@ -44,10 +44,10 @@ import numpy as np
 from envs.base import (
     ASSETS,
     GRAVITY,
-    choice,
     MjxEnv,
     State,
     TaskConfig,
+    choice,
     finished_state,
     load_model,
     mjx,
@@ -92,15 +92,6 @@ class PlacingConfig(TaskConfig):
 
     def validate(self) -> None:
         super().validate()
-        choice(self, "reward", REWARDS)
-        require(self, "cost_seed", self.cost_seed >= 0, "must be >= 0")
-        if self.reward == "learned_cost":
-            given = bool(self.cost_from) + (self.cost_weights is not None)
-            require(self, "cost_from", given == 1, "reward=learned_cost takes one of cost_from and cost_weights")
-            cost_weights_of(self)  # raises naming a missing file or weights of the wrong shape
-        else:
-            require(self, "cost_from", not self.cost_from, "is read only with reward=learned_cost")
-            require(self, "cost_weights", self.cost_weights is None, "are read only with reward=learned_cost")
         positive(self, "horizon", "n_substeps", "max_speed", "max_yaw_rate", "kv", "start_range")
         positive(self, "place_tolerance", "yaw_tolerance", "contact_tolerance")
         require(self, "distance_weight", self.distance_weight >= 0, "must be >= 0")
@@ -116,6 +107,19 @@ class PlacingConfig(TaskConfig):
             self.kv * self.dt_physics < 1.0,
             f"kv x timestep ({self.dt_physics} s) must be < 1 for a stable explicit velocity loop",
         )
+        choice(self, "reward", REWARDS)
+        require(self, "cost_seed", self.cost_seed >= 0, "must be >= 0")
+        if self.reward == "learned_cost":
+            given = bool(self.cost_from) + (self.cost_weights is not None)
+            require(self, "cost_from", given == 1, "reward=learned_cost takes one of cost_from and cost_weights")
+            if self.cost_weights is not None and not _hashable(self.cost_weights):
+                kind = type(self.cost_weights).__name__
+                raise ValueError(f"cost_weights: a {kind}; must be nested tuples [horizon][3][3] (a config hashes)")
+            cost_weights_of(self)  # raises naming a missing file or weights of the wrong shape
+        else:
+            require(self, "cost_from", not self.cost_from, "is read only with reward=learned_cost")
+            if self.cost_weights is not None:  # not shown: 9 x horizon numbers
+                raise ValueError(f"cost_weights: given with reward {self.reward!r}; read only with reward=learned_cost")
 
     @property
     def dt_physics(self) -> float:
@@ -123,6 +127,15 @@ class PlacingConfig(TaskConfig):
 
 
 REWARDS = ("task", "learned_cost")
+
+
+def _hashable(value) -> bool:
+    """Whether `value` is a tuple that hashes (nested tuples, not lists): a frozen config must."""
+    try:
+        hash(value)
+    except TypeError:
+        return False
+    return isinstance(value, tuple)
 
 
 def default_config() -> PlacingConfig:
@@ -163,7 +176,8 @@ def cost_weights_of(config: PlacingConfig) -> np.ndarray:
         stacked = record.get("weights") if isinstance(record, dict) else None
         if stacked is None:
             raise ValueError(
-                f"cost_from {config.cost_from!r}: {path} holds no cost weights; give a `train.py irl` run's results.json"
+                f"cost_from {config.cost_from!r}: {path} holds no cost weights; "
+                "give a `train.py irl` run's results.json"
             )
         stacked = np.asarray(stacked, np.float64)
         if not 0 <= config.cost_seed < len(stacked):
@@ -212,9 +226,7 @@ class Placing(MjxEnv):
         self._inertia = jnp.asarray(np.diag(dense))
         self._weight = float(m.body_subtreemass[m.body("hand").id] * GRAVITY)
         self._keypoints = jnp.asarray(KEYPOINTS, jnp.float32)
-        self._cost_weights = (
-            jnp.asarray(cost_weights_of(c), jnp.float32) if c.reward == "learned_cost" else None
-        )
+        self._cost_weights = jnp.asarray(cost_weights_of(c), jnp.float32) if c.reward == "learned_cost" else None
 
     @property
     def action_size(self) -> int:

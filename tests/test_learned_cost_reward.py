@@ -42,7 +42,13 @@ def episodes():
         def body(s, k):
             action = jnp.where(random, jax.random.uniform(k, (4,), minval=-1, maxval=1), expert.act({}, s)[1])
             n = e.step(s, action)
-            return n, (n.reward, e.keypoints(n), n.metrics["success"], n.metrics["reward_learned_cost"], e.placed(n.data.qpos))
+            return n, (
+                n.reward,
+                e.keypoints(n),
+                n.metrics["success"],
+                n.metrics["reward_learned_cost"],
+                e.placed(n.data.qpos),
+            )
 
         return jax.lax.scan(body, s, jax.random.split(key, HORIZON))[1]
 
@@ -99,9 +105,11 @@ def test_a_bad_cost_source_or_shape_is_named(tmp_path):
         envs.make("placing", horizon=HORIZON, reward="learned_cost", cost_weights=_nested(np.ones((HORIZON, 2, 3))))
     with pytest.raises(ValueError, match=r"finite numbers >= 0"):
         envs.make("placing", horizon=HORIZON, reward="learned_cost", cost_weights=_nested(-np.ones((HORIZON, 3, 3))))
+    with pytest.raises(ValueError, match=r"cost_weights: a list; must be nested tuples"):
+        envs.make("placing", horizon=HORIZON, reward="learned_cost", cost_weights=np.ones((HORIZON, 3, 3)).tolist())
     with pytest.raises(ValueError, match=r"reward 'cost': must be one of 'task', 'learned_cost'"):
         envs.make("placing", reward="cost")
-    with pytest.raises(ValueError, match=r"cost_weights .* read only with reward=learned_cost"):
+    with pytest.raises(ValueError, match=r"cost_weights: given with reward 'task'; read only with reward=learned_cost"):
         envs.make("placing", horizon=HORIZON, cost_weights=good)
     with pytest.raises(ValueError, match=r"takes one of cost_from and cost_weights"):
         envs.make("placing", reward="learned_cost")
