@@ -251,8 +251,9 @@ def test_the_keypoint_model_predicts_held_out_transitions():
 def test_train_py_irl_learns_a_cost_reproduces_and_writes_its_outputs(tmp_path, capsys):
     """`train.py irl` end to end, tiny: an RBF cost learnt through the commanded-motion model (2 seeds,
     5 outer steps, 10-step episodes), reproduced from both starts and executed in MJX; results.json holds
-    each start's final distances per seed with their mean and std, the cost's parameters per seed and an
-    outer loss that fell; the plot and the video are written."""
+    each start's final distances per seed with their mean and std, the cost's parameters and weights per
+    seed (which placing's learned-cost reward reads) and an outer loss that fell; the plot and the video are
+    written."""
     import imageio.v3 as iio
 
     from rlfd import cli
@@ -271,6 +272,11 @@ def test_train_py_irl_learns_a_cost_reproduces_and_writes_its_outputs(tmp_path, 
         assert r["results"][start]["final_distance_cm_mean"] == pytest.approx(np.mean(final))
         assert r["results"][start]["final_distance_cm_std"] == pytest.approx(np.std(final))
     assert r["parameters_finite"] and np.shape(r["parameters"]["log_weights"]) == (2, 5, 3, 3)
+    # Its weights W_ψ per seed are what placing's learned-cost reward reads (cost_from: the run directory).
+    assert np.shape(r["weights"]) == (2, 10, 3, 3)
+    learned = envs.make("placing", horizon=10, reward="learned_cost", cost_from=str(out), cost_seed=1)
+    rbf = costs.RBFCost(jnp.asarray(r["parameters"]["log_weights"][1]))
+    np.testing.assert_allclose(np.asarray(learned._cost_weights), np.asarray(costs.weights_of(rbf, 10, 3)), rtol=1e-5)
     assert np.all(np.asarray(r["outer_loss"]["last"]) < np.asarray(r["outer_loss"]["first"]))
     assert (out / "trajectories.png").stat().st_size > 1000
     hold = round(0.5 / 0.04)

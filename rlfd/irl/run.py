@@ -128,7 +128,12 @@ def run(config: IrlConfig) -> dict:
     else:  # the default cost: nothing to learn
         learned = jax.tree.map(lambda v: jnp.broadcast_to(v, (config.seeds, *jnp.shape(v))), initial)
         losses = None
-    weights = jax.vmap(lambda c: costs.weights_of(c, horizon, num_keypoints))(learned)
+    if jax.tree.leaves(learned):
+        weights = jax.vmap(lambda c: costs.weights_of(c, horizon, num_keypoints))(learned)
+    else:  # no parameters to map over: every seed's weights are the cost's one W
+        weights = jnp.broadcast_to(
+            costs.weights_of(learned, horizon, num_keypoints), (config.seeds, horizon, num_keypoints, 3)
+        )
     jax.block_until_ready(weights)
     timings["learning_s"] = time.perf_counter() - t0
 
