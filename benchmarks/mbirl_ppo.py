@@ -11,6 +11,8 @@ the unseen start.
    `reward=learned_cost cost_from=<the learned cost's results.json>` (minus the cost's term for the
    step), the same with the default cost's, and the task's own reward (the placement's indicator minus
    the mean keypoint distance). Its evaluations start from random resets, as its training episodes do.
+   A control, by name only (`--rewards default_cost_scaled`): the default cost with PPO's
+   `reward_scaling` the learned cost's mean weight (the same scale, uniform weights).
 3. Every seed's final policy (its last checkpoint), run deterministically from `env.start(1)` (the unseen
    start, which no training episode starts from exactly), from `env.start(0)` (the demonstration's) and
    from `--eval-resets` random resets: the success (the capsule placed at the last step) and the final
@@ -41,12 +43,16 @@ from rlfd.training import Trainer, over_seeds, resumed_config
 from rlfd.training import train as train_ppo
 
 REWARDS = ("learned_cost", "default_cost", "task")
+# Asked for by name only: the default cost with PPO's reward scaled by the learned cost's mean weight, which
+# separates what the learned weights' scale does from what their shape over steps and keypoints does.
+CONTROLS = ("default_cost_scaled",)
 
 
 @dataclasses.dataclass(frozen=True)
 class Args:
     out: str = "runs/mbirl_ppo"
     irl_run: str = ""  # a train.py irl run (directory or results.json) for the learned row; "": learn one
+    irl_default_run: str = ""  # the same for the default cost's rows ("": run train.py irl --cost default)
     irl_cost: str = "time_dependent"
     irl_model: str = "commanded"
     irl_seeds: int = 3
@@ -169,9 +175,9 @@ def write_table(out: Path, record: dict) -> None:
 
 
 def main(args: Args) -> dict:
-    unknown = set(args.rewards) - set(REWARDS)
+    unknown = set(args.rewards) - set(REWARDS + CONTROLS)
     if unknown:
-        raise SystemExit(f"--rewards {sorted(unknown)}: valid are {', '.join(REWARDS)}")
+        raise SystemExit(f"--rewards {sorted(unknown)}: valid are {', '.join(REWARDS + CONTROLS)}")
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     t_start = time.perf_counter()
@@ -180,20 +186,31 @@ def main(args: Args) -> dict:
 
     # 1. The costs.
     sources = {}
-    if "learned_cost" in args.rewards:
+    needs = {
+        "learned_cost": {"learned_cost", "default_cost_scaled"} & set(args.rewards),
+        "default_cost": {"default_cost", "default_cost_scaled"} & set(args.rewards),
+    }
+    for name, cost, given in (
+        ("learned_cost", args.irl_cost, args.irl_run),
+        ("default_cost", "default", args.irl_default_run),
+    ):
+        if not needs[name]:
+            continue
         t0 = time.perf_counter()
-        if args.irl_run:
-            path = Path(args.irl_run)
+        if given:
+            path = Path(given)
             path = path / "results.json" if path.is_dir() else path
-            sources["learned_cost"] = path
-            record["irl"]["learned_cost"] = _irl_summary(json.loads(path.read_text()))
+            sources[name] = path
+            record["irl"][name] = _irl_summary(json.loads(path.read_text()))
         else:
-            sources["learned_cost"], record["irl"]["learned_cost"] = _irl(out, args.irl_cost, args)
-        timings["irl_learned_s"] = time.perf_counter() - t0
-    if "default_cost" in args.rewards:
-        t0 = time.perf_counter()
-        sources["default_cost"], record["irl"]["default_cost"] = _irl(out, "default", args)
-        timings["irl_default_s"] = time.perf_counter() - t0
+            sources[name], record["irl"][name] = _irl(out, cost, args)
+        timings[f"irl_{name}_s"] = time.perf_counter() - t0
+    sources["default_cost_scaled"] = sources.get("default_cost")
+    scale = 1.0
+    if "default_cost_scaled" in args.rewards:
+        learned = np.asarray(json.loads(sources["learned_cost"].read_text())["weights"])[args.cost_seed]
+        scale = float(learned.mean())
+        record["default_cost_scaled_reward_scaling"] = scale
 
     # 2. PPO on each reward.
     task_env = envs.make("placing")
@@ -212,6 +229,7 @@ def main(args: Args) -> dict:
             num_timesteps=args.num_timesteps,
             num_evals=args.num_evals,
             eval_episodes=args.eval_episodes,
+            reward_scaling=scale if name == "default_cost_scaled" else 0.0,  # 0: the task's own (1)
             compile_cache=False,
             out=str(out / f"ppo_{name}"),
         )

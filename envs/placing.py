@@ -114,7 +114,7 @@ class PlacingConfig(TaskConfig):
             require(self, "cost_from", given == 1, "reward=learned_cost takes one of cost_from and cost_weights")
             if self.cost_weights is not None and not _hashable(self.cost_weights):
                 kind = type(self.cost_weights).__name__
-                raise ValueError(f"cost_weights: a {kind}; must be nested tuples [horizon][3][3] (a config hashes)")
+                raise ValueError(f"cost_weights: a {kind}; must be nested tuples [horizon][3][3] (a config must hash)")
             cost_weights_of(self)  # raises naming a missing file or weights of the wrong shape
         else:
             require(self, "cost_from", not self.cost_from, "is read only with reward=learned_cost")
