@@ -1,7 +1,7 @@
 """Reuse of a learned cost: PPO trained on placing with MBIRL's learned cost as its reward, evaluated from
 the unseen start.
 
-    python -u benchmarks/mbirl_ppo.py --out runs/mbirl_ppo      # 2-core CPU, about 10 minutes
+    python -u benchmarks/mbirl_ppo.py --out runs/mbirl_ppo      # 2-core CPU: 13 minutes at load average 7
 
 1. The cost: `train.py irl`'s learning (rlfd/irl/run.py) of the time-dependent cost through the
    commanded-motion model from the placing expert's demonstration (`env.start(0)`), and of the default
