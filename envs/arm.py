@@ -1,0 +1,139 @@
+"""Operational-space impedance control of a torque-controlled arm in MJX: the law, the physics step that
+applies it, and inverse kinematics. Pure JAX on one `mjx.Data` (vmap for a batch).
+
+The law (docs/methods.md §8), with the part's frame as the end effector, J its 6 x nv Jacobian (linear
+rows first, world frame), M the joint-space inertia, Λ = (J M⁻¹ Jᵀ)⁻¹ the task-space inertia:
+
+    e  = [p_t − p ; Log(R_t Rᵀ)]                   pose error, world frame
+    F  = K e − D J q̇,   D_ii = 2 ζ √(K_ii Λ_ii)     spring (its force clipped) and damping
+    τ  = Jᵀ F + N (k_n (q₀ − q) − d_n q̇) + b(q, q̇)  N = I − Jᵀ (M⁻¹ Jᵀ Λ)ᵀ, b = qfrc_bias
+    τ  ← clip(τ, −τ_max, τ_max)
+
+The spring is Jᵀ K e, not Λ-shaped: the stiffness a contact feels is K itself, whatever the posture (as
+on a torque-controlled arm's Cartesian impedance), and Λ enters only the damping, which keeps each task
+axis near critical damping. N is the dynamically consistent null-space projector: the posture term
+cannot push the end effector. b is MuJoCo's bias force (gravity, Coriolis, centrifugal) of the model
+itself, so the compensation is exact in simulation.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import jaxlie
+
+from envs.base import mjx
+
+
+@dataclasses.dataclass(frozen=True)
+class OperationalSpaceGains:
+    """The law's gains (docs/methods.md §8); all are plain floats, so a config can hold them."""
+
+    stiffness_pos: float = 400.0  # N/m, K's translational diagonal
+    stiffness_rot: float = 2.0  # N m/rad, K's rotational diagonal
+    damping_ratio: float = 1.0  # ζ on each task axis, against Λ's diagonal
+    max_force: float = 30.0  # N, clip of the spring force's norm
+    null_stiffness: float = 10.0  # N m/rad, k_n: posture spring in the null space
+    null_damping: float = 2.0  # N m s/rad, d_n
+    regularisation: float = 1e-4  # added to J M⁻¹ Jᵀ before inverting it: bounded Λ near a singularity
+
+
+def part_pose(data: mjx.Data, body: int) -> tuple[jax.Array, jaxlie.SO3]:
+    """World position and rotation of `body`'s frame (data after kinematics)."""
+    return data.xpos[body], jaxlie.SO3(data.xquat[body])
+
+
+def part_jacobian(model: mjx.Model, data: mjx.Data, body: int) -> jax.Array:
+    """The 6 x nv Jacobian of `body`'s frame origin: linear velocity rows, then angular, world frame
+    (data after fwd_position: it needs cdof and subtree_com)."""
+    jacp, jacr = mjx.jac(model, data, data.xpos[body], body)
+    return jnp.concatenate([jacp.T, jacr.T], axis=0)
+
+
+def pose_error(data: mjx.Data, body: int, target_pos: jax.Array, target_rot: jaxlie.SO3) -> jax.Array:
+    """e = [p_t − p, Log(R_t Rᵀ)] (6,), world frame: the same error the floating insertion's spring uses."""
+    pos, rot = part_pose(data, body)
+    return jnp.concatenate([target_pos - pos, (target_rot @ rot.inverse()).log()])
+
+
+def operational_space_torque(
+    model: mjx.Model,
+    data: mjx.Data,
+    body: int,
+    target_pos: jax.Array,
+    target_rot: jaxlie.SO3,
+    posture: jax.Array,
+    torque_limit: jax.Array,
+    gains: OperationalSpaceGains,
+    stiffness: float | jax.Array = 1.0,
+) -> tuple[jax.Array, jax.Array]:
+    """The joint torques of the law above, clipped to the limits.
+
+    Args:
+      model, data: the arm; data after fwd_position and fwd_velocity (kinematics, cdof, qM, qfrc_bias).
+      body: the end effector's body id (the held part).
+      target_pos, target_rot: the target pose, world frame.
+      posture: q₀ (nv,), the null-space term's joint configuration.
+      torque_limit: τ_max (nv,), N m.
+      gains: K, ζ, the force clip and the null-space gains.
+      stiffness: scales K (a domain draw; 1 is nominal).
+
+    Returns:
+      (τ (nv,) clipped to ±torque_limit, the commanded task-space wrench F (6,), bias forces left out).
+    """
+    g = gains
+    jac = part_jacobian(model, data, body)
+    k = stiffness * jnp.array([g.stiffness_pos] * 3 + [g.stiffness_rot] * 3)
+    spring = k * pose_error(data, body, target_pos, target_rot)
+    norm = jnp.linalg.norm(spring[:3])
+    spring = spring.at[:3].multiply(jnp.minimum(1.0, g.max_force / jnp.maximum(norm, 1e-9)))
+
+    mass = mjx.full_m(model, data)
+    m_inv_jt = jnp.linalg.solve(mass, jac.T)  # M⁻¹ Jᵀ, nv x 6
+    lam = jnp.linalg.inv(jac @ m_inv_jt + g.regularisation * jnp.eye(6))  # Λ, 6 x 6
+    damping = 2 * g.damping_ratio * jnp.sqrt(k * jnp.diagonal(lam))
+    wrench = spring - damping * (jac @ data.qvel)
+
+    posture_torque = g.null_stiffness * (posture - data.qpos) - g.null_damping * data.qvel
+    null = jnp.eye(jac.shape[1]) - jac.T @ (m_inv_jt @ lam).T  # N = I − Jᵀ J̄ᵀ
+    torque = jac.T @ wrench + null @ posture_torque + data.qfrc_bias
+    return jnp.clip(torque, -torque_limit, torque_limit), wrench
+
+
+def controlled_step(model: mjx.Model, data: mjx.Data, control) -> tuple[mjx.Data, object]:
+    """One physics step (mjx.step's stages, no sensors) with the torques computed from this step's own
+    kinematics: `control(data) -> (ctrl, aux)` runs after fwd_position and fwd_velocity, so the law sees
+    the state it acts on (no one-step delay). Returns (the stepped data, aux)."""
+    data = mjx.fwd_velocity(model, mjx.fwd_position(model, data))
+    ctrl, aux = control(data)
+    data = mjx.fwd_acceleration(model, mjx.fwd_actuation(model, data.replace(ctrl=ctrl)))
+    data = mjx.solve(model, data)
+    return mjx.implicit(model, data), aux
+
+
+def inverse_kinematics(
+    model: mjx.Model,
+    data: mjx.Data,
+    body: int,
+    target_pos: jax.Array,
+    target_rot: jaxlie.SO3,
+    q_init: jax.Array,
+    q_low: jax.Array,
+    q_high: jax.Array,
+    iterations: int = 20,
+    damping: float = 1e-3,
+) -> jax.Array:
+    """Joint angles that put `body`'s frame at the target pose: damped least squares from `q_init`, each
+    iterate clipped to [q_low, q_high]; a fixed number of iterations (jittable, vmappable). The solution
+    is the one nearest q_init that the iteration finds; check its residual where that matters."""
+
+    def body_fn(_, q):
+        d = mjx.com_pos(model, mjx.kinematics(model, data.replace(qpos=q)))
+        jac = part_jacobian(model, d, body)
+        err = pose_error(d, body, target_pos, target_rot)
+        dq = jac.T @ jnp.linalg.solve(jac @ jac.T + damping * jnp.eye(6), err)
+        return jnp.clip(q + dq, q_low, q_high)
+
+    return jax.lax.fori_loop(0, iterations, body_fn, q_init)

@@ -1,0 +1,155 @@
+<!-- Square peg-in-hole on a 7-DoF arm: the peg of peg_insertion.xml, held
+     rigidly by the hand of a Franka Emika Panda model, is driven by an
+     operational-space impedance controller through the arm's joint motors
+     (envs/arm.py). The hole is the same mocap body, at the world origin; the
+     arm's base stands on the table 0.5 m behind it.
+
+     Sources of the numbers:
+     - Kinematics: the modified (Craig) Denavit-Hartenberg table of the Franka
+       Control Interface documentation, "robot and interface specifications":
+         joint  a (m)     d (m)   alpha (rad)
+           1    0         0.333    0
+           2    0         0       -pi/2
+           3    0         0.316    pi/2
+           4    0.0825    0        pi/2
+           5   -0.0825    0.384   -pi/2
+           6    0         0        pi/2
+           7    0.088     0        pi/2
+        flange  0         0.107    0
+       Frame i follows frame i-1 by RotX(alpha) TransX(a) TransZ(d) RotZ(q_i),
+       so body i sits at pos = (a, -d sin(alpha), d cos(alpha)) with
+       quat = (cos(alpha/2), sin(alpha/2), 0, 0), its hinge about its own z.
+       The hand is mounted on the flange turned -pi/4 about z, its fingertip
+       centre (TCP) 0.1034 m along the flange's z (same specifications).
+     - Joint ranges (rad) and torque limits (N m): the same specifications.
+     - Link masses (kg): approximate values (4.97, 0.65, 3.23, 3.59, 1.23,
+       1.67, 0.74; hand 0.73). Each link's mass sits on one capsule spanning
+       the link, and MuJoCo derives the inertia from it: the inertias are
+       those of solid capsules, not identified ones. The controller uses this
+       model's own bias forces, so its gravity compensation is exact here.
+     - Joint damping and armature: modest values of this model's own, for
+       stability at the 2.5 ms step; they are not Franka's.
+
+     Collision: only the peg collides, with the hole's walls and bottom
+     (five explicit pairs, as in peg_insertion.xml); every arm geom has
+     contype = conaffinity = 0. -->
+<mujoco model="peg_insertion_arm">
+  <compiler angle="radian" inertiafromgeom="true"/>
+  <option timestep="0.0025" iterations="2" ls_iterations="4" cone="pyramidal"
+          solver="Newton" integrator="implicitfast">
+    <flag eulerdamp="disable" warmstart="disable"/>
+  </option>
+
+  <default>
+    <geom contype="0" conaffinity="0" condim="3" friction="0.4 0.005 0.0001"
+          solref="0.005 1" solimp="0.95 0.99 0.0005"/>
+    <default class="panda">
+      <joint type="hinge" axis="0 0 1" limited="true" damping="1.0" armature="0.1"/>
+      <geom type="capsule" size="0.05" material="arm"/>
+      <default class="wrist">
+        <joint damping="0.2" armature="0.05"/>
+        <geom size="0.04"/>
+      </default>
+    </default>
+  </default>
+
+  <visual>
+    <global offwidth="640" offheight="480"/>
+  </visual>
+
+  <asset>
+    <texture name="grid" type="2d" builtin="checker" rgb1="0.2 0.3 0.4" rgb2="0.3 0.4 0.5" width="256" height="256"/>
+    <material name="grid" texture="grid" texrepeat="8 8"/>
+    <material name="plate" rgba="0.55 0.55 0.6 1"/>
+    <material name="peg" rgba="0.85 0.45 0.1 1"/>
+    <material name="arm" rgba="0.92 0.92 0.95 1"/>
+    <material name="dark" rgba="0.2 0.2 0.22 1"/>
+  </asset>
+
+  <worldbody>
+    <light pos="0 -0.6 1.2" dir="0 0.4 -1"/>
+    <!-- Visual table only: it collides with nothing. -->
+    <geom name="floor" type="plane" size="1 1 0.01" pos="-0.3 0 -0.0255" material="grid"/>
+    <!-- Hole: as peg_insertion.xml, 21 mm square, 25 mm deep, rim at z = 0. -->
+    <body name="hole" mocap="true" pos="0 0 0">
+      <geom name="wall_px" type="box" size="0.01475 0.04 0.0125" pos="0.02525 0 -0.0125" material="plate"/>
+      <geom name="wall_nx" type="box" size="0.01475 0.04 0.0125" pos="-0.02525 0 -0.0125" material="plate"/>
+      <geom name="wall_py" type="box" size="0.0105 0.01475 0.0125" pos="0 0.02525 -0.0125" material="plate"/>
+      <geom name="wall_ny" type="box" size="0.0105 0.01475 0.0125" pos="0 -0.02525 -0.0125" material="plate"/>
+      <geom name="bottom" type="plane" size="0.04 0.04 0.01" pos="0 0 -0.025" material="plate"/>
+    </body>
+
+    <!-- The arm's base (link 0) on the table, 0.5 m behind the hole. -->
+    <body name="link0" pos="-0.5 0 -0.0255" childclass="panda">
+      <geom name="link0" fromto="-0.04 0 0.03 0 0 0.2" size="0.07" mass="1.0"/>
+      <!-- DH row 1: a 0, d 0.333, alpha 0. q1 in +-2.8973 rad, 87 N m. -->
+      <body name="link1" pos="0 0 0.333">
+        <joint name="joint1" range="-2.8973 2.8973"/>
+        <geom name="link1" fromto="0 0 -0.2 0 0 0" mass="4.97"/>
+        <!-- DH row 2: a 0, d 0, alpha -pi/2. q2 in +-1.7628 rad, 87 N m. -->
+        <body name="link2" pos="0 0 0" quat="0.70710678 -0.70710678 0 0">
+          <joint name="joint2" range="-1.7628 1.7628"/>
+          <geom name="link2" fromto="0 0 0 0 -0.08 0" mass="0.65"/>
+          <!-- DH row 3: a 0, d 0.316, alpha pi/2. q3 in +-2.8973 rad, 87 N m. -->
+          <body name="link3" pos="0 -0.316 0" quat="0.70710678 0.70710678 0 0">
+            <joint name="joint3" range="-2.8973 2.8973"/>
+            <geom name="link3" fromto="0 0 -0.2 0.0825 0 0" mass="3.23"/>
+            <!-- DH row 4: a 0.0825, d 0, alpha pi/2. q4 in [-3.0718, -0.0698] rad, 87 N m. -->
+            <body name="link4" pos="0.0825 0 0" quat="0.70710678 0.70710678 0 0">
+              <joint name="joint4" range="-3.0718 -0.0698"/>
+              <geom name="link4" fromto="0 0 0 -0.0825 0.2 0" mass="3.59"/>
+              <!-- DH row 5: a -0.0825, d 0.384, alpha -pi/2. q5 in +-2.8973 rad, 12 N m. -->
+              <body name="link5" pos="-0.0825 0.384 0" quat="0.70710678 -0.70710678 0 0">
+                <joint name="joint5" class="wrist" range="-2.8973 2.8973"/>
+                <geom name="link5" class="wrist" fromto="0 0 -0.22 0 0.03 -0.05" mass="1.23"/>
+                <!-- DH row 6: a 0, d 0, alpha pi/2. q6 in [-0.0175, 3.7525] rad, 12 N m. -->
+                <body name="link6" pos="0 0 0" quat="0.70710678 0.70710678 0 0">
+                  <joint name="joint6" class="wrist" range="-0.0175 3.7525"/>
+                  <geom name="link6" class="wrist" fromto="0 0 0 0.088 0 0" mass="1.67"/>
+                  <!-- DH row 7: a 0.088, d 0, alpha pi/2. q7 in +-2.8973 rad, 12 N m. -->
+                  <body name="link7" pos="0.088 0 0" quat="0.70710678 0.70710678 0 0">
+                    <joint name="joint7" class="wrist" range="-2.8973 2.8973"/>
+                    <geom name="link7" class="wrist" fromto="0 0 0 0 0 0.08" mass="0.74"/>
+                    <!-- Flange: d 0.107 along link 7's z; the hand turned -pi/4 about it.
+                         A fixed hand: its fingers are closed on the peg, no finger joints. -->
+                    <body name="hand" pos="0 0 0.107" quat="0.92387953 0 0 -0.38268343">
+                      <geom name="hand" type="box" size="0.03 0.1 0.029" pos="0 0 0.029" mass="0.73" material="dark"/>
+                      <geom name="finger_l" type="box" size="0.01 0.006 0.026" pos="0 0.016 0.084" mass="0.0" material="dark"/>
+                      <geom name="finger_r" type="box" size="0.01 0.006 0.026" pos="0 -0.016 0.084" mass="0.0" material="dark"/>
+                      <!-- TCP: the fingertip centre, 0.1034 m from the flange. -->
+                      <site name="tcp" pos="0 0 0.1034" size="0.003"/>
+                      <!-- Peg: 20 x 20 x 60 mm, 0.1 kg, its top 25 mm between the fingers; its
+                           frame is turned pi about x, so z is up when the hand points down. -->
+                      <body name="peg" pos="0 0 0.12" quat="0 1 0 0">
+                        <geom name="peg" type="box" size="0.01 0.01 0.03" mass="0.1" material="peg"/>
+                      </body>
+                    </body>
+                  </body>
+                </body>
+              </body>
+            </body>
+          </body>
+        </body>
+      </body>
+    </body>
+  </worldbody>
+
+  <contact>
+    <pair geom1="peg" geom2="wall_px"/>
+    <pair geom1="peg" geom2="wall_nx"/>
+    <pair geom1="peg" geom2="wall_py"/>
+    <pair geom1="peg" geom2="wall_ny"/>
+    <pair geom1="peg" geom2="bottom"/>
+  </contact>
+
+  <!-- Joint torque motors, ctrlrange the torque limits (N m) of the specifications. -->
+  <actuator>
+    <motor name="joint1" joint="joint1" ctrlrange="-87 87" ctrllimited="true"/>
+    <motor name="joint2" joint="joint2" ctrlrange="-87 87" ctrllimited="true"/>
+    <motor name="joint3" joint="joint3" ctrlrange="-87 87" ctrllimited="true"/>
+    <motor name="joint4" joint="joint4" ctrlrange="-87 87" ctrllimited="true"/>
+    <motor name="joint5" joint="joint5" ctrlrange="-12 12" ctrllimited="true"/>
+    <motor name="joint6" joint="joint6" ctrlrange="-12 12" ctrllimited="true"/>
+    <motor name="joint7" joint="joint7" ctrlrange="-12 12" ctrllimited="true"/>
+  </actuator>
+</mujoco>
