@@ -23,6 +23,8 @@ import dataclasses
 import jax
 import jax.numpy as jnp
 import jaxlie
+import mujoco
+import numpy as np
 
 from envs.base import mjx
 
@@ -40,40 +42,64 @@ class OperationalSpaceGains:
     regularisation: float = 1e-4  # added to J M⁻¹ Jᵀ before inverting it: bounded Λ near a singularity
 
 
-def part_pose(data: mjx.Data, body: int) -> tuple[jax.Array, jaxlie.SO3]:
-    """World position and rotation of `body`'s frame (data after kinematics)."""
-    return data.xpos[body], jaxlie.SO3(data.xquat[body])
+@dataclasses.dataclass(frozen=True)
+class EndEffector:
+    """The controlled frame: a site, its body, and which dofs move it (fixed by the model's tree: the
+    Jacobian needs no tree pass to find them)."""
+
+    site: int
+    body: int
+    dofs: tuple[bool, ...]
+
+    @classmethod
+    def of(cls, model: mujoco.MjModel, site: str) -> EndEffector:
+        """The end effector at the named site of `model`."""
+        sid = model.site(site).id
+        body = int(model.site_bodyid[sid])
+        ancestors, b = set(), body
+        while b > 0:
+            ancestors.add(b)
+            b = int(model.body_parentid[b])
+        return cls(sid, body, tuple(bool(int(b) in ancestors) for b in model.dof_bodyid))
 
 
-def part_jacobian(model: mjx.Model, data: mjx.Data, body: int) -> jax.Array:
-    """The 6 x nv Jacobian of `body`'s frame origin: linear velocity rows, then angular, world frame
-    (data after fwd_position: it needs cdof and subtree_com)."""
-    jacp, jacr = mjx.jac(model, data, data.xpos[body], body)
+def part_pose(data: mjx.Data, ee: EndEffector) -> tuple[jax.Array, jaxlie.SO3]:
+    """World position and rotation of the end effector's frame (data after kinematics)."""
+    return data.site_xpos[ee.site], jaxlie.SO3.from_matrix(data.site_xmat[ee.site])
+
+
+def part_jacobian(model: mjx.Model, data: mjx.Data, ee: EndEffector) -> jax.Array:
+    """The 6 x nv Jacobian of the end effector's frame origin: linear velocity rows, then angular, world
+    frame (data after com_pos: it reads cdof and subtree_com). mjx.jac's formula, its dof mask static."""
+    offset = data.site_xpos[ee.site] - data.subtree_com[model.body_rootid[ee.body]]
+    mask = jnp.asarray(np.asarray(ee.dofs, np.float32))[:, None]
+    jacp = (data.cdof[:, 3:] + jnp.cross(data.cdof[:, :3], offset)) * mask
+    jacr = data.cdof[:, :3] * mask
     return jnp.concatenate([jacp.T, jacr.T], axis=0)
 
 
-def pose_error(data: mjx.Data, body: int, target_pos: jax.Array, target_rot: jaxlie.SO3) -> jax.Array:
+def pose_error(data: mjx.Data, ee: EndEffector, target_pos: jax.Array, target_rot: jaxlie.SO3) -> jax.Array:
     """e = [p_t − p, Log(R_t Rᵀ)] (6,), world frame: the same error the floating insertion's spring uses."""
-    pos, rot = part_pose(data, body)
+    pos, rot = part_pose(data, ee)
     return jnp.concatenate([target_pos - pos, (target_rot @ rot.inverse()).log()])
 
 
 def operational_space_torque(
     model: mjx.Model,
     data: mjx.Data,
-    body: int,
+    ee: EndEffector,
     target_pos: jax.Array,
     target_rot: jaxlie.SO3,
     posture: jax.Array,
     torque_limit: jax.Array,
     gains: OperationalSpaceGains,
     stiffness: float | jax.Array = 1.0,
-) -> tuple[jax.Array, jax.Array]:
+) -> tuple[jax.Array, jax.Array, jax.Array]:
     """The joint torques of the law above, clipped to the limits.
 
     Args:
       model, data: the arm; data after fwd_position and fwd_velocity (kinematics, cdof, qM, qfrc_bias).
-      body: the end effector's body id (the held part).
+      ee: the end effector (the held part's frame).
       target_pos, target_rot: the target pose, world frame.
       posture: q₀ (nv,), the null-space term's joint configuration.
       torque_limit: τ_max (nv,), N m.
@@ -81,12 +107,13 @@ def operational_space_torque(
       stiffness: scales K (a domain draw; 1 is nominal).
 
     Returns:
-      (τ (nv,) clipped to ±torque_limit, the commanded task-space wrench F (6,), bias forces left out).
+      (τ (nv,) clipped to ±torque_limit, the commanded task-space wrench F (6,) with the bias forces
+      left out, the Jacobian J (6 x nv) it used).
     """
     g = gains
-    jac = part_jacobian(model, data, body)
+    jac = part_jacobian(model, data, ee)
     k = stiffness * jnp.array([g.stiffness_pos] * 3 + [g.stiffness_rot] * 3)
-    spring = k * pose_error(data, body, target_pos, target_rot)
+    spring = k * pose_error(data, ee, target_pos, target_rot)
     norm = jnp.linalg.norm(spring[:3])
     spring = spring.at[:3].multiply(jnp.minimum(1.0, g.max_force / jnp.maximum(norm, 1e-9)))
 
@@ -99,7 +126,7 @@ def operational_space_torque(
     posture_torque = g.null_stiffness * (posture - data.qpos) - g.null_damping * data.qvel
     null = jnp.eye(jac.shape[1]) - jac.T @ (m_inv_jt @ lam).T  # N = I − Jᵀ J̄ᵀ
     torque = jac.T @ wrench + null @ posture_torque + data.qfrc_bias
-    return jnp.clip(torque, -torque_limit, torque_limit), wrench
+    return jnp.clip(torque, -torque_limit, torque_limit), wrench, jac
 
 
 def controlled_step(model: mjx.Model, data: mjx.Data, control) -> tuple[mjx.Data, object]:
@@ -116,7 +143,7 @@ def controlled_step(model: mjx.Model, data: mjx.Data, control) -> tuple[mjx.Data
 def inverse_kinematics(
     model: mjx.Model,
     data: mjx.Data,
-    body: int,
+    ee: EndEffector,
     target_pos: jax.Array,
     target_rot: jaxlie.SO3,
     q_init: jax.Array,
@@ -125,14 +152,14 @@ def inverse_kinematics(
     iterations: int = 20,
     damping: float = 1e-3,
 ) -> jax.Array:
-    """Joint angles that put `body`'s frame at the target pose: damped least squares from `q_init`, each
+    """Joint angles that put the end effector's frame at the target pose: damped least squares from `q_init`, each
     iterate clipped to [q_low, q_high]; a fixed number of iterations (jittable, vmappable). The solution
     is the one nearest q_init that the iteration finds; check its residual where that matters."""
 
     def body_fn(_, q):
         d = mjx.com_pos(model, mjx.kinematics(model, data.replace(qpos=q)))
-        jac = part_jacobian(model, d, body)
-        err = pose_error(d, body, target_pos, target_rot)
+        jac = part_jacobian(model, d, ee)
+        err = pose_error(d, ee, target_pos, target_rot)
         dq = jac.T @ jnp.linalg.solve(jac @ jac.T + damping * jnp.eye(6), err)
         return jnp.clip(q + dq, q_low, q_high)
 

@@ -309,12 +309,7 @@ class InsertionEnv(MjxEnv):
         goal_quat = jaxlie.SO3.from_z_radians(nearest_symmetric_yaw(hole_yaw, start_yaw, self.yaw_symmetry)).wxyz
         goal_est_quat = jaxlie.SO3.from_z_radians(nearest_symmetric_yaw(est_yaw, start_yaw, self.yaw_symmetry)).wxyz
 
-        data = self._data0.replace(
-            qpos=jnp.concatenate([start_pos, start_quat]),
-            qvel=jnp.zeros(6),
-            mocap_pos=hole_pos[None],
-            mocap_quat=hole_rot.wxyz[None],
-        )
+        data = self._start_data(start_pos, start_quat, hole_pos, hole_rot.wxyz)
         info = {
             "rng": rng,
             "start_pos": start_pos,
@@ -369,7 +364,7 @@ class InsertionEnv(MjxEnv):
         wrench = jnp.concatenate([mean_qfrc[:3], part_rot.apply(mean_qfrc[3:6])])
         info = {**state.info, "wrench": wrench}
 
-        distance = jnp.linalg.norm(data.qpos[:3] - info["goal_pos"])
+        distance = jnp.linalg.norm(self.part_pose(data)[0] - info["goal_pos"])
         success = self.success(data, info, distance)
         terms = self.reward_terms(distance, success)
         reward = sum(terms.values())
@@ -406,6 +401,25 @@ class InsertionEnv(MjxEnv):
         return terms
 
     # ---------------------------------------------------------------- helpers
+    def _start_data(self, start_pos, start_quat, hole_pos, hole_quat) -> mjx.Data:
+        """An episode's first physics state: the part at rest at the start pose, the receptacle's mocap
+        body at the hole's pose."""
+        return self._data0.replace(
+            qpos=jnp.concatenate([start_pos, start_quat]),
+            qvel=jnp.zeros(6),
+            mocap_pos=hole_pos[None],
+            mocap_quat=hole_quat[None],
+        )
+
+    def part_pose(self, data: mjx.Data) -> tuple[jax.Array, jax.Array]:
+        """The part's world position (3,) and orientation (quaternion wxyz, 4) in `data`: what the
+        controller drives, the observation reports and a demonstration records."""
+        return data.qpos[:3], data.qpos[3:7]
+
+    def part_velocity(self, data: mjx.Data) -> tuple[jax.Array, jax.Array]:
+        """The part's linear velocity (its frame's origin) and angular velocity, both world frame."""
+        return data.qvel[:3], jaxlie.SO3(data.qpos[3:7]).apply(data.qvel[3:6])
+
     def _impedance_wrench(
         self, data: mjx.Data, target_pos: jax.Array, target_rot: jaxlie.SO3, stiffness: float | jax.Array = 1.0
     ) -> jax.Array:
@@ -438,11 +452,12 @@ class InsertionEnv(MjxEnv):
         (its yaw as cos/sin of yaw_symmetry x yaw: the same for every admissible yaw); OBS_FIELDS's order."""
         c = self.config
         frame = jaxlie.SO3(info["frame_quat"]).inverse()
-        part_rot = jaxlie.SO3(data.qpos[3:7])
-        position = frame.apply(data.qpos[:3] - info["goal_estimate_pos"])
-        orientation = canonical((frame @ part_rot).wxyz)
-        velocity = frame.apply(data.qvel[:3])
-        angular_velocity = frame.apply(part_rot.apply(data.qvel[3:6]))
+        part_pos, part_quat = self.part_pose(data)
+        linear, angular = self.part_velocity(data)
+        position = frame.apply(part_pos - info["goal_estimate_pos"])
+        orientation = canonical((frame @ jaxlie.SO3(part_quat)).wxyz)
+        velocity = frame.apply(linear)
+        angular_velocity = frame.apply(angular)
         force = frame.apply(info["wrench"][:3]) / c.force_scale
         torque = frame.apply(info["wrench"][3:]) / (c.force_scale * self.torque_lever)
         est_yaw = 2 * jnp.arctan2(info["frame_quat"][3], info["frame_quat"][0])

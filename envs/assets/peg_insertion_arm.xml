@@ -44,7 +44,9 @@
     <geom contype="0" conaffinity="0" condim="3" friction="0.4 0.005 0.0001"
           solref="0.005 1" solimp="0.95 0.99 0.0005"/>
     <default class="panda">
-      <joint type="hinge" axis="0 0 1" limited="true" damping="1.0" armature="0.1"/>
+      <!-- Stiff joint limits (time constant 2 x timestep, as the contacts): at the wrist's full 12 N m
+           a joint passes the end of its range by about 2 mrad, not 30. -->
+      <joint type="hinge" axis="0 0 1" limited="true" damping="1.0" armature="0.1" solreflimit="0.005 1"/>
       <geom type="capsule" size="0.05" material="arm"/>
       <default class="wrist">
         <joint damping="0.2" armature="0.05"/>
@@ -79,51 +81,50 @@
       <geom name="bottom" type="plane" size="0.04 0.04 0.01" pos="0 0 -0.025" material="plate"/>
     </body>
 
-    <!-- The arm's base (link 0) on the table, 0.5 m behind the hole. -->
-    <body name="link0" pos="-0.5 0 -0.0255" childclass="panda">
-      <geom name="link0" fromto="-0.04 0 0.03 0 0 0.2" size="0.07" mass="1.0"/>
-      <!-- DH row 1: a 0, d 0.333, alpha 0. q1 in +-2.8973 rad, 87 N m. -->
-      <body name="link1" pos="0 0 0.333">
-        <joint name="joint1" range="-2.8973 2.8973"/>
-        <geom name="link1" fromto="0 0 -0.2 0 0 0" mass="4.97"/>
-        <!-- DH row 2: a 0, d 0, alpha -pi/2. q2 in +-1.7628 rad, 87 N m. -->
-        <body name="link2" pos="0 0 0" quat="0.70710678 -0.70710678 0 0">
-          <joint name="joint2" range="-1.7628 1.7628"/>
-          <geom name="link2" fromto="0 0 0 0 -0.08 0" mass="0.65"/>
-          <!-- DH row 3: a 0, d 0.316, alpha pi/2. q3 in +-2.8973 rad, 87 N m. -->
-          <body name="link3" pos="0 -0.316 0" quat="0.70710678 0.70710678 0 0">
-            <joint name="joint3" range="-2.8973 2.8973"/>
-            <geom name="link3" fromto="0 0 -0.2 0.0825 0 0" mass="3.23"/>
-            <!-- DH row 4: a 0.0825, d 0, alpha pi/2. q4 in [-3.0718, -0.0698] rad, 87 N m. -->
-            <body name="link4" pos="0.0825 0 0" quat="0.70710678 0.70710678 0 0">
-              <joint name="joint4" range="-3.0718 -0.0698"/>
-              <geom name="link4" fromto="0 0 0 -0.0825 0.2 0" mass="3.59"/>
-              <!-- DH row 5: a -0.0825, d 0.384, alpha -pi/2. q5 in +-2.8973 rad, 12 N m. -->
-              <body name="link5" pos="-0.0825 0.384 0" quat="0.70710678 -0.70710678 0 0">
-                <joint name="joint5" class="wrist" range="-2.8973 2.8973"/>
-                <geom name="link5" class="wrist" fromto="0 0 -0.22 0 0.03 -0.05" mass="1.23"/>
-                <!-- DH row 6: a 0, d 0, alpha pi/2. q6 in [-0.0175, 3.7525] rad, 12 N m. -->
-                <body name="link6" pos="0 0 0" quat="0.70710678 0.70710678 0 0">
-                  <joint name="joint6" class="wrist" range="-0.0175 3.7525"/>
-                  <geom name="link6" class="wrist" fromto="0 0 0 0.088 0 0" mass="1.67"/>
-                  <!-- DH row 7: a 0.088, d 0, alpha pi/2. q7 in +-2.8973 rad, 12 N m. -->
-                  <body name="link7" pos="0.088 0 0" quat="0.70710678 0.70710678 0 0">
-                    <joint name="joint7" class="wrist" range="-2.8973 2.8973"/>
-                    <geom name="link7" class="wrist" fromto="0 0 0 0 0 0.08" mass="0.74"/>
-                    <!-- Flange: d 0.107 along link 7's z; the hand turned -pi/4 about it.
-                         A fixed hand: its fingers are closed on the peg, no finger joints. -->
-                    <body name="hand" pos="0 0 0.107" quat="0.92387953 0 0 -0.38268343">
-                      <geom name="hand" type="box" size="0.03 0.1 0.029" pos="0 0 0.029" mass="0.73" material="dark"/>
-                      <geom name="finger_l" type="box" size="0.01 0.006 0.026" pos="0 0.016 0.084" mass="0.0" material="dark"/>
-                      <geom name="finger_r" type="box" size="0.01 0.006 0.026" pos="0 -0.016 0.084" mass="0.0" material="dark"/>
-                      <!-- TCP: the fingertip centre, 0.1034 m from the flange. -->
-                      <site name="tcp" pos="0 0 0.1034" size="0.003"/>
-                      <!-- Peg: 20 x 20 x 60 mm, 0.1 kg, its top 25 mm between the fingers; its
-                           frame is turned pi about x, so z is up when the hand points down. -->
-                      <body name="peg" pos="0 0 0.12" quat="0 1 0 0">
-                        <geom name="peg" type="box" size="0.01 0.01 0.03" mass="0.1" material="peg"/>
-                      </body>
-                    </body>
+    <!-- The arm's base (link 0) stands on the table 0.5 m behind the hole: a geom of the world (a fixed
+         body would only deepen the kinematic tree that MJX unrolls). -->
+    <geom name="link0" type="capsule" fromto="-0.54 0 0.0045 -0.5 0 0.1745" size="0.07" material="arm"/>
+    <!-- DH row 1: a 0, d 0.333, alpha 0 (from the base at -0.5 0 -0.0255). q1 in +-2.8973 rad, 87 N m. -->
+    <body name="link1" pos="-0.5 0 0.3075" childclass="panda">
+      <joint name="joint1" range="-2.8973 2.8973"/>
+      <geom name="link1" fromto="0 0 -0.2 0 0 0" mass="4.97"/>
+      <!-- DH row 2: a 0, d 0, alpha -pi/2. q2 in +-1.7628 rad, 87 N m. -->
+      <body name="link2" pos="0 0 0" quat="0.70710678 -0.70710678 0 0">
+        <joint name="joint2" range="-1.7628 1.7628"/>
+        <geom name="link2" fromto="0 0 0 0 -0.08 0" mass="0.65"/>
+        <!-- DH row 3: a 0, d 0.316, alpha pi/2. q3 in +-2.8973 rad, 87 N m. -->
+        <body name="link3" pos="0 -0.316 0" quat="0.70710678 0.70710678 0 0">
+          <joint name="joint3" range="-2.8973 2.8973"/>
+          <geom name="link3" fromto="0 0 -0.2 0.0825 0 0" mass="3.23"/>
+          <!-- DH row 4: a 0.0825, d 0, alpha pi/2. q4 in [-3.0718, -0.0698] rad, 87 N m. -->
+          <body name="link4" pos="0.0825 0 0" quat="0.70710678 0.70710678 0 0">
+            <joint name="joint4" range="-3.0718 -0.0698"/>
+            <geom name="link4" fromto="0 0 0 -0.0825 0.2 0" mass="3.59"/>
+            <!-- DH row 5: a -0.0825, d 0.384, alpha -pi/2. q5 in +-2.8973 rad, 12 N m. -->
+            <body name="link5" pos="-0.0825 0.384 0" quat="0.70710678 -0.70710678 0 0">
+              <joint name="joint5" class="wrist" range="-2.8973 2.8973"/>
+              <geom name="link5" class="wrist" fromto="0 0 -0.22 0 0.03 -0.05" mass="1.23"/>
+              <!-- DH row 6: a 0, d 0, alpha pi/2. q6 in [-0.0175, 3.7525] rad, 12 N m. -->
+              <body name="link6" pos="0 0 0" quat="0.70710678 0.70710678 0 0">
+                <joint name="joint6" class="wrist" range="-0.0175 3.7525"/>
+                <geom name="link6" class="wrist" fromto="0 0 0 0.088 0 0" mass="1.67"/>
+                <!-- DH row 7: a 0.088, d 0, alpha pi/2. q7 in +-2.8973 rad, 12 N m. -->
+                <body name="link7" pos="0.088 0 0" quat="0.70710678 0.70710678 0 0">
+                  <joint name="joint7" class="wrist" range="-2.8973 2.8973"/>
+                  <geom name="link7" class="wrist" fromto="0 0 0 0 0 0.08" mass="0.74"/>
+                  <!-- Flange: d 0.107 along link 7's z; the hand turned -pi/4 about it.
+                       A fixed hand: its fingers are closed on the peg, no finger joints. -->
+                  <body name="hand" pos="0 0 0.107" quat="0.92387953 0 0 -0.38268343">
+                    <geom name="hand" type="box" size="0.03 0.1 0.029" pos="0 0 0.029" mass="0.73" material="dark"/>
+                    <geom name="finger_l" type="box" size="0.01 0.006 0.026" pos="0 0.016 0.084" mass="0.0" material="dark"/>
+                    <geom name="finger_r" type="box" size="0.01 0.006 0.026" pos="0 -0.016 0.084" mass="0.0" material="dark"/>
+                    <!-- TCP: the fingertip centre, 0.1034 m from the flange. -->
+                    <site name="tcp" pos="0 0 0.1034" size="0.003"/>
+                    <!-- Peg: 20 x 20 x 60 mm, 0.1 kg, its top 25 mm between the fingers: a geom of the
+                         hand (held rigidly; no body of its own, which would deepen the tree). Its frame,
+                         the site "peg", is turned pi about x, so z is up when the hand points down. -->
+                    <geom name="peg" type="box" size="0.01 0.01 0.03" pos="0 0 0.12" quat="0 1 0 0" mass="0.1" material="peg"/>
+                    <site name="peg" pos="0 0 0.12" quat="0 1 0 0" size="0.003"/>
                   </body>
                 </body>
               </body>

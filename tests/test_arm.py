@@ -1,0 +1,180 @@
+"""The arm (envs/assets/peg_insertion_arm.xml) and its operational-space impedance law (envs/arm.py).
+
+The kinematics against a direct evaluation of Franka's DH table (numpy, MuJoCo's C engine), the limits
+against the specifications, and the controller on one compiled program, called for a few 1.5 s runs from
+the nominal posture: holding the pose, a position step, a yaw step, and a target it cannot reach with
+stiff gains (torques at their limits, a joint driven into its range's end).
+"""
+
+import jax
+import jax.numpy as jnp
+import jaxlie
+import mujoco
+import numpy as np
+import pytest
+
+from envs import arm
+from envs.base import ASSETS, mjx
+from envs.peg_insertion_arm import POSTURE
+
+XML = ASSETS / "peg_insertion_arm.xml"
+# Franka's modified DH table (a, d, alpha) of joints 1-7, then the flange.
+DH = [
+    (0.0, 0.333, 0.0),
+    (0.0, 0.0, -np.pi / 2),
+    (0.0, 0.316, np.pi / 2),
+    (0.0825, 0.0, np.pi / 2),
+    (-0.0825, 0.384, -np.pi / 2),
+    (0.0, 0.0, np.pi / 2),
+    (0.088, 0.0, np.pi / 2),
+]
+FLANGE = 0.107
+BASE = np.array([-0.5, 0.0, -0.0255])  # the arm's base frame in the world (the hole's frame)
+RANGES = [(-2.8973, 2.8973), (-1.7628, 1.7628), (-2.8973, 2.8973), (-3.0718, -0.0698)]
+RANGES += [(-2.8973, 2.8973), (-0.0175, 3.7525), (-2.8973, 2.8973)]
+TORQUES = [87, 87, 87, 87, 12, 12, 12]
+DT, STEPS = 0.0025, 600  # 1.5 s of physics
+
+
+def dh_flange(q: np.ndarray) -> np.ndarray:
+    """The flange's 4 x 4 pose in the base frame: RotX(alpha) TransX(a) TransZ(d) RotZ(q) per joint."""
+
+    def rot(axis, angle):
+        c, s = np.cos(angle), np.sin(angle)
+        r = np.eye(4)
+        i, j = {"x": (1, 2), "z": (0, 1)}[axis]
+        r[i, i], r[i, j], r[j, i], r[j, j] = c, -s, s, c
+        return r
+
+    def move(x, z):
+        t = np.eye(4)
+        t[0, 3], t[2, 3] = x, z
+        return t
+
+    pose = np.eye(4)
+    for (a, d, alpha), qi in zip(DH, q):
+        pose = pose @ rot("x", alpha) @ move(a, d) @ rot("z", qi)
+    return pose @ move(0.0, FLANGE)
+
+
+@pytest.mark.parametrize("q", [np.zeros(7), np.array([0.3, -0.5, 0.8, -2.0, -1.1, 1.9, 0.4])], ids=["zero", "bent"])
+def test_kinematics_match_the_dh_table(q):
+    m = mujoco.MjModel.from_xml_path(str(XML))
+    d = mujoco.MjData(m)
+    d.qpos[:] = q
+    mujoco.mj_kinematics(m, d)
+    hand = m.body("hand").id
+    flange = dh_flange(q)
+    np.testing.assert_allclose(d.xpos[hand] - BASE, flange[:3, 3], atol=1e-6)
+    # The hand is the flange turned -pi/4 about its z.
+    c, s = np.cos(-np.pi / 4), np.sin(-np.pi / 4)
+    np.testing.assert_allclose(
+        d.xmat[hand].reshape(3, 3), flange[:3, :3] @ [[c, -s, 0], [s, c, 0], [0, 0, 1]], atol=1e-6
+    )
+    if not q.any():  # the well-known zero pose: flange 0.088 m forward, 0.926 m up, pointing down
+        np.testing.assert_allclose(flange[:3, 3], [0.088, 0.0, 0.926], atol=1e-9)
+        np.testing.assert_allclose(flange[:3, 2], [0.0, 0.0, -1.0], atol=1e-9)
+
+
+def test_limits_are_the_specifications():
+    m = mujoco.MjModel.from_xml_path(str(XML))
+    assert m.nv == m.nu == 7 and all(m.jnt_limited) and all(m.actuator_ctrllimited)
+    np.testing.assert_allclose(m.jnt_range, RANGES)
+    np.testing.assert_allclose(m.actuator_ctrlrange, np.stack([-np.array(TORQUES), TORQUES], axis=1))
+    np.testing.assert_allclose(
+        m.body_mass[m.body("link1").id : m.body("hand").id + 1], [4.97, 0.65, 3.23, 3.59, 1.23, 1.67, 0.74, 0.73 + 0.1]
+    )  # the hand holds the 0.1 kg peg
+    # Only the peg collides, and only through the explicit pairs with the hole.
+    assert not m.geom_contype.any() and not m.geom_conaffinity.any()
+    peg = m.geom("peg").id
+    assert m.npair == 5 and all(peg in pair for pair in zip(m.pair_geom1, m.pair_geom2))
+
+
+# The runs: (target position offset from the start, target yaw offset, stiffness scale), all from POSTURE.
+RUNS = {
+    "hold": ([0.0, 0.0, 0.0], 0.0, 1.0),
+    "step": ([0.02, 0.0, -0.02], 0.0, 1.0),
+    "yaw": ([0.0, 0.0, 0.0], 0.3, 1.0),
+    "unreachable": ([0.15, 0.1, 0.1], -2.5, 50.0),  # q7 would have to pass its limit
+}
+
+
+@pytest.fixture(scope="module")
+def runs():
+    """Per run: the peg's position and yaw, the applied torques and the joint angles at every physics step."""
+    m = mujoco.MjModel.from_xml_path(str(XML))
+    model = mjx.put_model(m)
+    data0 = mjx.make_data(model).replace(qpos=jnp.asarray(POSTURE))
+    ee = arm.EndEffector.of(m, "peg")
+    start_pos, start_rot = arm.part_pose(mjx.kinematics(model, data0), ee)
+    posture, limit = jnp.asarray(POSTURE), jnp.asarray(m.actuator_ctrlrange[:, 1], jnp.float32)
+    gains = arm.OperationalSpaceGains()
+
+    def run(offset, yaw, stiffness):
+        target_pos, target_rot = start_pos + offset, jaxlie.SO3.from_z_radians(yaw) @ start_rot
+
+        def control(d):
+            torque, _, _ = arm.operational_space_torque(
+                model, d, ee, target_pos, target_rot, posture, limit, gains, stiffness
+            )
+            return torque, None
+
+        def substep(d, _):
+            d, _ = arm.controlled_step(model, d, control)
+            pos, rot = arm.part_pose(d, ee)
+            return d, (pos, rot.wxyz, d.ctrl, d.qfrc_actuator, d.qpos)
+
+        _, out = jax.lax.scan(substep, data0, None, length=STEPS)
+        return out
+
+    # One compiled program, called per run: not vmapped, since XLA's CPU backend at the suite's
+    # optimisation level 0 (tests/conftest.py) runs this arm's batched step orders of magnitude slower.
+    run = jax.jit(run)
+    outs = [run(jnp.asarray(o, jnp.float32), jnp.float32(y), jnp.float32(k)) for o, y, k in RUNS.values()]
+    pos, quat, ctrl, qfrc, qpos = (np.stack(x) for x in zip(*jax.device_get(outs)))
+    # The kinematics lag one step (they are the step's start): drop the first sample.
+    out = {}
+    for i, name in enumerate(RUNS):
+        target = np.asarray(start_pos) + np.asarray(RUNS[name][0])
+        yaw = 2 * np.arctan2(quat[i, 1:, 3], quat[i, 1:, 0]) - 2 * np.arctan2(start_rot.wxyz[3], start_rot.wxyz[0])
+        out[name] = {
+            "error": np.linalg.norm(pos[i, 1:] - target, axis=-1),
+            "yaw_error": np.abs((yaw - RUNS[name][1] + np.pi) % (2 * np.pi) - np.pi),
+            "ctrl": ctrl[i],
+            "qfrc": qfrc[i],
+            "qpos": qpos[i],
+        }
+    return out
+
+
+def at(seconds: float) -> int:
+    return int(round(seconds / DT)) - 2  # the sample after `seconds` of physics (the first one dropped)
+
+
+def test_holds_the_pose_against_gravity(runs):
+    r = runs["hold"]
+    assert r["error"].max() < 1e-3  # m, over 1.5 s
+    assert r["yaw_error"].max() < 1e-3
+    assert np.abs(r["ctrl"][:, 1]).max() > 10.0  # the shoulder is holding the arm up: gravity is compensated
+
+
+def test_follows_a_step_within_its_bandwidth(runs):
+    r = runs["step"]
+    assert r["error"][0] > 0.025  # 28 mm away at the start
+    assert r["error"][at(0.5)] < 0.01 and r["error"][at(1.0)] < 1.5e-3 and r["error"][at(1.5)] < 5e-4
+    assert r["error"][at(0.5) :].max() < r["error"][0]  # no overshoot back beyond the start
+    y = runs["yaw"]
+    assert y["yaw_error"][0] > 0.29 and y["yaw_error"][at(1.0)] < 0.05 and y["yaw_error"][at(1.5)] < 0.01
+    assert y["error"].max() < 2e-3  # turning the wrist barely moves the peg's origin
+
+
+def test_torques_and_joints_stay_within_the_limits(runs):
+    for name, r in runs.items():
+        assert np.all(np.abs(r["ctrl"]) <= np.asarray(TORQUES) + 1e-4), name
+        assert np.all(np.abs(r["qfrc"]) <= np.asarray(TORQUES) + 1e-3), name  # what the motors apply
+        low, high = np.asarray(RANGES).T
+        assert np.all(r["qpos"] > low - 0.01) and np.all(r["qpos"] < high + 0.01), name
+    r = runs["unreachable"]
+    # The law asks for more than the wrist can give: the clip is what keeps it inside.
+    assert np.isclose(np.abs(r["ctrl"][:, 4:]).max(), 12.0) and np.isclose(np.abs(r["ctrl"][:, :4]).max(), 87.0)
+    assert r["qpos"][:, 6].max() > RANGES[6][1] - 0.02  # q7 reaches the end of its range and stays there
