@@ -128,6 +128,7 @@ def make_episode(task: Any, prior: DMPPrior, horizon: int, length_scale: float =
     and `score` (n, 3), the summed log-likelihood gradient of the coupling weights, sum_t phi_t eps_t^T / noise_std.
     """
     dt = task.dt
+    part_pose = getattr(getattr(task, "unwrapped", task), "part_pose", lambda data: (data.qpos[:3], data.qpos[3:7]))
     tau = prior.dmp.tau
 
     def episode(weights_pos, coupling, noise_std, rng):
@@ -148,7 +149,7 @@ def make_episode(task: Any, prior: DMPPrior, horizon: int, length_scale: float =
             return (task.step(state, action), bs), phi
 
         (state, _), phis = jax.lax.scan(body, (state, base_state), noise)
-        error = state.data.qpos[:3] - state.info["goal_pos"]
+        error = part_pose(state.data)[0] - state.info["goal_pos"]
         l1 = jnp.sum(jnp.abs(error))
         return {
             "return": jnp.exp(-l1 / length_scale),

@@ -214,7 +214,9 @@ def expert_rollout(env, expert, rng: jax.Array, n_steps: int, pick: Callable[[An
 
 def record_demo(env, expert, rng: jax.Array, n_steps: int) -> dict[str, np.ndarray]:
     """One expert episode of a pose task: times, part positions (T, 3) and quaternions (T, 4), its success."""
-    (pos, quat), success = expert_rollout(env, expert, rng, n_steps, lambda s: (s.data.qpos[:3], s.data.qpos[3:7]))
+    # The part's pose: an insertion task says where its part is (a free body's qpos, or an arm's held frame).
+    part_pose = getattr(getattr(env, "unwrapped", env), "part_pose", lambda data: (data.qpos[:3], data.qpos[3:7]))
+    (pos, quat), success = expert_rollout(env, expert, rng, n_steps, lambda s: part_pose(s.data))
     return {
         "times": np.arange(n_steps + 1) * env.dt,
         "positions": np.asarray(pos, np.float64),
