@@ -362,26 +362,31 @@ class InsertionEnv(MjxEnv):
         part_rot = jaxlie.SO3(data.qpos[3:7])
         mean_qfrc = qfrc.mean(axis=0)
         wrench = jnp.concatenate([mean_qfrc[:3], part_rot.apply(mean_qfrc[3:6])])
-        info = {**state.info, "wrench": wrench}
+        return self._finish(state, data, wrench, command, fault)
 
+    def _finish(
+        self, state: State, data: mjx.Data, wrench: jax.Array, command: jax.Array, fault: jax.Array, **metrics
+    ) -> State:
+        """The state a step reached: `data` (kept at the last good state where `fault`), the mean contact
+        wrench on the part over the control period (world frame), the controller's commanded wrench per
+        substep [n_substeps, 6], and task-specific `metrics` beside the shared ones."""
+        info = {**state.info, "wrench": wrench}
         distance = jnp.linalg.norm(self.part_pose(data)[0] - info["goal_pos"])
         success = self.success(data, info, distance)
-        terms = self.reward_terms(distance, success)
-        reward = sum(terms.values())
+        reward = sum(self.reward_terms(distance, success).values())
         metrics = {
             "success": success,
             "distance": distance,
             "contact_force": jnp.linalg.norm(wrench[:3]),
             "commanded_force": jnp.linalg.norm(command[:, :3], axis=-1).mean(),
             "commanded_torque": jnp.linalg.norm(command[:, 3:], axis=-1).mean(),
+            **metrics,
             "nan_resets": fault.astype(jnp.float32),
         }
-        obs = jnp.where(
-            fault, jnp.nan_to_num(self._obs(data, info), nan=0.0, posinf=0.0, neginf=0.0), self._obs(data, info)
-        )
+        obs = self._obs(data, info)
         return state.replace(
             data=data,
-            obs=obs,
+            obs=jnp.where(fault, jnp.nan_to_num(obs, nan=0.0, posinf=0.0, neginf=0.0), obs),
             reward=jnp.where(fault, 0.0, reward),
             done=fault.astype(jnp.float32),
             metrics=metrics,

@@ -177,32 +177,15 @@ class PegInsertionArm(PegInsertion):
         fault = physics_fault(data)
         data = jax.tree.map(lambda old, new: jnp.where(fault, old, new), state.data, data)
         contact, command, torque = (jnp.where(fault, 0.0, x) for x in (contact, command, torque))
-        wrench = contact.mean(axis=0)
-        info = {**state.info, "wrench": wrench}
-
-        distance = jnp.linalg.norm(self.part_pose(data)[0] - info["goal_pos"])
-        success = self.success(data, info, distance)
-        reward = sum(self.reward_terms(distance, success).values())
-        metrics = {
-            "success": success,
-            "distance": distance,
-            "contact_force": jnp.linalg.norm(wrench[:3]),
-            "commanded_force": jnp.linalg.norm(command[:, :3], axis=-1).mean(),
-            "commanded_torque": jnp.linalg.norm(command[:, 3:], axis=-1).mean(),
-            "joint_torque_mean": jnp.abs(torque).mean(),
-            "joint_torque_peak": jnp.abs(torque).max(),
-            "torque_saturation": (jnp.abs(torque) / self._torque_limit).max(),
-            "nan_resets": fault.astype(jnp.float32),
-        }
-        obs = self._obs(data, info)
-        obs = jnp.where(fault, jnp.nan_to_num(obs, nan=0.0, posinf=0.0, neginf=0.0), obs)
-        return state.replace(
-            data=data,
-            obs=obs,
-            reward=jnp.where(fault, 0.0, reward),
-            done=fault.astype(jnp.float32),
-            metrics=metrics,
-            info=info,
+        return self._finish(
+            state,
+            data,
+            contact.mean(axis=0),
+            command,
+            fault,
+            joint_torque_mean=jnp.abs(torque).mean(),
+            joint_torque_peak=jnp.abs(torque).max(),
+            torque_saturation=(jnp.abs(torque) / self._torque_limit).max(),
         )
 
     def reset(self, rng: jax.Array) -> State:
