@@ -34,6 +34,11 @@ def machine() -> dict:
     }
 
 
+def machine_line(m: dict) -> str:
+    """How a table's markdown names the machine() it ran on: "Device D, load L at start on N cores"."""
+    return f"Device {m['device']}, load {m['load_average_1min']} at start on {m['cpu_count']} cores"
+
+
 def peak_memory_bytes() -> int | None:
     """Peak bytes in use on the first device since start (None on CPU, which reports no stats)."""
     stats = jax.devices()[0].memory_stats()

@@ -212,7 +212,7 @@ def _write(out, args, settings, config, results, timings, model_info, demo_succe
     m = record["machine"]
     lines += [
         "",
-        f"Device {m['device']}, load average {m['load_average_1min']} on {m['cpu_count']} cores; wall "
+        common.machine_line(m) + "; wall "
         f"{record['wall_s']:.0f} s ({', '.join(f'{k} {v:.0f} s' for k, v in timings.items())}).",
     ]
     (out / "table.md").write_text("\n".join(lines) + "\n")

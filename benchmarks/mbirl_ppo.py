@@ -168,8 +168,7 @@ def write_table(out: Path, record: dict) -> None:
     m = record["machine"]
     lines += [
         "",
-        f"{m['device']}, {m['cpu_count']} cores, load average {m['load_average_1min']} at the start; "
-        f"wall {record['wall_s']:.0f} s.",
+        common.machine_line(m) + f"; wall {record['wall_s']:.0f} s.",
     ]
     (out / "table.md").write_text("\n".join(lines) + "\n")
 

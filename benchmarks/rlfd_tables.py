@@ -253,7 +253,7 @@ def write_table(args: Args, out: Path, rows: list[dict], machine: dict) -> str:
     lines = [
         f"# Table {args.table}: adapting the DMP itself on peg_insertion",
         "",
-        f"Device {machine['device']}, load {machine['load_average_1min']} at start on {machine['cpu_count']} cores; "
+        common.machine_line(machine) + "; "
         f"{args.seeds} seeds; success 1[L2 <= 5 mm] on {args.eval_episodes} noise-free episodes per seed. "
         f"Variants: {variants}.",
         "",
@@ -610,7 +610,7 @@ def write_table_4_5(args: Args, out: Path, record: dict) -> str:
     lines = [
         "# Table 4.5: hand-designed pose corrections (translation policy / orientation policy)",
         "",
-        f"Device {machine['device']}, load {machine['load_average_1min']} at start on {machine['cpu_count']} cores; "
+        common.machine_line(machine) + "; "
         f"physics {args.physics}; each task's DMP prior (`--base dmp`), full-pose corrections (6 mm, 0.1 rad). "
         f"Success at the episode's end on {args.eval_episodes} held-out episodes × {args.eval_seeds} evaluation "
         f"seeds, mean ± std over seeds (SE std/√(n−1)); gains {record['gains_from']}. "

@@ -228,7 +228,7 @@ def write_4_7(args: Args, out: Path, rows: list[dict], machine: dict) -> None:
     lines = [
         "# Table 4.7: peg's full-pose residual moved to other tasks",
         "",
-        f"Device {machine['device']}, load {machine['load_average_1min']} at start on {machine['cpu_count']} cores; "
+        common.machine_line(machine) + "; "
         f"source {args.source}; success mean ± std over seeds (SE), held-out episodes; the prior alone beside it. "
         "The document's numbers are a real robot's; ours are simulated.",
         "",
@@ -315,7 +315,7 @@ def write_robustness(args: Args, out: Path, rows: list[dict], machine: dict) -> 
     lines = [
         "# Robustness: policies under world changes they were not trained on",
         "",
-        f"Device {machine['device']}, load {machine['load_average_1min']} at start on {machine['cpu_count']} cores; "
+        common.machine_line(machine) + "; "
         f"{args.eval_episodes} fresh episodes (seed {args.eval_seed}) per cell, success (SE), the prior alone in "
         "brackets. Shifts, as factors on the task's defaults: "
         + "; ".join(f"{s}: " + (", ".join(f"{k} ×{v:g}" for k, v in SHIFTS[s].items()) or "none") for s in shifts)
