@@ -9,6 +9,7 @@ import io
 import math
 import numbers
 import pathlib
+from collections.abc import Callable
 from typing import Any, ClassVar
 
 import flax.struct
@@ -29,6 +30,17 @@ def min_jerk(u: jax.Array) -> jax.Array:
     """The minimum-jerk profile 10u^3 - 15u^4 + 6u^5 on u clipped to [0, 1]: the experts' segments."""
     u = jnp.clip(u, 0.0, 1.0)
     return u**3 * (10 - 15 * u + 6 * u**2)
+
+
+def _free_body_pose(data) -> tuple[jax.Array, jax.Array]:
+    return data.qpos[:3], data.qpos[3:7]
+
+
+def part_pose_of(env) -> Callable:
+    """`data -> (position (3,), quaternion wxyz (4,))` of a pose task's part, world frame: the task's own
+    `part_pose` where it has one (an arm's held frame, InsertionEnv), else a free body's qpos (a user's
+    pose task). `env` may be wrapped."""
+    return getattr(getattr(env, "unwrapped", env), "part_pose", _free_body_pose)
 
 
 def rotation_log(goal: jax.Array, current: jax.Array) -> jax.Array:

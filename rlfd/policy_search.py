@@ -25,6 +25,7 @@ from typing import Any, Literal, get_args
 import jax
 import jax.numpy as jnp
 
+from envs.base import part_pose_of
 from rlfd.priors.bases import DMPPrior
 from rlfd.priors.dmp import phase as dmp_phase
 
@@ -128,7 +129,7 @@ def make_episode(task: Any, prior: DMPPrior, horizon: int, length_scale: float =
     and `score` (n, 3), the summed log-likelihood gradient of the coupling weights, sum_t phi_t eps_t^T / noise_std.
     """
     dt = task.dt
-    part_pose = getattr(getattr(task, "unwrapped", task), "part_pose", lambda data: (data.qpos[:3], data.qpos[3:7]))
+    part_pose = part_pose_of(task)
     tau = prior.dmp.tau
 
     def episode(weights_pos, coupling, noise_std, rng):

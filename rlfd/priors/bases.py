@@ -26,7 +26,7 @@ import jax.numpy as jnp
 import jaxlie
 import numpy as np
 
-from envs.base import rotation_log
+from envs.base import part_pose_of, rotation_log
 from envs.velocity_task import observed_pose
 from rlfd.priors import dmp as dmp_lib
 
@@ -214,8 +214,7 @@ def expert_rollout(env, expert, rng: jax.Array, n_steps: int, pick: Callable[[An
 
 def record_demo(env, expert, rng: jax.Array, n_steps: int) -> dict[str, np.ndarray]:
     """One expert episode of a pose task: times, part positions (T, 3) and quaternions (T, 4), its success."""
-    # The part's pose: an insertion task says where its part is (a free body's qpos, or an arm's held frame).
-    part_pose = getattr(getattr(env, "unwrapped", env), "part_pose", lambda data: (data.qpos[:3], data.qpos[3:7]))
+    part_pose = part_pose_of(env)
     (pos, quat), success = expert_rollout(env, expert, rng, n_steps, lambda s: part_pose(s.data))
     return {
         "times": np.arange(n_steps + 1) * env.dt,
