@@ -35,11 +35,9 @@ import jax.numpy as jnp
 import numpy as np
 
 import envs
-from rlfd import sharding
-from rlfd.checkpoint import Checkpointer
 from rlfd.config import IrlConfig, TrainConfig, resolve, validate, validate_irl
-from rlfd.policy import _networks
-from rlfd.training import Trainer, over_seeds, resumed_config
+from rlfd.policy import _networks, restore_sweep
+from rlfd.training import resumed_config
 from rlfd.training import train as train_ppo
 
 REWARDS = ("learned_cost", "default_cost", "task")
@@ -99,12 +97,7 @@ def _irl_summary(record: dict) -> dict:
 def _seed_policies(run: Path):
     """Every seed's final (normaliser, policy parameters), stacked over seeds, from the run's last
     checkpoint, and the run's resolved config."""
-    saved = resumed_config(str(run))
-    trainer = Trainer(resolve(dataclasses.replace(saved, resume="", init_from="", out=str(run))))
-    like = jax.eval_shape(over_seeds(trainer.learner.init, saved.seeds, sharding.SEED_AXIS), trainer.keys)
-    checkpointer = Checkpointer(run / "checkpoints")
-    state, _ = checkpointer.restore(like, checkpointer.all_steps()[-1])
-    checkpointer.close()
+    trainer, state = restore_sweep(run, resumed_config(str(run)))
     return trainer.config, jax.device_get((state.normalizer, state.params.policy))
 
 

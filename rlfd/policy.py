@@ -232,6 +232,24 @@ def load_policy(
     return LoadedPolicy(config=config, act=act, metadata=meta, directory=directory, msvf_policy=msvf_policy)
 
 
+def restore_sweep(run: pathlib.Path, saved: TrainConfig, step: int | None = None) -> tuple[Any, Any]:
+    """Every seed's training state of run `run` (its `saved` config.json) at checkpoint `step` (None: the
+    newest kept), stacked over seeds, with the Trainer that gives its shapes, config and env. The checkpoint
+    holds the parameters: the export a run was started from (--init-from) is not reread."""
+    from rlfd import sharding
+    from rlfd.checkpoint import Checkpointer
+    from rlfd.training import Trainer, over_seeds
+
+    trainer = Trainer(resolve(dataclasses.replace(saved, resume="", init_from="", out=str(run))))
+    like = jax.eval_shape(over_seeds(trainer.learner.init, saved.seeds, sharding.SEED_AXIS), trainer.keys)
+    checkpointer = Checkpointer(pathlib.Path(run) / "checkpoints")
+    try:
+        state, _ = checkpointer.restore(like, checkpointer.all_steps()[-1] if step is None else step)
+    finally:
+        checkpointer.close()
+    return trainer, state
+
+
 def load_checkpoint_policy(
     run: str | pathlib.Path,
     seed: int | None = None,
@@ -251,9 +269,8 @@ def load_checkpoint_policy(
     Raises:
       PolicyError: no such run, seed or kept checkpoint (naming those there are).
     """
-    from rlfd import sharding
     from rlfd.checkpoint import Checkpointer
-    from rlfd.training import Trainer, over_seeds, resumed_config
+    from rlfd.training import resumed_config
 
     run = pathlib.Path(run)
     try:
@@ -276,11 +293,8 @@ def load_checkpoint_policy(
     if step not in steps:
         checkpointer.close()
         raise PolicyError(f"--chunk {chunk}: {run} keeps the checkpoints after chunks {chunks} (-1: the newest)")
-    # The checkpoint holds the parameters: the export a run was started from (--init-from) is not reread.
-    trainer = Trainer(resolve(dataclasses.replace(saved, resume="", init_from="", out=str(run))))
-    like = jax.eval_shape(over_seeds(trainer.learner.init, len(seeds), sharding.SEED_AXIS), trainer.keys)
-    state, _ = checkpointer.restore(like, step)
     checkpointer.close()
+    trainer, state = restore_sweep(run, saved, step)
     j = seeds.index(seed)
     normalizer, policy_params = jax.device_get(jax.tree.map(lambda x: x[j], (state.normalizer, state.params.policy)))
     config = trainer.config
