@@ -83,6 +83,9 @@ class MjxEnv(abc.ABC):
     # The task's training presets: the TrainConfig fields rlfd.config.resolve fills in where the user gave
     # none (base, episode_length, reward_scaling, entropy_cost, num_demos). A task states its own tuning.
     train_defaults: ClassVar[dict[str, Any]] = {}
+    # The content key of the host engine that `step` calls back into (envs/c_physics.py), or None where it
+    # calls no host code: a program with host callbacks is reused within a process only under this key.
+    host_callback_key: str | None = None
 
     def __init__(self, mj_model: mujoco.MjModel, n_substeps: int):
         self.mj_model = mj_model

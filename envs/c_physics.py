@@ -14,6 +14,10 @@ torque about the body origin x); checked against MjData.qfrc_constraint to 1e-13
 
 The batch crosses to the host in float32 (MJX's dtype) and is stepped in float64.
 
+Engines are shared by content (`shared`): every env of one process whose C model and variants are
+alike steps the same CPhysics, so a program compiled for one of them is correct for all
+(rlfd.compile_cache.compile_reusing reuses it; its host callback calls that engine).
+
 Domain randomisation: given `variants` (MjModels of the same sizes, envs/randomise.py), `step(data,
 variant)` steps each env with the MjModel its int index names; the set is fixed at construction, so C
 physics randomises over those K models (an insertion env's MJX path swaps in the same K models' fields).
@@ -21,6 +25,7 @@ physics randomises over those K models (an insertion env's MJX path swaps in the
 
 from __future__ import annotations
 
+import hashlib
 import os
 import threading
 
@@ -78,6 +83,7 @@ class CPhysics:
             self.variants = np.empty(len(variants), dtype=object)  # gathered by index per step
             self.variants[:] = variants
         self.nthread = nthread or os.cpu_count() or 1
+        self.key = content_key(m, variants, self.nthread)
         self._rollout = rollout.Rollout(nthread=self.nthread)
         self._datas = [mujoco.MjData(m) for _ in range(self.nthread)]
         self._lock = threading.Lock()  # one rollout at a time on the shared thread pool and MjData
@@ -149,6 +155,32 @@ class CPhysics:
             args += (jnp.asarray(variant, jnp.int32),)
         time, qpos, qvel, qfrc = jax.pure_callback(self.step_batch, out_shapes, *args, vmap_method="broadcast_all")
         return data.replace(time=time, qpos=qpos, qvel=qvel, qfrc_constraint=qfrc)
+
+
+def content_key(c_model: mujoco.MjModel, variants=None, nthread: int | None = None) -> str:
+    """A digest of everything a step depends on: the model's and each variant's MJB bytes, and the thread
+    count (rollout's results do not depend on it; its thread pool does)."""
+    h = hashlib.sha256(str(nthread).encode())
+    for m in [c_model, *(variants or [])]:
+        buffer = np.empty(mujoco.mj_sizeModel(m), np.uint8)
+        mujoco.mj_saveModel(m, None, buffer)
+        h.update(buffer)
+    return h.hexdigest()
+
+
+_shared: dict[str, CPhysics] = {}
+_shared_lock = threading.Lock()
+
+
+def shared(c_model: mujoco.MjModel, variants: list[mujoco.MjModel] | None = None) -> CPhysics:
+    """This process's one CPhysics for `c_model` and `variants` (by content, CPhysics.key), made on first
+    use and kept open for the process's life: envs built alike share its thread pool, and the programs
+    compiled for them can be reused (rlfd.compile_cache.compile_reusing)."""
+    key = content_key(c_model, variants, os.cpu_count() or 1)
+    with _shared_lock:
+        if key not in _shared:
+            _shared[key] = CPhysics(c_model, variants=variants)
+        return _shared[key]
 
 
 def constraint_force_from_sensor(sensor: np.ndarray, pos: np.ndarray, quat: np.ndarray) -> np.ndarray:

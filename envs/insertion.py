@@ -219,6 +219,7 @@ class InsertionEnv(MjxEnv):
         if c.physics == "c":
             self._c_physics = self._make_c_physics()
             self._physics_step = self._c_physics.step
+            self.host_callback_key = self._c_physics.key
         elif c.randomises_physics:
             # MJX: the fields the variants change, one row per variant; step swaps in its env's row.
             fields = varying_fields(mj_model, self._variants(mj_model))
@@ -257,12 +258,12 @@ class InsertionEnv(MjxEnv):
         ]
 
     def _make_c_physics(self):
-        from envs.c_physics import CPhysics, with_part_contact_sensor
+        from envs.c_physics import shared, with_part_contact_sensor
 
         c_model = with_part_contact_sensor(self.assets / self.xml, self.part)
         c_model.dof_damping[:] = self.mj_model.dof_damping  # the controller's damping, set above
         variants = self._variants(c_model) if self.config.randomises_physics else None
-        return CPhysics(c_model, variants=variants)
+        return shared(c_model, variants=variants)
 
     def _variant_physics(self, variant: jax.Array):
         """The physics step of model variant `variant` (an int32 per env): MJX with the variant's fields

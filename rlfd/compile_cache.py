@@ -4,12 +4,20 @@ A second launch of the same config (any seed: seeds are data, not part of a prog
 programs from the cache instead of compiling them; tracing and lowering still run. `enable` is called by
 the command line before anything compiles; `record` is what results.json logs. Importing this module
 changes nothing.
+
+JAX never writes a program with host callbacks to that cache (an insertion task on MuJoCo's C engine,
+envs/c_physics.py, calls back into it every physics step), so every run of such a task would compile its
+programs again. `compile_reusing` keeps them for the process instead: a run whose lowered program is the
+text of one compiled before, with the same host engine, reuses that executable (in-process sweeps,
+resumes, the evaluations of a benchmark's rows).
 """
 
 from __future__ import annotations
 
+import hashlib
 import os
 import pathlib
+import re
 import threading
 
 # Compiles at least this long are written to the cache (JAX's default: 1 s, which leaves out the
@@ -67,3 +75,46 @@ def record() -> dict:
     with _lock:
         counts = {name: _counts.get(name) for name in _EVENTS.values()}
     return {"on": on, "dir": str(directory) if on else None, **counts}
+
+
+# The custom calls that JAX lowers a Python host callback to (pure_callback, io_callback, debug.print).
+_HOST_CALLBACK = re.compile(r"xla_(ffi_)?(partitioned_)?python_\w*callback")
+_reused: dict[tuple, tuple] = {}  # key -> (in_tree, out_tree, compiled)
+_reused_lock = threading.Lock()
+
+
+def has_host_callback(lowered) -> bool:
+    """Whether a lowered program calls back into Python (JAX then never caches it on disk)."""
+    return bool(_HOST_CALLBACK.search(lowered.as_text()))
+
+
+def compile_reusing(
+    lowered, options: dict | None = None, host_callback_key: str | None = None, devices: tuple[int, ...] = ()
+):
+    """`lowered.compile(options)`, or, for a program with host callbacks, the executable this process
+    compiled before from the same lowered text, input and output trees, options and devices.
+
+    Args:
+      lowered: a `jax.stages.Lowered`.
+      options: XLA compiler options (as `Lowered.compile` takes them).
+      host_callback_key: the content key of the one host engine the program's callbacks call (an env's
+        `host_callback_key`): the old executable calls the engine it was compiled with, which is correct
+        only where that engine is the same (envs/c_physics.shared). None: a program with host callbacks
+        is compiled afresh.
+      devices: the ids of the devices it runs on (the mesh's), in order.
+
+    Returns:
+      (the compiled program, whether it was reused).
+    """
+    text = lowered.as_text()
+    if host_callback_key is None or not _HOST_CALLBACK.search(text):
+        return lowered.compile(options), False  # no callbacks: JAX's own caches serve it
+    key = (hashlib.sha256(text.encode()).hexdigest(), host_callback_key, repr(sorted((options or {}).items())), devices)
+    with _reused_lock:
+        hit = _reused.get(key)
+    if hit is not None and hit[0] == lowered.in_tree and hit[1] == lowered.out_tree:
+        return hit[2], True
+    compiled = lowered.compile(options)
+    with _reused_lock:
+        _reused[key] = (lowered.in_tree, lowered.out_tree, compiled)
+    return compiled, False

@@ -75,7 +75,8 @@ def compile_programs(
     XLA's compile already uses every core; `benchmarks/compile_time.py --compile-threads`).
     `compiler_options`: program name -> XLA options (None: on a GPU GPU_COMPILER_OPTIONS, or with the
     config's fast_compile GPU_FAST_COMPILER_OPTIONS; none elsewhere).
-    Also returns the state's shape and shardings and `timings` (s): lower, compile, total."""
+    Also returns the state's shape and shardings, `timings` (s): lower, compile, total, and `reused`: the
+    programs an earlier run of this process compiled (compile_cache.compile_reusing)."""
     if threads is None:
         threads = jax.default_backend() != "cpu"
     if compiler_options is None:
@@ -105,9 +106,16 @@ def compile_programs(
         "init": lambda: jax.jit(init_fn, out_shardings=state_sharding).lower(keys),
     }
 
+    engine = getattr(learner.env.unwrapped, "host_callback_key", None)
+    devices = tuple(int(d.id) for d in mesh.devices.flat)
+    reused = []
+
     def timed_compile(name, low):
         t = time.perf_counter()
-        return low.compile(compiler_options.get(name)), time.perf_counter() - t
+        compiled, hit = compile_cache.compile_reusing(low, compiler_options.get(name), engine, devices)
+        if hit:
+            reused.append(name)
+        return compiled, time.perf_counter() - t
 
     lower_s = {"init_shape": time.perf_counter() - t0}
     compiled = {}
@@ -135,6 +143,7 @@ def compile_programs(
             "lower_s_per_program": lower_s,
             "compile_s_per_program": {name: s for name, (_, s) in compiled.items()},
         },
+        "reused": sorted(reused),
     }
 
 
@@ -321,7 +330,7 @@ def _train(config: ResolvedConfig, progress: bool, resume: bool, run, stop, clea
     timings = programs["timings"]
     say(
         f"compiled {len(PROGRAMS)} programs in {compile_time:.1f} s (tracing {timings['lower_s']:.1f} s, "
-        f"XLA {timings['compile_s']:.1f} s{_cache_note()}); evaluating the prior ..."
+        f"XLA {timings['compile_s']:.1f} s{_cache_note(programs['reused'])}); evaluating the prior ..."
     )
     sharding.barrier("compiled")  # several processes: all compiled before the first collective
     state, base = trainer.start()  # before any resume: a restore replaces the state
@@ -450,6 +459,7 @@ def _train(config: ResolvedConfig, progress: bool, resume: bool, run, stop, clea
         },
         "compiler_options": programs["compiler_options"],
         "compile_cache": compile_cache.record(),  # on / dir / programs loaded from it and written to it
+        "compile_reused": programs["reused"],  # compiled by an earlier run of this process (compile_reusing)
         "train_time_s": round(train_time, 2),
         "resumed_from_chunk": start if resume else None,
         "resumed_from_checkpoint": done_parts if resume else None,
@@ -509,9 +519,10 @@ def _prior_phases(prior_record: dict | None) -> str:
     return f" (behaviour cloning {bc['wall_time_s']:.1f} s)" if isinstance(bc, dict) and "wall_time_s" in bc else ""
 
 
-def _cache_note() -> str:
+def _cache_note(reused: list[str]) -> str:
     hits = compile_cache.record().get("hits")
-    return f", {hits} loaded from the compile cache" if hits else ""
+    note = f", {hits} loaded from the compile cache" if hits else ""
+    return note + (f", {' and '.join(reused)} reused from an earlier run in this process" if reused else "")
 
 
 def run_label(config) -> str:

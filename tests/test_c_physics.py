@@ -105,3 +105,39 @@ def test_env_steps_match_mjx_and_expert_succeeds():
 def test_unknown_backend_is_named():
     with pytest.raises(ValueError, match="physics 'gpu'"):
         envs.make("peg_insertion", physics="gpu")
+
+
+def test_engines_are_shared_by_content_and_programs_reused_only_for_the_same_engine():
+    """JAX never caches a program with host callbacks on disk; compile_reusing keeps one per process. Two
+    models alike share one engine and its program; a model that differs (friction) gets its own engine,
+    and its program, the same lowered text, is compiled afresh and steps the other model."""
+    from envs import c_physics
+    from rlfd.compile_cache import compile_reusing, has_host_callback
+
+    def model(friction):
+        m = with_part_contact_sensor(ASSETS / "peg_insertion.xml", "peg")
+        m.pair_friction[:, :2] = friction  # the explicit contact pairs' own sliding friction
+        return m
+
+    base = model(0.4)
+    a, same, other = c_physics.shared(base), c_physics.shared(model(0.4)), c_physics.shared(model(1.5))
+    assert a is same and other is not a and other.key != a.key
+    # The peg pressed sideways into the rim: friction decides how far it slides.
+    d = mujoco.MjData(base)
+    d.qpos[:3] = [0.006, 0.0, 0.0005]
+    mj = mjx.put_data(base, d)
+    mj = mj.replace(xfrc_applied=mj.xfrc_applied.at[base.jnt_bodyid[0]].set(jnp.array([20.0, 0, -20, 0, 0, 0])))
+
+    def lower(engine):
+        return jax.jit(lambda data: jax.lax.fori_loop(0, 20, lambda _, x: engine.step(x), data).qpos).lower(mj)
+
+    low_a, low_same, low_other = lower(a), lower(same), lower(other)
+    assert has_host_callback(low_a) and low_a.as_text() == low_other.as_text()  # the engine is not in the text
+    compiled_a, reused = compile_reusing(low_a, None, a.key)
+    assert not reused
+    assert compile_reusing(low_same, None, same.key) == (compiled_a, True)
+    compiled_other, reused = compile_reusing(low_other, None, other.key)
+    assert not reused and compiled_other is not compiled_a
+    assert compile_reusing(low_a, None, None)[1] is False  # no key: never reused
+    qa, qo = np.asarray(compiled_a(mj)), np.asarray(compiled_other(mj))
+    assert np.abs(qa[0] - qo[0]) > 1e-4, (qa[:3], qo[:3])  # each program stepped its own model
