@@ -57,7 +57,8 @@ def test_kill_9_mid_run_then_resume_gives_the_uninterrupted_numbers(tiny_run, tm
 
 def _train_process(args, out):
     cmd = [sys.executable, "train.py", *args, "--out", str(out)]
-    return subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    env = {**os.environ, "PYTHONPATH": f"{ROOT}{os.pathsep}{ROOT / 'tests'}"}  # --import point_reach_task
+    return subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, env=env)
 
 
 def _wait_for(path, proc, timeout=600):
@@ -89,9 +90,10 @@ def test_sigterm_mid_run_checkpoints_says_how_to_resume_and_resumes_to_the_same_
     )
 
 
-def test_sigterm_before_the_first_chunk_leaves_no_run_behind(tiny_run, tmp_path):
+def test_sigterm_before_the_first_chunk_leaves_no_run_behind(tmp_path):
     out = tmp_path / "early"
-    proc = _train_process([*TINY, "--seeds", "2", "--demo", str(tiny_run / "demo.npz")], out)
+    # A task with no physics to compile: the signal arrives while its programs compile (seconds).
+    proc = _train_process([*TINY, "--seeds", "2", "--import", "point_reach_task", "--env", "point_reach"], out)
     _wait_for(out / "config.json", proc)  # written just before compiling
     proc.send_signal(signal.SIGTERM)
     _, err = proc.communicate(timeout=300)

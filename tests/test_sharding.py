@@ -265,9 +265,19 @@ def _rows(path):
     return [json.loads(line) for line in (path / "metrics.jsonl").read_text().splitlines()]
 
 
-def test_two_seeds_over_two_processes(tmp_path):
+@pytest.mark.parametrize(
+    "task",
+    [
+        # The sharding rules and the processes' collectives on a small state, in seconds.
+        ["--import", "point_reach_task", "--env", "point_reach"],
+        # The same on peg's MJX state: two minutes of compile in each process on 2 cores.
+        pytest.param(["--base", "none"], marks=pytest.mark.slow, id="peg_insertion"),
+    ],
+    ids=lambda task: task[-1] if task[0] == "--import" else None,
+)
+def test_two_seeds_over_two_processes(task, tmp_path):
     """`train.py --seeds 2 --coordinator 127.0.0.1:PORT --num-processes 2 --process-id I`, 2 CPU devices
-    each: peg's MJX state (no prior) split over a 2 x 2 mesh (seeds x envs) spanning both processes (jax.distributed,
+    each: the task's state split over a 2 x 2 mesh (seeds x envs) spanning both processes (jax.distributed,
     gloo collectives). Both processes finish with the same numbers and only process 0 writes. (A sharded
     checkpoint restoring onto another device count: test_four_seeds_over_4_devices_match_each_seed_alone.)"""
     out = tmp_path / "two"
@@ -278,8 +288,7 @@ def test_two_seeds_over_two_processes(tmp_path):
                 sys.executable,
                 "train.py",
                 *TINY,
-                "--base",
-                "none",  # no DMP to fit in each process: the sharded MJX state is what this checks
+                *task,  # peg: no DMP to fit in each process, the sharded MJX state is what this checks
                 "--out",
                 str(out),
                 "--seeds",
