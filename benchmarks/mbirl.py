@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import sys
 import time
 from pathlib import Path
 
@@ -35,6 +36,7 @@ import common
 import jax
 import jax.numpy as jnp
 import numpy as np
+from tqdm import tqdm
 
 import envs
 from rlfd.irl import bilevel, costs
@@ -129,9 +131,26 @@ def main(args: Args) -> dict:
         )
         if info:
             model_info[model] = info
+        timings[f"{model}_model_s"] = time.perf_counter() - t0
+        print(f"{model}: inner-loop model ready in {timings[f'{model}_model_s']:.1f} s", file=sys.stderr, flush=True)
         programs = bilevel.weight_programs(rollout_of, config)
-        learned, losses = bilevel.learn_costs(initial, programs, origins[0], z_goal, jnp.asarray(z_demo[0]), u0, config)
+        bar = tqdm(total=config.outer_steps, desc=f"{model}: outer steps", unit="step", file=sys.stderr)
+        t_outer = time.perf_counter()
+
+        def on_step(i, value, model=model, bar=bar, t_outer=t_outer):
+            jax.block_until_ready(value)  # the bar counts finished steps
+            if i == 0:  # tracing and compiling the bi-level program, then its first step
+                timings[f"{model}_first_outer_step_s"] = time.perf_counter() - t_outer
+                bar.write(
+                    f"{model}: first outer step (compile included) {timings[f'{model}_first_outer_step_s']:.1f} s"
+                )
+            bar.update(1)
+
+        learned, losses = bilevel.learn_costs(
+            initial, programs, origins[0], z_goal, jnp.asarray(z_demo[0]), u0, config, on_step=on_step
+        )
         jax.block_until_ready(losses)
+        bar.close()
         t_learn = time.perf_counter() - t0
         # Evaluation rows: every cost x start x seed.
         weights, rows_start, names = [], [], []

@@ -62,12 +62,14 @@ CASES = {
         "brax_sac_driver",
     ),
     "residual_ceiling": (["--episodes", "8", "--policies", "prior", "oracle"], "residual_ceiling"),
+    "arm_throughput": (["--num-envs", "1", "--control-steps", "1", "--rounds", "1"], "arm_throughput"),
 }
 
 
 # These each compile a whole training loop (brax_driver two: Brax's and ours) only to time it, or
-# (residual_ceiling) the prior's expert rollout and fit: `pytest -m slow` runs them.
-SLOW = {"compile_time", "profile_iteration", "brax_driver", "brax_sac_driver", "residual_ceiling"}
+# (residual_ceiling) the prior's expert rollout and fit, or (arm_throughput) the arm's MJX step, minutes on
+# XLA's CPU backend: `pytest -m slow` runs them.
+SLOW = {"compile_time", "profile_iteration", "brax_driver", "brax_sac_driver", "residual_ceiling", "arm_throughput"}
 
 
 @pytest.mark.parametrize("name", [pytest.param(n, marks=pytest.mark.slow) if n in SLOW else n for n in CASES])
@@ -88,6 +90,12 @@ def test_benchmark_runs_and_writes_outputs(name, tmp_path):
         _check_cpu_physics(record, wall)
     if name == "brax_driver":
         _check_brax_driver(record["single"], record["args"], wall)
+    if name == "arm_throughput":
+        (row,) = record["rows"]
+        p = row["physics_steps_per_s"]
+        assert row["env_steps_per_s"]["arm"] * record["substeps"]["arm"] == pytest.approx(p["env_arm"])
+        assert row["arm_over_floating"]["env"] == pytest.approx(p["env_arm"] / p["env_floating"])
+        assert all(0 < v for v in p.values())
     if name == "residual_ceiling":
         policies = record["policies"]
         assert set(policies) == {"prior", "oracle"}

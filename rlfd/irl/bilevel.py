@@ -193,7 +193,16 @@ def weight_programs(rollout_of: Callable[..., Rollout], config: BilevelConfig):
     return jax.jit(jax.vmap(value_and_grad)), jax.jit(jax.vmap(solve))
 
 
-def learn_costs(initial: dict, programs, origin, z_goal, z_demo, u0: jax.Array, config: BilevelConfig):
+def learn_costs(
+    initial: dict,
+    programs,
+    origin,
+    z_goal,
+    z_demo,
+    u0: jax.Array,
+    config: BilevelConfig,
+    on_step: Callable[[int, jax.Array], None] | None = None,
+):
     """Learns several costs at once on one demonstration: `outer_steps` Adam steps on each cost's ψ, every
     step one call of the shared program over all (cost, seed) rows.
 
@@ -203,6 +212,8 @@ def learn_costs(initial: dict, programs, origin, z_goal, z_demo, u0: jax.Array, 
       origin: the rollout's origin (a start State, or start keypoints), one for all rows.
       z_goal: [K, 3]. z_demo: the demonstration's keypoints [T, K, 3].
       u0: the seeds' initial actions [S, T, A].
+      on_step: called after each outer step is dispatched, with its index and its outer losses (a progress
+        bar blocks on them; the first step's wait includes the compile).
 
     Returns:
       (name -> the learned costs stacked over seeds [S, ...], name -> the outer loss before each step
@@ -239,9 +250,11 @@ def learn_costs(initial: dict, programs, origin, z_goal, z_demo, u0: jax.Array, 
         return out, states
 
     losses = []
-    for _ in range(config.outer_steps):  # each step two compiled calls, dispatched without waiting
+    for i in range(config.outer_steps):  # each step two compiled calls, dispatched without waiting
         value, grad_w = value_and_grad(all_weights(learned), *fixed)
         learned, opt_state = update(learned, opt_state, grad_w)
         losses.append(value)
+        if on_step is not None:
+            on_step(i, value)
     losses = jnp.stack(losses, axis=1).reshape(len(names), seeds, config.outer_steps) if names else None
     return learned, {n: losses[i] for i, n in enumerate(names)}
