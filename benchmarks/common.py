@@ -144,7 +144,7 @@ def cli(args_class):
     made before JAX starts its CPU backend."""
     import tyro
 
-    from rlfd.cli import avoid_xla_cpu_scheduler_hang
+    from rlfd.cli import set_xla_cpu_flags
 
-    avoid_xla_cpu_scheduler_hang()
+    set_xla_cpu_flags()
     return tyro.cli(args_class)

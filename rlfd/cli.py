@@ -33,19 +33,31 @@ IRL_DESCRIPTION = (
 )
 EXIT_USER_ERROR = 2
 EXIT_NAN = 3
-CPU_SCHEDULER_FLAG = "--xla_cpu_enable_concurrency_optimized_scheduler"
+# XLA CPU flags the command line sets (a flag the user gave in XLA_FLAGS wins):
+CPU_FLAGS = {
+    # The concurrency-optimised scheduler (jaxlib 0.10.2) can leave a batched peg `mjx.step` at 3072+ envs
+    # waiting forever with every thread parked; with it off none hung, at the same speed.
+    "--xla_cpu_enable_concurrency_optimized_scheduler": "false",
+    # The fusion emitters make MJX's kinematics on a deep chain pathologically slow: the arm's env step at
+    # 8 envs ran 24 physics steps/s with them and 10,925 without (docs/performance.md §3.5); without them
+    # a task's test batch compiles 15-30% faster and the C-physics loop is no slower.
+    "--xla_cpu_use_fusion_emitters": "false",
+}
 
 
-def avoid_xla_cpu_scheduler_hang() -> None:
-    """XLA's CPU backend (jaxlib 0.10.2) can leave a batched peg `mjx.step` at 3072+ envs waiting forever
-    with every thread parked, under its concurrency-optimised scheduler; with it off none hung, at the same
-    speed. Set before JAX starts its CPU backend; a flag the user gave wins; CUDA machines are untouched."""
+def set_xla_cpu_flags() -> None:
+    """Adds CPU_FLAGS to XLA_FLAGS: call before JAX starts its CPU backend. A flag the user gave wins;
+    CUDA machines are untouched."""
     flags = os.environ.get("XLA_FLAGS", "")
     cuda = importlib.util.find_spec("jax_plugins") and any(
         importlib.util.find_spec(f"jax_plugins.xla_cuda{v}") for v in (12, 13)
     )
-    if CPU_SCHEDULER_FLAG not in flags and not cuda:
-        os.environ["XLA_FLAGS"] = f"{flags} {CPU_SCHEDULER_FLAG}=false".strip()
+    if cuda:
+        return
+    for flag, value in CPU_FLAGS.items():
+        if flag not in flags:
+            flags = f"{flags} {flag}={value}".strip()
+    os.environ["XLA_FLAGS"] = flags
 
 
 def flag_names(config_class) -> list[str]:
@@ -283,7 +295,7 @@ def train(argv: list[str]) -> int:
 def main(argv: list[str] | None = None) -> int:
     """Runs the command in `argv` (default: sys.argv[1:]); returns the exit status."""
     argv = sys.argv[1:] if argv is None else list(argv)
-    avoid_xla_cpu_scheduler_hang()
+    set_xla_cpu_flags()
     if argv[:1] in (["eval"], ["irl"]) and any(a.split("=")[0] == "--video" for a in argv):
         # Before anything imports mujoco: its GL backend is fixed then, and a missing library fails the import.
         from rlfd.render import RenderError, import_mujoco_for_rendering

@@ -23,11 +23,11 @@ os.environ.setdefault("JAX_COMPILATION_CACHE_DIR", _cache)
 os.environ["XLA_FLAGS"] = (
     os.environ.get("XLA_FLAGS", "") + " --xla_backend_optimization_level=0 --xla_llvm_disable_expensive_passes=true"
 ).strip()
-# The CLI's own XLA CPU setting (rlfd.cli.avoid_xla_cpu_scheduler_hang), so that runs in this process and
+# The CLI's own XLA CPU setting (rlfd.cli.set_xla_cpu_flags), so that runs in this process and
 # the train.py processes the tests start compile alike.
-from rlfd.cli import avoid_xla_cpu_scheduler_hang  # noqa: E402
+from rlfd.cli import set_xla_cpu_flags  # noqa: E402
 
-avoid_xla_cpu_scheduler_hang()
+set_xla_cpu_flags()
 
 import pytest  # noqa: E402
 

@@ -94,8 +94,8 @@ def test_dmp_prior_alone_often_fails_and_zero_residual_is_the_prior(env, expert)
 
 
 _LARGE_BATCH = """
-from rlfd.cli import avoid_xla_cpu_scheduler_hang
-avoid_xla_cpu_scheduler_hang()  # what train.py does before JAX starts
+from rlfd.cli import set_xla_cpu_flags
+set_xla_cpu_flags()  # what train.py does before JAX starts
 import jax, envs
 from envs.base import mjx
 env = envs.make("peg_insertion")
@@ -109,7 +109,7 @@ print("stepped")
 
 def test_a_4096_env_cpu_batch_steps_without_hanging():
     """Regression: with XLA's CPU scheduler as it comes, about half of such runs parked every thread and
-    never returned; the command line turns that scheduler off (rlfd.cli.avoid_xla_cpu_scheduler_hang).
+    never returned; the command line turns that scheduler off (rlfd.cli.set_xla_cpu_flags).
     Run with the optimised XLA a user gets, not the suite's unoptimised one."""
     import os
     import subprocess
