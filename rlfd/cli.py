@@ -38,10 +38,6 @@ CPU_FLAGS = {
     # The concurrency-optimised scheduler (jaxlib 0.10.2) can leave a batched peg `mjx.step` at 3072+ envs
     # waiting forever with every thread parked; with it off none hung, at the same speed.
     "--xla_cpu_enable_concurrency_optimized_scheduler": "false",
-    # The fusion emitters make MJX's kinematics on a deep chain pathologically slow: the arm's env step at
-    # 8 envs ran 24 physics steps/s with them and 10,925 without (docs/performance.md §3.5); without them
-    # a task's test batch compiles 15-30% faster and the C-physics loop is no slower.
-    "--xla_cpu_use_fusion_emitters": "false",
 }
 
 

@@ -127,8 +127,8 @@ def runs():
         _, out = jax.lax.scan(substep, data0, None, length=STEPS)
         return out
 
-    # One compiled program, called per run: not vmapped, since XLA's CPU backend at the suite's
-    # optimisation level 0 (tests/conftest.py) runs this arm's batched step orders of magnitude slower.
+    # One compiled program, called per run, not vmapped: XLA's CPU backend with its fusion emitters (the
+    # default) runs this arm's batched step orders of magnitude slower (docs/performance.md §3.6).
     run = jax.jit(run)
     outs = [run(jnp.asarray(o, jnp.float32), jnp.float32(y), jnp.float32(k)) for o, y, k in RUNS.values()]
     pos, quat, ctrl, qfrc, qpos = (np.stack(x) for x in zip(*jax.device_get(outs)))
