@@ -14,6 +14,7 @@ resumes, the evaluations of a benchmark's rows).
 
 from __future__ import annotations
 
+import collections
 import hashlib
 import os
 import pathlib
@@ -79,7 +80,9 @@ def record() -> dict:
 
 # The custom calls that JAX lowers a Python host callback to (pure_callback, io_callback, debug.print).
 _HOST_CALLBACK = re.compile(r"xla_(ffi_)?(partitioned_)?python_\w*callback")
-_reused: dict[tuple, tuple] = {}  # key -> (in_tree, out_tree, compiled)
+# key -> (in_tree, out_tree, compiled), the most recently used last; at most REUSE_LIMIT are kept.
+REUSE_LIMIT = 32
+_reused: collections.OrderedDict[tuple, tuple] = collections.OrderedDict()
 _reused_lock = threading.Lock()
 
 
@@ -92,7 +95,8 @@ def compile_reusing(
     lowered, options: dict | None = None, host_callback_key: str | None = None, devices: tuple[int, ...] = ()
 ):
     """`lowered.compile(options)`, or, for a program with host callbacks, the executable this process
-    compiled before from the same lowered text, input and output trees, options and devices.
+    compiled before from the same lowered text, input and output trees, options and devices (of the
+    REUSE_LIMIT used last).
 
     Args:
       lowered: a `jax.stages.Lowered`.
@@ -106,15 +110,19 @@ def compile_reusing(
     Returns:
       (the compiled program, whether it was reused).
     """
-    text = lowered.as_text()
-    if host_callback_key is None or not _HOST_CALLBACK.search(text):
+    text = lowered.as_text() if host_callback_key is not None else ""
+    if not _HOST_CALLBACK.search(text):
         return lowered.compile(options), False  # no callbacks: JAX's own caches serve it
     key = (hashlib.sha256(text.encode()).hexdigest(), host_callback_key, repr(sorted((options or {}).items())), devices)
     with _reused_lock:
         hit = _reused.get(key)
+        if hit is not None:
+            _reused.move_to_end(key)
     if hit is not None and hit[0] == lowered.in_tree and hit[1] == lowered.out_tree:
         return hit[2], True
     compiled = lowered.compile(options)
     with _reused_lock:
         _reused[key] = (lowered.in_tree, lowered.out_tree, compiled)
+        while len(_reused) > REUSE_LIMIT:
+            _reused.popitem(last=False)
     return compiled, False
