@@ -39,7 +39,7 @@ import jaxlie
 import numpy as np
 
 import envs
-from rlfd import evaluation
+from rlfd import compile_cache, evaluation
 from rlfd.config import BASES, TrainConfig, resolve
 from rlfd.experiment import build_env
 
@@ -138,7 +138,7 @@ def measure_expert_and_random(name: str, keys: jax.Array, length: int, args: Arg
 
         return jax.vmap(episode)(keys)
 
-    out = _batched(jax.jit(episodes), keys, args.batch)
+    out = _batched(compile_cache.jit_for(env, episodes), keys, args.batch)
     return {
         "expert": float(out["expert"].mean()),
         "random": float(out["random"].mean()),
@@ -159,7 +159,7 @@ def measure_dmp_only(name: str, keys: jax.Array, length: int, args: Args) -> dic
 
         return jax.vmap(episode)(keys)
 
-    out = _batched(jax.jit(episodes), keys, args.batch)
+    out = _batched(compile_cache.jit_for(residual_env, episodes), keys, args.batch)
     return {
         "dmp_only": float(out["success"].mean()),
         "dmp_only_nan_resets": int(out["nan_resets"].sum()),

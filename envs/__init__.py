@@ -141,6 +141,15 @@ def _register_builtin() -> None:
         "peg_insertion", peg_insertion.PegInsertion, peg_insertion.default_config, peg_insertion.PegInsertionExpert
     )
 
+    from envs import peg_insertion_arm
+
+    register(
+        "peg_insertion_arm",
+        peg_insertion_arm.PegInsertionArm,
+        peg_insertion_arm.default_config,
+        peg_insertion_arm.PegInsertionArmExpert,
+    )
+
     from envs import gear_insertion, rj45_insertion
 
     register(

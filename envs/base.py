@@ -86,6 +86,9 @@ class MjxEnv(abc.ABC):
     # The content key of the host engine that `step` calls back into (envs/c_physics.py), or None where it
     # calls no host code: a program with host callbacks is reused within a process only under this key.
     host_callback_key: str | None = None
+    # XLA options for the programs that run this task on a CPU (Lowered.compile's compiler_options; empty:
+    # XLA's defaults): a task whose physics one of XLA's CPU code paths handles badly names the other one.
+    cpu_compiler_options: ClassVar[dict[str, Any]] = {}
 
     def __init__(self, mj_model: mujoco.MjModel, n_substeps: int):
         self.mj_model = mj_model

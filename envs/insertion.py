@@ -181,6 +181,8 @@ class InsertionEnv(MjxEnv):
 
     # A DMP fit to one expert demonstration; 50 control steps at 20 Hz, rLfD's episode.
     train_defaults: ClassVar[dict] = {"base": "dmp", "episode_length": 50}
+    # The `physics` backends the task runs on (rlfd.config.with_default_physics picks among them).
+    physics_backends: ClassVar[tuple[str, ...]] = PHYSICS
 
     xml: ClassVar[str]  # the MJCF file's name in `assets`
     assets: ClassVar[pathlib.Path] = ASSETS  # its directory: a task outside this package sets its own

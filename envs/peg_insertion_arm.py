@@ -60,6 +60,11 @@ class PegInsertionArmConfig(PegInsertionConfig):
     """peg_insertion's config, its controller fields (stiffness_pos/rot, damping_ratio, max_force) read as
     the operational-space law's, plus the arm's own."""
 
+    # Stiffer than the floating peg's 400 N/m and 2 N m/rad: the arm's inertia and joint damping make the
+    # softer spring lag its target by ~2 mm on the descent and let the peg tilt onto the rim, where the
+    # expert stalled in 41 of 64 episodes (64 of 64 seated by step 37 with these).
+    stiffness_pos: float = 1000.0  # N/m
+    stiffness_rot: float = 10.0  # N m/rad
     posture: tuple[float, ...] = POSTURE  # q0, rad: the null-space term's target and the IK's start
     null_stiffness: float = 10.0  # N m/rad, the null-space posture spring
     null_damping: float = 2.0  # N m s/rad
@@ -70,7 +75,12 @@ class PegInsertionArmConfig(PegInsertionConfig):
         super().validate()
         positive(self, "ik_iterations")
         non_negative(self, "null_stiffness", "null_damping")
-        require(self, "physics", self.physics == "mjx", "the arm's controller runs inside MJX's step: only 'mjx'")
+        require(
+            self,
+            "physics",
+            self.physics in PegInsertionArm.physics_backends,
+            f"the arm's controller runs inside MJX's step: one of {PegInsertionArm.physics_backends}",
+        )
         require(
             self,
             "stiffness_scale",
@@ -89,6 +99,11 @@ class PegInsertionArm(PegInsertion):
     xml = "peg_insertion_arm.xml"
     part = "peg"  # the site of the peg's frame on the hand
     arm_joints: ClassVar[int] = 7
+    physics_backends: ClassVar[tuple[str, ...]] = ("mjx",)  # the controller runs inside MJX's step
+    # XLA's CPU fusion emitters (its default code path) run MJX's kinematics on this 7-link chain hundreds of
+    # times slower than its other path: a vmapped env step at 8 envs, 1.6 against 613 env steps/s
+    # (docs/performance.md §3.6).
+    cpu_compiler_options: ClassVar[dict] = {"xla_cpu_use_fusion_emitters": False}
 
     def __init__(self, config: PegInsertionArmConfig | None = None):
         c = config or default_config()

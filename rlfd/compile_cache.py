@@ -126,3 +126,38 @@ def compile_reusing(
         while len(_reused) > REUSE_LIMIT:
             _reused.popitem(last=False)
     return compiled, False
+
+
+def env_compiler_options(env, backend: str | None = None) -> dict:
+    """The XLA options a program that runs `env` compiles with on `backend` (None: JAX's default backend):
+    the task's `cpu_compiler_options` (envs.base.MjxEnv) on a CPU, none elsewhere."""
+    import jax
+
+    if (backend or jax.default_backend()) != "cpu":
+        return {}
+    return dict(getattr(getattr(env, "unwrapped", env), "cpu_compiler_options", None) or {})
+
+
+def jit_for(env, fn, static_argnums: tuple[int, ...] = ()):
+    """`jax.jit(fn, static_argnums=...)` whose programs compile with `env_compiler_options(env)`: one
+    executable per value of the static arguments and shapes and dtypes of the others. Without options it
+    is `jax.jit`'s own function."""
+    import jax
+    import numpy as np
+
+    jitted = jax.jit(fn, static_argnums=static_argnums)
+    options = env_compiler_options(env)
+    if not options:
+        return jitted
+    executables: dict[tuple, object] = {}
+
+    def call(*args):
+        dynamic = [a for i, a in enumerate(args) if i not in static_argnums]
+        leaves, tree = jax.tree.flatten(dynamic)
+        avals = tuple((np.shape(x), jax.numpy.result_type(x), getattr(x, "weak_type", False)) for x in leaves)
+        key = (tuple(args[i] for i in static_argnums), tree, avals)
+        if key not in executables:
+            executables[key] = jitted.lower(*args).compile(options)
+        return executables[key](*dynamic)
+
+    return call

@@ -397,6 +397,8 @@ def with_default_physics(c: TrainConfig, backend: str, devices: int) -> TrainCon
     if not hasattr(defaults, "physics") or any(item.partition("=")[0] == "physics" for item in c.env_config):
         return c
     physics = "c" if backend == "cpu" and devices == 1 else "mjx"
+    if physics not in getattr(envs.task_class(c.env), "physics_backends", (physics,)):
+        physics = "mjx"  # e.g. the arm, whose controller runs inside MJX's step
     return dataclasses.replace(c, env_config=(*c.env_config, f"physics={physics}"))
 
 

@@ -31,6 +31,7 @@ import numpy as np
 from brax.training.acme import running_statistics
 
 import envs
+from rlfd import compile_cache
 from rlfd.config import (
     ConfigError,
     EvalConfig,
@@ -488,7 +489,9 @@ def evaluate_exported(config: EvalConfig) -> dict:
 
         make_renderer(env.unwrapped.mj_model, config.width, config.height).close()
     keys = jax.random.split(jax.random.PRNGKey(config.seed), config.episodes)
-    run_eval = jax.jit(lambda keys, zero: evaluation.evaluate(env, policy.act, keys, length, zero), static_argnums=1)
+    run_eval = compile_cache.jit_for(
+        env, lambda keys, zero: evaluation.evaluate(env, policy.act, keys, length, zero), static_argnums=(1,)
+    )
     residual = jax.device_get(run_eval(keys, False))
     prior = jax.device_get(run_eval(keys, True))
     out = {
@@ -528,7 +531,7 @@ def evaluate_exported(config: EvalConfig) -> dict:
             return jax.tree.map(lambda a, b: jnp.concatenate([a[None], b]), keep(env.reset(key)), kept)
 
         n = min(config.video_episodes, config.episodes)
-        frames = jax.device_get(jax.jit(jax.vmap(episode))(keys[:n]))
+        frames = jax.device_get(compile_cache.jit_for(env, jax.vmap(episode))(keys[:n]))
         hold = int(round(0.5 / env.dt))  # half a second on each episode's last frame
         frames = {
             k: np.concatenate([np.concatenate([v[e], np.repeat(v[e][-1:], hold, 0)]) for e in range(n)])

@@ -54,11 +54,13 @@ GPU_COMPILER_OPTIONS: dict[str, dict] = {"evaluate": _FAST_COMPILE, "init": _FAS
 GPU_FAST_COMPILER_OPTIONS: dict[str, dict] = {name: _FAST_COMPILE for name in PROGRAMS}  # --fast-compile
 
 
-def program_compiler_options(backend: str, fast_compile: bool) -> dict[str, dict]:
-    """XLA options per program a run compiles with on `backend` (absent: XLA's defaults)."""
-    if backend != "gpu":
-        return {}
-    return GPU_FAST_COMPILER_OPTIONS if fast_compile else GPU_COMPILER_OPTIONS
+def program_compiler_options(backend: str, fast_compile: bool, env_options: dict | None = None) -> dict[str, dict]:
+    """XLA options per program a run compiles with on `backend` (absent: XLA's defaults), with the task's
+    `env_options` (compile_cache.env_compiler_options) added to every program."""
+    base = {} if backend != "gpu" else GPU_FAST_COMPILER_OPTIONS if fast_compile else GPU_COMPILER_OPTIONS
+    if not env_options:
+        return base
+    return {name: {**base.get(name, {}), **env_options} for name in PROGRAMS}
 
 
 def compile_programs(
@@ -74,13 +76,16 @@ def compile_programs(
     (None: threads on an accelerator, where they took 0.47-0.69x the sequential time; in turn on a CPU, where
     XLA's compile already uses every core; `benchmarks/compile_time.py --compile-threads`).
     `compiler_options`: program name -> XLA options (None: on a GPU GPU_COMPILER_OPTIONS, or with the
-    config's fast_compile GPU_FAST_COMPILER_OPTIONS; none elsewhere).
+    config's fast_compile GPU_FAST_COMPILER_OPTIONS; none elsewhere; and the task's own on a CPU, for a
+    learner that takes them, Learner.takes_env_compiler_options).
     Also returns the state's shape and shardings, `timings` (s): lower, compile, total, and `reused`: the
     programs an earlier run of this process compiled (compile_cache.compile_reusing)."""
     if threads is None:
         threads = jax.default_backend() != "cpu"
     if compiler_options is None:
-        compiler_options = program_compiler_options(jax.default_backend(), learner.config.fast_compile)
+        takes = learner.takes_env_compiler_options
+        env_options = compile_cache.env_compiler_options(learner.env) if takes else {}
+        compiler_options = program_compiler_options(jax.default_backend(), learner.config.fast_compile, env_options)
     unknown = sorted(set(compiler_options) - set(PROGRAMS))
     if unknown:
         raise ValueError(f"compiler_options for {unknown}: no such program; valid: {list(PROGRAMS)}")

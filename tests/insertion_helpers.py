@@ -21,6 +21,7 @@ import numpy as np
 import pytest
 
 import envs
+from rlfd import compile_cache
 
 
 @dataclasses.dataclass(frozen=True)
@@ -40,6 +41,9 @@ def run_cases(env, expert, cases: list[Case], n_steps: int, keys: jax.Array) -> 
     yaw = jnp.array([c.yaw_offset for c in cases], jnp.float32)
     xy = jnp.array([c.xy_offset for c in cases], jnp.float32)
     press = jnp.array([expert.press_depth if c.press is None else c.press for c in cases], jnp.float32)
+
+    def height(s):  # the part's origin: its free joint's z, or on the arm its frame's (qpos are joint angles)
+        return env.part_pose(s.data)[0][2] if hasattr(env, "arm_joints") else s.data.qpos[2]
 
     def episode(key, is_random, yaw, xy, press):
         k_env, k_expert, k_random = jax.random.split(key, 3)
@@ -63,7 +67,7 @@ def run_cases(env, expert, cases: list[Case], n_steps: int, keys: jax.Array) -> 
                 "obs": s.obs,
                 "reward": s.reward,
                 "done": s.done,
-                "dz": s.data.qpos[2] - s.info["goal_pos"][2],
+                "dz": height(s) - s.info["goal_pos"][2],
                 "qpos": s.data.qpos,
             }
             return (s, es), out
@@ -73,10 +77,11 @@ def run_cases(env, expert, cases: list[Case], n_steps: int, keys: jax.Array) -> 
         first.update(obs0=s0.obs, obs_final=s.obs, mocap_quat=s0.data.mocap_quat[0], first=s0, last=s)
         return {**out, **first}
 
-    return jax.device_get(jax.jit(jax.vmap(episode))(keys, is_random, yaw, xy, press))
+    # The task's own XLA options on a CPU (the arm's, envs/peg_insertion_arm.py), as train.py compiles it.
+    return jax.device_get(compile_cache.jit_for(env, jax.vmap(episode))(keys, is_random, yaw, xy, press))
 
 
-TASKS = ("peg_insertion", "gear_insertion", "rj45_insertion")
+TASKS = ("peg_insertion", "gear_insertion", "rj45_insertion", "peg_insertion_arm")
 N_STEPS = 50  # 2.5 s, the training episode length
 # Every task's batch: the same perturbations of its expert, in groups of episodes.
 CASES = {

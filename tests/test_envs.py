@@ -25,6 +25,7 @@ import pytest
 import velocity_helpers
 
 import envs
+from rlfd import compile_cache
 
 # The success rate the batch's handful of expert episodes must reach at their last step. In the comments:
 # the expert measured over 64 other episodes of the batch's length, and the latest step any of them first
@@ -33,6 +34,7 @@ EXPERT_SUCCESS = {
     "peg_insertion": 1.0,  # 64 of 64 by step 50 (latest first success: 35)
     "gear_insertion": 1.0,  # 64 of 64 by step 50 (35)
     "rj45_insertion": 1.0,  # 64 of 64 by step 50 (36)
+    "peg_insertion_arm": 1.0,  # 64 of 64 by step 50 (37)
     "box_insertion_2d": 1.0,  # 64 of 64 by step 160 (107)
     "cube_insertion_3d": 1.0,  # 64 of 64 by step 200 (121)
     "lrot": 1.0,  # 64 of 64 by step 230 (215)
@@ -203,7 +205,7 @@ def test_reset_and_step_shapes(name, env, batch):
 
 
 def test_jitted_reset_is_deterministic_and_matches_the_batch(env, batch):
-    reset = jax.jit(env.reset)
+    reset = compile_cache.jit_for(env, env.reset)  # with the task's CPU options, as train.py compiles it
     key = jnp.asarray(batch["reset_keys"][0])
     a, b = reset(key), reset(key)
     jax.tree.map(np.testing.assert_array_equal, a, b)

@@ -11,7 +11,7 @@ and `episode_successes`.
 from __future__ import annotations
 
 import abc
-from typing import Any
+from typing import Any, ClassVar
 
 import jax
 import jax.numpy as jnp
@@ -32,6 +32,9 @@ class Learner(abc.ABC):
     demonstrations: a goal-conditioned task's expert episodes (envs.goal_task.GoalTask.demonstrations),
       replayed beside the agent's transitions and hindrl's goals; the off-policy learners only.
     """
+
+    # Whether the run's programs compile with the task's own XLA options on a CPU (MjxEnv.cpu_compiler_options).
+    takes_env_compiler_options: ClassVar[bool] = True
 
     def __init__(
         self,

@@ -10,7 +10,7 @@ then takes gradient steps on `sample`'s batches. Its state has `normalizer`, `en
 from __future__ import annotations
 
 import abc
-from typing import Any
+from typing import Any, ClassVar
 
 import jax
 import jax.numpy as jnp
@@ -69,6 +69,10 @@ class OffPolicy(Learner):
       ValueError: relabelling on a task that is not goal-conditioned, or hindrl / --demo-ratio without
         demonstrations.
     """
+
+    # XLA's CPU path without its fusion emitters (the arm's option) miscompiles SAC's gradient step: NaN
+    # parameters after two steps that run finite op by op (docs/performance.md §3.6). XLA's defaults here.
+    takes_env_compiler_options: ClassVar[bool] = False
 
     def __init__(self, *args, **kwargs):  # Learner's
         super().__init__(*args, **kwargs)

@@ -28,6 +28,7 @@ import numpy as np
 
 from envs.base import part_pose_of, rotation_log
 from envs.velocity_task import observed_pose
+from rlfd import compile_cache
 from rlfd.priors import dmp as dmp_lib
 
 
@@ -196,7 +197,6 @@ def expert_rollout(env, expert, rng: jax.Array, n_steps: int, pick: Callable[[An
     the per-step successes: one jitted scan."""
     k_env, k_expert = jax.random.split(rng)
 
-    @jax.jit
     def run(k_env, k_expert):
         state = env.reset(k_env)
 
@@ -209,7 +209,7 @@ def expert_rollout(env, expert, rng: jax.Array, n_steps: int, pick: Callable[[An
         _, (picked, success) = jax.lax.scan(body, (state, expert.init(k_expert)), None, length=n_steps)
         return jax.tree.map(lambda a, b: jnp.concatenate([a[None], b]), pick(state), picked), success
 
-    return jax.device_get(run(k_env, k_expert))
+    return jax.device_get(compile_cache.jit_for(env, run)(k_env, k_expert))
 
 
 def record_demo(env, expert, rng: jax.Array, n_steps: int) -> dict[str, np.ndarray]:

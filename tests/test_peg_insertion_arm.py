@@ -1,0 +1,74 @@
+"""The peg on the 7-DoF arm as a registered task: the floating peg's hole, estimate and reward, the expert
+seating the peg through the arm's joints, contacts that block a misaligned peg, the joint-torque metrics
+within the motors' limits, and the CPU compile options that make its vmapped step usable.
+
+Shapes, jit, determinism, finiteness and the expert's success rate are tests/test_envs.py's, on the batch
+of scripted episodes (tests/insertion_helpers.py, compiled with the task's CPU options) read here too.
+"""
+
+import numpy as np
+import pytest
+from insertion_helpers import check_hidden_goal, task_fixtures
+
+import envs
+from envs.peg_insertion import GOAL_HEIGHT
+from rlfd import compile_cache, config, training
+from rlfd.agents.ppo import PPO
+from rlfd.agents.sac import SAC
+
+env, batch = task_fixtures("peg_insertion_arm")
+pytestmark = pytest.mark.xdist_group("peg_insertion_arm")
+
+
+def test_the_hole_and_its_estimate_are_the_floating_pegs(env, batch):
+    check_hidden_goal(env, batch, GOAL_HEIGHT)
+    floating = envs.default_config("peg_insertion")
+    for field in ("estimate_xy_error", "press_depth", "success_tolerance", "max_force", "n_substeps"):
+        assert getattr(env.config, field) == getattr(floating, field), field
+
+
+def test_the_expert_seats_the_peg_through_the_arm(batch):
+    b = batch["expert"]
+    assert b["success"][:, -1].min() == 1.0
+    assert np.abs(b["dz"][:, -1]).max() < 5e-4
+    # Seated and pressed: K x press_depth (1000 N/m x 2 mm), what the hole pushes back with.
+    assert b["contact_force"][:, -1].min() > 1.5
+    np.testing.assert_allclose(b["commanded_force"][:, -1], b["contact_force"][:, -1], rtol=1e-2)
+    # The seated peg is held by the joints: the shoulder carries the arm, no motor beyond its limit.
+    assert b["joint_torque_peak"].max() > 10.0
+    assert b["torque_saturation"].max() <= 1.0 + 1e-5
+    assert np.all(b["joint_torque_mean"] <= b["joint_torque_peak"] + 1e-6)
+
+
+def test_contacts_block_a_peg_off_the_holes_axis(batch):
+    """Aimed 3 mm off the hole's axis, the peg rests on the rim, pushed down by the spring (its stiffer K
+    finds the hole from 1.5 mm off, which blocks the floating peg)."""
+    b = batch["off_axis_3mm"]
+    assert b["success"].sum() == 0
+    assert b["dz"].min() > 0.02, f"the peg sank to {b['dz'].min() * 1e3:.2f} mm above the seat"
+    assert b["contact_force"][:, -1].min() > 10.0
+
+
+def test_random_targets_rarely_seat_the_peg(batch):
+    assert batch["random"]["success"][:, -1].sum() == 0
+
+
+def test_the_arm_compiles_with_its_cpu_options_and_runs_on_mjx():
+    arm = envs.make("peg_insertion_arm")
+    assert compile_cache.env_compiler_options(arm, "cpu") == {"xla_cpu_use_fusion_emitters": False}
+    assert compile_cache.env_compiler_options(arm, "gpu") == {}
+    assert compile_cache.env_compiler_options(envs.make("peg_insertion"), "cpu") == {}
+    # The CPU default backend (MuJoCo C) is the floating tasks'; the arm's controller runs in MJX's step.
+    chosen = config.with_default_physics(config.TrainConfig(env="peg_insertion_arm"), "cpu", 1)
+    assert "physics=mjx" in chosen.env_config
+    assert "physics=c" in config.with_default_physics(config.TrainConfig(env="peg_insertion"), "cpu", 1).env_config
+    with pytest.raises(ValueError, match="physics"):
+        envs.make("peg_insertion_arm", physics="c")
+    # train.py's three programs all take the task's options, beside a GPU's own per program.
+    off = {"xla_cpu_use_fusion_emitters": False}
+    assert training.program_compiler_options("cpu", False, off) == {name: off for name in training.PROGRAMS}
+    assert training.program_compiler_options("cpu", False, {}) == {}
+    gpu = training.program_compiler_options("gpu", False, off)
+    assert gpu["train_updates"] == off and gpu["evaluate"] == {**training.GPU_COMPILER_OPTIONS["evaluate"], **off}
+    # PPO compiles with them; the off-policy learners keep XLA's defaults (their miscompile, performance.md §3.6).
+    assert PPO.takes_env_compiler_options and not SAC.takes_env_compiler_options
