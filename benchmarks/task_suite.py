@@ -267,16 +267,20 @@ def markdown(table: dict) -> str:
 
 
 def merge(paths: tuple[str, ...], ppo: dict[str, dict]) -> dict:
-    """One table from several of this script's JSON outputs: each row tagged with its table's episodes and
-    device, the PPO column replaced by `ppo` where given."""
-    table = {"merged_from": list(paths), "envs": {}, "skipped": {}}
+    """One table from several of this script's JSON outputs (merged ones too): each row tagged with its
+    table's episodes and device, the PPO column replaced by `ppo` where given."""
+    table = {"merged_from": [], "envs": {}, "skipped": {}}
     for path in paths:
         if not Path(path).is_file():
             raise SystemExit(f"error: --merge {path}: no such file")
         part = json.loads(Path(path).read_text())
         if "envs" not in part:
             raise SystemExit(f"error: --merge {path}: not a task_suite.py table (no 'envs')")
+        table["merged_from"] += part.get("merged_from", [str(path)])
         for name, row in part["envs"].items():
+            if "merged_from" in part:  # a merged table: its rows carry their episodes, device and PPO runs
+                table["envs"][name] = row
+                continue
             row = {k: v for k, v in row.items() if not k.startswith("ppo_")}
             if "episode_length" not in row:  # tables from before it was recorded ran the task's own horizon
                 row["episode_length"] = (

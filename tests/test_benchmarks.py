@@ -292,6 +292,12 @@ def test_task_suite_merges_tables_measured_apart_with_their_episodes_and_devices
     md = (tmp_path / "all.md").read_text()
     assert "| 97.0% ± 3.0 (2) | 5.12M, H100 | 100, cpu:0 |" in md and "| not run |" in md
     assert all(line.count("|") == md.splitlines()[2].count("|") for line in md.splitlines()[2:] if line)
+    # A merged table merges again, keeping its rows' episodes, devices and PPO cells and its sources.
+    c = table(tmp_path / "c.json", 500, "cpu:0", {"gear_insertion": row(0.8)})
+    again = task_suite.merge((str(tmp_path / "all.json"), c), {})
+    assert again["merged_from"] == [a, b, c]
+    assert again["envs"]["peg_insertion"] == out["envs"]["peg_insertion"]
+    assert again["envs"]["gear_insertion"]["expert"] == 0.8 and again["envs"]["gear_insertion"]["episodes"] == 500
     with pytest.raises(SystemExit, match="no such file"):
         task_suite.merge((str(tmp_path / "missing.json"),), {})
 
