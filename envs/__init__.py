@@ -165,6 +165,21 @@ def _register_builtin() -> None:
         rj45_insertion.RJ45InsertionExpert,
     )
 
+    from envs import gear_insertion_arm, rj45_insertion_arm
+
+    register(
+        "gear_insertion_arm",
+        gear_insertion_arm.GearInsertionArm,
+        gear_insertion_arm.default_config,
+        gear_insertion_arm.GearInsertionArmExpert,
+    )
+    register(
+        "rj45_insertion_arm",
+        rj45_insertion_arm.RJ45InsertionArm,
+        rj45_insertion_arm.default_config,
+        rj45_insertion_arm.RJ45InsertionArmExpert,
+    )
+
     from envs import box_insertion_2d, cube_insertion_3d, lrot
 
     register(

@@ -77,11 +77,18 @@ def run_cases(env, expert, cases: list[Case], n_steps: int, keys: jax.Array) -> 
         first.update(obs0=s0.obs, obs_final=s.obs, mocap_quat=s0.data.mocap_quat[0], first=s0, last=s)
         return {**out, **first}
 
-    # The task's own XLA options on a CPU (the arm's, envs/peg_insertion_arm.py), as train.py compiles it.
+    # The task's own XLA options on a CPU (the arm's, envs/insertion_arm.py), as train.py compiles it.
     return jax.device_get(compile_cache.jit_for(env, jax.vmap(episode))(keys, is_random, yaw, xy, press))
 
 
-TASKS = ("peg_insertion", "gear_insertion", "rj45_insertion", "peg_insertion_arm")
+TASKS = (
+    "peg_insertion",
+    "gear_insertion",
+    "rj45_insertion",
+    "peg_insertion_arm",
+    "gear_insertion_arm",
+    "rj45_insertion_arm",
+)
 N_STEPS = 50  # 2.5 s, the training episode length
 # Every task's batch: the same perturbations of its expert, in groups of episodes.
 CASES = {

@@ -35,6 +35,8 @@ EXPERT_SUCCESS = {
     "gear_insertion": 1.0,  # 64 of 64 by step 50 (35)
     "rj45_insertion": 1.0,  # 64 of 64 by step 50 (36)
     "peg_insertion_arm": 1.0,  # 64 of 64 by step 50 (37)
+    "gear_insertion_arm": 1.0,  # 64 of 64 by step 50 (38)
+    "rj45_insertion_arm": 1.0,  # 64 of 64 by step 50 (40)
     "box_insertion_2d": 1.0,  # 64 of 64 by step 160 (107)
     "cube_insertion_3d": 1.0,  # 64 of 64 by step 200 (121)
     "lrot": 1.0,  # 64 of 64 by step 230 (215)

@@ -1,0 +1,45 @@
+"""Gear onto its keyed shaft with the gear held by a 7-DoF arm (a Franka Emika Panda model) under
+operational-space impedance control through its joint torques (envs/insertion_arm.py).
+
+gear_insertion in every way a policy sees; the gear is geoms of the arm's hand
+(envs/assets/gear_insertion_arm.xml), its frame the site "gear".
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+from envs.gear_insertion import GearInsertion, GearInsertionConfig, GearInsertionExpert
+from envs.insertion_arm import ArmConfig, ArmInsertion
+
+__all__ = ["GearInsertionArm", "GearInsertionArmConfig", "GearInsertionArmExpert", "default_config"]
+
+
+@dataclasses.dataclass(frozen=True)
+class GearInsertionArmConfig(ArmConfig, GearInsertionConfig):
+    """gear_insertion's config with the arm's fields (envs/insertion_arm.ArmConfig)."""
+
+    # Stiffer again than the peg's 1000 N/m: the arm lags its target sideways on the descent by ~0.75 mm at
+    # 1000 N/m, more than the gear's 0.3 mm clearance, and friction holds the gear where it lands, on the
+    # shaft's end (12.8 to 13.0 mm above the seat) in 64 of 64 expert episodes; at 2000 N/m in
+    # 16 of 64; at 3000 N/m 64 of 64 are seated by step 38.
+    stiffness_pos: float = 3000.0  # N/m
+
+
+def default_config() -> GearInsertionArmConfig:
+    return GearInsertionArmConfig()
+
+
+class GearInsertionArm(ArmInsertion, GearInsertion):
+    """MJX gear insertion on the arm. `step` takes an absolute target pose for the gear's frame."""
+
+    xml = "gear_insertion_arm.xml"
+    part = "gear"  # the site of the gear's frame on the hand
+
+    def __init__(self, config: GearInsertionArmConfig | None = None):
+        super().__init__(config or default_config())
+
+
+@dataclasses.dataclass(frozen=True)
+class GearInsertionArmExpert(GearInsertionExpert):
+    """gear_insertion's expert: the same target poses, the arm's controller follows them."""

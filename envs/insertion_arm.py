@@ -1,0 +1,216 @@
+"""An insertion task's part held by a 7-DoF arm (a Franka Emika Panda model) under operational-space
+impedance control through its joint torques: what peg, gear and RJ-45 insertion on the arm share.
+
+A task on the arm is its floating task in every way a policy sees: the same receptacle, part,
+randomisation, observation, reward, action (the controller's target pose for the part's frame, world frame)
+and scripted expert, so a DMP prior and a residual run on it unchanged. What differs is below the action:
+the part is a geom of the arm's fixed hand (envs/assets/*_arm.xml), the target pose becomes joint torques
+by the law of envs/arm.py at every physics step, the torques are clipped to the arm's limits and the joints
+are limited. An episode starts from the joint angles that put the part at its start pose (inverse
+kinematics from the nominal `posture`).
+
+A task is `class XArm(ArmInsertion, X)` with its XML and the site of the part's frame, and a config
+`class XArmConfig(ArmConfig, XConfig)`.
+
+Extra metrics: joint_torque_mean (mean |τ_j| over the control period and joints, N m), joint_torque_peak
+(the period's largest |τ_j|, N m) and torque_saturation (the period's largest |τ_j| / τ_max_j: 1 is a limit).
+The contact wrench (observation and contact_force) is the constraint force mapped to the part's frame,
+(J Jᵀ)⁻¹ J qfrc_constraint: the contacts' wrench on the part, plus whatever a joint at its limit adds.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import ClassVar
+
+import jax
+import jax.numpy as jnp
+import jaxlie
+import mujoco
+
+from envs.arm import (
+    EndEffector,
+    OperationalSpaceGains,
+    controlled_step,
+    inverse_kinematics,
+    operational_space_torque,
+    part_jacobian,
+    part_pose,
+)
+from envs.base import (
+    AssetError,
+    MjxEnv,
+    State,
+    load_model,
+    mjx,
+    non_negative,
+    physics_fault,
+    positive,
+    require,
+    validate_config,
+)
+
+__all__ = ["POSTURE", "ArmConfig", "ArmInsertion"]
+
+# The nominal posture: the joint angles that put the part's frame upright, yaw 0, 90 mm above the
+# receptacle's frame (inverse kinematics from the Panda's "ready" pose (0, -pi/4, 0, -3pi/4, 0, pi/2, pi/4)),
+# rad. Every task's part frame sits at the same place on the hand, so one posture serves them all.
+POSTURE = (0.0, 0.1929, 0.0, -2.4008, 0.0, 2.5937, 0.7854)
+
+
+@dataclasses.dataclass(frozen=True)
+class ArmConfig:
+    """The arm's config fields, mixed in before a floating task's config (`class XArmConfig(ArmConfig,
+    XConfig)`): its controller fields (stiffness_pos/rot, damping_ratio, max_force) read as the
+    operational-space law's, plus the arm's own."""
+
+    # Stiffer than the floating part's 400 N/m and 2 N m/rad: the arm's inertia and joint damping make the
+    # softer spring lag its target by ~2 mm on the descent and let the peg tilt onto the rim, where the
+    # expert stalled in 41 of 64 episodes (64 of 64 seated by step 37 with these).
+    stiffness_pos: float = 1000.0  # N/m
+    stiffness_rot: float = 10.0  # N m/rad
+    posture: tuple[float, ...] = POSTURE  # q0, rad: the null-space term's target and the IK's start
+    null_stiffness: float = 10.0  # N m/rad, the null-space posture spring
+    null_damping: float = 2.0  # N m s/rad
+    ik_iterations: int = 20  # damped least-squares iterations of the start configuration
+
+    def validate(self) -> None:
+        """Raises ValueError naming the first field the arm task cannot run with."""
+        super().validate()
+        positive(self, "ik_iterations")
+        non_negative(self, "null_stiffness", "null_damping")
+        require(
+            self,
+            "physics",
+            self.physics in ArmInsertion.physics_backends,
+            f"the arm's controller runs inside MJX's step: one of {ArmInsertion.physics_backends}",
+        )
+        require(
+            self,
+            "stiffness_scale",
+            not self.randomises_physics,
+            "the arm task randomises no physics (friction, mass, stiffness, clearance scales must be (1, 1))",
+        )
+
+
+class ArmInsertion:
+    """The arm's part of an insertion task, mixed in before an `InsertionEnv` subclass: `__init__`, `step`,
+    the part's pose and velocity and the start state. `step` takes an absolute target pose for the part's
+    frame. The subclass sets `xml` (the arm's asset) and `part` (the site of the part's frame on the hand)."""
+
+    arm_joints: ClassVar[int] = 7
+    physics_backends: ClassVar[tuple[str, ...]] = ("mjx",)  # the controller runs inside MJX's step
+    # XLA's CPU fusion emitters (its default code path) run MJX's kinematics on this 7-link chain hundreds of
+    # times slower than its other path: a vmapped env step at 8 envs, 1.6 against 613 env steps/s
+    # (docs/performance.md §3.6).
+    cpu_compiler_options: ClassVar[dict] = {"xla_cpu_use_fusion_emitters": False}
+
+    def __init__(self, config):
+        """Builds the task from `config` (an ArmConfig mixed into the floating task's config).
+
+        Raises:
+          ValueError: a config field the task cannot run with, or a posture outside the joint ranges.
+          AssetError: the XML is not n hinge joints with n motors and no sensors.
+        """
+        c = config
+        validate_config(c)
+        self.config = c
+        mj_model = load_model(self.assets / self.xml)
+        n = self.arm_joints
+        hinges = all(t == mujoco.mjtJoint.mjJNT_HINGE for t in mj_model.jnt_type)
+        if mj_model.nv != n or mj_model.nu != n or not hinges or mj_model.nsensor:
+            raise AssetError(f"{self.xml}: {n} hinge joints, {n} motors, no sensors (the controller sets every ctrl)")
+        low, high = mj_model.jnt_range[:, 0], mj_model.jnt_range[:, 1]
+        if len(c.posture) != n or not all(lo <= q <= hi for q, lo, hi in zip(c.posture, low, high)):
+            ranges = ", ".join(f"[{lo:.4g}, {hi:.4g}]" for lo, hi in zip(low, high))
+            raise ValueError(f"posture {c.posture}: {n} joint angles inside the joint ranges {ranges}")
+        MjxEnv.__init__(self, mj_model, c.n_substeps)
+        self._ee = EndEffector.of(mj_model, self.part)
+        self._variant_scales = self._variant_fields = None
+        self._gains = OperationalSpaceGains(
+            stiffness_pos=c.stiffness_pos,
+            stiffness_rot=c.stiffness_rot,
+            damping_ratio=c.damping_ratio,
+            max_force=c.max_force,
+            null_stiffness=c.null_stiffness,
+            null_damping=c.null_damping,
+        )
+        self._posture = jnp.asarray(c.posture, jnp.float32)
+        self._q_low, self._q_high = jnp.asarray(low, jnp.float32), jnp.asarray(high, jnp.float32)
+        self._torque_limit = jnp.asarray(mj_model.actuator_ctrlrange[:, 1], jnp.float32)
+
+    @property
+    def torque_limit(self) -> jax.Array:
+        """τ_max per joint, N m (the motors' ctrlrange)."""
+        return self._torque_limit
+
+    def _kinematics(self, data: mjx.Data) -> mjx.Data:
+        """Positions, orientations and cdof of `data`'s qpos: what part_pose and part_velocity read."""
+        return mjx.com_pos(self.mjx_model, mjx.kinematics(self.mjx_model, data))
+
+    def _start_data(self, start_pos, start_quat, hole_pos, hole_quat) -> mjx.Data:
+        """The arm at rest in the joint angles (IK from the posture) that put the part at the start pose."""
+        data = self._data0.replace(mocap_pos=hole_pos[None], mocap_quat=hole_quat[None])
+        q = inverse_kinematics(
+            self.mjx_model,
+            data,
+            self._ee,
+            start_pos,
+            jaxlie.SO3(start_quat),
+            self._posture,
+            self._q_low,
+            self._q_high,
+            self.config.ik_iterations,
+        )
+        return self._kinematics(data.replace(qpos=q, qvel=jnp.zeros(self.arm_joints)))
+
+    def part_pose(self, data: mjx.Data) -> tuple[jax.Array, jax.Array]:
+        """The part's frame (the site `part`): world position and quaternion wxyz (data after kinematics)."""
+        pos, rot = part_pose(data, self._ee)
+        return pos, rot.wxyz
+
+    def part_velocity(self, data: mjx.Data) -> tuple[jax.Array, jax.Array]:
+        """J q̇ at the part's frame: linear and angular velocity, world frame."""
+        twist = part_jacobian(self.mjx_model, data, self._ee) @ data.qvel
+        return twist[:3], twist[3:]
+
+    def step(self, state: State, action: jax.Array) -> State:
+        model, ee = self.mjx_model, self._ee
+        target_pos = action[:3]
+        target_rot = jaxlie.SO3(action[3:7] / jnp.linalg.norm(action[3:7]))
+
+        def control(d):
+            torque, wrench, jac = operational_space_torque(
+                model, d, ee, target_pos, target_rot, self._posture, self._torque_limit, self._gains
+            )
+            return torque, (wrench, jac)
+
+        def substep(data, _):
+            data, (command, jac) = controlled_step(model, data, control)
+            # The constraint force as a wrench on the part: J^T w = qfrc_constraint, least squares.
+            contact = jnp.linalg.solve(jac @ jac.T + 1e-9 * jnp.eye(6), jac @ data.qfrc_constraint)
+            return data, (contact, command, data.ctrl)
+
+        data, (contact, command, torque) = jax.lax.scan(substep, state.data, None, length=self.n_substeps)
+        data = self._kinematics(data)
+
+        # A faulty env keeps its last good state and ends its episode; the batch is never poisoned.
+        fault = physics_fault(data)
+        data = jax.tree.map(lambda old, new: jnp.where(fault, old, new), state.data, data)
+        contact, command, torque = (jnp.where(fault, 0.0, x) for x in (contact, command, torque))
+        return self._finish(
+            state,
+            data,
+            contact.mean(axis=0),
+            command,
+            fault,
+            joint_torque_mean=jnp.abs(torque).mean(),
+            joint_torque_peak=jnp.abs(torque).max(),
+            torque_saturation=(jnp.abs(torque) / self._torque_limit).max(),
+        )
+
+    def reset(self, rng: jax.Array) -> State:
+        state = super().reset(rng)
+        zero = jnp.zeros(())
+        metrics = {**state.metrics, "joint_torque_mean": zero, "joint_torque_peak": zero, "torque_saturation": zero}
+        return state.replace(metrics=metrics)
