@@ -193,3 +193,37 @@ def check_reward_terms(env, name: str, batch: dict) -> None:
     assert set(terms) == {"success", "distance"}
     np.testing.assert_allclose(float(terms["distance"]), -c.distance_reward_scale * 2.0, rtol=1e-6)
     assert set(env.reward_terms(jnp.array(0.0), jnp.array(1.0))) == {"success"}
+
+
+# ------------------------------------------------------------- checks that the tasks on the arm share
+def check_arm_task_is_the_floating_one(env, batch: dict, floating: str, goal_height: float, fields) -> None:
+    """The receptacle and its estimate are the floating task's (its config `fields` too), on MJX with the
+    arm's CPU compile options."""
+    check_hidden_goal(env, batch, goal_height)
+    reference = envs.default_config(floating)
+    for field in fields:
+        assert getattr(env.config, field) == getattr(reference, field), field
+    assert env.config.physics == "mjx"
+    assert compile_cache.env_compiler_options(env, "cpu") == {"xla_cpu_use_fusion_emitters": False}
+
+
+def check_arm_expert_seats(batch: dict, min_force: float, force_rtol: float) -> None:
+    """The expert seats the part through the arm, pressed with at least `min_force` N, which the commanded
+    force matches within `force_rtol`; the shoulder carries the arm and no motor goes beyond its limit."""
+    b = batch["expert"]
+    assert b["success"][:, -1].min() == 1.0
+    assert np.abs(b["dz"][:, -1]).max() < 5e-4
+    assert b["contact_force"][:, -1].min() > min_force
+    np.testing.assert_allclose(b["commanded_force"][:, -1], b["contact_force"][:, -1], rtol=force_rtol)
+    assert b["joint_torque_peak"].max() > 10.0
+    assert b["torque_saturation"].max() <= 1.0 + 1e-5
+    assert np.all(b["joint_torque_mean"] <= b["joint_torque_peak"] + 1e-6)
+
+
+def check_arm_blocked(batch: dict, group: str, min_height: float, min_force: float) -> None:
+    """The group's misaligned part never seats: it rests at least `min_height` above the seat, pushed down
+    by the spring with at least `min_force` N."""
+    b = batch[group]
+    assert b["success"].sum() == 0, group
+    assert b["dz"].min() > min_height, f"{group}: the part sank to {b['dz'].min() * 1e3:.2f} mm above the seat"
+    assert b["contact_force"][:, -1].min() > min_force, group

@@ -6,9 +6,13 @@ Shapes, jit, determinism, finiteness and the expert's success rate are tests/tes
 of scripted episodes (tests/insertion_helpers.py, compiled with the task's CPU options) read here too.
 """
 
-import numpy as np
 import pytest
-from insertion_helpers import check_hidden_goal, task_fixtures
+from insertion_helpers import (
+    check_arm_blocked,
+    check_arm_expert_seats,
+    check_arm_task_is_the_floating_one,
+    task_fixtures,
+)
 
 import envs
 from envs.peg_insertion import GOAL_HEIGHT
@@ -21,32 +25,19 @@ pytestmark = pytest.mark.xdist_group("peg_insertion_arm")
 
 
 def test_the_hole_and_its_estimate_are_the_floating_pegs(env, batch):
-    check_hidden_goal(env, batch, GOAL_HEIGHT)
-    floating = envs.default_config("peg_insertion")
-    for field in ("estimate_xy_error", "press_depth", "success_tolerance", "max_force", "n_substeps"):
-        assert getattr(env.config, field) == getattr(floating, field), field
+    fields = ("estimate_xy_error", "press_depth", "success_tolerance", "max_force", "n_substeps")
+    check_arm_task_is_the_floating_one(env, batch, "peg_insertion", GOAL_HEIGHT, fields)
 
 
 def test_the_expert_seats_the_peg_through_the_arm(batch):
-    b = batch["expert"]
-    assert b["success"][:, -1].min() == 1.0
-    assert np.abs(b["dz"][:, -1]).max() < 5e-4
     # Seated and pressed: K x press_depth (1000 N/m x 2 mm), what the hole pushes back with.
-    assert b["contact_force"][:, -1].min() > 1.5
-    np.testing.assert_allclose(b["commanded_force"][:, -1], b["contact_force"][:, -1], rtol=1e-2)
-    # The seated peg is held by the joints: the shoulder carries the arm, no motor beyond its limit.
-    assert b["joint_torque_peak"].max() > 10.0
-    assert b["torque_saturation"].max() <= 1.0 + 1e-5
-    assert np.all(b["joint_torque_mean"] <= b["joint_torque_peak"] + 1e-6)
+    check_arm_expert_seats(batch, min_force=1.5, force_rtol=1e-2)
 
 
 def test_contacts_block_a_peg_off_the_holes_axis(batch):
     """Aimed 3 mm off the hole's axis, the peg rests on the rim, pushed down by the spring (its stiffer K
     finds the hole from 1.5 mm off, which blocks the floating peg)."""
-    b = batch["off_axis_3mm"]
-    assert b["success"].sum() == 0
-    assert b["dz"].min() > 0.02, f"the peg sank to {b['dz'].min() * 1e3:.2f} mm above the seat"
-    assert b["contact_force"][:, -1].min() > 10.0
+    check_arm_blocked(batch, "off_axis_3mm", min_height=0.02, min_force=10.0)
 
 
 def test_random_targets_rarely_seat_the_peg(batch):
