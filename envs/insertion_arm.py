@@ -66,7 +66,8 @@ class ArmConfig:
 
     # Stiffer than the floating part's 400 N/m and 2 N m/rad: the arm's inertia and joint damping make the
     # softer spring lag its target by ~2 mm on the descent and let the peg tilt onto the rim, where the
-    # expert stalled in 41 of 64 episodes (64 of 64 seated by step 37 with these).
+    # expert stalled: 2 of 16 seated at 400 and 2, 22 of 64 at 400 and 10, 44 of 64 at 600 and 6, 64 of 64
+    # by step 37 with these.
     stiffness_pos: float = 1000.0  # N/m
     stiffness_rot: float = 10.0  # N m/rad
     posture: tuple[float, ...] = POSTURE  # q0, rad: the null-space term's target and the IK's start
