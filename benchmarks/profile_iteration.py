@@ -58,6 +58,7 @@ def profile(args: Args, physics: str) -> dict:
 
     frozen = copy.copy(task)
     frozen._physics_step = lambda d: d  # noqa: SLF001 (the env with its physics taken out)
+    frozen._control_period = frozen._scan_control_period  # noqa: SLF001 (C physics' period runs on the host)
     no_physics = PPO(config, dataclasses.replace(env, env=frozen)).train_env
 
     def env_no_physics(s):

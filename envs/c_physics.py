@@ -141,7 +141,117 @@ class CPhysics:
         as_out = lambda a: a.astype(np.float32).reshape(lead + a.shape[1:])  # noqa: E731
         return as_out(state[:, 0]), as_out(state[:, 1 : 1 + m.nq]), as_out(state[:, 1 + m.nq :]), as_out(qfrc)
 
+    def control_period_batch(
+        self,
+        time,
+        qpos,
+        qvel,
+        ctrl,
+        qfrc_applied,
+        xfrc_applied,
+        mocap_pos,
+        mocap_quat,
+        target,
+        gains,
+        substeps,
+        variant=None,
+    ):
+        """`substeps` mj_steps of each env under the part's impedance law (`impedance_wrench`, recomputed
+        before every step from the state it acts on, as the JAX control loop does), in one host call: the
+        state stays in float64 on the host between the steps. numpy in, numpy out.
+
+        Args:
+          target: [..., 7] the target pose (position, quaternion wxyz) of each env.
+          gains: [..., 4] each env's IMPEDANCE_GAINS.
+          substeps: int [...] (every entry the same): the steps of the period.
+
+        Returns:
+          time, qpos, qvel after the period; the constraint force on the part's free joint before each step's
+          end ([..., substeps, 6], as qfrc_constraint) and the wrench commanded for each step ([..., substeps, 6]).
+        """
+        m = self.model
+        lead = qpos.shape[:-1]
+        n = int(np.prod(lead, dtype=np.int64))
+        n_sub = int(np.asarray(substeps).reshape(-1)[0]) if n else 0
+        b = self._buffers(n)
+        state0, control = b["state0"], b["control"][:, 0]
+        state0[:, 0] = time.reshape(n)
+        state0[:, 1 : 1 + m.nq] = qpos.reshape(n, m.nq)
+        state0[:, 1 + m.nq :] = qvel.reshape(n, m.nv)
+        column = 0
+        for a in (ctrl, qfrc_applied, xfrc_applied, mocap_pos, mocap_quat):  # CONTROL_SPEC's order
+            width = a.size // n if n else 0
+            control[:, column : column + width] = a.reshape(n, width)
+            column += width
+        wrench = m.nu + m.nv + 6 * int(m.jnt_bodyid[0])  # the part's xfrc_applied columns
+        target, gains = np.asarray(target, np.float64).reshape(n, 7), np.asarray(gains, np.float64).reshape(n, 4)
+        models = b["models"] if variant is None else self.variants[variant.reshape(n)].tolist()
+        qfrc, command = np.zeros((n, n_sub, 6)), np.zeros((n, n_sub, 6))
+        with self._lock:
+            for k in range(n_sub):
+                pos, quat = state0[:, 1:4], state0[:, 4:8]
+                command[:, k] = impedance_wrench(pos, quat, target[:, :3], target[:, 3:], gains)
+                control[:, wrench : wrench + 6] = command[:, k]
+                self._rollout.rollout(
+                    models,
+                    self._datas,
+                    state0,
+                    b["control"],
+                    control_spec=int(CONTROL_SPEC),
+                    nstep=1,
+                    state=b["state"],
+                    sensordata=b["sensor"],
+                    skip_checks=True,
+                )
+                qfrc[:, k] = constraint_force_from_sensor(b["sensor"][:, 0], pos, quat)
+                state0[:] = b["state"][:, 0]
+        as_out = lambda a: a.astype(np.float32).reshape(lead + a.shape[1:])  # noqa: E731
+        return (
+            as_out(state0[:, 0]),
+            as_out(state0[:, 1 : 1 + m.nq]),
+            as_out(state0[:, 1 + m.nq :]),
+            as_out(qfrc),
+            as_out(command),
+        )
+
     # ------------------------------------------------------------ traced side
+    def control_period(self, data, target, gains, substeps: int, variant=None):
+        """`substeps` physics steps of the impedance-controlled part in one host callback (where a scan of
+        `step` under the same law makes one per step); works under jit and any number of vmaps.
+
+        Args:
+          data: the mjx.Data at the period's start.
+          target: [7] the target pose of the part's frame (position, quaternion wxyz, unit).
+          gains: [4] IMPEDANCE_GAINS.
+          substeps: the physics steps of the period.
+          variant: as in `step`.
+
+        Returns:
+          (data after the period, with time, qpos, qvel, qfrc_constraint and the part's xfrc_applied of its
+          last step; qfrc_constraint before each step's end [substeps, nv]; the commanded wrenches [substeps, 6]).
+        """
+        f32 = lambda *shape: jax.ShapeDtypeStruct(shape, jnp.float32)  # noqa: E731
+        nq, nv = self.model.nq, self.model.nv
+        out_shapes = (f32(), f32(nq), f32(nv), f32(substeps, nv), f32(substeps, 6))
+        args = (data.time, data.qpos, data.qvel, data.ctrl, data.qfrc_applied, data.xfrc_applied)
+        args += (data.mocap_pos, data.mocap_quat, target, gains, jnp.full((), substeps, jnp.int32))
+        if variant is not None:
+            if self.variants is None:
+                raise ValueError("CPhysics.control_period: a variant index needs the variants given at construction")
+            args += (jnp.asarray(variant, jnp.int32),)
+        time, qpos, qvel, qfrc, command = jax.pure_callback(
+            self.control_period_batch, out_shapes, *args, vmap_method="broadcast_all"
+        )
+        part = int(self.model.jnt_bodyid[0])
+        data = data.replace(
+            time=time,
+            qpos=qpos,
+            qvel=qvel,
+            qfrc_constraint=qfrc[-1],
+            xfrc_applied=data.xfrc_applied.at[part].set(command[-1]),
+        )
+        return data, qfrc, command
+
     def step(self, data, variant=None):
         """`mjx.step` for time, qpos, qvel, qfrc_constraint; works under jit and any number of vmaps.
         `variant`: the index (int32, per env) of the variant model to step with (needs `variants`)."""
@@ -196,6 +306,33 @@ def constraint_force_from_sensor(sensor: np.ndarray, pos: np.ndarray, quat: np.n
     torque_w = -to_world(sensor[:, 4:7]) + _cross(sensor[:, 7:10] - pos, force_w)
     out = np.concatenate([force_w, rotate_inverse(quat, torque_w)], axis=1)
     return np.where(found > 0, out, 0.0)
+
+
+# The impedance law's per-env numbers, in this order (envs/insertion.py builds them from its config).
+IMPEDANCE_GAINS = ("stiffness_pos", "stiffness_rot", "max_force", "gravity_compensation")
+
+
+def impedance_wrench(pos, quat, target_pos, target_quat, gains) -> np.ndarray:
+    """The part's commanded wrench [n, 6] (world force, world torque), batched in numpy: envs/insertion.py's
+    `InsertionEnv._impedance_wrench`, a Cartesian spring toward the target plus gravity compensation, the
+    force's norm clipped at max_force, the torque the rotation vector of target * quat^-1 (jaxlie's log:
+    the shorter way round)."""
+    kp, kr, max_force, weight = (gains[:, i : i + 1] for i in range(4))
+    force = kp * (target_pos - pos)
+    force[:, 2:3] += weight
+    norm = np.sqrt(np.sum(force * force, axis=1, keepdims=True))
+    force *= np.minimum(1.0, max_force / np.maximum(norm, 1e-9))
+    w0, v0 = target_quat[:, :1], target_quat[:, 1:]
+    w1, v1 = quat[:, :1], -quat[:, 1:]  # the inverse (conjugate) of the part's quaternion
+    w = w0 * w1 - np.sum(v0 * v1, axis=1, keepdims=True)
+    v = w0 * v1 + w1 * v0 + _cross(v0, v1)
+    v = np.where(w < 0, -v, v)  # q and -q are one rotation: take the angle below pi
+    norm_v = np.sqrt(np.sum(v * v, axis=1, keepdims=True))
+    small = norm_v <= 1e-12  # the first-order term, as jaxlie's Taylor branch
+    angle_over_norm = np.where(
+        small, 2.0 / np.maximum(np.abs(w), 1e-300), 2.0 * np.arctan2(norm_v, np.abs(w)) / np.maximum(norm_v, 1e-300)
+    )
+    return np.concatenate([force, kr * angle_over_norm * v], axis=1)
 
 
 def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:

@@ -341,17 +341,11 @@ class InsertionEnv(MjxEnv):
     def step(self, state: State, action: jax.Array) -> State:
         target_pos = action[:3]
         target_rot = jaxlie.SO3(action[3:7] / jnp.linalg.norm(action[3:7]))
-        physics_step, stiffness = self._physics_step, 1.0
+        variant, stiffness = None, 1.0
         if self._variant_scales is not None:
-            physics_step = self._variant_physics(state.info["domain"]["variant"])
-            stiffness = state.info["domain"]["stiffness"]
-
-        def substep(data, _):
-            command = self._impedance_wrench(data, target_pos, target_rot, stiffness)
-            data = physics_step(data.replace(xfrc_applied=data.xfrc_applied.at[self._part_body].set(command)))
-            return data, (data.qfrc_constraint[:6], command)
-
-        data, (qfrc, command) = jax.lax.scan(substep, state.data, None, length=self.n_substeps)
+            variant, stiffness = state.info["domain"]["variant"], state.info["domain"]["stiffness"]
+        data, qfrc, command = self._control_period(state.data, target_pos, target_rot, stiffness, variant)
+        qfrc = qfrc[:, :6]
 
         # A faulty env keeps its last good state and ends its episode; the batch is never poisoned.
         fault = physics_fault(data)
@@ -366,6 +360,34 @@ class InsertionEnv(MjxEnv):
         mean_qfrc = qfrc.mean(axis=0)
         wrench = jnp.concatenate([mean_qfrc[:3], part_rot.apply(mean_qfrc[3:6])])
         return self._finish(state, data, wrench, command, fault)
+
+    def _control_period(
+        self, data: mjx.Data, target_pos: jax.Array, target_rot: jaxlie.SO3, stiffness, variant
+    ) -> tuple[mjx.Data, jax.Array, jax.Array]:
+        """The control period's n_substeps physics steps under the impedance law: (the data after them, the
+        constraint force on the part after each [n_substeps, nv], the commanded wrench of each [n_substeps,
+        6]). C physics runs the whole period in one host call (`CPhysics.control_period`, its law
+        `c_physics.impedance_wrench`); MJX scans `_scan_control_period`."""
+        if self.config.physics != "c":
+            return self._scan_control_period(data, target_pos, target_rot, stiffness, variant)
+        c = self.config
+        gains = jnp.stack(
+            [c.stiffness_pos * stiffness, c.stiffness_rot * stiffness, c.max_force, self._mass * GRAVITY]
+        ).astype(jnp.float32)
+        target = jnp.concatenate([target_pos, target_rot.wxyz])
+        return self._c_physics.control_period(data, target, gains, self.n_substeps, variant)
+
+    def _scan_control_period(self, data, target_pos, target_rot, stiffness, variant):
+        """`_control_period` as a scan of `_physics_step` (or the variant's step), the law in JAX."""
+        physics_step = self._physics_step if variant is None else self._variant_physics(variant)
+
+        def substep(data, _):
+            command = self._impedance_wrench(data, target_pos, target_rot, stiffness)
+            data = physics_step(data.replace(xfrc_applied=data.xfrc_applied.at[self._part_body].set(command)))
+            return data, (data.qfrc_constraint, command)
+
+        data, (qfrc, command) = jax.lax.scan(substep, data, None, length=self.n_substeps)
+        return data, qfrc, command
 
     def _finish(
         self, state: State, data: mjx.Data, wrench: jax.Array, command: jax.Array, fault: jax.Array, **metrics

@@ -8,6 +8,7 @@ by the contact solve: measured 1e-5 relative at most for the peg over 250 in-con
 
 import jax
 import jax.numpy as jnp
+import jaxlie
 import mujoco
 import numpy as np
 import pytest
@@ -141,3 +142,67 @@ def test_engines_are_shared_by_content_and_programs_reused_only_for_the_same_eng
     assert compile_reusing(low_a, None, None)[1] is False  # no key: never reused
     qa, qo = np.asarray(compiled_a(mj)), np.asarray(compiled_other(mj))
     assert np.abs(qa[0] - qo[0]) > 1e-4, (qa[:3], qo[:3])  # each program stepped its own model
+
+
+def test_impedance_law_on_the_host_is_the_envs_own():
+    """c_physics.impedance_wrench (numpy, float64) is InsertionEnv._impedance_wrench: random poses and
+    targets, rotations past pi/2 and quaternions of either sign, forces past max_force."""
+    from envs.c_physics import impedance_wrench
+
+    env = envs.make("peg_insertion")
+    c = env.config
+    rng = np.random.default_rng(3)
+    n = 64
+    pos, target_pos = rng.normal(0, 0.05, (n, 3)), rng.normal(0, 0.05, (n, 3))
+    quat, target_quat = (q / np.linalg.norm(q, axis=1, keepdims=True) for q in rng.normal(size=(2, n, 4)))
+    stiffness = rng.uniform(0.5, 1.5, n)
+    weight = env._mass * 9.81
+    gains = np.stack([c.stiffness_pos * stiffness, c.stiffness_rot * stiffness, np.full(n, c.max_force)], axis=1)
+    gains = np.concatenate([gains, np.full((n, 1), weight)], axis=1)
+    host = impedance_wrench(pos, quat, target_pos, target_quat, gains)
+
+    def law(p, q, tp, tq, k):
+        data = env._data0.replace(qpos=jnp.concatenate([p, q]))
+        return env._impedance_wrench(data, tp, jaxlie.SO3(tq), k)
+
+    f32 = lambda a: jnp.asarray(a, jnp.float32)  # noqa: E731
+    jax_law = np.asarray(jax.vmap(law)(f32(pos), f32(quat), f32(target_pos), f32(target_quat), f32(stiffness)))
+    assert np.linalg.norm(host[:, :3], axis=1).max() == pytest.approx(c.max_force)  # some forces clipped
+    assert np.any(np.sum(quat * target_quat, axis=1) < 0)  # some pairs the other way round
+    np.testing.assert_allclose(host, jax_law, rtol=1e-4, atol=1e-4)
+
+
+def test_a_control_period_in_one_host_call_steps_as_a_callback_per_step():
+    """The period the env runs (CPhysics.control_period: its n_substeps steps and impedance law in one host
+    call) against the same period as a scan of one-step callbacks under the JAX law, from states along
+    expert episodes: equal up to float32 rounding, in contact too."""
+    env = envs.make("peg_insertion", physics="c")
+    expert = envs.make_expert("peg_insertion", env)
+
+    def episode(key):
+        def body(carry, _):
+            s, es = carry
+            es, a = expert.act(es, s)
+            return (env.step(s, a), es), (s.data, a)
+
+        return jax.lax.scan(body, (env.reset(key), expert.init(key)), None, length=45)[1]
+
+    datas, actions = jax.jit(jax.vmap(episode))(jax.random.split(jax.random.PRNGKey(1), 4))
+    datas, actions = jax.tree.map(lambda x: x.reshape((x.shape[0] * x.shape[1],) + x.shape[2:]), (datas, actions))
+
+    def period(run):
+        def one(d, a):
+            return run(d, a[:3], jaxlie.SO3(a[3:7] / jnp.linalg.norm(a[3:7])), 1.0, None)
+
+        return jax.device_get(jax.jit(jax.vmap(one))(datas, actions))
+
+    (da, qa, ca), (db, qb, cb) = period(env._control_period), period(env._scan_control_period)
+    in_contact = np.abs(qb).max((1, 2)) > 1e-3
+    assert in_contact.sum() > 20
+    rel = np.abs(qa - qb).max((1, 2)) / np.maximum(np.abs(qb).max((1, 2)), 1e-3)
+    assert rel[in_contact].max() < 1e-4
+    np.testing.assert_allclose(da.qpos, db.qpos, atol=1e-6)
+    np.testing.assert_allclose(da.qvel, db.qvel, atol=2e-5)
+    np.testing.assert_allclose(ca, cb, rtol=1e-5, atol=1e-4)
+    np.testing.assert_allclose(da.qfrc_constraint, qa[:, -1], rtol=0, atol=0)
+    np.testing.assert_allclose(da.xfrc_applied[:, env._part_body], ca[:, -1], rtol=0, atol=0)
