@@ -32,8 +32,7 @@ class Args:
     rounds: int = 3
 
 
-def _raw(xml: str, n: int, steps: int):
-    m = mujoco.MjModel.from_xml_path(str(ASSETS / xml))
+def _raw(m: mujoco.MjModel, n: int, steps: int):
     model, data0 = mjx.put_model(m), mjx.make_data(m)
     data = jax.vmap(lambda _: data0)(jnp.arange(n))
     run = jax.jit(
@@ -62,8 +61,8 @@ def main(args: Args) -> dict:
     for n in args.num_envs:
         k = args.control_steps
         variants = {
-            "raw_floating": _raw(floating.xml, n, k),
-            "raw_arm": _raw(arm.xml, n, k),
+            "raw_floating": _raw(mujoco.MjModel.from_xml_path(str(ASSETS / floating.xml)), n, k),
+            "raw_arm": _raw(arm.mj_model, n, k),  # the model the task composes (envs/insertion_arm.py)
             "env_floating": _env_step(floating, n, k),
             "env_arm": _env_step(arm, n, k),
         }

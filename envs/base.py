@@ -74,6 +74,16 @@ def load_model(path: pathlib.Path) -> mujoco.MjModel:
         raise AssetError(f"malformed XML asset {path}: {e}") from None
 
 
+def load_spec(path: pathlib.Path) -> mujoco.MjSpec:
+    """Parses an MJCF file into an MjSpec (to edit before compiling), naming the file in any error."""
+    if not path.exists():
+        raise AssetError(f"XML asset not found: {path}")
+    try:
+        return mujoco.MjSpec.from_file(str(path))
+    except ValueError as e:
+        raise AssetError(f"malformed XML asset {path}: {e}") from None
+
+
 class MjxEnv(abc.ABC):
     """Base class: a task owns an MjModel, its MJX copy and a control period of `n_substeps` physics steps."""
 

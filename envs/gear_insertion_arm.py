@@ -2,7 +2,7 @@
 operational-space impedance control through its joint torques (envs/insertion_arm.py).
 
 gear_insertion in every way a policy sees; the gear is geoms of the arm's hand
-(envs/assets/gear_insertion_arm.xml), its frame the site "gear".
+(envs/assets/panda_arm.xml), its frame the site "gear".
 """
 
 from __future__ import annotations
@@ -33,8 +33,7 @@ def default_config() -> GearInsertionArmConfig:
 class GearInsertionArm(ArmInsertion, GearInsertion):
     """MJX gear insertion on the arm. `step` takes an absolute target pose for the gear's frame."""
 
-    xml = "gear_insertion_arm.xml"
-    part = "gear"  # the site of the gear's frame on the hand
+    held_geom = "web"  # the gear's 0.1 kg on its web (the visual cylinder)
 
     def __init__(self, config: GearInsertionArmConfig | None = None):
         super().__init__(config or default_config())

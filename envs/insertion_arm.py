@@ -4,13 +4,14 @@ impedance control through its joint torques: what peg, gear and RJ-45 insertion 
 A task on the arm is its floating task in every way a policy sees: the same receptacle, part,
 randomisation, observation, reward, action (the controller's target pose for the part's frame, world frame)
 and scripted expert, so a DMP prior and a residual run on it unchanged. What differs is below the action:
-the part is a geom of the arm's fixed hand (envs/assets/*_arm.xml), the target pose becomes joint torques
-by the law of envs/arm.py at every physics step, the torques are clipped to the arm's limits and the joints
+the part is geoms of the arm's fixed hand (the model is the floating task's XML with the arm of
+envs/assets/panda_arm.xml: `arm_task_model`), the target pose becomes joint torques by the law of
+envs/arm.py at every physics step, the torques are clipped to the arm's limits and the joints
 are limited. An episode starts from the joint angles that put the part at its start pose (inverse
 kinematics from the nominal `posture`).
 
-A task is `class XArm(ArmInsertion, X)` with its XML and the site of the part's frame, and a config
-`class XArmConfig(ArmConfig, XConfig)`.
+A task is `class XArm(ArmInsertion, X)`, X's XML and part as they are, with the geom that carries the
+held part's mass (`held_geom`), and a config `class XArmConfig(ArmConfig, XConfig)`.
 
 Extra metrics: joint_torque_mean (mean |τ_j| over the control period and joints, N m), joint_torque_peak
 (the period's largest |τ_j|, N m) and torque_saturation (the period's largest |τ_j| / τ_max_j: 1 is a limit).
@@ -20,7 +21,10 @@ The contact wrench (observation and contact_force) is the constraint force mappe
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
+import pathlib
+import warnings
 from typing import ClassVar
 
 import jax
@@ -38,10 +42,11 @@ from envs.arm import (
     part_pose,
 )
 from envs.base import (
+    ASSETS,
     AssetError,
     MjxEnv,
     State,
-    load_model,
+    load_spec,
     mjx,
     non_negative,
     physics_fault,
@@ -50,12 +55,114 @@ from envs.base import (
     validate_config,
 )
 
-__all__ = ["POSTURE", "ArmConfig", "ArmInsertion"]
+__all__ = ["ARM_XML", "POSTURE", "ArmConfig", "ArmInsertion", "arm_task_model"]
+
+ARM_XML = ASSETS / "panda_arm.xml"
 
 # The nominal posture: the joint angles that put the part's frame upright, yaw 0, 90 mm above the
 # receptacle's frame (inverse kinematics from the Panda's "ready" pose (0, -pi/4, 0, -3pi/4, 0, pi/2, pi/4)),
 # rad. Every task's part frame sits at the same place on the hand, so one posture serves them all.
 POSTURE = (0.0, 0.1929, 0.0, -2.4008, 0.0, 2.5937, 0.7854)
+
+
+# What a copy of a geom takes from its original: every field but the spec's own bookkeeping, its name (set
+# once the original is gone) and `alt`, its orientation as written (a struct, copied field by field).
+_GEOM_NOT_COPIED = {"alt", "classname", "compiler", "frame", "id", "info", "name", "parent", "plugin", "signature"}
+_EMPTY_PREFIX = "Attaching a spec with an empty prefix"
+
+
+@contextlib.contextmanager
+def _empty_prefix_warning_muted():
+    """Drops MuJoCo's warning that a spec attached with an empty prefix may not save to XML (from its warning
+    callback and from Python's warnings; any other MuJoCo warning becomes a Python warning): the arm's
+    models are compiled, never saved, and the empty prefix keeps the arm's names those of its file."""
+
+    def forward(message: str) -> None:
+        if _EMPTY_PREFIX not in message:
+            warnings.warn(f"MuJoCo: {message}", stacklevel=2)
+
+    handler = mujoco.get_mju_user_warning()
+    mujoco.set_mju_user_warning(forward)
+    try:
+        with warnings.catch_warnings():
+            warnings.filterwarnings("ignore", _EMPTY_PREFIX)
+            yield
+    finally:
+        mujoco.set_mju_user_warning(handler)
+
+
+def arm_task_model(
+    task_xml: pathlib.Path, part: str, held_geom: str, held_mass: float, arm_xml: pathlib.Path = ARM_XML
+) -> mujoco.MjModel:
+    """An insertion task's model on the arm: the floating task's file with its part in the arm's hand.
+
+    The model is `task_xml` (the floating task: option, defaults, assets, receptacle, contact pairs) with
+    - its part's body (the free body `part`) gone, its geoms on the arm's hand instead: geoms of the hand
+      (held rigidly; no body of their own, which would deepen the tree that MJX unrolls), in the frame of
+      the arm's site "mount", which takes the name `part` (the part's frame, as the floating body's);
+      `held_mass` kg on the geom `held_geom`, nothing on the others (the floating body's mass is part plus
+      wrist: here the arm's links are the wrist);
+    - its visual floor (the geom "floor") and its lights replaced by the arm's table and light;
+    - the arm of `arm_xml` after the task's bodies (world, receptacle, then link1 ... hand): its bodies,
+      joints, geoms, sites and motors under their own names. The arm's textures and materials that the
+      task defines by name are the task's.
+    Every element keeps the units (angles) and defaults of its own file.
+
+    Returns:
+      The compiled MjModel: the arm's joints are all its dofs (nq = nv = 7) and its motors all its controls.
+
+    Raises:
+      AssetError: naming the file that is missing, malformed or lacks what is named above (the part's
+        body or `held_geom` in `task_xml`, the hand's site "mount" in `arm_xml`), or both files where
+        the model does not compile.
+    """
+    task, arm = load_spec(task_xml), load_spec(arm_xml)
+    body = task.body(part)
+    if body is None or not any(g.name == held_geom for g in body.geoms):
+        raise AssetError(f"{task_xml}: the part must be a body {part!r} with a geom {held_geom!r} (its mass)")
+    mount = arm.site("mount")
+    if mount is None or mount.parent.name != "hand":
+        raise AssetError(f"{arm_xml}: the arm must have a site 'mount' on its body 'hand' (where the part is held)")
+    for assets, own in ((arm.textures, task.textures), (arm.materials, task.materials)):
+        names = {a.name for a in own}
+        for asset in [a for a in assets if a.name in names]:
+            arm.delete(asset)
+    for element in [*task.lights, *(g for g in task.worldbody.geoms if g.name == "floor")]:
+        task.delete(element)
+
+    task.modelname = f"{task.modelname}_arm"
+    try:
+        with _empty_prefix_warning_muted():
+            task.attach(arm, prefix="", frame=task.worldbody.add_frame())
+    except ValueError as e:  # a name of the arm's that the task uses too
+        raise AssetError(f"{task_xml} with the arm of {arm_xml}: {e}") from None
+    hand, mount = task.body("hand"), task.site("mount")
+    mount.name = part
+    frame = hand.add_frame(pos=mount.pos, quat=mount.quat)
+    copies = []
+    for geom in body.geoms:
+        held = hand.add_geom()
+        for field in dir(geom):
+            if not field.startswith("_") and field not in _GEOM_NOT_COPIED and not callable(getattr(geom, field)):
+                setattr(held, field, getattr(geom, field))
+        # The orientation as written (an euler or axis-angle form), read in the task file's units.
+        held.alt.type, held.alt.euler, held.alt.axisangle = geom.alt.type, geom.alt.euler, geom.alt.axisangle
+        held.alt.xyaxes, held.alt.zaxis = geom.alt.xyaxes, geom.alt.zaxis
+        held.mass = held_mass if geom.name == held_geom else 0.0
+        held.set_frame(frame)
+        copies.append((held, geom.name))
+    # The floating body goes before its geoms' copies take their names (names are unique), its geoms first:
+    # deleting a body deletes its geoms' contact pairs, deleting a geom does not.
+    for geom in list(body.geoms):
+        task.delete(geom)
+    task.delete(body)
+    for held, name in copies:
+        held.name = name
+    try:
+        with _empty_prefix_warning_muted():
+            return task.compile()
+    except ValueError as e:
+        raise AssetError(f"{task_xml} with the arm of {arm_xml}: {e}") from None
 
 
 @dataclasses.dataclass(frozen=True)
@@ -97,9 +204,13 @@ class ArmConfig:
 class ArmInsertion:
     """The arm's part of an insertion task, mixed in before an `InsertionEnv` subclass: `__init__`, `step`,
     the part's pose and velocity and the start state. `step` takes an absolute target pose for the part's
-    frame. The subclass sets `xml` (the arm's asset) and `part` (the site of the part's frame on the hand)."""
+    frame. The model is `arm_task_model` of the floating task's `xml` and `part` (the part's body there,
+    the site of its frame on the hand here); the subclass sets `held_geom`."""
 
     arm_joints: ClassVar[int] = 7
+    arm_xml: ClassVar[pathlib.Path] = ARM_XML
+    held_geom: ClassVar[str]  # the part's geom that carries its mass on the hand
+    held_mass: ClassVar[float] = 0.1  # kg, the part alone (the floating body's 1 kg is part plus wrist)
     physics_backends: ClassVar[tuple[str, ...]] = ("mjx",)  # the controller runs inside MJX's step
     # XLA's CPU fusion emitters (its default code path) run MJX's kinematics on this 7-link chain hundreds of
     # times slower than its other path: a vmapped env step at 8 envs, 1.6 against 613 env steps/s
@@ -111,16 +222,20 @@ class ArmInsertion:
 
         Raises:
           ValueError: a config field the task cannot run with, or a posture outside the joint ranges.
-          AssetError: the XML is not n hinge joints with n motors and no sensors.
+          AssetError: an XML that `arm_task_model` cannot build the model from, or a model that is not n
+            hinge joints with n motors and no sensors.
         """
         c = config
         validate_config(c)
         self.config = c
-        mj_model = load_model(self.assets / self.xml)
+        mj_model = arm_task_model(self.assets / self.xml, self.part, self.held_geom, self.held_mass, self.arm_xml)
         n = self.arm_joints
         hinges = all(t == mujoco.mjtJoint.mjJNT_HINGE for t in mj_model.jnt_type)
         if mj_model.nv != n or mj_model.nu != n or not hinges or mj_model.nsensor:
-            raise AssetError(f"{self.xml}: {n} hinge joints, {n} motors, no sensors (the controller sets every ctrl)")
+            raise AssetError(
+                f"{self.arm_xml.name} with {self.xml}: {n} hinge joints, {n} motors, no sensors "
+                "(the controller sets every ctrl)"
+            )
         low, high = mj_model.jnt_range[:, 0], mj_model.jnt_range[:, 1]
         if len(c.posture) != n or not all(lo <= q <= hi for q, lo, hi in zip(c.posture, low, high)):
             ranges = ", ".join(f"[{lo:.4g}, {hi:.4g}]" for lo, hi in zip(low, high))

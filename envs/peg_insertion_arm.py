@@ -2,7 +2,7 @@
 operational-space impedance control through its joint torques (envs/insertion_arm.py).
 
 peg_insertion in every way a policy sees; the peg is a geom of the arm's hand
-(envs/assets/peg_insertion_arm.xml), its frame the site "peg".
+(envs/assets/panda_arm.xml), its frame the site "peg".
 """
 
 from __future__ import annotations
@@ -27,8 +27,7 @@ def default_config() -> PegInsertionArmConfig:
 class PegInsertionArm(ArmInsertion, PegInsertion):
     """MJX peg insertion on the arm. `step` takes an absolute target pose for the peg's frame."""
 
-    xml = "peg_insertion_arm.xml"
-    part = "peg"  # the site of the peg's frame on the hand
+    held_geom = "peg"  # the peg's 0.1 kg
 
     def __init__(self, config: PegInsertionArmConfig | None = None):
         super().__init__(config or default_config())

@@ -2,7 +2,7 @@
 operational-space impedance control through its joint torques (envs/insertion_arm.py).
 
 rj45_insertion in every way a policy sees; the plug is geoms of the arm's hand
-(envs/assets/rj45_insertion_arm.xml), its frame the site "plug".
+(envs/assets/panda_arm.xml), its frame the site "plug".
 """
 
 from __future__ import annotations
@@ -33,8 +33,7 @@ def default_config() -> RJ45InsertionArmConfig:
 class RJ45InsertionArm(ArmInsertion, RJ45Insertion):
     """MJX RJ-45 insertion on the arm. `step` takes an absolute target pose for the plug's frame."""
 
-    xml = "rj45_insertion_arm.xml"
-    part = "plug"  # the site of the plug's frame on the hand
+    held_geom = "plug"  # the plug's 0.1 kg on its body
 
     def __init__(self, config: RJ45InsertionArmConfig | None = None):
         super().__init__(config or default_config())

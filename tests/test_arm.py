@@ -1,9 +1,11 @@
-"""The arm (envs/assets/peg_insertion_arm.xml) and its operational-space impedance law (envs/arm.py).
+"""The arm (envs/assets/panda_arm.xml), the arm tasks' models built from it and the floating tasks' XMLs
+(envs/insertion_arm.arm_task_model), and its operational-space impedance law (envs/arm.py).
 
 The kinematics against a direct evaluation of Franka's DH table (numpy, MuJoCo's C engine), the limits
-against the specifications, and the controller on one compiled program, called for a few 1.5 s runs from
-the nominal posture: holding the pose, a position step, a yaw step, and a target it cannot reach with
-stiff gains (torques at their limits, a joint driven into its range's end).
+against the specifications, each task's model against the arm's file and its floating task's (plain
+MuJoCo, no JAX), and the controller on one compiled program, called for a few 1.5 s runs from the nominal
+posture: holding the pose, a position step, a yaw step, and a target it cannot reach with stiff gains
+(torques at their limits, a joint driven into its range's end).
 """
 
 import jax
@@ -14,10 +16,20 @@ import numpy as np
 import pytest
 
 from envs import arm
-from envs.base import ASSETS, mjx
-from envs.peg_insertion_arm import POSTURE
+from envs.base import AssetError, mjx
+from envs.gear_insertion_arm import GearInsertionArm
+from envs.insertion_arm import ARM_XML, arm_task_model
+from envs.peg_insertion_arm import POSTURE, PegInsertionArm
+from envs.rj45_insertion_arm import RJ45InsertionArm
 
-XML = ASSETS / "peg_insertion_arm.xml"
+ARM_TASKS = (PegInsertionArm, GearInsertionArm, RJ45InsertionArm)
+
+
+def task_model(task=PegInsertionArm) -> mujoco.MjModel:
+    """The arm task's model, as the task builds it."""
+    return arm_task_model(task.assets / task.xml, task.part, task.held_geom, task.held_mass)
+
+
 # Franka's modified DH table (a, d, alpha) of joints 1-7, then the flange.
 DH = [
     (0.0, 0.333, 0.0),
@@ -59,7 +71,7 @@ def dh_flange(q: np.ndarray) -> np.ndarray:
 
 @pytest.mark.parametrize("q", [np.zeros(7), np.array([0.3, -0.5, 0.8, -2.0, -1.1, 1.9, 0.4])], ids=["zero", "bent"])
 def test_kinematics_match_the_dh_table(q):
-    m = mujoco.MjModel.from_xml_path(str(XML))
+    m = task_model()
     d = mujoco.MjData(m)
     d.qpos[:] = q
     mujoco.mj_kinematics(m, d)
@@ -77,7 +89,7 @@ def test_kinematics_match_the_dh_table(q):
 
 
 def test_limits_are_the_specifications():
-    m = mujoco.MjModel.from_xml_path(str(XML))
+    m = task_model()
     assert m.nv == m.nu == 7 and all(m.jnt_limited) and all(m.actuator_ctrllimited)
     np.testing.assert_allclose(m.jnt_range, RANGES)
     np.testing.assert_allclose(m.actuator_ctrlrange, np.stack([-np.array(TORQUES), TORQUES], axis=1))
@@ -88,6 +100,98 @@ def test_limits_are_the_specifications():
     assert not m.geom_contype.any() and not m.geom_conaffinity.any()
     peg = m.geom("peg").id
     assert m.npair == 5 and all(peg in pair for pair in zip(m.pair_geom1, m.pair_geom2))
+
+
+def receptacle_geoms(m: mujoco.MjModel) -> np.ndarray:
+    """The geoms of the model's one mocap body (the receptacle)."""
+    assert m.nmocap == 1
+    return np.flatnonzero(m.geom_bodyid == np.flatnonzero(m.body_mocapid >= 0)[0])
+
+
+def pair_geom_names(m: mujoco.MjModel) -> list[set[str]]:
+    """Each contact pair's two geoms (the compiler orders a pair's geoms by their bodies)."""
+    return [{m.geom(int(a)).name, m.geom(int(b)).name} for a, b in zip(m.pair_geom1, m.pair_geom2)]
+
+
+@pytest.mark.parametrize("task", ARM_TASKS, ids=lambda t: t.__name__)
+def test_each_task_carries_the_arm_of_its_file(task):
+    """Bodies, joints, masses, inertias, damping, armature, limits and motors are panda_arm.xml's; the held
+    part adds its mass to the hand and no joint."""
+    m, a = task_model(task), mujoco.MjModel.from_xml_path(str(ARM_XML))
+    assert m.nq == m.nv == m.nu == m.njnt == 7 and all(m.jnt_type == mujoco.mjtJoint.mjJNT_HINGE)
+    links = [f"link{i}" for i in range(1, 8)]
+    ids, arm_ids = ([x.body(n).id for n in [*links, "hand"]] for x in (m, a))
+    for field in ("body_pos", "body_quat"):
+        np.testing.assert_array_equal(getattr(m, field)[ids], getattr(a, field)[arm_ids], err_msg=field)
+    for field in ("body_mass", "body_inertia", "body_ipos", "body_iquat"):
+        np.testing.assert_array_equal(getattr(m, field)[ids[:-1]], getattr(a, field)[arm_ids[:-1]], err_msg=field)
+    hand = m.body("hand").id
+    assert m.body_mass[hand] == pytest.approx(a.body_mass[a.body("hand").id] + task.held_mass, rel=1e-12)
+    for field in ("jnt_range", "jnt_solref", "dof_damping", "dof_armature", "actuator_ctrlrange", "actuator_gear"):
+        np.testing.assert_array_equal(getattr(m, field), getattr(a, field), err_msg=field)
+    assert [m.actuator(i).name for i in range(m.nu)] == [f"joint{i}" for i in range(1, 8)]
+    # The part's frame is the arm's mount, on the hand beside the TCP.
+    for site, arm_site in ((task.part, "mount"), ("tcp", "tcp")):
+        assert m.site_bodyid[m.site(site).id] == hand
+        np.testing.assert_array_equal(m.site(site).pos, a.site(arm_site).pos)
+        np.testing.assert_array_equal(m.site(site).quat, a.site(arm_site).quat)
+    # Nothing of the arm collides.
+    assert not m.geom_contype.any() and not m.geom_conaffinity.any()
+
+
+@pytest.mark.parametrize("task", ARM_TASKS, ids=lambda t: t.__name__)
+def test_the_receptacle_pairs_and_option_are_the_floating_tasks(task):
+    m, f = task_model(task), mujoco.MjModel.from_xml_path(str(task.assets / task.xml))
+    mine, theirs = receptacle_geoms(m), receptacle_geoms(f)
+    assert [m.geom(int(i)).name for i in mine] == [f.geom(int(i)).name for i in theirs]
+    for field in ("geom_type", "geom_size", "geom_pos", "geom_quat", "geom_condim", "geom_friction", "geom_solref"):
+        np.testing.assert_array_equal(getattr(m, field)[mine], getattr(f, field)[theirs], err_msg=field)
+    assert m.npair == f.npair > 0 and pair_geom_names(m) == pair_geom_names(f)
+    for field in ("pair_dim", "pair_friction", "pair_solref", "pair_solreffriction", "pair_solimp", "pair_margin"):
+        np.testing.assert_array_equal(getattr(m, field), getattr(f, field), err_msg=field)
+    for field in ("timestep", "iterations", "ls_iterations", "solver", "cone", "integrator", "disableflags"):
+        assert getattr(m.opt, field) == getattr(f.opt, field), field
+
+
+@pytest.mark.parametrize("task", ARM_TASKS, ids=lambda t: t.__name__)
+def test_the_part_is_geoms_of_the_hand_at_its_frame(task):
+    """No body and no free joint of its own: the floating part's geoms, placed in the part's frame (the site)
+    as they are in the floating body's."""
+    m, f = task_model(task), mujoco.MjModel.from_xml_path(str(task.assets / task.xml))
+    assert mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, task.part) == -1
+    assert mujoco.mjtJoint.mjJNT_FREE not in m.jnt_type
+    theirs = np.flatnonzero(f.geom_bodyid == f.body(task.part).id)
+    mine = np.flatnonzero(m.geom_bodyid == m.body("hand").id)[-len(theirs) :]  # after the hand's own
+    assert [m.geom(int(i)).name for i in mine] == [f.geom(int(i)).name for i in theirs]
+    for field in ("geom_type", "geom_size"):
+        np.testing.assert_array_equal(getattr(m, field)[mine], getattr(f, field)[theirs], err_msg=field)
+    materials = [[x.material(int(i)).name for i in x.geom_matid[g]] for x, g in ((m, mine), (f, theirs))]
+    assert materials[0] == materials[1]
+    d = mujoco.MjData(m)
+    d.qpos[:] = POSTURE
+    mujoco.mj_kinematics(m, d)
+    site = m.site(task.part).id
+    frame = d.site_xmat[site].reshape(3, 3)
+    np.testing.assert_allclose((d.geom_xpos[mine] - d.site_xpos[site]) @ frame, f.geom_pos[theirs], atol=1e-12)
+    rotations = np.zeros((len(theirs), 9))
+    for row, quat in zip(rotations, f.geom_quat[theirs]):
+        mujoco.mju_quat2Mat(row, quat)
+    relative = frame.T @ d.geom_xmat[mine].reshape(-1, 3, 3)
+    np.testing.assert_allclose(relative, rotations.reshape(-1, 3, 3), atol=1e-12)
+
+
+def test_a_part_or_mount_that_is_not_there_names_the_file(tmp_path):
+    peg = PegInsertionArm.assets / PegInsertionArm.xml
+    with pytest.raises(AssetError, match=r"peg_insertion.xml: the part must be a body 'nope'"):
+        arm_task_model(peg, "nope", "peg", 0.1)
+    with pytest.raises(AssetError, match=r"peg_insertion.xml: .* a geom 'web'"):
+        arm_task_model(peg, "peg", "web", 0.1)
+    elsewhere = tmp_path / "arm.xml"
+    elsewhere.write_text(ARM_XML.read_text().replace('name="mount"', 'name="elsewhere"'))
+    with pytest.raises(AssetError, match=rf"{elsewhere}: the arm must have a site 'mount'"):
+        arm_task_model(peg, "peg", "peg", 0.1, elsewhere)
+    with pytest.raises(AssetError, match="XML asset not found"):
+        arm_task_model(tmp_path / "missing.xml", "peg", "peg", 0.1)
 
 
 # The runs: (target position offset from the start, target yaw offset, stiffness scale), all from POSTURE.
@@ -102,7 +206,7 @@ RUNS = {
 @pytest.fixture(scope="module")
 def runs():
     """Per run: the peg's position and yaw, the applied torques and the joint angles at every physics step."""
-    m = mujoco.MjModel.from_xml_path(str(XML))
+    m = task_model()
     model = mjx.put_model(m)
     data0 = mjx.make_data(model).replace(qpos=jnp.asarray(POSTURE))
     ee = arm.EndEffector.of(m, "peg")

@@ -57,8 +57,9 @@
       <geom name="wall_px" type="box" size="0.002 0.0043 0.008" pos="0.0103 0 0" material="gear"/>
       <geom name="wall_nx" type="box" size="0.002 0.0043 0.008" pos="-0.0103 0 0" material="gear"/>
       <geom name="cap" type="box" size="0.0083 0.0043 0.0015" pos="0 0 0.0065" material="gear"/>
-      <!-- Visual only: the gear's web and teeth. -->
-      <geom type="cylinder" size="0.024 0.003" pos="0 0 0.005" material="gear"/>
+      <!-- Visual only: the gear's web and teeth (the web carries the gear's mass on the arm,
+           envs/gear_insertion_arm.py). -->
+      <geom name="web" type="cylinder" size="0.024 0.003" pos="0 0 0.005" material="gear"/>
       <geom type="box" size="0.0265 0.0025 0.003" pos="0 0 0.005" euler="0 0 0" material="gear"/>
       <geom type="box" size="0.0265 0.0025 0.003" pos="0 0 0.005" euler="0 0 30" material="gear"/>
       <geom type="box" size="0.0265 0.0025 0.003" pos="0 0 0.005" euler="0 0 60" material="gear"/>

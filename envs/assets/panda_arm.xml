@@ -1,8 +1,7 @@
-<!-- Square peg-in-hole on a 7-DoF arm: the peg of peg_insertion.xml, held
-     rigidly by the hand of a Franka Emika Panda model, is driven by an
-     operational-space impedance controller through the arm's joint motors
-     (envs/arm.py). The hole is the same mocap body, at the world origin; the
-     arm's base stands on the table 0.5 m behind it.
+<!-- A 7-DoF Franka Emika Panda arm with a fixed hand, torque-controlled through its joint motors, on a
+     table: the arm of the insertion tasks on the arm (envs/insertion_arm.py builds each task's model from
+     this file and the floating task's XML). A held part goes on the hand at the site "mount": its geoms
+     become geoms of the hand in that site's frame, and the site takes the part's name.
 
      Sources of the numbers:
      - Kinematics: the modified (Craig) Denavit-Hartenberg table of the Franka
@@ -30,17 +29,14 @@
      - Joint damping and armature: modest values of this model's own, for
        stability at the 2.5 ms step; they are not Franka's.
 
-     Collision: only the peg collides, with the hole's walls and bottom
-     (five explicit pairs, as in peg_insertion.xml); every arm geom has
-     contype = conaffinity = 0. -->
-<mujoco model="peg_insertion_arm">
+     Collision: every arm geom has contype = conaffinity = 0; only a held part collides, through its
+     task's explicit contact pairs. The world frame is the receptacle's: the arm's base stands on the
+     table 0.5 m behind it. -->
+<mujoco model="panda_arm">
   <compiler angle="radian" inertiafromgeom="true"/>
-  <option timestep="0.0025" iterations="2" ls_iterations="4" cone="pyramidal"
-          solver="Newton" integrator="implicitfast">
-    <flag eulerdamp="disable" warmstart="disable"/>
-  </option>
 
   <default>
+    <!-- Contact parameters as the peg's (peg_insertion.xml), for a pair a task adds with an arm geom. -->
     <geom contype="0" conaffinity="0" condim="3" friction="0.4 0.005 0.0001"
           solref="0.005 1" solimp="0.95 0.99 0.0005"/>
     <default class="panda">
@@ -59,11 +55,11 @@
     <global offwidth="640" offheight="480"/>
   </visual>
 
+  <!-- The table's texture and material are the insertion tasks' floor's: where a task defines them by
+       these names, the task's are used. -->
   <asset>
     <texture name="grid" type="2d" builtin="checker" rgb1="0.2 0.3 0.4" rgb2="0.3 0.4 0.5" width="256" height="256"/>
     <material name="grid" texture="grid" texrepeat="8 8"/>
-    <material name="plate" rgba="0.55 0.55 0.6 1"/>
-    <material name="peg" rgba="0.85 0.45 0.1 1"/>
     <material name="arm" rgba="0.92 0.92 0.95 1"/>
     <material name="dark" rgba="0.2 0.2 0.22 1"/>
   </asset>
@@ -72,17 +68,8 @@
     <light pos="0 -0.6 1.2" dir="0 0.4 -1"/>
     <!-- Visual table only: it collides with nothing. -->
     <geom name="floor" type="plane" size="1 1 0.01" pos="-0.3 0 -0.0255" material="grid"/>
-    <!-- Hole: as peg_insertion.xml, 21 mm square, 25 mm deep, rim at z = 0. -->
-    <body name="hole" mocap="true" pos="0 0 0">
-      <geom name="wall_px" type="box" size="0.01475 0.04 0.0125" pos="0.02525 0 -0.0125" material="plate"/>
-      <geom name="wall_nx" type="box" size="0.01475 0.04 0.0125" pos="-0.02525 0 -0.0125" material="plate"/>
-      <geom name="wall_py" type="box" size="0.0105 0.01475 0.0125" pos="0 0.02525 -0.0125" material="plate"/>
-      <geom name="wall_ny" type="box" size="0.0105 0.01475 0.0125" pos="0 -0.02525 -0.0125" material="plate"/>
-      <geom name="bottom" type="plane" size="0.04 0.04 0.01" pos="0 0 -0.025" material="plate"/>
-    </body>
-
-    <!-- The arm's base (link 0) stands on the table 0.5 m behind the hole: a geom of the world (a fixed
-         body would only deepen the kinematic tree that MJX unrolls). -->
+    <!-- The arm's base (link 0) stands on the table 0.5 m behind the receptacle: a geom of the world (a
+         fixed body would only deepen the kinematic tree that MJX unrolls). -->
     <geom name="link0" type="capsule" fromto="-0.54 0 0.0045 -0.5 0 0.1745" size="0.07" material="arm"/>
     <!-- DH row 1: a 0, d 0.333, alpha 0 (from the base at -0.5 0 -0.0255). q1 in +-2.8973 rad, 87 N m. -->
     <body name="link1" pos="-0.5 0 0.3075" childclass="panda">
@@ -113,18 +100,17 @@
                   <joint name="joint7" class="wrist" range="-2.8973 2.8973"/>
                   <geom name="link7" class="wrist" fromto="0 0 0 0 0 0.08" mass="0.74"/>
                   <!-- Flange: d 0.107 along link 7's z; the hand turned -pi/4 about it.
-                       A fixed hand: its fingers are closed on the peg, no finger joints. -->
+                       A fixed hand: its fingers are closed on the part, no finger joints. -->
                   <body name="hand" pos="0 0 0.107" quat="0.92387953 0 0 -0.38268343">
                     <geom name="hand" type="box" size="0.03 0.1 0.029" pos="0 0 0.029" mass="0.73" material="dark"/>
                     <geom name="finger_l" type="box" size="0.01 0.006 0.026" pos="0 0.016 0.084" mass="0.0" material="dark"/>
                     <geom name="finger_r" type="box" size="0.01 0.006 0.026" pos="0 -0.016 0.084" mass="0.0" material="dark"/>
                     <!-- TCP: the fingertip centre, 0.1034 m from the flange. -->
                     <site name="tcp" pos="0 0 0.1034" size="0.003"/>
-                    <!-- Peg: 20 x 20 x 60 mm, 0.1 kg, its top 25 mm between the fingers: a geom of the
-                         hand (held rigidly; no body of its own, which would deepen the tree). Its frame,
-                         the site "peg", is turned pi about x, so z is up when the hand points down. -->
-                    <geom name="peg" type="box" size="0.01 0.01 0.03" pos="0 0 0.12" quat="0 1 0 0" mass="0.1" material="peg"/>
-                    <site name="peg" pos="0 0 0.12" quat="0 1 0 0" size="0.003"/>
+                    <!-- Mount: the held part's frame, 0.12 m from the flange (a 60 mm peg's top 25 mm
+                         between the fingers), turned pi about x so that its z is up when the hand points
+                         down. -->
+                    <site name="mount" pos="0 0 0.12" quat="0 1 0 0" size="0.003"/>
                   </body>
                 </body>
               </body>
@@ -134,14 +120,6 @@
       </body>
     </body>
   </worldbody>
-
-  <contact>
-    <pair geom1="peg" geom2="wall_px"/>
-    <pair geom1="peg" geom2="wall_nx"/>
-    <pair geom1="peg" geom2="wall_py"/>
-    <pair geom1="peg" geom2="wall_ny"/>
-    <pair geom1="peg" geom2="bottom"/>
-  </contact>
 
   <!-- Joint torque motors, ctrlrange the torque limits (N m) of the specifications. -->
   <actuator>
