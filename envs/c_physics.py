@@ -6,6 +6,11 @@ the returned mjx.Data is the input's, unchanged (not recomputed). One `jax.pure_
 `vmap_method="broadcast_all"` hands the whole batch (every env of every vmapped seed) to
 `mujoco.rollout`, which steps it on all cores in C; MJX on CPU is ~15x slower than that.
 
+`CPhysics.control_period` is what an insertion env steps with: a control period's physics steps, each under
+the part's impedance law (`impedance_wrench`, the env's own law in numpy), in one host call. A callback
+costs about as much as stepping 256 envs once, so one per period instead of one per physics step runs the
+training loop 1.8x as fast (docs/performance.md §3.4).
+
 qfrc_constraint is not in rollout's outputs, so the C model carries one contact sensor on the part
 (reduce="netforce"): the part's net contact force F and torque T about the force-weighted point P.
 For a model whose only constraints on the part are contacts (every insertion task) this is exactly
@@ -93,6 +98,12 @@ class CPhysics:
         self._rollout.close()
 
     # ------------------------------------------------------------ host side
+    def _chunk_size(self, n: int) -> int:
+        """Envs per rollout task: one task per thread. rollout's default (n / (10 nthread)) queues ten
+        times as many, whose dispatch costs more than a step of each: at 256 in-contact peg envs on 2 cores
+        a one-step call took 1.9 ms by default, 0.9 ms with one task per thread."""
+        return max(1, -(-n // self.nthread))
+
     def _buffers(self, n: int) -> dict:
         """Per batch size: rollout's inputs and outputs, allocated once (rollout then skips its checks)."""
         if n not in self._buffer_cache:
@@ -135,6 +146,7 @@ class CPhysics:
                 state=b["state"],
                 sensordata=b["sensor"],
                 skip_checks=True,
+                chunk_size=self._chunk_size(n),
             )
         state = b["state"][:, 0]
         qfrc = constraint_force_from_sensor(b["sensor"][:, 0], state0[:, 1:4], state0[:, 4:8])
@@ -186,7 +198,8 @@ class CPhysics:
         wrench = m.nu + m.nv + 6 * int(m.jnt_bodyid[0])  # the part's xfrc_applied columns
         target, gains = np.asarray(target, np.float64).reshape(n, 7), np.asarray(gains, np.float64).reshape(n, 4)
         models = b["models"] if variant is None else self.variants[variant.reshape(n)].tolist()
-        qfrc, command = np.zeros((n, n_sub, 6)), np.zeros((n, n_sub, 6))
+        command, sensor, pose = np.zeros((n, n_sub, 6)), np.zeros((n, n_sub, m.nsensordata)), np.zeros((n, n_sub, 7))
+        chunk = self._chunk_size(n)
         with self._lock:
             for k in range(n_sub):
                 pos, quat = state0[:, 1:4], state0[:, 4:8]
@@ -202,9 +215,13 @@ class CPhysics:
                     state=b["state"],
                     sensordata=b["sensor"],
                     skip_checks=True,
+                    chunk_size=chunk,
                 )
-                qfrc[:, k] = constraint_force_from_sensor(b["sensor"][:, 0], pos, quat)
+                sensor[:, k], pose[:, k] = b["sensor"][:, 0], state0[:, 1:8]
                 state0[:] = b["state"][:, 0]
+        # The steps' constraint forces in one batch (numpy's per-call cost dominates at these sizes).
+        sensor, pose = sensor.reshape(n * n_sub, -1), pose.reshape(n * n_sub, 7)
+        qfrc = constraint_force_from_sensor(sensor, pose[:, :3], pose[:, 3:]).reshape(n, n_sub, 6)
         as_out = lambda a: a.astype(np.float32).reshape(lead + a.shape[1:])  # noqa: E731
         return (
             as_out(state0[:, 0]),

@@ -454,7 +454,8 @@ class InsertionEnv(MjxEnv):
         self, data: mjx.Data, target_pos: jax.Array, target_rot: jaxlie.SO3, stiffness: float | jax.Array = 1.0
     ) -> jax.Array:
         """Cartesian spring toward the target plus gravity compensation (the nominal mass); damping lives in
-        dof_damping. `stiffness` scales both stiffnesses (an episode's stiffness_scale draw)."""
+        dof_damping. `stiffness` scales both stiffnesses (an episode's stiffness_scale draw). C physics runs
+        the same law on the host (envs/c_physics.impedance_wrench; tests/test_c_physics.py holds them equal)."""
         c = self.config
         force = c.stiffness_pos * stiffness * (target_pos - data.qpos[:3]) + jnp.array([0.0, 0.0, self._mass * GRAVITY])
         norm = jnp.linalg.norm(force)
