@@ -98,11 +98,39 @@ class CPhysics:
         self._rollout.close()
 
     # ------------------------------------------------------------ host side
-    def _chunk_size(self, n: int) -> int:
-        """Envs per rollout task: one task per thread. rollout's default (n / (10 nthread)) queues ten
-        times as many, whose dispatch costs more than a step of each: at 256 in-contact peg envs on 2 cores
-        a one-step call took 1.9 ms by default, 0.9 ms with one task per thread."""
-        return max(1, -(-n // self.nthread))
+    def _load(self, n: int, time, qpos, qvel, controls) -> dict:
+        """The buffers of batch size n with the batch's state (time, qpos, qvel) and its step inputs
+        (`controls`, CONTROL_SPEC's arrays in its order) written in."""
+        m = self.model
+        b = self._buffers(n)
+        state0, control = b["state0"], b["control"][:, 0]
+        state0[:, 0] = time.reshape(n)
+        state0[:, 1 : 1 + m.nq] = qpos.reshape(n, m.nq)
+        state0[:, 1 + m.nq :] = qvel.reshape(n, m.nv)
+        column = 0
+        for a in controls:
+            width = a.size // n if n else 0
+            control[:, column : column + width] = a.reshape(n, width)
+            column += width
+        return b
+
+    def _step_buffers(self, models: list, b: dict, n: int) -> None:
+        """One mj_step of each of the n envs from b["state0"] under b["control"], into b["state"] and
+        b["sensor"] (the caller holds the lock). One rollout task per thread: rollout's default (n / (10
+        nthread) envs a task) queues ten times as many, whose dispatch costs more than a step of each; at 256
+        in-contact peg envs on 2 cores a call took 1.9 ms by default, 0.9 ms with one task per thread."""
+        self._rollout.rollout(
+            models,
+            self._datas,
+            b["state0"],
+            b["control"],
+            control_spec=int(CONTROL_SPEC),
+            nstep=1,
+            state=b["state"],
+            sensordata=b["sensor"],
+            skip_checks=True,
+            chunk_size=max(1, -(-n // self.nthread)),
+        )
 
     def _buffers(self, n: int) -> dict:
         """Per batch size: rollout's inputs and outputs, allocated once (rollout then skips its checks)."""
@@ -124,30 +152,11 @@ class CPhysics:
         m = self.model
         lead = qpos.shape[:-1]
         n = int(np.prod(lead, dtype=np.int64))
-        b = self._buffers(n)
-        state0, control = b["state0"], b["control"][:, 0]
-        state0[:, 0] = time.reshape(n)
-        state0[:, 1 : 1 + m.nq] = qpos.reshape(n, m.nq)
-        state0[:, 1 + m.nq :] = qvel.reshape(n, m.nv)
-        column = 0
-        for a in (ctrl, qfrc_applied, xfrc_applied, mocap_pos, mocap_quat):  # CONTROL_SPEC's order
-            width = a.size // n if n else 0
-            control[:, column : column + width] = a.reshape(n, width)
-            column += width
+        b = self._load(n, time, qpos, qvel, (ctrl, qfrc_applied, xfrc_applied, mocap_pos, mocap_quat))
+        state0 = b["state0"]
         models = b["models"] if variant is None else self.variants[variant.reshape(n)].tolist()
         with self._lock:
-            self._rollout.rollout(
-                models,
-                self._datas,
-                state0,
-                b["control"],
-                control_spec=int(CONTROL_SPEC),
-                nstep=1,
-                state=b["state"],
-                sensordata=b["sensor"],
-                skip_checks=True,
-                chunk_size=self._chunk_size(n),
-            )
+            self._step_buffers(models, b, n)
         state = b["state"][:, 0]
         qfrc = constraint_force_from_sensor(b["sensor"][:, 0], state0[:, 1:4], state0[:, 4:8])
         as_out = lambda a: a.astype(np.float32).reshape(lead + a.shape[1:])  # noqa: E731
@@ -185,38 +194,18 @@ class CPhysics:
         lead = qpos.shape[:-1]
         n = int(np.prod(lead, dtype=np.int64))
         n_sub = int(np.asarray(substeps).reshape(-1)[0]) if n else 0
-        b = self._buffers(n)
+        b = self._load(n, time, qpos, qvel, (ctrl, qfrc_applied, xfrc_applied, mocap_pos, mocap_quat))
         state0, control = b["state0"], b["control"][:, 0]
-        state0[:, 0] = time.reshape(n)
-        state0[:, 1 : 1 + m.nq] = qpos.reshape(n, m.nq)
-        state0[:, 1 + m.nq :] = qvel.reshape(n, m.nv)
-        column = 0
-        for a in (ctrl, qfrc_applied, xfrc_applied, mocap_pos, mocap_quat):  # CONTROL_SPEC's order
-            width = a.size // n if n else 0
-            control[:, column : column + width] = a.reshape(n, width)
-            column += width
         wrench = m.nu + m.nv + 6 * int(m.jnt_bodyid[0])  # the part's xfrc_applied columns
         target, gains = np.asarray(target, np.float64).reshape(n, 7), np.asarray(gains, np.float64).reshape(n, 4)
         models = b["models"] if variant is None else self.variants[variant.reshape(n)].tolist()
         command, sensor, pose = np.zeros((n, n_sub, 6)), np.zeros((n, n_sub, m.nsensordata)), np.zeros((n, n_sub, 7))
-        chunk = self._chunk_size(n)
         with self._lock:
             for k in range(n_sub):
                 pos, quat = state0[:, 1:4], state0[:, 4:8]
                 command[:, k] = impedance_wrench(pos, quat, target[:, :3], target[:, 3:], gains)
                 control[:, wrench : wrench + 6] = command[:, k]
-                self._rollout.rollout(
-                    models,
-                    self._datas,
-                    state0,
-                    b["control"],
-                    control_spec=int(CONTROL_SPEC),
-                    nstep=1,
-                    state=b["state"],
-                    sensordata=b["sensor"],
-                    skip_checks=True,
-                    chunk_size=chunk,
-                )
+                self._step_buffers(models, b, n)
                 sensor[:, k], pose[:, k] = b["sensor"][:, 0], state0[:, 1:8]
                 state0[:] = b["state"][:, 0]
         # The steps' constraint forces in one batch (numpy's per-call cost dominates at these sizes).
