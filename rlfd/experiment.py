@@ -11,7 +11,6 @@ By the kind of action the task takes (envs.action_kind):
 
 from __future__ import annotations
 
-import contextlib
 import dataclasses
 from typing import Any
 
@@ -91,17 +90,6 @@ def build(config: ResolvedConfig, msvf_policy: Any = None) -> Experiment:
     return dataclasses.replace(experiment, demonstrations=demos, prior_record=record)
 
 
-def recording_env(env):
-    """The env one expert demonstration is recorded on: for an MJX task that also runs on MuJoCo's C engine,
-    its C twin (the same model and config) on the host CPU. One episode needs no batched program: MuJoCo C
-    steps it as it is, where MJX would compile an episode's scan first (about 20 s on a 2-core CPU, the
-    largest part of an accelerator run's start); the two engines' demonstrations agree to ~1e-8 m."""
-    config = env.config
-    if getattr(config, "physics", None) != "mjx" or "c" not in getattr(type(env), "physics_backends", ()):
-        return env
-    return type(env)(dataclasses.replace(config, physics="c"))
-
-
 def _build_pose(config: ResolvedConfig, env) -> Experiment:
     demo = None
     if config.base == "dmp":
@@ -110,15 +98,9 @@ def _build_pose(config: ResolvedConfig, env) -> Experiment:
             prior = bases.DMPPrior(bases.fit_dmp(demo), control_dt=env.dt)
             source, demo_physics = str(config.demo), ""
         else:
-            recorder = recording_env(env)
-            expert = envs.make_expert(config.env, recorder)
-            n_steps = int(round(config.demo_duration / env.dt))
-            with jax.default_device(jax.devices("cpu")[0]) if recorder is not env else contextlib.nullcontext():
-                demo = bases.record_demo(recorder, expert, jax.random.PRNGKey(DEMO_KEY), n_steps)
-            if demo["success"] < 1:
-                raise RuntimeError("the expert demonstration failed; cannot fit a DMP prior to it")
-            prior = bases.DMPPrior(bases.fit_dmp(demo), control_dt=env.dt)
-            source, demo_physics = f"scripted expert, key {DEMO_KEY}", getattr(recorder.config, "physics", "mjx")
+            expert = envs.make_expert(config.env, env)
+            prior, demo = bases.fit_dmp_prior(env, expert, jax.random.PRNGKey(DEMO_KEY), config.demo_duration)
+            source, demo_physics = f"scripted expert, key {DEMO_KEY}", bases.recording_physics(env)
         record = {
             "base": "dmp",
             "demo": source,

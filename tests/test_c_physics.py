@@ -16,6 +16,7 @@ import pytest
 import envs
 from envs.base import ASSETS, mjx
 from envs.c_physics import constraint_force_from_sensor, with_part_contact_sensor
+from rlfd.priors import bases
 
 INSERTION = ["peg_insertion", "gear_insertion", "rj45_insertion"]
 
@@ -80,7 +81,8 @@ def test_one_step_matches_mjx_in_contact():
 
 
 def test_env_steps_match_mjx_and_expert_succeeds():
-    """Whole control steps: identical up to float32 rounding in free flight; the expert seats the peg."""
+    """Whole control steps: the same up to float32 rounding, in free flight and in contact; the expert seats the
+    peg on both engines."""
     results = {}
     for physics in ("mjx", "c"):
         env = envs.make("peg_insertion", physics=physics)
@@ -99,8 +101,11 @@ def test_env_steps_match_mjx_and_expert_succeeds():
 
         results[physics] = jax.device_get(jax.jit(jax.vmap(episode))(jax.random.split(jax.random.PRNGKey(0), 8)))
     (qm, sm), (qc, sc) = results["mjx"], results["c"]
-    np.testing.assert_allclose(qc[:, :3], qm[:, :3], atol=1e-6)  # first 3 control steps: before any contact
+    # The part's position along whole expert episodes, contact included (measured: within 2.3e-8 m): what
+    # lets a DMP prior's demonstration be recorded on MuJoCo C for an MJX run (bases.recording_env).
+    np.testing.assert_allclose(qc[:, :, :3], qm[:, :, :3], atol=1e-6)
     assert sc[:, -1].mean() == 1.0 and sm[:, -1].mean() == 1.0
+    assert bases.recording_env(envs.make("peg_insertion", physics="mjx")).config.physics == "c"
 
 
 def test_unknown_backend_is_named():

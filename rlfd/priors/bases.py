@@ -16,6 +16,7 @@ The bases (docs/methods.md §1, §3, §4):
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 from collections.abc import Callable
 from typing import Any, Protocol
@@ -249,9 +250,31 @@ def fit_dmp(demo: dict, n_basis: int = 10) -> dmp_lib.CartesianDMP:
     return jax.tree.map(lambda x: jnp.asarray(x, jnp.float32), fitted)
 
 
+def recording_physics(env) -> str:
+    """The engine one expert demonstration of `env` is recorded on: MuJoCo C ("c") for an MJX task that also
+    runs on it, else the task's own. One episode needs no batched program: MuJoCo C steps it as it is, where
+    MJX would compile an episode's scan first (about 20 s on a 2-core CPU, the largest part of an
+    accelerator run's start); the two engines' expert episodes agree within 1e-6 m, in contact too
+    (tests/test_c_physics.py)."""
+    physics = getattr(env.config, "physics", "mjx")
+    return "c" if physics == "mjx" and "c" in getattr(type(env), "physics_backends", ()) else physics
+
+
+def recording_env(env):
+    """`env`, or its twin on `recording_physics(env)`: the same model and config on another engine."""
+    physics = recording_physics(env)
+    if physics == getattr(env.config, "physics", "mjx"):
+        return env
+    return type(env)(dataclasses.replace(env.config, physics=physics))
+
+
 def fit_dmp_prior(env, expert, rng: jax.Array, demo_duration: float, n_basis: int = 10) -> tuple[DMPPrior, dict]:
-    """Records one expert demonstration of a pose task and fits the DMP prior to it."""
-    demo = record_demo(env, expert, rng, int(round(demo_duration / env.dt)))
+    """Records one expert demonstration of a pose task on `recording_env(env)` (on the host CPU where that is
+    another engine) and fits the DMP prior to it."""
+    recorder = recording_env(env)
+    n_steps = int(round(demo_duration / env.dt))
+    with jax.default_device(jax.devices("cpu")[0]) if recorder is not env else contextlib.nullcontext():
+        demo = record_demo(recorder, expert, rng, n_steps)
     if demo["success"] < 1:
         raise RuntimeError("the expert demonstration failed; cannot fit a DMP prior to it")
     return DMPPrior(fit_dmp(demo, n_basis), control_dt=env.dt), demo
