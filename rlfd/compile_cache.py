@@ -138,15 +138,16 @@ def env_compiler_options(env, backend: str | None = None) -> dict:
     return dict(getattr(getattr(env, "unwrapped", env), "cpu_compiler_options", None) or {})
 
 
-def jit_for(env, fn, static_argnums: tuple[int, ...] = ()):
-    """`jax.jit(fn, static_argnums=...)` whose programs compile with `env_compiler_options(env)`: one
-    executable per value of the static arguments and shapes and dtypes of the others. Without options it
-    is `jax.jit`'s own function."""
+def jit_for(env, fn, static_argnums: tuple[int, ...] = (), options: dict | None = None):
+    """`jax.jit(fn, static_argnums=...)` whose programs compile with `env_compiler_options(env)`, updated
+    by `options` (XLA option names, e.g. {"xla_backend_optimization_level": 2}): one executable per value
+    of the static arguments and shapes and dtypes of the others. Without options it is `jax.jit`'s own
+    function."""
     import jax
     import numpy as np
 
     jitted = jax.jit(fn, static_argnums=static_argnums)
-    options = env_compiler_options(env)
+    options = {**env_compiler_options(env), **(options or {})}
     if not options:
         return jitted
     executables: dict[tuple, object] = {}

@@ -16,9 +16,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from xla_options import OPTIMISED, OPTIMISED_BATCHES
 
 import envs
 from envs.friction_finger import LEFT, RIGHT, flat_configuration
+from rlfd import compile_cache
 
 NAME = "friction_finger"
 N_STEPS = 100
@@ -90,5 +92,6 @@ def batch() -> dict:
 
     keys = np.asarray(jax.random.split(jax.random.PRNGKey(3), len(ROWS) - 1))
     keys = np.concatenate([keys, keys[:1]])  # the repeat row's key is the first expert episode's
-    first, last, trace = jax.device_get(jax.jit(jax.vmap(episode))(jnp.asarray(keys), mode, index, flat, theta_flat, d))
+    run = compile_cache.jit_for(env, jax.vmap(episode), options=OPTIMISED if NAME in OPTIMISED_BATCHES else None)
+    first, last, trace = jax.device_get(run(jnp.asarray(keys), mode, index, flat, theta_flat, d))
     return {"first": first, "last": last, "trace": trace, "keys": keys}

@@ -18,11 +18,13 @@ import jax.numpy as jnp
 import jaxlie
 import numpy as np
 import pytest
+from xla_options import OPTIMISED, OPTIMISED_BATCHES
 
 import envs
 from envs.box_insertion_2d import GOAL_HEIGHT as BOX_GOAL_HEIGHT
 from envs.cube_insertion_3d import GOAL_HEIGHT as CUBE_GOAL_HEIGHT
 from envs.lrot import PUSH_DISTANCE, SEATED_HEIGHT
+from rlfd import compile_cache
 
 EXPERT, RANDOM, CONSTANT, FAULT = 0, 1, 2, 3
 TASKS = ("box_insertion_2d", "cube_insertion_3d", "lrot")
@@ -152,7 +154,11 @@ def batch(name: str) -> dict:
     use = np.zeros(n, bool)
     for row, (q, a) in _probes(name, info, rows).items():
         qpos[rows[row]], action[rows[row]], use[rows[row]] = q, a, True
-    run = jax.jit(lambda *a: rollout(task, envs.make_expert(name, task), *a, n_steps=N_STEPS[name]))
+    run = compile_cache.jit_for(
+        task,
+        lambda *a: rollout(task, envs.make_expert(name, task), *a, n_steps=N_STEPS[name]),
+        options=OPTIMISED if name in OPTIMISED_BATCHES else None,
+    )
     first, last, trace = jax.device_get(
         run(jnp.asarray(keys), jnp.asarray(qpos), jnp.asarray(use), jnp.asarray(modes), jnp.asarray(action))
     )

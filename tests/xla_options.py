@@ -1,0 +1,18 @@
+"""XLA options for the tests' long-running programs.
+
+The suite compiles with XLA's backend unoptimised (conftest.py): most of its programs run a few steps and
+compile far more than they run. A task's batch of episodes that runs hundreds of control steps is the
+other kind: there XLA's optimised backend (its default level) costs more compile and saves more run time.
+Measured per task batch on the 2-core CPU, a fresh process each, unoptimised / optimised seconds for the
+whole batch: box 30.6 / 21.8, cube 29.1 / 24.7, LRot 41.7 / 30.7, friction_finger 25.1 / 21.6, while
+the insertion tasks' 50-step batches and the goal tasks' are faster unoptimised (peg 19.1 / 21.1, the
+arm's peg 39.2 / 46.3, bring_near_orient 22.4 / 30.2). Optimised code is not bitwise the same for every
+row of a vmapped batch (vector lanes against the remainder): cube's repeated episode then differs from
+its original by 5e-8, and tests/test_envs.py checks that a key gives bitwise the same episode anywhere in
+the batch, so cube's batch stays unoptimised.
+"""
+
+# Per program (Lowered.compile's options override XLA_FLAGS for that program only).
+OPTIMISED = {"xla_backend_optimization_level": 2, "xla_llvm_disable_expensive_passes": False}
+# The task batches compiled with OPTIMISED: each measured faster, its repeated episode still bitwise equal.
+OPTIMISED_BATCHES = ("box_insertion_2d", "lrot", "friction_finger")
