@@ -37,7 +37,8 @@ class Args:
     corrections: str = "translation"
     """translation or full_pose."""
     env_config: tuple[str, ...] = ()
-    """NAME=VALUE overrides of the task's config, as train.py's --env-config (physics=c is added where unnamed)."""
+    """NAME=VALUE overrides of the task's config, as train.py's --env-config (physics=c is added where unnamed
+    and the task has it)."""
     episodes: int = 512
     """Deterministic episodes per policy."""
     seed: int = 7
@@ -55,14 +56,18 @@ def main(args: Args) -> dict:
     import jaxlie
     import numpy as np
 
+    from rlfd import compile_cache
     from rlfd.experiment import build
 
     unknown = sorted(set(args.policies) - set(POLICIES))
     if unknown or args.episodes < 1:
         raise SystemExit(f"--policies {unknown} not in {POLICIES}, or --episodes {args.episodes} < 1")
+    import envs
+
     overrides = args.env_config
-    if not any(item.startswith("physics=") for item in overrides):
-        overrides = (*overrides, "physics=c")
+    backends = getattr(envs.task_class(args.env), "physics_backends", ())
+    if "c" in backends and not any(item.startswith("physics=") for item in overrides):
+        overrides = (*overrides, "physics=c")  # the faster engine on a CPU, where the task has it
     config = train_config(env=args.env, corrections=args.corrections, env_config=overrides)
     env = build(config).env
     task = env.unwrapped
@@ -104,7 +109,9 @@ def main(args: Args) -> dict:
     rows = {}
     for policy in args.policies:
         start = time.perf_counter()
-        success, first = map(np.asarray, jax.jit(jax.vmap(lambda k, p=policy: episode(p, k)))(keys))
+        # The task's own XLA options on a CPU (the arm's: envs/insertion_arm.py), as train.py compiles it.
+        run = compile_cache.jit_for(task, jax.vmap(lambda k, p=policy: episode(p, k)))
+        success, first = map(np.asarray, run(keys))
         rows[policy] = {
             "success_rate": float(success.mean()),
             "success_rate_se": float(success.std() / np.sqrt(len(success))),
