@@ -6,10 +6,11 @@ other kind: there XLA's optimised backend (its default level) costs more compile
 Measured per task batch on the 2-core CPU, a fresh process each, unoptimised / optimised seconds for the
 whole batch: box 30.6 / 21.8, cube 29.1 / 24.7, LRot 41.7 / 30.7, friction_finger 25.1 / 21.6, while
 the insertion tasks' 50-step batches and the goal tasks' are faster unoptimised (peg 19.1 / 21.1, the
-arm's peg 39.2 / 46.3, bring_near_orient 22.4 / 30.2). Optimised code is not bitwise the same for every
-row of a vmapped batch (vector lanes against the remainder): cube's repeated episode then differs from
-its original by 5e-8, and tests/test_envs.py checks that a key gives bitwise the same episode anywhere in
-the batch, so cube's batch stays unoptimised.
+arm's peg 39.2 / 46.3, bring_near_orient 22.4 / 30.2). With another batch compiling beside it, as the
+suite's two workers run, LRot's batch took 53.5 / 39.2 s and 51.7 / 38.7 s in two rounds. Optimised
+code is not bitwise the same for every row of a vmapped batch (vector lanes against the remainder):
+cube's repeated episode then differs from its original by 5e-8, and tests/test_envs.py checks that a key
+gives bitwise the same episode anywhere in the batch, so cube's batch stays unoptimised.
 """
 
 # Per program (Lowered.compile's options override XLA_FLAGS for that program only).
