@@ -253,8 +253,8 @@ def fit_dmp(demo: dict, n_basis: int = 10) -> dmp_lib.CartesianDMP:
 def recording_physics(env) -> str:
     """The engine one expert demonstration of `env` is recorded on: MuJoCo C ("c") for an MJX task that also
     runs on it, else the task's own. One episode needs no batched program: MuJoCo C steps it as it is, where
-    MJX would compile an episode's scan first (about 20 s on a 2-core CPU, the largest part of an
-    accelerator run's start); the two engines' expert episodes agree within 1e-6 m, in contact too
+    MJX compiles an episode's scan first (an MJX run's build on a 2-core CPU: 11 s against 3 s,
+    docs/performance.md §2.2); the two engines' expert episodes agree within 1e-6 m, in contact too
     (tests/test_c_physics.py)."""
     physics = getattr(env.config, "physics", "mjx")
     return "c" if physics == "mjx" and "c" in getattr(type(env), "physics_backends", ()) else physics
