@@ -16,7 +16,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from xla_options import OPTIMISED, OPTIMISED_BATCHES
+from xla_options import batch_options
 
 import envs
 from envs.friction_finger import LEFT, RIGHT, flat_configuration
@@ -92,6 +92,6 @@ def batch() -> dict:
 
     keys = np.asarray(jax.random.split(jax.random.PRNGKey(3), len(ROWS) - 1))
     keys = np.concatenate([keys, keys[:1]])  # the repeat row's key is the first expert episode's
-    run = compile_cache.jit_for(env, jax.vmap(episode), options=OPTIMISED if NAME in OPTIMISED_BATCHES else None)
+    run = compile_cache.jit_for(env, jax.vmap(episode), options=batch_options(NAME))
     first, last, trace = jax.device_get(run(jnp.asarray(keys), mode, index, flat, theta_flat, d))
     return {"first": first, "last": last, "trace": trace, "keys": keys}

@@ -18,7 +18,7 @@ import jax.numpy as jnp
 import jaxlie
 import numpy as np
 import pytest
-from xla_options import OPTIMISED, OPTIMISED_BATCHES
+from xla_options import batch_options
 
 import envs
 from envs.box_insertion_2d import GOAL_HEIGHT as BOX_GOAL_HEIGHT
@@ -157,7 +157,7 @@ def batch(name: str) -> dict:
     run = compile_cache.jit_for(
         task,
         lambda *a: rollout(task, envs.make_expert(name, task), *a, n_steps=N_STEPS[name]),
-        options=OPTIMISED if name in OPTIMISED_BATCHES else None,
+        options=batch_options(name),
     )
     first, last, trace = jax.device_get(
         run(jnp.asarray(keys), jnp.asarray(qpos), jnp.asarray(use), jnp.asarray(modes), jnp.asarray(action))

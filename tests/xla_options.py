@@ -17,3 +17,8 @@ gives bitwise the same episode anywhere in the batch, so cube's batch stays unop
 OPTIMISED = {"xla_backend_optimization_level": 2, "xla_llvm_disable_expensive_passes": False}
 # The task batches compiled with OPTIMISED: each measured faster, its repeated episode still bitwise equal.
 OPTIMISED_BATCHES = ("box_insertion_2d", "lrot", "friction_finger")
+
+
+def batch_options(name: str) -> dict | None:
+    """The extra XLA options task `name`'s batch compiles with (compile_cache.jit_for's `options`)."""
+    return OPTIMISED if name in OPTIMISED_BATCHES else None
