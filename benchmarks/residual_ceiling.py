@@ -8,6 +8,8 @@ wrench only).
 - `after_contact`: the same correction, applied only from the first step whose observed contact force
   exceeds `--contact-force`: the most a reactive policy could know, and when it could know it.
 - `after_contact_lift`: that, plus the largest upward correction from the same step.
+- `exploration`: what PPO's first training episodes do: the zero residual plus its initial exploration
+  noise, `tanh` of a zero-mean normal of std `--noise-std` (train.py's `--init-noise-std`) every step.
 
 Every policy runs the same `--episodes` deterministic episodes (one key). Writes `residual_ceiling.json`
 (per policy the success rate with its standard error and the first contact step over the episodes; the
@@ -27,7 +29,7 @@ sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
 
 from common import ROOT, cli, machine, pyplot, train_config, write_json  # noqa: E402
 
-POLICIES = ("prior", "oracle", "after_contact", "after_contact_lift")
+POLICIES = ("prior", "oracle", "after_contact", "after_contact_lift", "exploration")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -46,7 +48,9 @@ class Args:
     contact_force: float = 0.5
     """N: the observed contact force that counts as the first contact."""
     policies: tuple[str, ...] = POLICIES
-    """Which of prior, oracle, after_contact, after_contact_lift to run."""
+    """Which of prior, oracle, after_contact, after_contact_lift, exploration to run."""
+    noise_std: float = 0.5
+    """The exploration policy's pre-squash standard deviation (train.py's --init-noise-std)."""
     out: pathlib.Path = ROOT / "benchmarks" / "results" / "cpu" / "residual_ceiling"
 
 
@@ -60,8 +64,11 @@ def main(args: Args) -> dict:
     from rlfd.experiment import build
 
     unknown = sorted(set(args.policies) - set(POLICIES))
-    if unknown or args.episodes < 1:
-        raise SystemExit(f"--policies {unknown} not in {POLICIES}, or --episodes {args.episodes} < 1")
+    if unknown or args.episodes < 1 or args.noise_std < 0:
+        raise SystemExit(
+            f"--policies {unknown} not in {POLICIES}, --episodes {args.episodes} < 1, "
+            f"or --noise-std {args.noise_std} < 0"
+        )
     import envs
 
     overrides = args.env_config
@@ -87,13 +94,16 @@ def main(args: Args) -> dict:
     def episode(policy: str, key):
         state = env.reset(key)
 
-        def body(carry, _):
+        def body(carry, t):
             state, touched = carry
             force = jnp.linalg.norm(state.info["wrench"][:3])
             touched = jnp.maximum(touched, (force > args.contact_force).astype(jnp.float32))
             action = correction(state.info)
             if policy == "prior":
                 action = jnp.zeros_like(action)
+            elif policy == "exploration":
+                noise = jax.random.normal(jax.random.fold_in(key, t), action.shape)
+                action = jnp.tanh(args.noise_std * noise)
             elif policy.startswith("after_contact"):
                 if policy.endswith("lift"):
                     action = action.at[2].set(1.0)
@@ -101,7 +111,8 @@ def main(args: Args) -> dict:
             state = env.step(state, action)
             return (state, touched), (state.metrics["success"], touched)
 
-        _, (success, touched) = jax.lax.scan(body, (state, jnp.zeros(())), None, length=config.episode_length)
+        steps = jnp.arange(config.episode_length)
+        _, (success, touched) = jax.lax.scan(body, (state, jnp.zeros(())), steps)
         first = jnp.where(jnp.any(touched > 0), jnp.argmax(touched > 0), config.episode_length)
         return success[-1], first
 

@@ -19,12 +19,6 @@ __all__ = ["GearInsertionArm", "GearInsertionArmConfig", "GearInsertionArmExpert
 class GearInsertionArmConfig(ArmConfig, GearInsertionConfig):
     """gear_insertion's config with the arm's fields (envs/insertion_arm.ArmConfig)."""
 
-    # Stiffer again than the peg's 1000 N/m: the arm lags its target sideways on the descent by ~0.75 mm at
-    # 1000 N/m, more than the gear's 0.3 mm clearance, and friction holds the gear where it lands, on the
-    # shaft's end (12.8 to 13.0 mm above the seat) in 64 of 64 expert episodes; at 2000 N/m in
-    # 16 of 64; at 3000 N/m 64 of 64 are seated by step 38.
-    stiffness_pos: float = 3000.0  # N/m
-
 
 def default_config() -> GearInsertionArmConfig:
     return GearInsertionArmConfig()

@@ -171,12 +171,14 @@ class ArmConfig:
     XConfig)`): its controller fields (stiffness_pos/rot, damping_ratio, max_force) read as the
     operational-space law's, plus the arm's own."""
 
-    # Stiffer than the floating part's 400 N/m and 2 N m/rad: the arm's inertia and joint damping make the
-    # softer spring lag its target by ~2 mm on the descent and let the peg tilt onto the rim, where the
-    # expert stalled: 2 of 16 seated at 400 and 2, 22 of 64 at 400 and 10, 44 of 64 at 600 and 6, 64 of 64
-    # by step 37 with these.
-    stiffness_pos: float = 1000.0  # N/m
-    stiffness_rot: float = 10.0  # N m/rad
+    # Stiffer than the floating part's 400 N/m and 2 N m/rad: the arm's inertia and joint damping make a
+    # softer spring lag its target during the descent. At 1000 N/m the gear and the plug (0.3 mm clearance)
+    # stopped on the shaft's end or the socket's face in 64 of 64 expert episodes, 16 and 12 of 64 at 2000;
+    # the peg (0.5 mm) came down 1.0-1.5 mm off the hole's axis at the rim, where even a residual told the
+    # true hole seated 21% of pegs, at 10 N m/rad. At these gains it seats all of them (docs/performance.md
+    # §2.4) and the experts seat 64 of 64 of each part.
+    stiffness_pos: float = 3000.0  # N/m
+    stiffness_rot: float = 30.0  # N m/rad
     posture: tuple[float, ...] = POSTURE  # q0, rad: the null-space term's target and the IK's start
     null_stiffness: float = 10.0  # N m/rad, the null-space posture spring
     null_damping: float = 2.0  # N m s/rad
@@ -207,6 +209,10 @@ class ArmInsertion:
     frame. The model is `arm_task_model` of the floating task's `xml` and `part` (the part's body there,
     the site of its frame on the hand here); the subclass sets `held_geom`."""
 
+    # The floating task's presets with 60 control steps (3 s): the arm's part follows the DMP's 2.2 s
+    # demonstration with a lag, and at 50 steps residual PPO on peg peaked at 69% and then fell back
+    # (docs/performance.md §2.4).
+    train_defaults: ClassVar[dict] = {"base": "dmp", "episode_length": 60}
     arm_joints: ClassVar[int] = 7
     arm_xml: ClassVar[pathlib.Path] = ARM_XML
     held_geom: ClassVar[str]  # the part's geom that carries its mass on the hand

@@ -19,12 +19,6 @@ __all__ = ["RJ45InsertionArm", "RJ45InsertionArmConfig", "RJ45InsertionArmExpert
 class RJ45InsertionArmConfig(ArmConfig, RJ45InsertionConfig):
     """rj45_insertion's config with the arm's fields (envs/insertion_arm.ArmConfig)."""
 
-    # Stiffer again than the peg's 1000 N/m: the arm lags its target sideways on the descent by ~0.75 mm at
-    # 1000 N/m, more than the plug's 0.3 mm clearance, and friction holds the plug where it lands, on the
-    # socket's face (13.9 to 14.0 mm above the seat) in 64 of 64 expert episodes; at 2000 N/m in
-    # 12 of 64; at 3000 N/m 64 of 64 are seated by step 40.
-    stiffness_pos: float = 3000.0  # N/m
-
 
 def default_config() -> RJ45InsertionArmConfig:
     return RJ45InsertionArmConfig()

@@ -282,3 +282,20 @@ def test_torques_and_joints_stay_within_the_limits(runs):
     # The law asks for more than the wrist can give: the clip is what keeps it inside.
     assert np.isclose(np.abs(r["ctrl"][:, 4:]).max(), 12.0) and np.isclose(np.abs(r["ctrl"][:, :4]).max(), 87.0)
     assert r["qpos"][:, 6].max() > RANGES[6][1] - 0.02  # q7 reaches the end of its range and stays there
+
+
+def test_the_arm_tasks_train_on_longer_episodes_and_stiffer_gains():
+    """train.py's presets for the arm: 60-step episodes (the floating tasks' 50) unless a length is given,
+    and every part's task-space spring at 3000 N/m and 30 N m/rad (the floating part's 400 and 2)."""
+    import envs
+    from rlfd.config import TrainConfig, resolve
+
+    for task, floating in zip(ARM_TASKS, ("peg_insertion", "gear_insertion", "rj45_insertion")):
+        name = f"{floating}_arm"
+        assert envs.task_class(name) is task
+        assert resolve(TrainConfig(env=name)).episode_length == 60
+        assert resolve(TrainConfig(env=name, episode_length=50)).episode_length == 50
+        assert resolve(TrainConfig(env=floating)).episode_length == 50
+        arm_gains = envs.default_config(name)
+        assert (arm_gains.stiffness_pos, arm_gains.stiffness_rot) == (3000.0, 30.0)
+        assert envs.default_config(floating).stiffness_pos == 400.0

@@ -61,7 +61,7 @@ CASES = {
         + ["--eval-episodes", "4", "--replay-size", "1024", "--batch-size", "16"],
         "brax_sac_driver",
     ),
-    "residual_ceiling": (["--episodes", "8", "--policies", "prior", "oracle"], "residual_ceiling"),
+    "residual_ceiling": (["--episodes", "8", "--policies", "prior", "oracle", "exploration"], "residual_ceiling"),
     "arm_throughput": (["--num-envs", "1", "--control-steps", "1", "--rounds", "1"], "arm_throughput"),
 }
 
@@ -98,8 +98,10 @@ def test_benchmark_runs_and_writes_outputs(name, tmp_path):
         assert all(0 < v for v in p.values())
     if name == "residual_ceiling":
         policies = record["policies"]
-        assert set(policies) == {"prior", "oracle"}
+        assert set(policies) == {"prior", "oracle", "exploration"}
         assert policies["oracle"]["success_rate"] == 1.0  # told the true hole, the residual seats every peg
+        # Zero-mean noise does not correct the estimate's error: it seats fewer than the exact correction.
+        assert policies["exploration"]["success_rate"] < policies["oracle"]["success_rate"]
     if name == "brax_sac_driver":
         ours, brax = record["ours"], record["brax"]
         assert ours["env_steps"] == brax["env_steps"] == 640  # the same budget on both sides

@@ -30,14 +30,16 @@ def test_the_hole_and_its_estimate_are_the_floating_pegs(env, batch):
 
 
 def test_the_expert_seats_the_peg_through_the_arm(batch):
-    # Seated and pressed: K x press_depth (1000 N/m x 2 mm), what the hole pushes back with.
+    # Seated and pressed: K x press_depth (3000 N/m x 2 mm), what the hole pushes back with.
     check_arm_expert_seats(batch, min_force=1.5, force_rtol=1e-2)
 
 
 def test_contacts_block_a_peg_off_the_holes_axis(batch):
-    """Aimed 3 mm off the hole's axis, the peg rests on the rim, pushed down by the spring (its stiffer K
-    finds the hole from 1.5 mm off, which blocks the floating peg)."""
-    check_arm_blocked(batch, "off_axis_3mm", min_height=0.02, min_force=10.0)
+    """Aimed 1.5 or 3 mm off the hole's axis, or turned 6 or 10 degrees, the peg rests on the rim, pushed
+    down by the spring; turned a quarter it seats (the square peg's symmetry)."""
+    for group in ("off_axis", "off_axis_3mm", "yaw_6", "yaw_10"):
+        check_arm_blocked(batch, group, min_height=0.02, min_force=10.0)
+    assert batch["yaw_90"]["success"][:, -1].min() == 1.0
 
 
 def test_random_targets_rarely_seat_the_peg(batch):
