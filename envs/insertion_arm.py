@@ -54,6 +54,7 @@ from envs.base import (
     require,
     validate_config,
 )
+from envs.insertion import InsertionEnv
 
 __all__ = ["ARM_XML", "POSTURE", "ArmConfig", "ArmInsertion", "arm_task_model"]
 
@@ -212,7 +213,7 @@ class ArmInsertion:
     # The floating task's presets with 60 control steps (3 s): the arm's part follows the DMP's 2.2 s
     # demonstration with a lag, and at 50 steps residual PPO on peg peaked at 69% and then fell back
     # (docs/performance.md §2.4).
-    train_defaults: ClassVar[dict] = {"base": "dmp", "episode_length": 60}
+    train_defaults: ClassVar[dict] = {**InsertionEnv.train_defaults, "episode_length": 60}
     arm_joints: ClassVar[int] = 7
     arm_xml: ClassVar[pathlib.Path] = ARM_XML
     held_geom: ClassVar[str]  # the part's geom that carries its mass on the hand
