@@ -151,11 +151,42 @@ def search_config(args: Args, method: str) -> ps.SearchConfig:
     )
 
 
+# The residual row's learner: SAC as in the episode-budget runs that came furthest (docs/performance.md
+# §2.17): 16 envs, 4 gradient steps per env step, a small starting temperature, the actor held for a
+# 100-episode critic burn-in, 20-step returns; 7 evaluations along the budget.
+RESIDUAL_SAC = {
+    "num_envs": 16,
+    "num_evals": 7,
+    "grad_updates_per_step": 4,
+    "init_alpha": 0.1,
+    "burn_in_steps": 5000,
+    "n_step": 20,
+}
+
+
+def residual_config(args: Args, variant: str, out: Path) -> TrainConfig:
+    """The residual row's train.py run on `variant`: the translation residual on the DMP, sparse reward."""
+    return TrainConfig(
+        env="peg_insertion",
+        algo="sac",
+        base="dmp",
+        corrections="translation",
+        env_config=tuple(f"{k}={v}" for k, v in VARIANTS[variant].items()),
+        seeds=args.seeds,
+        num_timesteps=args.residual_timesteps or 35000,
+        eval_episodes=args.eval_episodes,
+        out=str(out),
+        **RESIDUAL_SAC,
+    )
+
+
 def residual_command(args: Args, variant: str, out: Path) -> str:
+    """`residual_config` as the train.py command line that runs it."""
     overrides = " ".join(f"--env-config {k}={v}" for k, v in VARIANTS[variant].items())
+    sac = " ".join(f"--{k.replace('_', '-')} {v}" for k, v in RESIDUAL_SAC.items())
     steps = args.residual_timesteps or 35000
     return (
-        f"python train.py --env peg_insertion --algo sac --base dmp --corrections translation {overrides} "
+        f"python train.py --env peg_insertion --algo sac --base dmp --corrections translation {overrides} {sac} "
         f"--seeds {args.seeds} --num-timesteps {steps} --eval-episodes {args.eval_episodes} --out {out}"
     )
 
@@ -211,17 +242,7 @@ def run_search_row(args: Args, prior, horizon: int, variant: str, method: str) -
 def run_residual_row(args: Args, variant: str, out: Path) -> dict:
     from rlfd.training import train
 
-    config = TrainConfig(
-        env="peg_insertion",
-        algo="sac",
-        base="dmp",
-        corrections="translation",
-        env_config=tuple(f"{k}={v}" for k, v in VARIANTS[variant].items()),
-        seeds=args.seeds,
-        num_timesteps=args.residual_timesteps,
-        eval_episodes=args.eval_episodes,
-        out=str(out),
-    )
+    config = residual_config(args, variant, out)
     validate(config)
     t0 = time.perf_counter()
     train(resolve(config), progress=False)

@@ -582,3 +582,22 @@ def test_rlfd_transfer_table_4_7_reads_the_fully_trained_rows_from_their_records
     table = (tmp_path / "table.md").read_text()
     assert "| gear_insertion | π_targ (full training) | 100.0% ± 0.0 (0.0)" in table and "| 92.2% |" in table
     assert (tmp_path / "table.png").stat().st_size > 0 and json.loads((tmp_path / "table.json").read_text())["rows"]
+
+
+def test_table_4_1_residual_row_is_a_run_train_py_accepts_and_its_command_is_that_run(tmp_path):
+    """benchmarks/rlfd_tables.py's residual row: at the 700-episode budget its config passes train.py's
+    checks, and the command it prints parses to that config."""
+    import shlex
+
+    import rlfd_tables
+
+    from rlfd.cli import parse_train_config
+    from rlfd.config import resolve, validate
+
+    args = rlfd_tables.Args(residual_timesteps=35000)
+    for variant in rlfd_tables.VARIANTS:
+        config = rlfd_tables.residual_config(args, variant, tmp_path / variant)
+        validate(resolve(config))
+        assert config.num_timesteps == 35000 and config.corrections == "translation" and config.algo == "sac"
+        argv = shlex.split(rlfd_tables.residual_command(args, variant, tmp_path / variant))[2:]
+        assert parse_train_config(argv) == config
