@@ -155,7 +155,12 @@ def measure_dmp_only(name: str, keys: jax.Array, length: int, args: Args) -> dic
     def episodes(keys):
         def episode(key):  # judged where the episode ends, as training's evaluations are
             out = evaluation.episode_result(residual_env, lambda obs: zeros, key, length, zero_residual=True)
-            return {"success": out["success"], "nan_resets": out.get("nan_resets", jnp.zeros((), jnp.int32))}
+            gentleness = {k: v for k, v in out.items() if k.startswith(("mean_", "peak_"))}
+            return {
+                "success": out["success"],
+                "nan_resets": out.get("nan_resets", jnp.zeros((), jnp.int32)),
+                **gentleness,
+            }
 
         return jax.vmap(episode)(keys)
 
@@ -164,6 +169,8 @@ def measure_dmp_only(name: str, keys: jax.Array, length: int, args: Args) -> dic
         "dmp_only": float(out["success"].mean()),
         "dmp_only_nan_resets": int(out["nan_resets"].sum()),
         "demo_steps": record.get("demo_steps"),
+        # The prior's forces and torques, means over the episodes of each episode's mean and peak.
+        "dmp_only_gentleness": {k: float(v.mean()) for k, v in out.items() if k.startswith(("mean_", "peak_"))},
     }
 
 

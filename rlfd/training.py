@@ -451,6 +451,8 @@ def _train(config: ResolvedConfig, progress: bool, resume: bool, run, stop, clea
         # Per seed, over its eval_episodes held-out episodes (binomial): the error of each seed's rate.
         "success_rate_se": [round(results_lib.standard_error(p, config.eval_episodes), 4) for p in success],
         "base_success_rate": [float(x) for x in base["success"]],
+        # The prior alone on the same episodes, every evaluation metric (gentleness too), per seed.
+        "base_metrics": {k: [float(x) for x in np.ravel(v)] for k, v in base.items()},
         "eval_episodes": config.eval_episodes,
         "env_steps": env_steps,
         "env_steps_total": env_steps * len(seeds),

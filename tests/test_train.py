@@ -42,6 +42,10 @@ def test_writes_valid_results(tiny_run):
     episodes = r["eval_episodes"]
     assert r["success_rate_se"] == [round((p * (1 - p) / episodes) ** 0.5, 4) for p in r["success_rate"]]
     assert len(r["success_rate"]) == 2 and len(r["base_success_rate"]) == 2
+    # The prior's every evaluation metric beside its success: the forces a residual is compared with.
+    assert r["base_metrics"]["success"] == r["base_success_rate"]
+    assert {"mean_contact_force", "peak_contact_force", "return"} <= set(r["base_metrics"])
+    assert all(len(v) == 2 for v in r["base_metrics"].values())
     assert r["config"]["num_envs"] == 16
     assert json.loads((tiny_run / "config.json").read_text()) == r["config"]  # written before training began
     rows = [json.loads(line) for line in (tiny_run / "metrics.jsonl").read_text().splitlines()]
