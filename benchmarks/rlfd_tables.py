@@ -257,6 +257,9 @@ def run_residual_row(args: Args, variant: str, out: Path) -> dict:
         "success_std": float(success.std(ddof=1)) if success.size > 1 else 0.0,
         "episodes_per_seed": int(record.get("env_steps", args.residual_timesteps)) // 50,
         "eval_episodes_per_seed": args.eval_episodes,
+        # The prior alone on the residual's own evaluation episodes (train.py's), per seed.
+        "prior_success_per_seed": [float(x) for x in record["base_success_rate"]],
+        "compile_s": record["compile_time_s"],
         "wall_s": wall,
         "command": residual_command(args, variant, out),
     }

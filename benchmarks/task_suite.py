@@ -339,6 +339,7 @@ def main(args: Args) -> dict:
 
 
 def write(table: dict, out: Path) -> None:
+    out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(table, indent=2) + "\n")
     out.with_suffix(".md").write_text(markdown(table))
 

@@ -284,19 +284,21 @@ def test_task_suite_merges_tables_measured_apart_with_their_episodes_and_devices
         )
     )
     out = task_suite.main(
-        task_suite.Args(merge=(a, b), ppo_results=(f"peg_insertion={learning}",), out=str(tmp_path / "all.json"))
-    )
+        task_suite.Args(
+            merge=(a, b), ppo_results=(f"peg_insertion={learning}",), out=str(tmp_path / "new" / "all.json")
+        )
+    )  # its directory made where it is missing
     assert list(out["envs"]) == ["gear_insertion", "peg_insertion"]  # the registry's order
     peg = out["envs"]["peg_insertion"]
     assert peg["expert"] == 1.0 and peg["episodes"] == 100 and peg["device"] == "cpu:0"  # the later table wins
     assert peg["ppo_mean"] == 0.97 and peg["ppo_seeds"] == 2  # a stale PPO cell in a part is not kept
     assert "ppo_mean" not in out["envs"]["gear_insertion"] and out["envs"]["gear_insertion"]["episodes"] == 1000
-    md = (tmp_path / "all.md").read_text()
+    md = (tmp_path / "new" / "all.md").read_text()
     assert "| 97.0% ± 3.0 (2) | 5.12M, H100 | 100, cpu:0 |" in md and "| not run |" in md
     assert all(line.count("|") == md.splitlines()[2].count("|") for line in md.splitlines()[2:] if line)
     # A merged table merges again, keeping its rows' episodes, devices and PPO cells and its sources.
     c = table(tmp_path / "c.json", 500, "cpu:0", {"gear_insertion": row(0.8)})
-    again = task_suite.merge((str(tmp_path / "all.json"), c), {})
+    again = task_suite.merge((str(tmp_path / "new" / "all.json"), c), {})
     assert again["merged_from"] == [a, b, c]
     assert again["envs"]["peg_insertion"] == out["envs"]["peg_insertion"]
     assert again["envs"]["gear_insertion"]["expert"] == 0.8 and again["envs"]["gear_insertion"]["episodes"] == 500
