@@ -182,12 +182,12 @@ def residual_config(args: Args, variant: str, out: Path) -> TrainConfig:
 
 def residual_command(args: Args, variant: str, out: Path) -> str:
     """`residual_config` as the train.py command line that runs it."""
-    overrides = " ".join(f"--env-config {k}={v}" for k, v in VARIANTS[variant].items())
+    c = residual_config(args, variant, out)
+    overrides = " ".join(f"--env-config {item}" for item in c.env_config)
     sac = " ".join(f"--{k.replace('_', '-')} {v}" for k, v in RESIDUAL_SAC.items())
-    steps = args.residual_timesteps or 35000
     return (
-        f"python train.py --env peg_insertion --algo sac --base dmp --corrections translation {overrides} {sac} "
-        f"--seeds {args.seeds} --num-timesteps {steps} --eval-episodes {args.eval_episodes} --out {out}"
+        f"python train.py --env {c.env} --algo {c.algo} --base {c.base} --corrections {c.corrections} {overrides} "
+        f"{sac} --seeds {c.seeds} --num-timesteps {c.num_timesteps} --eval-episodes {c.eval_episodes} --out {c.out}"
     )
 
 

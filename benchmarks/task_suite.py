@@ -155,12 +155,7 @@ def measure_dmp_only(name: str, keys: jax.Array, length: int, args: Args) -> dic
     def episodes(keys):
         def episode(key):  # judged where the episode ends, as training's evaluations are
             out = evaluation.episode_result(residual_env, lambda obs: zeros, key, length, zero_residual=True)
-            gentleness = {k: v for k, v in out.items() if k.startswith(("mean_", "peak_"))}
-            return {
-                "success": out["success"],
-                "nan_resets": out.get("nan_resets", jnp.zeros((), jnp.int32)),
-                **gentleness,
-            }
+            return {**out, "nan_resets": out.get("nan_resets", jnp.zeros((), jnp.int32))}
 
         return jax.vmap(episode)(keys)
 
