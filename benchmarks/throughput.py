@@ -114,18 +114,18 @@ def measure(args: Args, num_envs: int) -> dict:
 
 def main(args: Args) -> None:
     device = jax.devices()[0]
-    rows = []
-    for n in args.num_envs:
-        row = measure(args, n)
-        rows.append(row)
-        print(json.dumps({k: round(v, 3) if isinstance(v, float) else v for k, v in row.items()}), flush=True)
     out = {
         "env": args.env,
         "device": f"{device.platform}:{device.device_kind}",
         "jax_version": jax.__version__,
-        "rows": rows,
+        "rows": [],
     }
-    Path(args.out).write_text(json.dumps(out, indent=2))
+    for n in args.num_envs:
+        row = measure(args, n)
+        out["rows"].append(row)
+        print(json.dumps({k: round(v, 3) if isinstance(v, float) else v for k, v in row.items()}), flush=True)
+        # Written after every row: a run cut short by a time limit keeps the rows it measured.
+        Path(args.out).write_text(json.dumps(out, indent=2))
 
 
 if __name__ == "__main__":
