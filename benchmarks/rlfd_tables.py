@@ -5,6 +5,7 @@
     python -u benchmarks/rlfd_tables.py --table 4.1 --episodes 1024 --methods none power fdg --variants easy
     python -u benchmarks/rlfd_tables.py --table 4.5 --sweep --eval-episodes 256 --eval-seeds 4 --out runs/table_4_5
     python -u benchmarks/rlfd_tables.py --table all --out runs/rlfd_tables
+    python -u benchmarks/rlfd_tables.py --table all --quick --out runs/rlfd_tables_quick
 
 `--table 4.7` and `--table robustness` are benchmarks/rlfd_transfer.py's tables, on `--source` (peg's
 full-pose residual run; empty: trained first into OUT/source as `python train.py` trains it) and, for the
@@ -131,6 +132,23 @@ class Args:
     out: str = ""
     """Output directory (default runs/table_4_1, runs/table_4_5, runs/table_4_7, runs/robustness or
     runs/rlfd_tables)."""
+    quick: bool = False
+    """A reduced size for a 2-core CPU: every size still at its default takes QUICK's value instead."""
+
+
+# `--quick`: the sizes that bring `--table all` within 20 minutes on a 2-core CPU (docs/performance.md
+# §2.13). The transfer tables' 3-shot rows train TRANSFER_QUICK["seeds"] seeds, and the robustness table
+# keeps the shifts that §2.16 reports (each shift is its own compile, about 40 s on two cores).
+QUICK = {"episodes": 1024, "seeds": 2, "eval_episodes": 128, "eval_seeds": 2}
+TRANSFER_QUICK = {"seeds": 2, "shifts": ("nominal", "estimate_x2", "hole_range_x2")}
+
+
+def with_quick(args: Args) -> Args:
+    """`args` with QUICK's sizes in place of those left at their defaults, when `--quick` is on."""
+    if not args.quick:
+        return args
+    defaults = Args()
+    return dataclasses.replace(args, **{k: v for k, v in QUICK.items() if getattr(args, k) == getattr(defaults, k)})
 
 
 def search_config(args: Args, method: str) -> ps.SearchConfig:
@@ -387,11 +405,13 @@ def main_transfer(args: Args, table: str, out: Path) -> list[dict]:
         policies=(f"source={source}", *args.policies),
         eval_episodes=args.eval_episodes,
         out=str(out),
+        **(TRANSFER_QUICK if args.quick else {}),
     )
     return rlfd_transfer.main(transfer)
 
 
 def main(args: Args) -> list[dict]:
+    args = with_quick(args)
     if args.table == "4.5":
         return main_4_5(args)
     if args.table in ("4.7", "robustness"):

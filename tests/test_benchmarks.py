@@ -603,3 +603,18 @@ def test_table_4_1_residual_row_is_a_run_train_py_accepts_and_its_command_is_tha
         assert config.num_timesteps == 35000 and config.corrections == "translation" and config.algo == "sac"
         argv = shlex.split(rlfd_tables.residual_command(args, variant, tmp_path / variant))[2:]
         assert parse_train_config(argv) == config
+
+
+def test_quick_takes_the_reduced_sizes_but_keeps_those_given():
+    """`rlfd_tables.py --quick`: sizes left at their defaults become QUICK's; one given on the command line
+    keeps its value; without --quick nothing changes."""
+    import rlfd_tables
+    import rlfd_transfer
+    import tyro
+
+    quick = rlfd_tables.with_quick(tyro.cli(rlfd_tables.Args, args=["--quick", "--seeds", "5"]))
+    assert quick.seeds == 5
+    assert quick.episodes == rlfd_tables.QUICK["episodes"] < rlfd_tables.Args().episodes
+    assert quick.eval_episodes == rlfd_tables.QUICK["eval_episodes"] < rlfd_tables.Args().eval_episodes
+    assert rlfd_tables.with_quick(rlfd_tables.Args()) == rlfd_tables.Args()
+    assert set(rlfd_tables.TRANSFER_QUICK["shifts"]) < set(rlfd_transfer.SHIFTS)
