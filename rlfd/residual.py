@@ -139,6 +139,22 @@ class VelocityComposer:
         return [clock[None]]
 
 
+def traced_once(env: Any, name: str, *args: Any) -> Any:
+    """`env.<name>(*args)` (the task's reset or step). Under a trace it goes through a jit made once per
+    env object, whose tracing cache holds the task's jaxpr: a run's three programs (rlfd.training) and
+    the auto-reset inside them trace the task's physics once per input shape instead of at every call.
+    On concrete arrays it is the plain method."""
+    if not hasattr(env, "__dict__") or not any(isinstance(x, jax.core.Tracer) for x in jax.tree.leaves(args)):
+        return getattr(env, name)(*args)
+    owner, cache = env.__dict__.get("_traced_once", (None, None))
+    if owner is not env:  # absent, or copied along with the __dict__ of another env
+        cache = {}
+        env.__dict__["_traced_once"] = (env, cache)
+    if name not in cache:
+        cache[name] = jax.jit(getattr(env, name))
+    return cache[name](*args)
+
+
 @dataclasses.dataclass(frozen=True)
 class ResidualEnv:
     """`env` acted on by `base` + the policy's residual, composed by `composer`. `horizon` (control steps)
@@ -173,7 +189,7 @@ class ResidualEnv:
 
     def reset_unobserved(self, rng: jax.Array) -> State:
         """The task's fresh state with the base's initial state; `observe` makes it the policy's."""
-        state = self.env.reset(rng)
+        state = traced_once(self.env, "reset", rng)
         base_state = self.base.init(state.obs, state.info)
         info = {
             **state.info,
@@ -188,7 +204,7 @@ class ResidualEnv:
     def step_unobserved(self, state: State, action: jax.Array) -> State:
         """The task's next state under the base's pending action and the residual (its own observation)."""
         info = state.info
-        nstate = self.env.step(state, self.composer.compose(info["base_action"], action, info))
+        nstate = traced_once(self.env, "step", state, self.composer.compose(info["base_action"], action, info))
         info = {
             **nstate.info,
             "base": info["base_next"],
