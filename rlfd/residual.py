@@ -26,6 +26,8 @@ and action after acting on it), `applied_base_action` (the base's part of the la
 
 from __future__ import annotations
 
+import contextlib
+import contextvars
 import dataclasses
 from typing import Any, Literal, Protocol, get_args
 
@@ -139,12 +141,26 @@ class VelocityComposer:
         return [clock[None]]
 
 
+_TRACING_ONCE = contextvars.ContextVar("tracing_once", default=False)
+
+
+@contextlib.contextmanager
+def tracing_once():
+    """Within it, `traced_once` calls go through one jit per task object (rlfd.training.compile_programs
+    lowers a run's programs in it). Outside it they are the plain methods, so eager and vmapped calls run
+    as they always did."""
+    token = _TRACING_ONCE.set(True)
+    try:
+        yield
+    finally:
+        _TRACING_ONCE.reset(token)
+
+
 def traced_once(env: Any, name: str, *args: Any) -> Any:
-    """`env.<name>(*args)` (the task's reset or step). Under a trace it goes through a jit made once per
-    env object, whose tracing cache holds the task's jaxpr: a run's three programs (rlfd.training) and
-    the auto-reset inside them trace the task's physics once per input shape instead of at every call.
-    On concrete arrays it is the plain method."""
-    if not hasattr(env, "__dict__") or not any(isinstance(x, jax.core.Tracer) for x in jax.tree.leaves(args)):
+    """`env.<name>(*args)` (the task's reset or step). Inside `tracing_once` it goes through a jit made
+    once per env object, whose tracing cache holds the task's jaxpr: a run's three programs and the
+    auto-reset inside them trace the task's physics once per input shape instead of at every call."""
+    if not _TRACING_ONCE.get() or not hasattr(env, "__dict__"):
         return getattr(env, name)(*args)
     owner, cache = env.__dict__.get("_traced_once", (None, None))
     if owner is not env:  # absent, or copied along with the __dict__ of another env

@@ -25,7 +25,7 @@ import jax.numpy as jnp
 import numpy as np
 
 import envs
-from rlfd import compile_cache, sharding
+from rlfd import compile_cache, residual, sharding
 from rlfd.config import ConfigError, ResolvedConfig, TrainConfig, require_resolved
 
 
@@ -93,7 +93,8 @@ def compile_programs(
     t0 = time.perf_counter()
     # One function object for the shape and the compile: jit's tracing cache then traces init once.
     init_fn = over_seeds(learner.init, n_seeds, axis)
-    state_shape = jax.eval_shape(init_fn, keys)
+    with residual.tracing_once():
+        state_shape = jax.eval_shape(init_fn, keys)
     state_sharding = sharding.train_state_shardings(state_shape, mesh)
     replicated = sharding.replicated(mesh)
     flag_sharding = sharding.seed_sharding(mesh)
@@ -127,7 +128,8 @@ def compile_programs(
     with concurrent.futures.ThreadPoolExecutor(len(lowerings)) as pool:
         for name, lower in lowerings.items():
             t = time.perf_counter()
-            low = lower()
+            with residual.tracing_once():  # the task's reset traced once for all three programs
+                low = lower()
             lower_s[name] = time.perf_counter() - t
             # XLA compiles outside the GIL: in threads the next program traces meanwhile.
             compiled[name] = pool.submit(timed_compile, name, low) if threads else timed_compile(name, low)
