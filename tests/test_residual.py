@@ -76,3 +76,32 @@ def test_compose_is_jittable_and_vmappable():
     )
     pos, quat = f(jnp.ones((4, 6)) * 0.5)
     assert pos.shape == (4, 3) and quat.shape == (4, 4)
+
+
+def test_traced_once_traces_the_task_once_across_programs_and_acts_as_the_plain_method():
+    """Inside `tracing_once` two programs calling the task's reset share one trace of it; outside it every
+    trace calls the method again; either way the states are the plain method's."""
+    import envs
+    from rlfd import residual
+
+    env = envs.make("peg_insertion")
+    original, calls = env.reset, []
+
+    def counted(rng):
+        calls.append(rng)
+        return original(rng)
+
+    env.reset = counted  # on the instance: what traced_once jits
+    keys = jax.random.split(jax.random.PRNGKey(0), 4)
+    batched = lambda k: jax.vmap(lambda key: residual.traced_once(env, "reset", key).obs)(k)  # noqa: E731
+    single = lambda k: residual.traced_once(env, "reset", k[0]).obs  # noqa: E731
+    with residual.tracing_once():
+        jax.jit(batched).lower(keys)
+        jax.jit(single).lower(keys)
+        inside = jax.jit(batched)(keys)
+    assert len(calls) == 1
+    # A new function (jit caches an outer trace per function): outside the scope the method is called again.
+    outside = jax.jit(lambda k: jax.vmap(lambda key: residual.traced_once(env, "reset", key).obs)(k))(keys)
+    assert len(calls) == 2
+    np.testing.assert_array_equal(np.asarray(inside), np.asarray(outside))
+    np.testing.assert_array_equal(np.asarray(inside), np.asarray(jax.vmap(original)(keys).obs))
