@@ -63,6 +63,7 @@ def program_compiler_options(backend: str, fast_compile: bool, env_options: dict
     return {name: {**base.get(name, {}), **env_options} for name in PROGRAMS}
 
 
+@residual.tracing_once()  # the task's reset traced once for the three programs (rlfd.residual.traced_once)
 def compile_programs(
     learner, n_seeds: int, mesh, keys, threads: bool | None = None, compiler_options: dict[str, dict] | None = None
 ) -> dict:
@@ -93,8 +94,7 @@ def compile_programs(
     t0 = time.perf_counter()
     # One function object for the shape and the compile: jit's tracing cache then traces init once.
     init_fn = over_seeds(learner.init, n_seeds, axis)
-    with residual.tracing_once():
-        state_shape = jax.eval_shape(init_fn, keys)
+    state_shape = jax.eval_shape(init_fn, keys)
     state_sharding = sharding.train_state_shardings(state_shape, mesh)
     replicated = sharding.replicated(mesh)
     flag_sharding = sharding.seed_sharding(mesh)
@@ -128,8 +128,7 @@ def compile_programs(
     with concurrent.futures.ThreadPoolExecutor(len(lowerings)) as pool:
         for name, lower in lowerings.items():
             t = time.perf_counter()
-            with residual.tracing_once():  # the task's reset traced once for all three programs
-                low = lower()
+            low = lower()
             lower_s[name] = time.perf_counter() - t
             # XLA compiles outside the GIL: in threads the next program traces meanwhile.
             compiled[name] = pool.submit(timed_compile, name, low) if threads else timed_compile(name, low)
