@@ -28,6 +28,9 @@ class GearInsertionArm(ArmInsertion, GearInsertion):
     """MJX gear insertion on the arm. `step` takes an absolute target pose for the gear's frame."""
 
     held_geom = "web"  # the gear's 0.1 kg on its web (the visual cylinder)
+    # At gear_insertion.xml's 4, a gear jammed askew under PPO's initial exploration noise (std 0.5) flung
+    # the arm in 7 of 256 episodes (the gear at up to 30 m/s, no NaN to catch); at 8 in none (16: the same).
+    solver_iterations = 8
 
     def __init__(self, config: GearInsertionArmConfig | None = None):
         super().__init__(config or default_config())

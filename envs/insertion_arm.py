@@ -184,11 +184,15 @@ class ArmConfig:
     null_stiffness: float = 10.0  # N m/rad, the null-space posture spring
     null_damping: float = 2.0  # N m s/rad
     ik_iterations: int = 20  # damped least-squares iterations of the start configuration
+    # m/s: the held part faster than this at any physics step is a diverged solve, a fault. A flung arm threw
+    # the part at up to 30 m/s; the experts, priors and random targets move it at most 0.25 m/s (a fast
+    # turn of the wrist alone spins joint 7 past 10 rad/s, which is why the part's speed is the test).
+    max_part_speed: float = 1.0
 
     def validate(self) -> None:
         """Raises ValueError naming the first field the arm task cannot run with."""
         super().validate()
-        positive(self, "ik_iterations")
+        positive(self, "ik_iterations", "max_part_speed")
         non_negative(self, "null_stiffness", "null_damping")
         require(
             self,
@@ -219,6 +223,10 @@ class ArmInsertion:
     held_geom: ClassVar[str]  # the part's geom that carries its mass on the hand
     held_mass: ClassVar[float] = 0.1  # kg, the part alone (the floating body's 1 kg is part plus wrist)
     physics_backends: ClassVar[tuple[str, ...]] = ("mjx",)  # the controller runs inside MJX's step
+    # Newton iterations of the constraint solver where the floating task's are too few on the arm (None: the
+    # task's own). The hand's small effective inertia makes a part jammed askew stiffer to solve than the
+    # floating part: see the gear's and the plug's.
+    solver_iterations: ClassVar[int | None] = None
     # XLA's CPU fusion emitters (its default code path) run MJX's kinematics on this 7-link chain hundreds of
     # times slower than its other path: a vmapped env step at 8 envs, 1.6 against 613 env steps/s
     # (docs/performance.md §3.6).
@@ -236,6 +244,8 @@ class ArmInsertion:
         validate_config(c)
         self.config = c
         mj_model = arm_task_model(self.assets / self.xml, self.part, self.held_geom, self.held_mass, self.arm_xml)
+        if self.solver_iterations is not None:
+            mj_model.opt.iterations = max(mj_model.opt.iterations, self.solver_iterations)
         n = self.arm_joints
         hinges = all(t == mujoco.mjtJoint.mjJNT_HINGE for t in mj_model.jnt_type)
         if mj_model.nv != n or mj_model.nu != n or not hinges or mj_model.nsensor:
@@ -312,13 +322,15 @@ class ArmInsertion:
             data, (command, jac) = controlled_step(model, data, control)
             # The constraint force as a wrench on the part: J^T w = qfrc_constraint, least squares.
             contact = jnp.linalg.solve(jac @ jac.T + 1e-9 * jnp.eye(6), jac @ data.qfrc_constraint)
-            return data, (contact, command, data.ctrl)
+            return data, (contact, command, data.ctrl, jnp.linalg.norm(jac[:3] @ data.qvel))
 
-        data, (contact, command, torque) = jax.lax.scan(substep, state.data, None, length=self.n_substeps)
+        data, (contact, command, torque, speed) = jax.lax.scan(substep, state.data, None, length=self.n_substeps)
         data = self._kinematics(data)
 
-        # A faulty env keeps its last good state and ends its episode; the batch is never poisoned.
-        fault = physics_fault(data)
+        # A faulty env keeps its last good state and ends its episode; the batch is never poisoned. A solve
+        # that diverges within the period and settles again by its end is a fault too: its contact wrench and
+        # the arm's new configuration (a flipped elbow) would reach the observation.
+        fault = physics_fault(data) | (speed.max() > self.config.max_part_speed)
         data = jax.tree.map(lambda old, new: jnp.where(fault, old, new), state.data, data)
         contact, command, torque = (jnp.where(fault, 0.0, x) for x in (contact, command, torque))
         return self._finish(

@@ -28,6 +28,9 @@ class RJ45InsertionArm(ArmInsertion, RJ45Insertion):
     """MJX RJ-45 insertion on the arm. `step` takes an absolute target pose for the plug's frame."""
 
     held_geom = "plug"  # the plug's 0.1 kg on its body
+    # At rj45_insertion.xml's 4, a plug jammed askew under PPO's initial exploration noise (std 0.5) flung
+    # the arm in 13 of 256 episodes; at 8 in none.
+    solver_iterations = 8
 
     def __init__(self, config: RJ45InsertionArmConfig | None = None):
         super().__init__(config or default_config())

@@ -32,6 +32,9 @@ class Case:
     yaw_offset: float = 0.0  # rad, turns the expert's target orientation about z
     xy_offset: tuple[float, float] = (0.0, 0.0)  # m, shifts the expert's targets, in the true hole frame
     press: float | None = None  # m: the target never goes further than this below the seat (None: expert's)
+    # On the arm: every joint starts at 10 rad/s, which moves the part faster than a solve that has not
+    # diverged does (a fault at once); elsewhere the expert's episode as it is.
+    kicked: bool = False
 
 
 def run_cases(env, expert, cases: list[Case], n_steps: int, keys: jax.Array) -> dict[str, np.ndarray]:
@@ -41,13 +44,16 @@ def run_cases(env, expert, cases: list[Case], n_steps: int, keys: jax.Array) -> 
     yaw = jnp.array([c.yaw_offset for c in cases], jnp.float32)
     xy = jnp.array([c.xy_offset for c in cases], jnp.float32)
     press = jnp.array([expert.press_depth if c.press is None else c.press for c in cases], jnp.float32)
+    on_arm = hasattr(env, "arm_joints")
+    kick = jnp.array([10.0 if c.kicked and on_arm else 0.0 for c in cases], jnp.float32)
 
     def height(s):  # the part's origin: its free joint's z, or on the arm its frame's (qpos are joint angles)
-        return env.part_pose(s.data)[0][2] if hasattr(env, "arm_joints") else s.data.qpos[2]
+        return env.part_pose(s.data)[0][2] if on_arm else s.data.qpos[2]
 
-    def episode(key, is_random, yaw, xy, press):
+    def episode(key, is_random, yaw, xy, press, kick):
         k_env, k_expert, k_random = jax.random.split(key, 3)
         s0 = env.reset(k_env)
+        s0 = s0.replace(data=s0.data.replace(qvel=s0.data.qvel + kick))
         hole_rot = jaxlie.SO3(s0.data.mocap_quat[0])
 
         def body(carry, t):
@@ -78,7 +84,7 @@ def run_cases(env, expert, cases: list[Case], n_steps: int, keys: jax.Array) -> 
         return {**out, **first}
 
     # The task's own XLA options on a CPU (the arm's, envs/insertion_arm.py), as train.py compiles it.
-    return jax.device_get(compile_cache.jit_for(env, jax.vmap(episode))(keys, is_random, yaw, xy, press))
+    return jax.device_get(compile_cache.jit_for(env, jax.vmap(episode))(keys, is_random, yaw, xy, press, kick))
 
 
 TASKS = (
@@ -101,6 +107,7 @@ CASES = {
     "off_axis": [Case(xy_offset=(0.0015, 0.0))],  # 1.5 mm off the receptacle's axis
     "off_axis_3mm": [Case(xy_offset=(0.003, 0.0))],
     "random": [Case(random=True)] * 4,
+    "kicked": [Case(kicked=True)],
     "repeat": [Case()],  # the first expert episode again: its key
 }
 
@@ -218,6 +225,19 @@ def check_arm_expert_seats(batch: dict, min_force: float, force_rtol: float) -> 
     assert b["joint_torque_peak"].max() > 10.0
     assert b["torque_saturation"].max() <= 1.0 + 1e-5
     assert np.all(b["joint_torque_mean"] <= b["joint_torque_peak"] + 1e-6)
+
+
+def check_arm_diverged_solve_is_a_fault(batch: dict) -> None:
+    """The part beyond `max_part_speed` is a fault the step catches: the kicked episode's every step ends its
+    episode, keeps the start state and counts in nan_resets, with zero reward and a finite observation;
+    no other episode of the batch faults, the turns by 90 and 180 degrees and the random targets
+    included."""
+    b = batch["kicked"]
+    assert b["done"].min() == 1.0 and b["nan_resets"].min() == 1.0 and b["reward"].max() == 0.0
+    np.testing.assert_array_equal(b["last"].data.qpos, b["first"].data.qpos)
+    assert np.isfinite(b["obs"]).all()
+    for group in [g for g in CASES if g != "kicked"]:
+        assert batch[group]["nan_resets"].sum() == 0, group
 
 
 def check_arm_blocked(batch: dict, group: str, min_height: float, min_force: float) -> None:

@@ -154,6 +154,17 @@ def test_the_receptacle_pairs_and_option_are_the_floating_tasks(task):
 
 
 @pytest.mark.parametrize("task", ARM_TASKS, ids=lambda t: t.__name__)
+def test_the_built_task_solves_with_the_floating_tasks_iterations_or_the_arms_more(task):
+    """The gear and the plug jammed askew need 8 Newton iterations on the arm (4 let the arm be flung: the
+    classes' comments); the peg keeps its file's. Every other option is the file's."""
+    built, f = task().mj_model, mujoco.MjModel.from_xml_path(str(task.assets / task.xml))
+    expected = {PegInsertionArm: f.opt.iterations, GearInsertionArm: 8, RJ45InsertionArm: 8}[task]
+    assert built.opt.iterations == expected >= f.opt.iterations
+    for field in ("timestep", "ls_iterations", "solver", "cone", "integrator", "disableflags"):
+        assert getattr(built.opt, field) == getattr(f.opt, field), field
+
+
+@pytest.mark.parametrize("task", ARM_TASKS, ids=lambda t: t.__name__)
 def test_the_part_is_geoms_of_the_hand_at_its_frame(task):
     """No body and no free joint of its own: the floating part's geoms, placed in the part's frame (the site)
     as they are in the floating body's."""

@@ -9,6 +9,7 @@ of scripted episodes (tests/insertion_helpers.py, compiled with the task's CPU o
 import pytest
 from insertion_helpers import (
     check_arm_blocked,
+    check_arm_diverged_solve_is_a_fault,
     check_arm_expert_seats,
     check_arm_task_is_the_floating_one,
     check_stall_without_press,
@@ -59,3 +60,7 @@ def test_contacts_block_a_gear_off_the_shafts_axis(batch, group):
 
 def test_random_targets_do_not_seat_the_gear(batch):
     assert batch["random"]["success"][:, -1].sum() == 0
+
+
+def test_a_diverged_solve_is_a_fault(batch):
+    check_arm_diverged_solve_is_a_fault(batch)

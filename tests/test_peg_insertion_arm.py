@@ -9,6 +9,7 @@ of scripted episodes (tests/insertion_helpers.py, compiled with the task's CPU o
 import pytest
 from insertion_helpers import (
     check_arm_blocked,
+    check_arm_diverged_solve_is_a_fault,
     check_arm_expert_seats,
     check_arm_task_is_the_floating_one,
     task_fixtures,
@@ -65,3 +66,7 @@ def test_the_arm_compiles_with_its_cpu_options_and_runs_on_mjx():
     assert gpu["train_updates"] == off and gpu["evaluate"] == {**training.GPU_COMPILER_OPTIONS["evaluate"], **off}
     # PPO compiles with them; the off-policy learners keep XLA's defaults (their miscompile, performance.md §3.6).
     assert PPO.takes_env_compiler_options and not SAC.takes_env_compiler_options
+
+
+def test_a_diverged_solve_is_a_fault(batch):
+    check_arm_diverged_solve_is_a_fault(batch)
