@@ -96,6 +96,10 @@ class MjxEnv(abc.ABC):
     # The content key of the host engine that `step` calls back into (envs/c_physics.py), or None where it
     # calls no host code: a program with host callbacks is reused within a process only under this key.
     host_callback_key: str | None = None
+    # The video's camera (train.py eval --video): its distance (m) and the point it looks at (world frame), or
+    # None to follow the hole (the first mocap body), so that the part and its clearance fill the frame.
+    render_distance: ClassVar[float] = 0.28
+    render_lookat: ClassVar[tuple[float, float, float] | None] = None
     # XLA options for the programs that run this task on a CPU (Lowered.compile's compiler_options; empty:
     # XLA's defaults): a task whose physics one of XLA's CPU code paths handles badly names the other one.
     cpu_compiler_options: ClassVar[dict[str, Any]] = {}

@@ -223,6 +223,9 @@ class ArmInsertion:
     held_geom: ClassVar[str]  # the part's geom that carries its mass on the hand
     held_mass: ClassVar[float] = 0.1  # kg, the part alone (the floating body's 1 kg is part plus wrist)
     physics_backends: ClassVar[tuple[str, ...]] = ("mjx",)  # the controller runs inside MJX's step
+    # The video shows the whole arm, from its base (x = -0.5 m) to the hole at the origin.
+    render_distance: ClassVar[float] = 1.25
+    render_lookat: ClassVar[tuple[float, float, float]] = (-0.25, 0.0, 0.25)
     # Newton iterations of the constraint solver where the floating task's are too few on the arm (None: the
     # task's own). The hand's small effective inertia makes a part jammed askew stiffer to solve than the
     # floating part: see the gear's and the plug's.

@@ -537,7 +537,9 @@ def evaluate_exported(config: EvalConfig) -> dict:
             k: np.concatenate([np.concatenate([v[e], np.repeat(v[e][-1:], hold, 0)]) for e in range(n)])
             for k, v in frames.items()
         }
-        images = render_frames(env.unwrapped.mj_model, frames, config.width, config.height)
+        task = env.unwrapped
+        lookat = None if task.render_lookat is None else np.asarray(task.render_lookat)
+        images = render_frames(task.mj_model, frames, config.width, config.height, lookat, task.render_distance)
         write_video(config.video, images, fps=1.0 / env.dt)
         import imageio.v2 as imageio
 

@@ -16,6 +16,7 @@ import numpy as np
 import pytest
 
 from envs import arm
+from envs import base as envs_base
 from envs.base import AssetError, mjx
 from envs.gear_insertion_arm import GearInsertionArm
 from envs.insertion_arm import ARM_XML, arm_task_model
@@ -310,3 +311,43 @@ def test_the_arm_tasks_train_on_longer_episodes_and_stiffer_gains():
         arm_gains = envs.default_config(name)
         assert (arm_gains.stiffness_pos, arm_gains.stiffness_rot) == (3000.0, 30.0)
         assert envs.default_config(floating).stiffness_pos == 400.0
+
+
+def test_the_video_camera_frames_every_link_and_the_receptacle():
+    """train.py eval --video on the arm looks from the task's `render_distance` at its `render_lookat`: every
+    link, the hand and the receptacle are in the frame (hiding any of them changes the image), where the
+    floating tasks' close-up of the hole shows the receptacle but not the arm's base (link1)."""
+    from rlfd.render import import_mujoco_for_rendering, render_frames
+
+    import_mujoco_for_rendering()
+    m = task_model()
+    data = mujoco.MjData(m)
+    data.qpos[:] = POSTURE
+    mujoco.mj_forward(m, data)
+    frames = {"qpos": data.qpos[None].copy(), "mocap_pos": data.mocap_pos[None].copy()}
+    frames["mocap_quat"] = data.mocap_quat[None].copy()
+    views = {
+        "task": (np.asarray(PegInsertionArm.render_lookat), PegInsertionArm.render_distance),
+        "close-up": (None, envs_base.MjxEnv.render_distance),
+    }
+
+    def image(view, hidden=()):
+        group = m.geom_group.copy()
+        m.geom_group[list(hidden)] = 5  # a group the renderer's default options do not draw
+        try:
+            return render_frames(m, frames, 160, 120, *views[view])[0].astype(int)
+        finally:
+            m.geom_group[:] = group
+
+    parts = {name: np.flatnonzero(m.geom_bodyid == m.body(name).id) for name in [f"link{i}" for i in range(1, 8)]}
+    parts["hand"] = np.flatnonzero(m.geom_bodyid == m.body("hand").id)
+    parts["receptacle"] = receptacle_geoms(m)
+    shown = {view: image(view) for view in views}
+    for view in views:
+        for name, geoms in parts.items():
+            assert len(geoms), name
+            changed = (np.abs(image(view, geoms) - shown[view]).sum(-1) > 30).mean()
+            if view == "task" or name == "receptacle":
+                assert changed > 0.002, (view, name, changed)  # at 160 x 120: 0.4-2.2% of the pixels each
+            elif name == "link1":
+                assert changed < 0.001, (view, name, changed)  # at most a sliver of its shadow
