@@ -14,7 +14,10 @@ A task is `class XArm(ArmInsertion, X)`, X's XML and part as they are, with the 
 held part's mass (`held_geom`), and a config `class XArmConfig(ArmConfig, XConfig)`.
 
 Extra metrics: joint_torque_mean (mean |τ_j| over the control period and joints, N m), joint_torque_peak
-(the period's largest |τ_j|, N m) and torque_saturation (the period's largest |τ_j| / τ_max_j: 1 is a limit).
+(the period's largest |τ_j|, N m) and torque_saturation (the period's largest |τ_j| / τ_max_j: 1 is a limit),
+all of the motors' torques, which carry the arm's own weight; joint_external_torque_mean / _peak: the same of
+qfrc_constraint, the torque the contacts (and a joint at its limit) put on the joints, what a joint torque
+sensor reads beyond the arm's dynamics: how hard the task's contacts load the arm.
 The contact wrench (observation and contact_force) is the constraint force mapped to the part's frame,
 (J Jᵀ)⁻¹ J qfrc_constraint: the contacts' wrench on the part, plus whatever a joint at its limit adds.
 """
@@ -325,9 +328,10 @@ class ArmInsertion:
             data, (command, jac) = controlled_step(model, data, control)
             # The constraint force as a wrench on the part: J^T w = qfrc_constraint, least squares.
             contact = jnp.linalg.solve(jac @ jac.T + 1e-9 * jnp.eye(6), jac @ data.qfrc_constraint)
-            return data, (contact, command, data.ctrl, jnp.linalg.norm(jac[:3] @ data.qvel))
+            return data, (contact, command, data.ctrl, data.qfrc_constraint, jnp.linalg.norm(jac[:3] @ data.qvel))
 
-        data, (contact, command, torque, speed) = jax.lax.scan(substep, state.data, None, length=self.n_substeps)
+        scanned = jax.lax.scan(substep, state.data, None, length=self.n_substeps)
+        data, (contact, command, torque, external, speed) = scanned
         data = self._kinematics(data)
 
         # A faulty env keeps its last good state and ends its episode; the batch is never poisoned. A solve
@@ -335,7 +339,7 @@ class ArmInsertion:
         # the arm's new configuration (a flipped elbow) would reach the observation.
         fault = physics_fault(data) | (speed.max() > self.config.max_part_speed)
         data = jax.tree.map(lambda old, new: jnp.where(fault, old, new), state.data, data)
-        contact, command, torque = (jnp.where(fault, 0.0, x) for x in (contact, command, torque))
+        contact, command, torque, external = (jnp.where(fault, 0.0, x) for x in (contact, command, torque, external))
         return self._finish(
             state,
             data,
@@ -345,10 +349,13 @@ class ArmInsertion:
             joint_torque_mean=jnp.abs(torque).mean(),
             joint_torque_peak=jnp.abs(torque).max(),
             torque_saturation=(jnp.abs(torque) / self._torque_limit).max(),
+            joint_external_torque_mean=jnp.abs(external).mean(),
+            joint_external_torque_peak=jnp.abs(external).max(),
         )
 
     def reset(self, rng: jax.Array) -> State:
         state = super().reset(rng)
         zero = jnp.zeros(())
-        metrics = {**state.metrics, "joint_torque_mean": zero, "joint_torque_peak": zero, "torque_saturation": zero}
+        names = ("joint_torque_mean", "joint_torque_peak", "torque_saturation", "joint_external_torque_mean")
+        metrics = {**state.metrics, **{k: zero for k in (*names, "joint_external_torque_peak")}}
         return state.replace(metrics=metrics)

@@ -225,6 +225,11 @@ def check_arm_expert_seats(batch: dict, min_force: float, force_rtol: float) -> 
     assert b["joint_torque_peak"].max() > 10.0
     assert b["torque_saturation"].max() <= 1.0 + 1e-5
     assert np.all(b["joint_torque_mean"] <= b["joint_torque_peak"] + 1e-6)
+    # The contacts load the joints only once the part touches: nothing in free space (the first steps), a
+    # torque while it is pressed home (the last step).
+    external = b["joint_external_torque_peak"]
+    assert external[:, :5].max() < 1e-3 and external[:, -1].min() > 0.05
+    assert np.all(b["joint_external_torque_mean"] <= external + 1e-6)
 
 
 def check_arm_diverged_solve_is_a_fault(batch: dict) -> None:
