@@ -356,6 +356,7 @@ class ArmInsertion:
     def reset(self, rng: jax.Array) -> State:
         state = super().reset(rng)
         zero = jnp.zeros(())
-        names = ("joint_torque_mean", "joint_torque_peak", "torque_saturation", "joint_external_torque_mean")
-        metrics = {**state.metrics, **{k: zero for k in (*names, "joint_external_torque_peak")}}
+        names = ("joint_torque_mean", "joint_torque_peak", "torque_saturation")
+        names += ("joint_external_torque_mean", "joint_external_torque_peak")
+        metrics = {**state.metrics, **{k: zero for k in names}}
         return state.replace(metrics=metrics)
