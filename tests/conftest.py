@@ -19,9 +19,8 @@ else:
 os.environ.setdefault("JAX_COMPILATION_CACHE_DIR", _cache)
 # Unoptimised XLA code: the suite's programs are compiled far more than they run (compiling about a
 # quarter faster, measured on two of its files). XLA CPU's older emitters (--xla_cpu_use_fusion_emitters=false)
-# would halve the compile again, but at optimisation level 0 they miscompile SAC's update (NaNs in its
-# replay; jaxlib 0.10.2). Every process the tests start inherits the flags, so runs compared bitwise are
-# compiled alike.
+# would halve the compile again, but process-wide they miscompile SAC's update (docs/performance.md §3.6).
+# Every process the tests start inherits the flags, so runs compared bitwise are compiled alike.
 os.environ["XLA_FLAGS"] = (
     os.environ.get("XLA_FLAGS", "") + " --xla_backend_optimization_level=0 --xla_llvm_disable_expensive_passes=true"
 ).strip()
