@@ -66,6 +66,14 @@ ARM_XML = ASSETS / "panda_arm.xml"
 # The nominal posture: the joint angles that put the part's frame upright, yaw 0, 90 mm above the
 # receptacle's frame (inverse kinematics from the Panda's "ready" pose (0, -pi/4, 0, -3pi/4, 0, pi/2, pi/4)),
 # rad. Every task's part frame sits at the same place on the hand, so one posture serves them all.
+# The metrics the arm adds to its floating task's (the module's docstring).
+ARM_METRICS = (
+    "joint_torque_mean",
+    "joint_torque_peak",
+    "torque_saturation",
+    "joint_external_torque_mean",
+    "joint_external_torque_peak",
+)
 POSTURE = (0.0, 0.1929, 0.0, -2.4008, 0.0, 2.5937, 0.7854)
 
 
@@ -356,7 +364,5 @@ class ArmInsertion:
     def reset(self, rng: jax.Array) -> State:
         state = super().reset(rng)
         zero = jnp.zeros(())
-        names = ("joint_torque_mean", "joint_torque_peak", "torque_saturation")
-        names += ("joint_external_torque_mean", "joint_external_torque_peak")
-        metrics = {**state.metrics, **{k: zero for k in names}}
+        metrics = {**state.metrics, **{k: zero for k in ARM_METRICS}}
         return state.replace(metrics=metrics)

@@ -211,6 +211,9 @@ class Placing(MjxEnv):
 
     action_kind = "cartesian_yaw_velocity"
     train_defaults: ClassVar[dict] = {"base": "none", "episode_length": 30}
+    # The video shows the whole workspace: the starts and the placement lie within 0.2 m of its centre.
+    render_distance: ClassVar[float] = 0.65
+    render_lookat: ClassVar[tuple[float, float, float]] = (0.02, -0.02, 0.04)
 
     def __init__(self, config: PlacingConfig | None = None):
         self.config = c = config or default_config()

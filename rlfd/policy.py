@@ -509,7 +509,7 @@ def evaluate_exported(config: EvalConfig) -> dict:
         "base_metrics": {k: float(v) for k, v in prior.items()},
     }
     if config.video:
-        from rlfd.render import render_frames, write_video
+        from rlfd.render import render_frames, task_view, write_video
 
         pose = envs.action_kind(policy.config.env) == "target_pose"
 
@@ -538,8 +538,7 @@ def evaluate_exported(config: EvalConfig) -> dict:
             for k, v in frames.items()
         }
         task = env.unwrapped
-        lookat = None if task.render_lookat is None else np.asarray(task.render_lookat)
-        images = render_frames(task.mj_model, frames, config.width, config.height, lookat, task.render_distance)
+        images = render_frames(task.mj_model, frames, config.width, config.height, *task_view(task))
         write_video(config.video, images, fps=1.0 / env.dt)
         import imageio.v2 as imageio
 

@@ -73,6 +73,12 @@ def _marker(scene, pos, rgba, size):
     scene.ngeom += 1
 
 
+def task_view(task) -> tuple[np.ndarray | None, float]:
+    """The task's camera for render_frames: (look-at point or None to follow the hole, distance in m)."""
+    lookat = None if task.render_lookat is None else np.asarray(task.render_lookat, np.float64)
+    return lookat, task.render_distance
+
+
 def render_frames(
     mj_model,
     frames: dict[str, np.ndarray],

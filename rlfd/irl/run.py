@@ -233,7 +233,7 @@ def _plot(path: pathlib.Path, z_demo: np.ndarray, z: np.ndarray, config: IrlConf
 def _video(env, config: IrlConfig, demos, done, starts, shape) -> dict:
     """Seed 0's reproduced execution from each start, one after another (the start state, then every
     control step, half a second held on the last)."""
-    from rlfd.render import render_frames, write_video
+    from rlfd.render import render_frames, task_view, write_video
 
     hold = int(round(0.5 / env.dt))
     parts = []
@@ -250,7 +250,6 @@ def _video(env, config: IrlConfig, demos, done, starts, shape) -> dict:
             parts.append((k, np.concatenate([seq, np.repeat(seq[-1:], hold, 0)])))
     fields = ("qpos", "mocap_pos", "mocap_quat", "success")
     frames = {k: np.concatenate([v for name, v in parts if name == k]) for k in fields}
-    # The whole workspace in view: the starts and the placement lie within 0.2 m of its centre.
-    images = render_frames(env.mj_model, frames, config.width, config.height, np.array([0.02, -0.02, 0.04]), 0.65)
+    images = render_frames(env.mj_model, frames, config.width, config.height, *task_view(env))
     path = write_video(config.video, images, fps=1.0 / env.dt)
     return {"path": str(path), "frames": int(len(images)), "fps": 1.0 / env.dt, "starts": list(config.starts)}
