@@ -398,7 +398,7 @@ class InsertionEnv(MjxEnv):
         info = {**state.info, "wrench": wrench}
         distance = jnp.linalg.norm(self.part_pose(data)[0] - info["goal_pos"])
         success = self.success(data, info, distance)
-        reward = sum(self.reward_terms(distance, success).values())
+        reward = sum(self.reward_terms(distance, success, metrics).values())
         metrics = {
             "success": success,
             "distance": distance,
@@ -422,8 +422,16 @@ class InsertionEnv(MjxEnv):
         """The rLfD success indicator 1[L2 <= kappa] on the part's position (float32)."""
         return (distance <= self.config.success_tolerance).astype(jnp.float32)
 
-    def reward_terms(self, distance: jax.Array, success: jax.Array) -> dict[str, jax.Array]:
-        """Named, scaled reward terms: the rLfD indicator 1[L2 <= kappa], plus a distance term when dense."""
+    def reward_terms(
+        self, distance: jax.Array, success: jax.Array, metrics: dict[str, jax.Array] | None = None
+    ) -> dict[str, jax.Array]:
+        """Named, scaled reward terms: the rLfD indicator 1[L2 <= kappa], plus a distance term when dense.
+
+        Args:
+          distance: the part's distance to its goal, m.
+          success: the success indicator (float).
+          metrics: the task's own metrics of the step (`_finish`'s), which a subclass's terms may read.
+        """
         c = self.config
         terms = {"success": success}
         if c.dense_reward:

@@ -18,6 +18,8 @@ Extra metrics: joint_torque_mean (mean |τ_j| over the control period and joints
 all of the motors' torques, which carry the arm's own weight; joint_external_torque_mean / _peak: the same of
 qfrc_constraint, the torque the contacts (and a joint at its limit) put on the joints, what a joint torque
 sensor reads beyond the arm's dynamics: how hard the task's contacts load the arm.
+The reward is the floating task's, plus a "joint_load" term, -joint_load_cost x joint_external_torque_mean,
+where the config's joint_load_cost > 0 (default 0).
 The contact wrench (observation and contact_force) is the constraint force mapped to the part's frame,
 (J Jᵀ)⁻¹ J qfrc_constraint: the contacts' wrench on the part, plus whatever a joint at its limit adds.
 """
@@ -199,12 +201,15 @@ class ArmConfig:
     # the part at up to 30 m/s; the experts, priors and random targets move it at most 0.25 m/s (a fast
     # turn of the wrist alone spins joint 7 past 10 rad/s, which is why the part's speed is the test).
     max_part_speed: float = 1.0
+    # Reward per N m of joint_external_torque_mean, the torque the contacts put on the joints (a "joint_load"
+    # term, minus this times it): 0 keeps the document's sparse success reward alone.
+    joint_load_cost: float = 0.0
 
     def validate(self) -> None:
         """Raises ValueError naming the first field the arm task cannot run with."""
         super().validate()
         positive(self, "ik_iterations", "max_part_speed")
-        non_negative(self, "null_stiffness", "null_damping")
+        non_negative(self, "null_stiffness", "null_damping", "joint_load_cost")
         require(
             self,
             "physics",
@@ -360,6 +365,19 @@ class ArmInsertion:
             joint_external_torque_mean=jnp.abs(external).mean(),
             joint_external_torque_peak=jnp.abs(external).max(),
         )
+
+    def reward_terms(
+        self, distance: jax.Array, success: jax.Array, metrics: dict[str, jax.Array] | None = None
+    ) -> dict[str, jax.Array]:
+        """The floating task's terms, plus "joint_load" (minus joint_load_cost times the step's
+        joint_external_torque_mean, read from `metrics`) when joint_load_cost > 0."""
+        terms = super().reward_terms(distance, success, metrics)
+        cost = self.config.joint_load_cost
+        if cost > 0:
+            if metrics is None or "joint_external_torque_mean" not in metrics:
+                raise ValueError(f"joint_load_cost={cost} reads the step's joint_external_torque_mean metric")
+            terms["joint_load"] = -cost * metrics["joint_external_torque_mean"]
+        return terms
 
     def reset(self, rng: jax.Array) -> State:
         state = super().reset(rng)

@@ -96,6 +96,9 @@ TASKS = (
     "rj45_insertion_arm",
 )
 N_STEPS = 50  # 2.5 s, the training episode length
+# The arm's batches carry a joint-load cost, so their rewards check that term (check_arm_reward).
+ARM_JOINT_LOAD_COST = 0.1
+BATCH_OVERRIDES = {name: {"joint_load_cost": ARM_JOINT_LOAD_COST} for name in TASKS if name.endswith("_arm")}
 # Every task's batch: the same perturbations of its expert, in groups of episodes.
 CASES = {
     "expert": [Case()] * 6,
@@ -124,7 +127,7 @@ def task_fixtures(name: str):
 def batch(name: str) -> dict:
     """{group: per-episode arrays (and "first"/"last" states)} of the task's CASES, from one jitted,
     vmapped run; "keys" holds each group's keys."""
-    env = envs.make(name)
+    env = envs.make(name, **BATCH_OVERRIDES.get(name, {}))
     expert = envs.make_expert(name, env)
     cases = [c for group in CASES.values() for c in group]
     keys = np.asarray(jax.random.split(jax.random.PRNGKey(0), len(cases))).copy()
@@ -230,6 +233,23 @@ def check_arm_expert_seats(batch: dict, min_force: float, force_rtol: float) -> 
     external = b["joint_external_torque_peak"]
     assert external[:, :5].max() < 1e-3 and external[:, -1].min() > 0.05
     assert np.all(b["joint_external_torque_mean"] <= external + 1e-6)
+
+
+def check_arm_reward(name: str, batch: dict) -> None:
+    """The arm's reward is the success indicator minus joint_load_cost times the step's external joint torque
+    (a faulty step's is 0); at the default cost of 0 the sparse indicator alone, and a negative cost is
+    refused by name."""
+    for group, b in batch.items():
+        expected = b["success"] - ARM_JOINT_LOAD_COST * b["joint_external_torque_mean"]
+        np.testing.assert_allclose(b["reward"], np.where(b["nan_resets"] > 0, 0.0, expected), atol=1e-6, err_msg=group)
+    assert batch["expert"]["joint_external_torque_mean"][:, -1].min() > 0  # the term is not zero throughout
+    load = {"joint_external_torque_mean": jnp.array(1.5)}
+    costly = envs.make(name, joint_load_cost=0.2).reward_terms(jnp.array(0.0), jnp.array(1.0), load)
+    assert set(costly) == {"success", "joint_load"}
+    np.testing.assert_allclose(float(costly["joint_load"]), -0.3, rtol=1e-6)
+    assert set(envs.make(name).reward_terms(jnp.array(0.0), jnp.array(1.0), load)) == {"success"}
+    with pytest.raises(ValueError, match="joint_load_cost"):
+        envs.make(name, joint_load_cost=-0.1)
 
 
 def check_arm_diverged_solve_is_a_fault(batch: dict) -> None:

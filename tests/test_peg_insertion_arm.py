@@ -11,6 +11,7 @@ from insertion_helpers import (
     check_arm_blocked,
     check_arm_diverged_solve_is_a_fault,
     check_arm_expert_seats,
+    check_arm_reward,
     check_arm_task_is_the_floating_one,
     task_fixtures,
 )
@@ -70,3 +71,7 @@ def test_the_arm_compiles_with_its_cpu_options_and_runs_on_mjx():
 
 def test_a_diverged_solve_is_a_fault(batch):
     check_arm_diverged_solve_is_a_fault(batch)
+
+
+def test_the_reward_is_success_less_the_joint_load(batch):
+    check_arm_reward("peg_insertion_arm", batch)
