@@ -15,9 +15,11 @@ import functools
 import jax
 import jax.numpy as jnp
 import numpy as np
+from xla_options import batch_options
 
 import envs
 from envs.bimanual_insertion import DEPTH
+from rlfd import compile_cache
 
 NAME = "bimanual_insertion"
 EXPERT, RANDOM, ZERO, MISALIGNED, OFFSET, FAULT = range(6)
@@ -80,7 +82,8 @@ def batch() -> dict:
         last, trace = jax.lax.scan(body, s, jax.random.split(jax.random.fold_in(key, 1), STEPS))
         return first, last, trace
 
-    first, last, trace = jax.device_get(jax.jit(jax.vmap(episode))(jnp.asarray(keys), jnp.asarray(MODES)))
+    run = compile_cache.jit_for(env, jax.vmap(episode), options=batch_options(NAME))
+    first, last, trace = jax.device_get(run(jnp.asarray(keys), jnp.asarray(MODES)))
     obs, reward, done, metrics, achieved, positions, yaw = trace
     return {
         "first": first,

@@ -13,8 +13,10 @@ import functools
 import jax
 import jax.numpy as jnp
 import numpy as np
+from xla_options import batch_options
 
 import envs
+from rlfd import compile_cache
 
 NAME = "reach_waypoints"
 EXPERT, RANDOM, DIRECT, FAULT = 0, 1, 2, 3
@@ -47,7 +49,8 @@ def batch() -> dict:
         last, trace = jax.lax.scan(body, s, jax.random.split(jax.random.fold_in(key, 1), env.horizon))
         return first, last, trace
 
-    first, last, trace = jax.device_get(jax.jit(jax.vmap(episode))(jnp.asarray(keys), jnp.asarray(MODES)))
+    run = compile_cache.jit_for(env, jax.vmap(episode), options=batch_options(NAME))
+    first, last, trace = jax.device_get(run(jnp.asarray(keys), jnp.asarray(MODES)))
     obs, reward, done, metrics, achieved = trace
     return {
         "first": first,

@@ -19,6 +19,7 @@ import jax.numpy as jnp
 import jaxlie
 import numpy as np
 import pytest
+from xla_options import batch_options
 
 import envs
 from rlfd import compile_cache
@@ -37,9 +38,12 @@ class Case:
     kicked: bool = False
 
 
-def run_cases(env, expert, cases: list[Case], n_steps: int, keys: jax.Array) -> dict[str, np.ndarray]:
-    """Runs the cases as one jitted vmapped batch, each from its key; per-step arrays have shape
-    (len(cases), n_steps), the metrics flattened in; "first" and "last" are the episodes' states."""
+def run_cases(
+    env, expert, cases: list[Case], n_steps: int, keys: jax.Array, options: dict | None = None
+) -> dict[str, np.ndarray]:
+    """Runs the cases as one jitted vmapped batch (with the XLA `options`), each from its key; per-step
+    arrays have shape (len(cases), n_steps), the metrics flattened in; "first" and "last" are the episodes'
+    states."""
     is_random = jnp.array([c.random for c in cases])
     yaw = jnp.array([c.yaw_offset for c in cases], jnp.float32)
     xy = jnp.array([c.xy_offset for c in cases], jnp.float32)
@@ -83,8 +87,10 @@ def run_cases(env, expert, cases: list[Case], n_steps: int, keys: jax.Array) -> 
         first.update(obs0=s0.obs, obs_final=s.obs, mocap_quat=s0.data.mocap_quat[0], first=s0, last=s)
         return {**out, **first}
 
-    # The task's own XLA options on a CPU (the arm's, envs/insertion_arm.py), as train.py compiles it.
-    return jax.device_get(compile_cache.jit_for(env, jax.vmap(episode))(keys, is_random, yaw, xy, press, kick))
+    # The task's own XLA options on a CPU (the arm's, envs/insertion_arm.py), as train.py compiles it, and
+    # `options` beside them (tests/xla_options.py).
+    run = compile_cache.jit_for(env, jax.vmap(episode), options=options)
+    return jax.device_get(run(keys, is_random, yaw, xy, press, kick))
 
 
 TASKS = (
@@ -132,7 +138,7 @@ def batch(name: str) -> dict:
     cases = [c for group in CASES.values() for c in group]
     keys = np.asarray(jax.random.split(jax.random.PRNGKey(0), len(cases))).copy()
     keys[-1] = keys[0]  # the repeat is the first expert episode
-    out = run_cases(env, expert, cases, N_STEPS, jnp.asarray(keys))
+    out = run_cases(env, expert, cases, N_STEPS, jnp.asarray(keys), batch_options(name))
     groups, start = {}, 0
     for group_name, group in CASES.items():
         rows = slice(start, start + len(group))

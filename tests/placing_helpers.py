@@ -14,8 +14,10 @@ import functools
 import jax
 import jax.numpy as jnp
 import numpy as np
+from xla_options import batch_options
 
 import envs
+from rlfd import compile_cache
 
 NAME = "placing"
 EXPERT, RANDOM, FAULT, START0, START1 = 0, 1, 2, 3, 4
@@ -55,7 +57,8 @@ def batch() -> dict:
         last, trace = jax.lax.scan(body, s, jax.random.split(jax.random.fold_in(key, 1), e.horizon))
         return first, last, trace
 
-    first, last, trace = jax.device_get(jax.jit(jax.vmap(episode))(jnp.asarray(keys), jnp.asarray(MODES)))
+    run = compile_cache.jit_for(e, jax.vmap(episode), options=batch_options(NAME))
+    first, last, trace = jax.device_get(run(jnp.asarray(keys), jnp.asarray(MODES)))
     obs, reward, done, metrics, keypoints, pose, action = trace
     return {
         "first": first,
