@@ -18,11 +18,14 @@ else:
     _cache = tempfile.mkdtemp(prefix="rlfd-test-jax-cache-")
 os.environ.setdefault("JAX_COMPILATION_CACHE_DIR", _cache)
 # Unoptimised XLA code: the suite's programs are compiled far more than they run (compiling about a
-# quarter faster, measured on two of its files). XLA CPU's older emitters (--xla_cpu_use_fusion_emitters=false)
-# would halve the compile again, but process-wide they miscompile SAC's update (docs/performance.md §3.6).
+# quarter faster, measured on two of its files), and XLA CPU's older emitters, which halve the compile
+# again. They miscompile the off-policy learners' update (docs/performance.md §3.6), whose programs
+# compile with the fusion emitters (OffPolicy.cpu_compiler_options; a test's own jit: xla_options.py).
 # Every process the tests start inherits the flags, so runs compared bitwise are compiled alike.
 os.environ["XLA_FLAGS"] = (
-    os.environ.get("XLA_FLAGS", "") + " --xla_backend_optimization_level=0 --xla_llvm_disable_expensive_passes=true"
+    os.environ.get("XLA_FLAGS", "")
+    + " --xla_backend_optimization_level=0 --xla_llvm_disable_expensive_passes=true"
+    + " --xla_cpu_use_fusion_emitters=false"
 ).strip()
 # The CLI's own XLA CPU setting (rlfd.cli.set_xla_cpu_flags), so that runs in this process and
 # the train.py processes the tests start compile alike.

@@ -13,9 +13,15 @@ from conftest import TINY
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 
 
+# Programs that compile in 0.1 s are written to the cache too: under the suite's XLA flags most of the tiny
+# run's programs compile below train.py's 0.2 s floor (compile_cache.MIN_COMPILE_TIME_S). Not every program:
+# the few that compile before train.py counts the cache's writes (compile_cache.enable) take milliseconds.
+FAST_PROGRAMS_CACHED = {"JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS": "0.1"}
+
+
 def without_cache_variable(**extra) -> dict:
     env = {k: v for k, v in os.environ.items() if k != "JAX_COMPILATION_CACHE_DIR"}
-    return {**env, **extra}
+    return {**env, **FAST_PROGRAMS_CACHED, **extra}
 
 
 def train_py(args, env) -> dict:
@@ -86,15 +92,12 @@ def test_a_second_launch_loads_the_programs_the_first_wrote(cold_run, tmp_path):
     first, cache = cold_run
     written = entries(cache)
     assert first["compile_cache"] == {"on": True, "dir": str(cache), "hits": 0, "writes": len(written)}
-    # At least the prior's fit and the training updates: on the C engine (train.py's CPU physics) the init
-    # and the evaluation compile in under 0.2 s, below what the cache keeps.
+    # At least the prior's fit and the training updates (JAX writes no program with host callbacks).
     assert len(written) >= 2
     second = train_py(
         TINY + ["--out", str(tmp_path / "again")], without_cache_variable(XDG_CACHE_HOME=str(cache.parents[1]))
     )
-    # Every program the first launch wrote is loaded, none of them compiled again. A program that compiled
-    # just under the cache's 0.2 s floor the first time may cross it on a loaded machine and be written now:
-    # only such new entries are writes.
+    # Every program the first launch wrote is loaded, none of them compiled again; any new entry is a write.
     now = entries(cache)
     assert second["compile_cache"] == {
         "on": True,
@@ -131,7 +134,9 @@ def test_time_to_success_reports_what_the_run_logged(cold_run, tmp_path):
         "--",
         *TINY,
     ]
-    p = subprocess.run(cmd, cwd=ROOT, env=dict(os.environ), capture_output=True, text=True, timeout=900)
+    p = subprocess.run(
+        cmd, cwd=ROOT, env={**os.environ, **FAST_PROGRAMS_CACHED}, capture_output=True, text=True, timeout=900
+    )
     assert p.returncode == 0, p.stderr[-3000:]
     record = json.loads((out / "time_to_success.json").read_text())
     assert (out / "time_to_success.png").stat().st_size > 0

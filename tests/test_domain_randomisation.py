@@ -68,9 +68,10 @@ def test_physics_scales_leave_the_episode_and_observation_alone(resets):
     """The domain draws have a key of their own: hole, start and estimate are the default task's for the
     same key, and the observation (same size) does not reveal the physics."""
     (_, default), (_, physics) = resets["default"], resets["physics"]
+    # Two programs (the physics draws are a second one's), so equal to float32 rounding, not bit for bit.
     for key in ("goal_pos", "goal_quat", "start_pos", "goal_estimate_pos", "frame_quat"):
-        np.testing.assert_array_equal(physics.info[key], default.info[key])
-    np.testing.assert_array_equal(physics.obs, default.obs)
+        np.testing.assert_allclose(physics.info[key], default.info[key], rtol=0, atol=1e-6)
+    np.testing.assert_allclose(physics.obs, default.obs, rtol=0, atol=1e-5)
 
 
 def test_estimate_error_scale_and_shape():

@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 from point_goal import PointGoal
 from point_reach import sac_config
+from xla_options import jit_off_policy
 
 from rlfd.agents.dpgfd import DPGfD
 from rlfd.config import ConfigError, TrainConfig, validate
@@ -20,7 +21,7 @@ def demos():
 
 def test_untrained_dpgfd_residual_is_exactly_zero_and_explores_with_its_noise(demos):
     dpgfd = DPGfD(sac_config(2, algo="dpgfd", demo_ratio=0.25, bc_weight=1.0), PointGoal(), demonstrations=demos)
-    state = jax.jit(dpgfd.init)(jax.random.PRNGKey(1))
+    state = jit_off_policy(dpgfd.init)(jax.random.PRNGKey(1))
     obs = jax.random.normal(jax.random.PRNGKey(2), (256, 4)) * 10
     params = (state.normalizer, state.params.policy)
     np.testing.assert_array_equal(dpgfd.make_policy(params, deterministic=True)(obs, jax.random.PRNGKey(3))[0], 0.0)
@@ -33,9 +34,9 @@ def test_dpgfd_with_demonstrations_and_cloning_learns_a_sparse_goal_task(demos):
     of the sparse PointGoal in 20 updates (12.8K env steps)."""
     config = sac_config(20, algo="dpgfd", demo_ratio=0.25, bc_weight=10.0, eval_episodes=128)
     dpgfd = DPGfD(config, PointGoal(), demonstrations=demos)
-    start = jax.jit(dpgfd.init)(jax.random.PRNGKey(0))
-    state, metrics = jax.jit(dpgfd.train_updates)(start)
-    evaluate = jax.jit(dpgfd.evaluate)
+    start = jit_off_policy(dpgfd.init)(jax.random.PRNGKey(0))
+    state, metrics = jit_off_policy(dpgfd.train_updates)(start)
+    evaluate = jit_off_policy(dpgfd.evaluate)
     assert float(evaluate(start)["success"]) < 0.2
     assert float(evaluate(state)["success"]) > 0.8, metrics
     assert np.isfinite(float(metrics["critic_loss"])) and int(metrics["env_steps"]) == 64 * 10 * 20

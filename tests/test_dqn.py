@@ -11,6 +11,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 from point_goal import PointGoalDiscrete, dqn_config
+from xla_options import jit_off_policy
 
 from envs.base import State
 from rlfd import cli
@@ -29,7 +30,7 @@ def trained():
     """16 updates (20.5K env steps) of DQN with future goals on PointGoalDiscrete, from seed 0."""
     env = PointGoalDiscrete()
     dqn = DQN(dqn_config(UPDATES), env)
-    updates, evaluate = jax.jit(dqn.train_updates), jax.jit(dqn.evaluate)
+    updates, evaluate = jit_off_policy(dqn.train_updates), jit_off_policy(dqn.evaluate)
     start = dqn.init(jax.random.PRNGKey(0))
     state, metrics = updates(start)
     return {"env": env, "dqn": dqn, "updates": updates, "evaluate": evaluate, "start": start}, state, metrics
@@ -53,7 +54,7 @@ def test_a_relabelled_reward_is_the_tasks_own_for_the_new_goal_and_a_failure_kee
     run, state, _ = trained
     env, dqn = run["env"], run["dqn"]
     relabeller = Relabeller("future", env, goal_start=2, ratio=1.0)
-    batch, relabelled = jax.jit(lambda r, k: relabeller.sample(dqn.buffer, r, k, 4096))(
+    batch, relabelled = jit_off_policy(lambda r, k: relabeller.sample(dqn.buffer, r, k, 4096))(
         state.replay, jax.random.PRNGKey(3)
     )
     assert np.all(np.asarray(relabelled))
@@ -93,7 +94,7 @@ def test_a_seed_sweep_is_one_vmapped_program_and_gives_each_seeds_run(trained):
     run, state, metrics = trained
     dqn = run["dqn"]
     both = jax.tree.map(lambda a, b: jnp.stack([a, b]), run["start"], dqn.init(jax.random.PRNGKey(1)))
-    _, swept = jax.jit(jax.vmap(dqn.train_updates))(both)
+    _, swept = jit_off_policy(jax.vmap(dqn.train_updates))(both)
     for k in metrics:
         np.testing.assert_allclose(swept[k][0], metrics[k], rtol=1e-4, atol=1e-5, err_msg=k)
     assert float(swept["train_success"][1]) > 0.3  # seed 1 learns too, on its own episodes

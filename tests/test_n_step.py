@@ -10,6 +10,7 @@ import pytest
 from brax.training.types import Transition
 from point_goal import PointGoal
 from point_reach import sac_config
+from xla_options import jit_off_policy
 
 from envs.base import State
 from rlfd.agents.dpgfd import DPGfD
@@ -70,7 +71,7 @@ def test_an_n_step_return_is_the_hand_computed_one_cut_at_the_episodes_and_the_r
     row, step = (jnp.array(i) for i in zip(*cases))
     batch = buffer.at(replay, row, step)
     kept = jnp.zeros(len(cases), bool)
-    out = jax.jit(lambda r: n_step_transitions(buffer, r, batch, row, step, kept, 3, 0.5, Relabeller()))(replay)
+    out = jit_off_policy(lambda r: n_step_transitions(buffer, r, batch, row, step, kept, 3, 0.5, Relabeller()))(replay)
     expected = np.array(list(cases.values()))
     np.testing.assert_allclose(out.reward, expected[:, 0], rtol=1e-6)
     np.testing.assert_allclose(out.discount, expected[:, 1], rtol=1e-6)
@@ -96,8 +97,8 @@ def runs():
     for n in (1, N):
         config = sac_config(UPDATES, algo="dpgfd", demo_ratio=0.25, n_step=n, eval_episodes=128)
         dpgfd = DPGfD(config, env, demonstrations=demos)
-        state, _ = jax.jit(jax.vmap(dpgfd.train_updates))(jax.vmap(dpgfd.init)(keys))
-        evaluate = evaluate or jax.jit(jax.vmap(dpgfd.evaluate))  # n does not change the policy: one program
+        state, _ = jit_off_policy(jax.vmap(dpgfd.train_updates))(jax.vmap(dpgfd.init)(keys))
+        evaluate = evaluate or jit_off_policy(jax.vmap(dpgfd.evaluate))  # n does not change the policy: one program
         out[n] = (dpgfd, state, np.asarray(evaluate(state)["success"]))
     return env, demos, out
 
@@ -140,7 +141,7 @@ def test_one_step_is_the_plain_one_step_transition_exactly(runs):
         relabelled_only = jax.tree.map(lambda a, b: jnp.concatenate([a, b]), agent, demo)
         return batch, one, learner._sample(replay, key)[0], relabelled_only
 
-    batch, one, sampled, relabelled_only = jax.jit(draws)(replay, jax.random.PRNGKey(3))
+    batch, one, sampled, relabelled_only = jit_off_policy(draws)(replay, jax.random.PRNGKey(3))
     jax.tree.map(np.testing.assert_array_equal, one, batch)
     jax.tree.map(np.testing.assert_array_equal, sampled, relabelled_only)
 
@@ -164,7 +165,7 @@ def test_a_relabelled_window_rewards_every_step_as_the_task_does_for_the_new_goa
         at = buffer.at(replay, row[:, None], index)
         return reward, taken, at, goal, relabelled, batch.reward
 
-    reward, taken, at, goal, relabelled, first = jax.jit(window)(replay, jax.random.PRNGKey(6))
+    reward, taken, at, goal, relabelled, first = jit_off_policy(window)(replay, jax.random.PRNGKey(6))
     relabelled, taken = np.asarray(relabelled), np.asarray(taken) > 0
     assert 0.4 < relabelled.mean() < 0.6 and taken[:, 1:].any()
     np.testing.assert_array_equal(reward[:, 0], first)  # step t's as relabelling gives it

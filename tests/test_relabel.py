@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 from point_goal import PointGoal
 from point_reach import sac_config
+from xla_options import jit_off_policy
 
 from envs.base import State
 from envs.wrappers import AutoResetEnv
@@ -37,7 +38,7 @@ def filled():
     config = _config("future", unroll_length=20, num_timesteps=64 * 20 * 2, replay_size=64 * 20 * 2)
     sac = SAC(dataclasses.replace(config, grad_updates_per_step=1), env)
     state = sac.init(jax.random.PRNGKey(0))
-    state, _ = jax.jit(sac.train_updates)(state)
+    state, _ = jit_off_policy(sac.train_updates)(state)
     return env, sac, state
 
 
@@ -46,7 +47,7 @@ def test_a_relabelled_transition_gets_the_reward_the_task_gives_its_new_goal(fil
     env, sac, state = filled
     demo_goals = env.demonstration_goals(jax.random.PRNGKey(5), 4)
     relabeller = Relabeller(strategy, env, goal_start=2, ratio=0.5, demo_goals=demo_goals, demo_share=0.5)
-    batch, relabelled = jax.jit(lambda r, k: relabeller.sample(sac.buffer, r, k, 512))(
+    batch, relabelled = jit_off_policy(lambda r, k: relabeller.sample(sac.buffer, r, k, 512))(
         state.replay, jax.random.PRNGKey(3)
     )
     relabelled = np.asarray(relabelled)
@@ -84,8 +85,8 @@ def test_her_future_learns_a_sparse_goal_task_that_sac_without_relabelling_does_
     results = {}
     for relabel in ("none", "future"):
         sac = SAC(_config(relabel), PointGoal())
-        state, _ = jax.jit(sac.train_updates)(sac.init(jax.random.PRNGKey(0)))
-        results[relabel] = float(jax.jit(sac.evaluate)(state)["success"])
+        state, _ = jit_off_policy(sac.train_updates)(sac.init(jax.random.PRNGKey(0)))
+        results[relabel] = float(jit_off_policy(sac.evaluate)(state)["success"])
     assert results["future"] > 0.8 and results["none"] < 0.3, results
 
 
@@ -126,7 +127,7 @@ def test_a_batch_mixes_the_demonstrations_in_and_clones_them_under_their_own_goa
     config = _config("future", demo_ratio=0.25, bc_weight=1.0)
     sac = SAC(config, env, demonstrations=demos)
     replay = sac.buffer.init()  # an empty agent ring of this config's shape: only the demonstrations matter
-    batch, (is_demo, shown) = jax.jit(sac._sample)(replay, jax.random.PRNGKey(0))
+    batch, (is_demo, shown) = jit_off_policy(sac._sample)(replay, jax.random.PRNGKey(0))
     assert sac.demo_batch == 64 and float(is_demo.sum()) == 64 and np.all(np.asarray(is_demo[-64:]) == 1)
     demo_obs = demos["observation"].reshape(-1, 4)
     shown = np.asarray(shown[-64:])
@@ -147,6 +148,6 @@ def test_demonstrations_in_the_replay_with_cloning_learn_what_sac_alone_does_not
     results = {}
     for name, extra in (("alone", {}), ("demos", {"demo_ratio": 0.25, "bc_weight": 10.0})):
         sac = SAC(_config("none", **extra), env, demonstrations=demos if extra else None)
-        state, _ = jax.jit(sac.train_updates)(sac.init(jax.random.PRNGKey(0)))
-        results[name] = float(jax.jit(sac.evaluate)(state)["success"])
+        state, _ = jit_off_policy(sac.train_updates)(sac.init(jax.random.PRNGKey(0)))
+        results[name] = float(jit_off_policy(sac.evaluate)(state)["success"])
     assert results["demos"] > 0.8 and results["alone"] < 0.3, results

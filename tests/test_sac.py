@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 from conftest import TINY
 from point_reach import PointReach, sac_config
+from xla_options import jit_off_policy
 
 from rlfd import cli
 from rlfd.agents.replay import RingBuffer
@@ -51,9 +52,9 @@ def test_sac_learns_a_tiny_task():
     """From the zero residual (no success), 20 updates (12.8K env steps) reach most goals."""
     sac = SAC(_config(), PointReach())
     state = sac.init(jax.random.PRNGKey(0))
-    before = jax.jit(lambda s: sac.evaluate(s, zero_residual=True))(state)
-    state, metrics = jax.jit(sac.train_updates)(state)
-    after = jax.jit(sac.evaluate)(state)
+    before = jit_off_policy(lambda s: sac.evaluate(s, zero_residual=True))(state)
+    state, metrics = jit_off_policy(sac.train_updates)(state)
+    after = jit_off_policy(sac.evaluate)(state)
     assert float(before["success"]) < 0.1
     assert float(after["success"]) > 0.7, after["success"]
     assert float(after["return"]) > float(before["return"]) + 3.0
@@ -75,13 +76,13 @@ def test_untrained_sac_residual_is_exactly_zero():
 def test_sac_updates_are_pure_and_vmap_over_seeds():
     """Each seed's buffer, critics and temperature are its own: a sweep in one vmap gives each seed's run."""
     sac = SAC(_config(updates=2, grad_updates_per_step=2), PointReach())
-    updates = jax.jit(sac.train_updates)
+    updates = jit_off_policy(sac.train_updates)
     s0, s1 = sac.init(jax.random.PRNGKey(0)), sac.init(jax.random.PRNGKey(1))
     _, m0 = updates(s0)
     _, m0_again = updates(s0)
     _, m1 = updates(s1)
     both = jax.tree.map(lambda a, b: jnp.stack([a, b]), s0, s1)
-    _, mv = jax.jit(jax.vmap(sac.train_updates))(both)
+    _, mv = jit_off_policy(jax.vmap(sac.train_updates))(both)
     for k in m0:
         np.testing.assert_array_equal(m0[k], m0_again[k])
         np.testing.assert_allclose(mv[k][0], m0[k], rtol=1e-4, atol=1e-5, err_msg=k)
@@ -133,7 +134,7 @@ def test_a_burn_in_holds_the_actor_while_the_critics_learn(algo):
         learner = SAC(_config(2, burn_in_steps=640, init_alpha=0.01, target_entropy=-20.0), PointReach())
     else:
         learner = DPGfD(_config(2, algo=algo, burn_in_steps=640), PointReach())
-    update = jax.jit(learner.update)
+    update = jit_off_policy(learner.update)
     start = learner.init(jax.random.PRNGKey(0))
     first, _ = update(start)
     second, _ = update(first)
@@ -149,7 +150,7 @@ def test_a_burn_in_holds_the_actor_while_the_critics_learn(algo):
 def test_a_target_entropy_above_the_policys_raises_the_temperature():
     """Brax's alpha loss, given --target-entropy 20 (far above the policy's): α rises from --init-alpha."""
     sac = SAC(_config(2, init_alpha=0.01, target_entropy=20.0), PointReach())
-    state, _ = jax.jit(sac.train_updates)(sac.init(jax.random.PRNGKey(0)))
+    state, _ = jit_off_policy(sac.train_updates)(sac.init(jax.random.PRNGKey(0)))
     assert float(jnp.exp(state.params.log_alpha)) > 0.0105
 
 

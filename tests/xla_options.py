@@ -19,6 +19,12 @@ bring_near_orient 20.4 / 24.1, reach_waypoints 13.1 / 15.6, bimanual 18.2 / 24.8
 Box (18.5 / 21.9) optimised with them repeats an episode only to 4e-8, so it keeps the fusion emitters.
 """
 
+import functools
+
+import jax
+
+from rlfd.agents.off_policy import OffPolicy
+
 # Per program (Lowered.compile's options override XLA_FLAGS for that program only).
 OPTIMISED = {"xla_backend_optimization_level": 2, "xla_llvm_disable_expensive_passes": False}
 # The task batches compiled with OPTIMISED: each measured faster, its repeated episode still bitwise equal.
@@ -35,3 +41,8 @@ def batch_options(name: str) -> dict | None:
     if name not in FUSION_EMITTER_BATCHES:
         options.update(OLDER_EMITTERS)
     return options
+
+
+# The off-policy learners' programs, jitted by a test, compile as train.py compiles them on a CPU: with the
+# fusion emitters that the suite's XLA_FLAGS turn off elsewhere (conftest.py).
+jit_off_policy = functools.partial(jax.jit, compiler_options=OffPolicy.cpu_compiler_options)

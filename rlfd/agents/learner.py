@@ -35,6 +35,8 @@ class Learner(abc.ABC):
 
     # Whether the run's programs compile with the task's own XLA options on a CPU (MjxEnv.cpu_compiler_options).
     takes_env_compiler_options: ClassVar[bool] = True
+    # XLA options the learner's own programs need on a CPU, over the task's and XLA_FLAGS.
+    cpu_compiler_options: ClassVar[dict] = {}
 
     def __init__(
         self,
