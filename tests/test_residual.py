@@ -104,4 +104,6 @@ def test_traced_once_traces_the_task_once_across_programs_and_acts_as_the_plain_
     outside = jax.jit(lambda k: jax.vmap(lambda key: residual.traced_once(env, "reset", key).obs)(k))(keys)
     assert len(calls) == 2
     np.testing.assert_array_equal(np.asarray(inside), np.asarray(outside))
-    np.testing.assert_array_equal(np.asarray(inside), np.asarray(jax.vmap(original)(keys).obs))
+    # The plain method compiled alike (run op by op, XLA may round differently).
+    plain = jax.jit(lambda k: jax.vmap(original)(k).obs)(keys)
+    np.testing.assert_array_equal(np.asarray(inside), np.asarray(plain))

@@ -12,11 +12,12 @@ code is not bitwise the same for every row of a vmapped batch (vector lanes agai
 cube's repeated episode then differs from its original by 5e-8, and tests/test_envs.py checks that a key
 gives bitwise the same episode anywhere in the batch, so cube's batch stays unoptimised.
 
-XLA CPU's older emitters (OLDER_EMITTERS) compile the batches faster: the whole batch with / without them,
-the two side by side in fresh processes with empty caches, s: peg 11.3 / 14.7, gear 14.8 / 18.5, RJ-45
-15.5 / 19.7, cube 17.6 / 28.9, LRot 35.9 / 37.7, friction_finger 24.3 / 32.6, bring_near 17.5 / 20.0,
-bring_near_orient 20.4 / 24.1, reach_waypoints 13.1 / 15.6, bimanual 18.2 / 24.8; placing 24.1 / 24.2.
-Box (18.5 / 21.9) optimised with them repeats an episode only to 4e-8, so it keeps the fusion emitters.
+XLA CPU's older emitters (the suite's XLA_FLAGS, conftest.py) compile the batches faster: the whole batch with
+/ without them, the two side by side in fresh processes with empty caches, s: peg 11.3 / 14.7, gear 14.8 /
+18.5, RJ-45 15.5 / 19.7, cube 17.6 / 28.9, LRot 35.9 / 37.7, friction_finger 24.3 / 32.6, bring_near 17.5 /
+20.0, bring_near_orient 20.4 / 24.1, reach_waypoints 13.1 / 15.6, bimanual 18.2 / 24.8; placing 24.1 / 24.2.
+Box (18.5 / 21.9) optimised with them repeats an episode only to 4e-8, so box and placing compile with the
+fusion emitters.
 """
 
 import functools
@@ -29,17 +30,15 @@ from rlfd.agents.off_policy import OffPolicy
 OPTIMISED = {"xla_backend_optimization_level": 2, "xla_llvm_disable_expensive_passes": False}
 # The task batches compiled with OPTIMISED: each measured faster, its repeated episode still bitwise equal.
 OPTIMISED_BATCHES = ("box_insertion_2d", "lrot", "friction_finger")
-# The arm's batches take the older emitters from their task. No batch is an off-policy learner's update, the
-# program they miscompile (docs/performance.md §3.6).
-OLDER_EMITTERS = {"xla_cpu_use_fusion_emitters": False}
+# The batches compiled with the fusion emitters; the others with the older ones. No batch is an off-policy
+# learner's update, the program the older emitters miscompile (docs/performance.md §3.6).
 FUSION_EMITTER_BATCHES = ("box_insertion_2d", "placing")
 
 
 def batch_options(name: str) -> dict | None:
     """The extra XLA options task `name`'s batch compiles with (compile_cache.jit_for's `options`)."""
     options = {**(OPTIMISED if name in OPTIMISED_BATCHES else {})}
-    if name not in FUSION_EMITTER_BATCHES:
-        options.update(OLDER_EMITTERS)
+    options["xla_cpu_use_fusion_emitters"] = name in FUSION_EMITTER_BATCHES  # whatever XLA_FLAGS say
     return options
 
 
