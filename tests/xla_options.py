@@ -35,7 +35,7 @@ OPTIMISED_BATCHES = ("box_insertion_2d", "lrot", "friction_finger")
 FUSION_EMITTER_BATCHES = ("box_insertion_2d", "placing")
 
 
-def batch_options(name: str) -> dict | None:
+def batch_options(name: str) -> dict:
     """The extra XLA options task `name`'s batch compiles with (compile_cache.jit_for's `options`)."""
     options = {**(OPTIMISED if name in OPTIMISED_BATCHES else {})}
     options["xla_cpu_use_fusion_emitters"] = name in FUSION_EMITTER_BATCHES  # whatever XLA_FLAGS say
