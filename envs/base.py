@@ -48,6 +48,20 @@ def rotation_log(goal: jax.Array, current: jax.Array) -> jax.Array:
     return jaxlie.SO3.from_matrix(goal @ current.T).log()
 
 
+def scan_rows(body: Callable, carry: Any, xs: Any = None, length: int | None = None) -> tuple[Any, Any]:
+    """Each row's `jax.lax.scan(body, carry_row, xs_row, length)`, for a batch of rows (every leaf of `carry`
+    and `xs` has a leading row axis), computed as one scan of the vmapped body: (the final carries [rows, ...],
+    the per-step outputs [rows, steps, ...]), as `jax.vmap` of each row's scan gives them.
+
+    Why not that vmap: its batching rule re-batches the scan's body (a whole physics step, with the scans
+    inside it) until the carry's batching settles. On the arm's test batch the vmap of its episodes traced in
+    10.0 s and compiled in 20.6 s; this form, bitwise the same rewards, in 5.2 s and 16.6 s (2-core CPU).
+    A value every row shares goes in the carry or `xs` too: the body sees one row."""
+    swap = lambda tree: jax.tree.map(lambda x: jnp.swapaxes(x, 0, 1), tree)  # noqa: E731
+    final, per_step = jax.lax.scan(jax.vmap(body), carry, None if xs is None else swap(xs), length=length)
+    return final, swap(per_step)
+
+
 @flax.struct.dataclass
 class State:
     """One env's state, the Brax/Playground protocol (`data` is Brax's `pipeline_state`)."""

@@ -26,6 +26,8 @@ from typing import Any
 import jax
 import jax.numpy as jnp
 
+from envs.base import scan_rows
+
 
 class GoalTask(abc.ABC):
     """Mixin of a goal-conditioned task: set `goal_size`, `goal_epsilon` and `horizon`, implement
@@ -78,28 +80,26 @@ class GoalTask(abc.ABC):
     def _demonstrations(self, rng: jax.Array, episodes: int) -> dict[str, jax.Array]:
         expert = self.demonstrator()
 
-        def episode(key):
+        def start(key):
             k_reset, k_expert = jax.random.split(key)
+            return self.reset(k_reset), expert.init(k_expert)
 
-            def step(carry, _):
-                s, e = carry
-                e, action = expert.act(e, s)
-                n = self.step(s, action)
-                out = {
-                    "observation": s.obs,
-                    "action": action,
-                    "reward": n.reward,
-                    "next_observation": n.obs,
-                    "achieved_goal": self.achieved_goal(n),
-                    "goal_reward_weight": self.goal_reward_weight(n),
-                    "done": n.done,
-                }
-                return (n, e), out
+        def step(carry, _):
+            s, e = carry
+            e, action = expert.act(e, s)
+            n = self.step(s, action)
+            out = {
+                "observation": s.obs,
+                "action": action,
+                "reward": n.reward,
+                "next_observation": n.obs,
+                "achieved_goal": self.achieved_goal(n),
+                "goal_reward_weight": self.goal_reward_weight(n),
+                "done": n.done,
+            }
+            return (n, e), out
 
-            start = (self.reset(k_reset), expert.init(k_expert))
-            return jax.lax.scan(step, start, None, length=self.horizon)[1]
-
-        return jax.vmap(episode)(jax.random.split(rng, episodes))
+        return scan_rows(step, jax.vmap(start)(jax.random.split(rng, episodes)), length=self.horizon)[1]
 
     def demonstration_goals(self, rng: jax.Array, episodes: int) -> jax.Array:
         """ψ of every state the demonstrations reach, [episodes x horizon, goal_size]: the goals HinDRL

@@ -18,6 +18,7 @@ import numpy as np
 from xla_options import batch_options
 
 import envs
+from envs.base import scan_rows
 from envs.bimanual_insertion import DEPTH
 from rlfd import compile_cache
 
@@ -60,29 +61,32 @@ def batch() -> dict:
     keys = np.asarray(jax.random.split(jax.random.PRNGKey(0), len(MODES))).copy()
     keys[ROWS["repeat"]] = keys[ROWS["expert"][0]]
 
-    def episode(key, mode):
+    def start(key, mode):
         s = env.reset(key)
-        s = s.replace(data=s.data.replace(qvel=jnp.where(mode == FAULT, jnp.nan, s.data.qvel)))
-        first = s
+        return s.replace(data=s.data.replace(qvel=jnp.where(mode == FAULT, jnp.nan, s.data.qvel)))
 
-        def body(s, k):
-            _, action = expert.act({}, s)
-            # The misaligned row turns the hands to ±MISALIGNED_YAW; the offset row lines them up (yaw 0).
-            apart = jnp.array([MISALIGNED_YAW, -MISALIGNED_YAW])
-            turn = jnp.clip(expert.yaw_gain * (apart - s.info["yaw"]) / c.max_yaw_rate, -1, 1)
-            misaligned = jnp.concatenate([_push(env, s, 0.0), turn])
-            offset = jnp.concatenate([_push(env, s, OFFSET_Y), action[6:]])
-            action = jnp.where(mode == RANDOM, jax.random.uniform(k, (8,), minval=-1, maxval=1), action)
-            action = jnp.where(mode == ZERO, jnp.zeros(8), action)
-            action = jnp.where(mode == MISALIGNED, misaligned, action)
-            action = jnp.where(mode == OFFSET, offset, action)
-            s = env.step(s, action)
-            return s, (s.obs, s.reward, s.done, s.metrics, env.achieved_goal(s), s.info["positions"], s.info["yaw"])
+    def body(carry, k):
+        s, mode = carry
+        _, action = expert.act({}, s)
+        # The misaligned row turns the hands to ±MISALIGNED_YAW; the offset row lines them up (yaw 0).
+        apart = jnp.array([MISALIGNED_YAW, -MISALIGNED_YAW])
+        turn = jnp.clip(expert.yaw_gain * (apart - s.info["yaw"]) / c.max_yaw_rate, -1, 1)
+        misaligned = jnp.concatenate([_push(env, s, 0.0), turn])
+        offset = jnp.concatenate([_push(env, s, OFFSET_Y), action[6:]])
+        action = jnp.where(mode == RANDOM, jax.random.uniform(k, (8,), minval=-1, maxval=1), action)
+        action = jnp.where(mode == ZERO, jnp.zeros(8), action)
+        action = jnp.where(mode == MISALIGNED, misaligned, action)
+        action = jnp.where(mode == OFFSET, offset, action)
+        s = env.step(s, action)
+        return (s, mode), (s.obs, s.reward, s.done, s.metrics, env.achieved_goal(s), s.info["positions"], s.info["yaw"])
 
-        last, trace = jax.lax.scan(body, s, jax.random.split(jax.random.fold_in(key, 1), STEPS))
+    def episodes(keys, modes):
+        first = jax.vmap(start)(keys, modes)
+        step_keys = jax.vmap(lambda k: jax.random.split(jax.random.fold_in(k, 1), STEPS))(keys)
+        (last, _), trace = scan_rows(body, (first, modes), step_keys)
         return first, last, trace
 
-    run = compile_cache.jit_for(env, jax.vmap(episode), options=batch_options(NAME))
+    run = compile_cache.jit_for(env, episodes, options=batch_options(NAME))
     first, last, trace = jax.device_get(run(jnp.asarray(keys), jnp.asarray(MODES)))
     obs, reward, done, metrics, achieved, positions, yaw = trace
     return {

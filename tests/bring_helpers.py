@@ -17,6 +17,7 @@ import numpy as np
 from xla_options import batch_options
 
 import envs
+from envs.base import scan_rows
 from rlfd import compile_cache
 
 TASKS = ("bring_near", "bring_near_orient")
@@ -36,24 +37,27 @@ def batch(name: str) -> dict:
     keys[ROWS["repeat"]] = keys[ROWS["expert"][0]]
     still = jnp.zeros(env.action_size).at[-1].set(-1.0)  # no motion, fingers open
 
-    def episode(key, mode):
+    def start(key, mode):
         s = env.reset(key)
-        s = s.replace(data=s.data.replace(qvel=jnp.where(mode == FAULT, jnp.nan, s.data.qvel)))
-        first = s
+        return s.replace(data=s.data.replace(qvel=jnp.where(mode == FAULT, jnp.nan, s.data.qvel)))
 
-        def body(s, k):
-            _, action = expert.act({}, s)
-            action = jnp.where(mode == RANDOM, jax.random.uniform(k, (env.action_size,), minval=-1, maxval=1), action)
-            action = jnp.where(mode == STILL, still, action)
-            s = env.step(s, action)
-            fingers = s.data.qpos[jnp.array(env.finger_qpos)]
-            extra = (s.info["hand"], s.info["hand_yaw"], fingers, s.info["object"])
-            return s, (s.obs, s.reward, s.done, s.metrics, env.achieved_goal(s), *extra)
+    def body(carry, k):
+        s, mode = carry
+        _, action = expert.act({}, s)
+        action = jnp.where(mode == RANDOM, jax.random.uniform(k, (env.action_size,), minval=-1, maxval=1), action)
+        action = jnp.where(mode == STILL, still, action)
+        s = env.step(s, action)
+        fingers = s.data.qpos[jnp.array(env.finger_qpos)]
+        extra = (s.info["hand"], s.info["hand_yaw"], fingers, s.info["object"])
+        return (s, mode), (s.obs, s.reward, s.done, s.metrics, env.achieved_goal(s), *extra)
 
-        last, trace = jax.lax.scan(body, s, jax.random.split(jax.random.fold_in(key, 1), env.horizon))
+    def episodes(keys, modes):
+        first = jax.vmap(start)(keys, modes)
+        step_keys = jax.vmap(lambda k: jax.random.split(jax.random.fold_in(k, 1), env.horizon))(keys)
+        (last, _), trace = scan_rows(body, (first, modes), step_keys)
         return first, last, trace
 
-    run = compile_cache.jit_for(env, jax.vmap(episode), options=batch_options(name))
+    run = compile_cache.jit_for(env, episodes, options=batch_options(name))
     first, last, trace = jax.device_get(run(jnp.asarray(keys), jnp.asarray(MODES)))
     obs, reward, done, metrics, achieved, hand, yaw, fingers, obj = trace
     return {

@@ -19,6 +19,7 @@ import pytest
 from xla_options import batch_options
 
 import envs
+from envs.base import scan_rows
 from envs.friction_finger import LEFT, RIGHT, flat_configuration
 from rlfd import compile_cache
 
@@ -70,28 +71,28 @@ def batch() -> dict:
     expert = envs.make_expert(NAME, env)
     mode, index, flat, theta_flat, d = (jnp.asarray(np.array(col)) for col in zip(*ROWS))
 
-    def episode(key, mode, index, flat, theta_flat, d):
-        k_act = jax.random.fold_in(key, 1)
+    def start(key, mode, flat, theta_flat, d):
         offset = jnp.where(mode == INFEASIBLE, -math.radians(10.0), 0.0)
         built = hand_built(env, key, flat, theta_flat, d, offset)
         s = jax.tree.map(lambda a, b: jnp.where(mode >= CONSTANT, a, b), built, env.reset(key))
-        s = s.replace(data=s.data.replace(qvel=jnp.where(mode == NAN_FAULT, jnp.nan, s.data.qvel)))
-        first = s
+        return s.replace(data=s.data.replace(qvel=jnp.where(mode == NAN_FAULT, jnp.nan, s.data.qvel)))
 
-        def body(s, k):
-            _, expert_action = expert.act({}, s)
-            random_action = jax.nn.one_hot(jax.random.randint(k, (), 0, 4), 4)
-            action = jnp.select(
-                [mode == EXPERT, mode == RANDOM], [expert_action, random_action], jax.nn.one_hot(index, 4)
-            )
-            s = env.step(s, action)
-            return s, (s.data.qpos, s.obs, s.reward, s.done, s.metrics)
+    def body(carry, k):
+        s, mode, index = carry
+        _, expert_action = expert.act({}, s)
+        random_action = jax.nn.one_hot(jax.random.randint(k, (), 0, 4), 4)
+        action = jnp.select([mode == EXPERT, mode == RANDOM], [expert_action, random_action], jax.nn.one_hot(index, 4))
+        s = env.step(s, action)
+        return (s, mode, index), (s.data.qpos, s.obs, s.reward, s.done, s.metrics)
 
-        last, trace = jax.lax.scan(body, s, jax.random.split(k_act, N_STEPS))
+    def episodes(keys, mode, index, flat, theta_flat, d):
+        first = jax.vmap(start)(keys, mode, flat, theta_flat, d)
+        step_keys = jax.vmap(lambda k: jax.random.split(jax.random.fold_in(k, 1), N_STEPS))(keys)
+        (last, _, _), trace = scan_rows(body, (first, mode, index), step_keys)
         return first, last, trace
 
     keys = np.asarray(jax.random.split(jax.random.PRNGKey(3), len(ROWS) - 1))
     keys = np.concatenate([keys, keys[:1]])  # the repeat row's key is the first expert episode's
-    run = compile_cache.jit_for(env, jax.vmap(episode), options=batch_options(NAME))
+    run = compile_cache.jit_for(env, episodes, options=batch_options(NAME))
     first, last, trace = jax.device_get(run(jnp.asarray(keys), mode, index, flat, theta_flat, d))
     return {"first": first, "last": last, "trace": trace, "keys": keys}

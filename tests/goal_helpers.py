@@ -16,6 +16,7 @@ import numpy as np
 from xla_options import batch_options
 
 import envs
+from envs.base import scan_rows
 from rlfd import compile_cache
 
 NAME = "reach_waypoints"
@@ -33,23 +34,26 @@ def batch() -> dict:
     keys = np.asarray(jax.random.split(jax.random.PRNGKey(0), len(MODES))).copy()
     keys[ROWS["repeat"]] = keys[ROWS["expert"][0]]
 
-    def episode(key, mode):
+    def start(key, mode):
         s = env.reset(key)
-        s = s.replace(data=s.data.replace(qvel=jnp.where(mode == FAULT, jnp.nan, s.data.qvel)))
-        first = s
+        return s.replace(data=s.data.replace(qvel=jnp.where(mode == FAULT, jnp.nan, s.data.qvel)))
 
-        def body(s, k):
-            _, action = expert.act({}, s)
-            straight = jnp.clip(expert.gain * (s.info["waypoints"][1] - s.data.qpos) / expert.max_speed, -1, 1)
-            action = jnp.where(mode == DIRECT, straight, action)
-            action = jnp.where(mode == RANDOM, jax.random.uniform(k, (3,), minval=-1, maxval=1), action)
-            s = env.step(s, action)
-            return s, (s.obs, s.reward, s.done, s.metrics, env.achieved_goal(s))
+    def body(carry, k):
+        s, mode = carry
+        _, action = expert.act({}, s)
+        straight = jnp.clip(expert.gain * (s.info["waypoints"][1] - s.data.qpos) / expert.max_speed, -1, 1)
+        action = jnp.where(mode == DIRECT, straight, action)
+        action = jnp.where(mode == RANDOM, jax.random.uniform(k, (3,), minval=-1, maxval=1), action)
+        s = env.step(s, action)
+        return (s, mode), (s.obs, s.reward, s.done, s.metrics, env.achieved_goal(s))
 
-        last, trace = jax.lax.scan(body, s, jax.random.split(jax.random.fold_in(key, 1), env.horizon))
+    def episodes(keys, modes):
+        first = jax.vmap(start)(keys, modes)
+        step_keys = jax.vmap(lambda k: jax.random.split(jax.random.fold_in(k, 1), env.horizon))(keys)
+        (last, _), trace = scan_rows(body, (first, modes), step_keys)
         return first, last, trace
 
-    run = compile_cache.jit_for(env, jax.vmap(episode), options=batch_options(NAME))
+    run = compile_cache.jit_for(env, episodes, options=batch_options(NAME))
     first, last, trace = jax.device_get(run(jnp.asarray(keys), jnp.asarray(MODES)))
     obs, reward, done, metrics, achieved = trace
     return {

@@ -22,6 +22,7 @@ import pytest
 from xla_options import batch_options
 
 import envs
+from envs.base import scan_rows
 from rlfd import compile_cache
 
 
@@ -54,42 +55,48 @@ def run_cases(
     def height(s):  # the part's origin: its free joint's z, or on the arm its frame's (qpos are joint angles)
         return env.part_pose(s.data)[0][2] if on_arm else s.data.qpos[2]
 
-    def episode(key, is_random, yaw, xy, press, kick):
+    def start(key, kick):
         k_env, k_expert, k_random = jax.random.split(key, 3)
         s0 = env.reset(k_env)
         s0 = s0.replace(data=s0.data.replace(qvel=s0.data.qvel + kick))
-        hole_rot = jaxlie.SO3(s0.data.mocap_quat[0])
+        return s0, expert.init(k_expert), k_random
 
-        def body(carry, t):
-            s, es = carry
-            es, a = expert.act(es, s)
-            pos = a[:3] + hole_rot.apply(jnp.concatenate([xy, jnp.zeros(1)]))
-            pos = pos.at[2].set(jnp.maximum(pos[2], s.info["goal_pos"][2] - press))
-            quat = (jaxlie.SO3.from_z_radians(yaw) @ jaxlie.SO3(a[3:7])).wxyz
-            ka, kb = jax.random.split(jax.random.fold_in(k_random, t))
-            random_pos = s.info["goal_estimate_pos"] + jax.random.uniform(ka, (3,), minval=-0.03, maxval=0.05)
-            random_quat = jaxlie.SO3.exp(jax.random.normal(kb, (3,)) * 0.3).wxyz
-            action = jnp.where(is_random, jnp.concatenate([random_pos, random_quat]), jnp.concatenate([pos, quat]))
-            s = env.step(s, action)
-            out = {
-                **s.metrics,
-                "metrics": s.metrics,
-                "obs": s.obs,
-                "reward": s.reward,
-                "done": s.done,
-                "dz": height(s) - s.info["goal_pos"][2],
-                "qpos": s.data.qpos,
-            }
-            return (s, es), out
+    def body(carry, t):
+        (s, es), case = carry
+        k_random, hole_quat, is_random, yaw, xy, press = case
+        hole_rot = jaxlie.SO3(hole_quat)
+        es, a = expert.act(es, s)
+        pos = a[:3] + hole_rot.apply(jnp.concatenate([xy, jnp.zeros(1)]))
+        pos = pos.at[2].set(jnp.maximum(pos[2], s.info["goal_pos"][2] - press))
+        quat = (jaxlie.SO3.from_z_radians(yaw) @ jaxlie.SO3(a[3:7])).wxyz
+        ka, kb = jax.random.split(jax.random.fold_in(k_random, t))
+        random_pos = s.info["goal_estimate_pos"] + jax.random.uniform(ka, (3,), minval=-0.03, maxval=0.05)
+        random_quat = jaxlie.SO3.exp(jax.random.normal(kb, (3,)) * 0.3).wxyz
+        action = jnp.where(is_random, jnp.concatenate([random_pos, random_quat]), jnp.concatenate([pos, quat]))
+        s = env.step(s, action)
+        out = {
+            **s.metrics,
+            "metrics": s.metrics,
+            "obs": s.obs,
+            "reward": s.reward,
+            "done": s.done,
+            "dz": height(s) - s.info["goal_pos"][2],
+            "qpos": s.data.qpos,
+        }
+        return ((s, es), case), out
 
-        (s, _), out = jax.lax.scan(body, (s0, expert.init(k_expert)), jnp.arange(n_steps))
+    def episodes(keys, is_random, yaw, xy, press, kick):
+        s0, expert_state, k_random = jax.vmap(start)(keys, kick)
+        steps = jnp.broadcast_to(jnp.arange(n_steps), (len(keys), n_steps))
+        case = (k_random, s0.data.mocap_quat[:, 0], is_random, yaw, xy, press)
+        ((s, _), _), out = scan_rows(body, ((s0, expert_state), case), steps)
         first = {f"info0_{k}": v for k, v in s0.info.items() if k != "rng"}
-        first.update(obs0=s0.obs, obs_final=s.obs, mocap_quat=s0.data.mocap_quat[0], first=s0, last=s)
+        first.update(obs0=s0.obs, obs_final=s.obs, mocap_quat=s0.data.mocap_quat[:, 0], first=s0, last=s)
         return {**out, **first}
 
     # The task's own XLA options on a CPU (the arm's, envs/insertion_arm.py), as train.py compiles it, and
     # `options` beside them (tests/xla_options.py).
-    run = compile_cache.jit_for(env, jax.vmap(episode), options=options)
+    run = compile_cache.jit_for(env, episodes, options=options)
     return jax.device_get(run(keys, is_random, yaw, xy, press, kick))
 
 

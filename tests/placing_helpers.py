@@ -17,6 +17,7 @@ import numpy as np
 from xla_options import batch_options
 
 import envs
+from envs.base import scan_rows
 from rlfd import compile_cache
 
 NAME = "placing"
@@ -41,23 +42,26 @@ def batch() -> dict:
     keys[ROWS["repeat"]] = keys[ROWS["expert"][0]]
     start0, start1 = e.start(0), e.start(1)
 
-    def episode(key, mode):
+    def start(key, mode):
         s = e.reset(key)
         pick = lambda a, b, c: jnp.where(mode == START0, b, jnp.where(mode == START1, c, a))
         s = jax.tree.map(pick, s, start0, start1)
-        s = s.replace(data=s.data.replace(qvel=jnp.where(mode == FAULT, jnp.nan, s.data.qvel)))
-        first = s
+        return s.replace(data=s.data.replace(qvel=jnp.where(mode == FAULT, jnp.nan, s.data.qvel)))
 
-        def body(s, k):
-            _, action = expert.act({}, s)
-            action = jnp.where(mode == RANDOM, jax.random.uniform(k, (e.action_size,), minval=-1, maxval=1), action)
-            s = e.step(s, action)
-            return s, (s.obs, s.reward, s.done, s.metrics, e.keypoints(s), s.data.qpos, action)
+    def body(carry, k):
+        s, mode = carry
+        _, action = expert.act({}, s)
+        action = jnp.where(mode == RANDOM, jax.random.uniform(k, (e.action_size,), minval=-1, maxval=1), action)
+        s = e.step(s, action)
+        return (s, mode), (s.obs, s.reward, s.done, s.metrics, e.keypoints(s), s.data.qpos, action)
 
-        last, trace = jax.lax.scan(body, s, jax.random.split(jax.random.fold_in(key, 1), e.horizon))
+    def episodes(keys, modes):
+        first = jax.vmap(start)(keys, modes)
+        step_keys = jax.vmap(lambda k: jax.random.split(jax.random.fold_in(k, 1), e.horizon))(keys)
+        (last, _), trace = scan_rows(body, (first, modes), step_keys)
         return first, last, trace
 
-    run = compile_cache.jit_for(e, jax.vmap(episode), options=batch_options(NAME))
+    run = compile_cache.jit_for(e, episodes, options=batch_options(NAME))
     first, last, trace = jax.device_get(run(jnp.asarray(keys), jnp.asarray(MODES)))
     obs, reward, done, metrics, keypoints, pose, action = trace
     return {

@@ -21,6 +21,7 @@ import pytest
 from xla_options import batch_options
 
 import envs
+from envs.base import scan_rows
 from envs.box_insertion_2d import GOAL_HEIGHT as BOX_GOAL_HEIGHT
 from envs.cube_insertion_3d import GOAL_HEIGHT as CUBE_GOAL_HEIGHT
 from envs.lrot import PUSH_DISTANCE, SEATED_HEIGHT
@@ -57,25 +58,26 @@ def rollout(env, expert, keys, qpos, use_qpos, mode, action, n_steps):
     Returns the start and final states and per-step (obs, reward, done, metrics, info["phase"] or 0)."""
     limit = env.action_limit
 
-    def episode(key, q, use, md, const):
+    def start(key, q, use, md):
         k_exp, k_act = jax.random.split(jax.random.fold_in(key, 1))
         s = env.reset(key)
         s = jax.tree.map(lambda a, b: jnp.where(use, a, b), env.with_qpos(s, q), s)
         s = s.replace(data=s.data.replace(qvel=jnp.where(md == FAULT, jnp.nan, s.data.qvel)))
-        first = s
+        return s, expert.init(k_exp), k_act
 
-        def body(carry, t):
-            s, es = carry
-            es, a_expert = expert.act(es, s)
-            a_random = jax.random.uniform(jax.random.fold_in(k_act, t), (6,), minval=-1.5, maxval=1.5) * limit
-            a = jnp.where(md == EXPERT, a_expert, jnp.where(md == RANDOM, a_random, const))
-            s = env.step(s, a)
-            return (s, es), (s.obs, s.reward, s.done, s.metrics, s.info.get("phase", jnp.zeros((), jnp.int32)))
+    def body(carry, t):
+        (s, es), (k_act, md, const) = carry
+        es, a_expert = expert.act(es, s)
+        a_random = jax.random.uniform(jax.random.fold_in(k_act, t), (6,), minval=-1.5, maxval=1.5) * limit
+        a = jnp.where(md == EXPERT, a_expert, jnp.where(md == RANDOM, a_random, const))
+        s = env.step(s, a)
+        out = (s.obs, s.reward, s.done, s.metrics, s.info.get("phase", jnp.zeros((), jnp.int32)))
+        return ((s, es), (k_act, md, const)), out
 
-        (last, _), trace = jax.lax.scan(body, (s, expert.init(k_exp)), jnp.arange(n_steps))
-        return first, last, trace
-
-    return jax.vmap(episode)(keys, qpos, use_qpos, mode, action)
+    first, expert_state, k_act = jax.vmap(start)(keys, qpos, use_qpos, mode)
+    steps = jnp.broadcast_to(jnp.arange(n_steps), (len(keys), n_steps))
+    ((last, _), _), trace = scan_rows(body, ((first, expert_state), (k_act, mode, action)), steps)
+    return first, last, trace
 
 
 @functools.cache

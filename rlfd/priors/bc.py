@@ -27,6 +27,7 @@ import optax
 from brax.training.acme import running_statistics
 from brax.training.agents.ppo import networks as ppo_networks
 
+from envs.base import scan_rows
 from envs.velocity_task import OBS_ROT, observed_pose
 from rlfd import evaluation
 from rlfd.priors import msvf, se3
@@ -56,22 +57,21 @@ def collect_demonstrations(
     """
     length = int(episode_length or env.horizon)
 
-    def episode(k):
+    def start(k):
         k_env, k_expert = jax.random.split(k)
-        state = env.reset(k_env)
+        return env.reset(k_env), expert.init(k_expert), jnp.zeros((), bool)
 
-        def body(carry, _):
-            s, es, done = carry
-            es, action = expert.act(es, s)
-            nxt = env.step(s, action)
-            return (nxt, es, done | (nxt.metrics["success"] > 0)), (s.obs, action, ~done)
+    def body(carry, _):
+        s, es, done = carry
+        es, action = expert.act(es, s)
+        nxt = env.step(s, action)
+        return (nxt, es, done | (nxt.metrics["success"] > 0)), (s.obs, action, ~done)
 
-        (_, _, succeeded), (obs, actions, valid) = jax.lax.scan(
-            body, (state, expert.init(k_expert), jnp.zeros((), bool)), None, length=length
-        )
+    def episodes(keys):
+        (_, _, succeeded), (obs, actions, valid) = scan_rows(body, jax.vmap(start)(keys), length=length)
         return obs, actions, valid, succeeded
 
-    obs, actions, valid, success = jax.jit(jax.vmap(episode))(jax.random.split(key, num_demos))
+    obs, actions, valid, success = jax.jit(episodes)(jax.random.split(key, num_demos))
     return {
         "obs": np.asarray(obs),
         "actions": np.asarray(actions),
