@@ -151,16 +151,21 @@ def inverse_kinematics(
     q_high: jax.Array,
     iterations: int = 20,
     damping: float = 1e-3,
-) -> jax.Array:
+) -> tuple[jax.Array, mjx.Data]:
     """Joint angles that put the end effector's frame at the target pose: damped least squares from `q_init`, each
     iterate clipped to [q_low, q_high]; a fixed number of iterations (jittable, vmappable). The solution
-    is the one nearest q_init that the iteration finds; check its residual where that matters."""
+    is the one nearest q_init that the iteration finds; check its residual where that matters.
 
-    def body_fn(_, q):
+    Returns (the joint angles, `data` at them after kinematics and com_pos). The loop runs once more than it
+    updates, its last pass computing that data: one copy of the kinematics in the program, not two (an arm
+    reset's is most of its ops)."""
+
+    def body_fn(i, carry):
+        q, _ = carry
         d = mjx.com_pos(model, mjx.kinematics(model, data.replace(qpos=q)))
         jac = part_jacobian(model, d, ee)
         err = pose_error(d, ee, target_pos, target_rot)
         dq = jac.T @ jnp.linalg.solve(jac @ jac.T + damping * jnp.eye(6), err)
-        return jnp.clip(q + dq, q_low, q_high)
+        return jnp.where(i < iterations, jnp.clip(q + dq, q_low, q_high), q), d
 
-    return jax.lax.fori_loop(0, iterations, body_fn, q_init)
+    return jax.lax.fori_loop(0, iterations + 1, body_fn, (q_init, data))

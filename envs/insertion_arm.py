@@ -303,7 +303,7 @@ class ArmInsertion:
     def _start_data(self, start_pos, start_quat, hole_pos, hole_quat) -> mjx.Data:
         """The arm at rest in the joint angles (IK from the posture) that put the part at the start pose."""
         data = self._data0.replace(mocap_pos=hole_pos[None], mocap_quat=hole_quat[None])
-        q = inverse_kinematics(
+        _, at_start = inverse_kinematics(
             self.mjx_model,
             data,
             self._ee,
@@ -314,7 +314,7 @@ class ArmInsertion:
             self._q_high,
             self.config.ik_iterations,
         )
-        return self._kinematics(data.replace(qpos=q, qvel=jnp.zeros(self.arm_joints)))
+        return at_start.replace(qvel=jnp.zeros(self.arm_joints))
 
     def part_pose(self, data: mjx.Data) -> tuple[jax.Array, jax.Array]:
         """The part's frame (the site `part`): world position and quaternion wxyz (data after kinematics)."""

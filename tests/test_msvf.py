@@ -10,7 +10,9 @@ import jax.numpy as jnp
 import jaxlie
 import numpy as np
 import pytest
+from xla_options import OPTIMISED
 
+from envs.base import scan_rows
 from rlfd.priors import msvf, se3
 
 if hasattr(jax, "enable_x64"):
@@ -89,17 +91,14 @@ def test_lyapunov_decrease_in_the_chart_from_100_points(mild_policy):
     """Euler steps of the field in the (scaled) chart: ‖φ(x)‖ falls at every step, ‖x̂‖ ends below 0.01."""
     pol = mild_policy
 
-    def rollout(x0, dt=0.02, steps=3000):
-        def step(x, _):
-            return x + dt * msvf.chart_velocity(pol, x), (
-                jnp.linalg.norm(msvf.latent(pol, x)),
-                jnp.linalg.norm(x * pol.chart_scale),
-            )
-
-        return jax.lax.scan(step, x0, None, length=steps)[1]
+    def step(x, _, dt=0.02):
+        return x + dt * msvf.chart_velocity(pol, x), (
+            jnp.linalg.norm(msvf.latent(pol, x)),
+            jnp.linalg.norm(x * pol.chart_scale),
+        )
 
     x0 = 2.0 * jax.random.normal(jax.random.PRNGKey(7), (100, 6))
-    latent_norm, chart_norm = jax.jit(jax.vmap(rollout))(x0)
+    latent_norm, chart_norm = jax.jit(lambda x: scan_rows(step, x, length=3000)[1], compiler_options=OPTIMISED)(x0)
     _assert_lyapunov(np.asarray(latent_norm), np.asarray(chart_norm))
 
 
@@ -108,21 +107,21 @@ def test_lyapunov_decrease_on_se3_from_100_poses(mild_policy):
     pol = mild_policy
     goal = se3.pose(jnp.zeros(3), jnp.eye(3))
 
-    def rollout(p0, r0, dt=0.01, steps=2500):
-        def step(h, _):
-            x_hat = se3.chart(goal, h)
-            velocity = msvf.msvf_velocity(pol, h.translation(), h.rotation().as_matrix(), jnp.zeros(3), jnp.eye(3))
-            return se3.integrate_velocity(h, velocity, dt), (
-                jnp.linalg.norm(msvf.latent(pol, x_hat / pol.chart_scale)),
-                jnp.linalg.norm(x_hat),
-            )
-
-        return jax.lax.scan(step, se3.pose(p0, r0), None, length=steps)[1]
+    def step(h, _, dt=0.01):
+        x_hat = se3.chart(goal, h)
+        velocity = msvf.msvf_velocity(pol, h.translation(), h.rotation().as_matrix(), jnp.zeros(3), jnp.eye(3))
+        return se3.integrate_velocity(h, velocity, dt), (
+            jnp.linalg.norm(msvf.latent(pol, x_hat / pol.chart_scale)),
+            jnp.linalg.norm(x_hat),
+        )
 
     k1, k2 = jax.random.split(jax.random.PRNGKey(5))
     p0 = 0.1 * jax.random.normal(k1, (100, 3))
     r0 = jaxlie.SO3.exp(0.5 * jax.random.normal(k2, (100, 3))).as_matrix()
-    latent_norm, chart_norm = jax.jit(jax.vmap(rollout))(p0, r0)
+    rollouts = jax.jit(
+        lambda p, r: scan_rows(step, jax.vmap(se3.pose)(p, r), length=2500)[1], compiler_options=OPTIMISED
+    )
+    latent_norm, chart_norm = rollouts(p0, r0)
     _assert_lyapunov(np.asarray(latent_norm), np.asarray(chart_norm))
 
 

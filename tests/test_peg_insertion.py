@@ -11,6 +11,7 @@ import pytest
 from insertion_helpers import task_fixtures
 
 import envs
+from envs.base import scan_rows
 from envs.peg_insertion import GOAL_HEIGHT
 from rlfd.priors import bases
 from rlfd.residual import PoseComposer, ResidualEnv
@@ -79,12 +80,13 @@ def test_dmp_prior_alone_often_fails_and_zero_residual_is_the_prior(env, expert)
     residual_env = ResidualEnv(env, prior, PoseComposer("full_pose"))
     keys = jax.random.split(jax.random.PRNGKey(6), 64)
 
-    def episode(key):
-        s = residual_env.reset(key)
-        s, pos = jax.lax.scan(lambda s, _: (residual_env.step(s, jnp.zeros(6)), s.data.qpos[:3]), s, None, 60)
-        return s.metrics["success"], s.info["applied_base_action"][:3] - s.info["goal_estimate_pos"]
+    def episodes(keys):
+        s, _ = scan_rows(
+            lambda s, _: (residual_env.step(s, jnp.zeros(6)), None), jax.vmap(residual_env.reset)(keys), length=60
+        )
+        return s.metrics["success"], s.info["applied_base_action"][:, :3] - s.info["goal_estimate_pos"]
 
-    success, base_end = jax.jit(jax.vmap(episode))(keys)
+    success, base_end = jax.jit(episodes)(keys)
     # The DMP converges laterally on the *estimated* goal (and presses a little below the seat, as the
     # demonstration, which stopped on the hole's bottom, taught it) ...
     assert float(jnp.abs(base_end[:, :2]).max()) < 5e-4
