@@ -11,6 +11,8 @@ from typing import Any
 import jax
 import jax.numpy as jnp
 
+from envs.base import scan_rows
+
 # obs -> residual action (deterministic)
 ActFn = Callable[[jax.Array], jax.Array]
 # Per-step metrics whose episode peak is reported beside their mean (`peak_<name>`): how gently it went.
@@ -55,17 +57,15 @@ def rollouts(
     batching rule of a vmapped scan re-batches the body (the whole physics step) until the carry's
     batching settles, which made tracing peg's evaluation 1.6x as long as tracing its training update."""
     s = depend_on(jax.vmap(env.reset)(keys), keys)
-    step, act, keep = jax.vmap(env.step), jax.vmap(act), jax.vmap(keep)
 
-    def body(s, _):
+    def body(s, _):  # one episode's step; scan_rows vmaps it
         action = act(s.obs)
         action = jnp.where(zero_residual, jnp.zeros_like(action), action)
-        nxt = step(s, action)
+        nxt = env.step(s, action)
         out = (nxt.reward, nxt.metrics, keep(nxt))
         return nxt, (out + (s.obs,) if observe else out)
 
-    final, per_step = jax.lax.scan(body, s, None, length=episode_length)
-    return final, jax.tree.map(lambda x: jnp.swapaxes(x, 0, 1), per_step)
+    return scan_rows(body, s, length=episode_length)
 
 
 def depend_on(tree: Any, witness: jax.Array) -> Any:

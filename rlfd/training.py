@@ -77,16 +77,14 @@ def compile_programs(
     (None: threads on an accelerator, where they took 0.47-0.69x the sequential time; in turn on a CPU, where
     XLA's compile already uses every core; `benchmarks/compile_time.py --compile-threads`).
     `compiler_options`: program name -> XLA options (None: on a GPU GPU_COMPILER_OPTIONS, or with the
-    config's fast_compile GPU_FAST_COMPILER_OPTIONS; none elsewhere; and on a CPU the task's own, for a
-    learner that takes them (Learner.takes_env_compiler_options), and the learner's own
-    (Learner.cpu_compiler_options)).
+    config's fast_compile GPU_FAST_COMPILER_OPTIONS; none elsewhere; and on a CPU the task's own, then the
+    learner's own over them (Learner.cpu_compiler_options)).
     Also returns the state's shape and shardings, `timings` (s): lower, compile, total, and `reused`: the
     programs an earlier run of this process compiled (compile_cache.compile_reusing)."""
     if threads is None:
         threads = jax.default_backend() != "cpu"
     if compiler_options is None:
-        takes = learner.takes_env_compiler_options
-        env_options = compile_cache.env_compiler_options(learner.env) if takes else {}
+        env_options = compile_cache.env_compiler_options(learner.env)
         if jax.default_backend() == "cpu":
             env_options = {**env_options, **learner.cpu_compiler_options}
         compiler_options = program_compiler_options(jax.default_backend(), learner.config.fast_compile, env_options)

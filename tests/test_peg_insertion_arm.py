@@ -65,8 +65,10 @@ def test_the_arm_compiles_with_its_cpu_options_and_runs_on_mjx():
     assert training.program_compiler_options("cpu", False, {}) == {}
     gpu = training.program_compiler_options("gpu", False, off)
     assert gpu["train_updates"] == off and gpu["evaluate"] == {**training.GPU_COMPILER_OPTIONS["evaluate"], **off}
-    # PPO compiles with them; the off-policy learners keep XLA's defaults (their miscompile, performance.md §3.6).
-    assert PPO.takes_env_compiler_options and not SAC.takes_env_compiler_options
+    # PPO compiles with them; the off-policy learners' own option wins over the task's (their miscompile,
+    # performance.md §3.6).
+    assert PPO.cpu_compiler_options == {}
+    assert {**off, **SAC.cpu_compiler_options} == {"xla_cpu_use_fusion_emitters": True}
 
 
 def test_a_diverged_solve_is_a_fault(batch):

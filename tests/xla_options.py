@@ -1,16 +1,17 @@
 """XLA options for the tests' long-running programs.
 
 The suite compiles with XLA's backend unoptimised (conftest.py): most of its programs run a few steps and
-compile far more than they run. A task's batch of episodes that runs hundreds of control steps is the
-other kind: there XLA's optimised backend (its default level) costs more compile and saves more run time.
-Measured per task batch on the 2-core CPU, a fresh process each, unoptimised / optimised seconds for the
-whole batch: box 30.6 / 21.8, cube 29.1 / 24.7, LRot 41.7 / 30.7, friction_finger 25.1 / 21.6, while
-the insertion tasks' 50-step batches and the goal tasks' are faster unoptimised (peg 19.1 / 21.1, the
-arm's peg 39.2 / 46.3, bring_near_orient 22.4 / 30.2). With another batch compiling beside it, as the
-suite's two workers run, LRot's batch took 53.5 / 39.2 s and 51.7 / 38.7 s in two rounds. Optimised
-code is not bitwise the same for every row of a vmapped batch (vector lanes against the remainder):
-cube's repeated episode then differs from its original by 5e-8, and tests/test_envs.py checks that a key
-gives bitwise the same episode anywhere in the batch, so cube's batch stays unoptimised.
+compile far more than they run. A task's batch of episodes that runs hundreds of control steps is the other
+kind: there XLA's optimised backend (its default level) costs more compile and saves more run time. Measured
+per task batch on the 2-core CPU with each batch a vmap of its episodes' scans (the batches are one scan of
+the vmapped step, envs.base.scan_rows, which traces and compiles in less), a fresh process each, unoptimised /
+optimised seconds for the whole batch: box 30.6 / 21.8, cube 29.1 / 24.7, LRot 41.7 / 30.7, friction_finger
+25.1 / 21.6, while the insertion tasks' 50-step batches and the goal tasks' are faster unoptimised (peg 19.1 /
+21.1, the arm's peg 39.2 / 46.3, bring_near_orient 22.4 / 30.2). With another batch compiling beside it, as
+the suite's two workers run, LRot's batch took 53.5 / 39.2 s and 51.7 / 38.7 s in two rounds. Optimised code
+is not bitwise the same for every row of a vmapped batch (vector lanes against the remainder): cube's repeated
+episode then differs from its original by 5e-8, and tests/test_envs.py checks that a key gives bitwise the
+same episode anywhere in the batch, so cube's batch stays unoptimised.
 
 XLA CPU's older emitters (the suite's XLA_FLAGS, conftest.py) compile the batches faster: the whole batch with
 / without them, the two side by side in fresh processes with empty caches, s: peg 11.3 / 14.7, gear 14.8 /

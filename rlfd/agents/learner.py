@@ -33,9 +33,8 @@ class Learner(abc.ABC):
       replayed beside the agent's transitions and hindrl's goals; the off-policy learners only.
     """
 
-    # Whether the run's programs compile with the task's own XLA options on a CPU (MjxEnv.cpu_compiler_options).
-    takes_env_compiler_options: ClassVar[bool] = True
-    # XLA options the learner's own programs need on a CPU, over the task's and XLA_FLAGS.
+    # XLA options the learner's own programs need on a CPU, over the task's (MjxEnv.cpu_compiler_options) and
+    # XLA_FLAGS.
     cpu_compiler_options: ClassVar[dict] = {}
 
     def __init__(

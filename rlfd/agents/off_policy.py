@@ -73,7 +73,6 @@ class OffPolicy(Learner):
     # XLA's CPU path without its fusion emitters (the arm's option) miscompiles SAC's gradient step: NaN
     # parameters after two steps that run finite op by op (docs/performance.md §3.6). So the fusion emitters,
     # whatever the task or XLA_FLAGS ask for.
-    takes_env_compiler_options: ClassVar[bool] = False
     cpu_compiler_options: ClassVar[dict] = {"xla_cpu_use_fusion_emitters": True}
 
     def __init__(self, *args, **kwargs):  # Learner's
