@@ -250,3 +250,23 @@ def test_expert_and_random_episodes_stay_finite(batch):
 def test_expert_solves_the_task(name, batch):
     success = batch["metrics"]["success"][batch["expert"], -1]
     assert len(success) >= 5 and success.mean() >= EXPERT_SUCCESS[name], success
+
+
+def test_scan_rows_is_each_rows_scan():
+    """envs.base.scan_rows gives what jax.vmap of each row's lax.scan gives: final carries and per-step
+    outputs [rows, steps, ...], with or without per-row xs."""
+    from envs.base import scan_rows
+
+    def body(carry, x):
+        total, count = carry
+        step = jnp.sin(total) + (0.0 if x is None else x)
+        return (total + step, count + 1), {"step": step, "pair": (total, count)}
+
+    carry = (jnp.linspace(-1.0, 2.0, 5), jnp.arange(5))
+    xs = jax.random.normal(jax.random.PRNGKey(0), (5, 7))
+    for x, length in ((xs, None), (None, 7)):
+        expected = jax.vmap(lambda c, x_row: jax.lax.scan(body, c, x_row, length=length))(carry, x)
+        got = scan_rows(body, carry, x, length=length)
+        assert jax.tree.structure(got) == jax.tree.structure(expected)
+        jax.tree.map(lambda a, b: np.testing.assert_allclose(a, b, rtol=1e-6), got, expected)
+        assert got[1]["step"].shape == (5, 7)
