@@ -54,9 +54,8 @@ def scan_rows(body: Callable, carry: Any, xs: Any = None, length: int | None = N
     the per-step outputs [rows, steps, ...]), as `jax.vmap` of each row's scan gives them.
 
     Why not that vmap: its batching rule re-batches the scan's body (a whole physics step, with the scans
-    inside it) until the carry's batching settles. On the arm's test batch the vmap of its episodes traced in
-    10.0 s and compiled in 20.6 s; this form, bitwise the same rewards, in 5.2 s and 16.6 s (2-core CPU).
-    A value every row shares goes in the carry or `xs` too: the body sees one row."""
+    inside it) until the carry's batching settles, which traces and compiles slower (docs/performance.md
+    §3.7). A per-row value the body reads goes in the carry or `xs`: the body sees one row."""
     swap = lambda tree: jax.tree.map(lambda x: jnp.swapaxes(x, 0, 1), tree)  # noqa: E731
     final, per_step = jax.lax.scan(jax.vmap(body), carry, None if xs is None else swap(xs), length=length)
     return final, swap(per_step)

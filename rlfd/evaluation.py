@@ -52,10 +52,8 @@ def rollouts(
     keep: Callable[[Any], Any] = lambda s: None,
     observe: bool = False,
 ):
-    """`rollout` of every key's episode, stepped together: (final states [E], per-step outputs [E, T]).
-    The episodes are vmapped inside one scan over time rather than the scan vmapped over episodes: the
-    batching rule of a vmapped scan re-batches the body (the whole physics step) until the carry's
-    batching settles, which made tracing peg's evaluation 1.6x as long as tracing its training update."""
+    """`rollout` of every key's episode, stepped together (envs.base.scan_rows: one scan over time of the
+    vmapped step): (final states [E], per-step outputs [E, T])."""
     s = depend_on(jax.vmap(env.reset)(keys), keys)
 
     def body(s, _):  # one episode's step; scan_rows vmaps it
