@@ -8,7 +8,9 @@ calls, all programs interleaved):
 - unroll: the rollout with the stochastic policy (acting.generate_unroll);
 - env: the same number of env steps with a zero residual (no policy);
 - env_no_physics: the same, with the physics step replaced by the identity (the env's own logic only);
-- policy: the policy network on the unroll's observations, unroll_length times.
+- policy: the policy network on the unroll's observations, unroll_length times;
+- evaluate: one evaluation of `eval_episodes` deterministic episodes (train.py runs one per chunk);
+- checkpoint: one synchronous save of the whole train state (rlfd.checkpoint; train.py saves one per chunk).
 Derived: physics (env - env_no_physics, so on the env's own states and forces); policy inference; env
 logic (prior, residual, impedance, auto-reset); unroll overhead (unroll - env - policy); PPO update
 (normaliser, GAE, SGD epochs = update - unroll). Each time is the fastest of the interleaved calls: on a
@@ -20,6 +22,7 @@ from __future__ import annotations
 import copy
 import dataclasses
 import json
+import tempfile
 from pathlib import Path
 
 import common  # noqa: E402
@@ -28,6 +31,7 @@ import jax.numpy as jnp  # noqa: E402
 from brax.training import acting  # noqa: E402
 
 from rlfd.agents.ppo import PPO  # noqa: E402
+from rlfd.checkpoint import Checkpointer  # noqa: E402
 
 
 @dataclasses.dataclass(frozen=True)
@@ -36,11 +40,26 @@ class Args:
     num_envs: int = 256
     physics: tuple[str, ...] = ("mjx", "c")
     rounds: int = 3
+    num_minibatches: int = 0
+    """0: train.py's default for num_envs."""
+    num_updates_per_batch: int = 0
+    """SGD epochs per batch; 0: train.py's default."""
+    eval_episodes: int = 100
+    num_timesteps: int = 0
+    """With num_evals, sets the updates per chunk in `chunk_s`; 0: train.py's default."""
+    num_evals: int = 0
     out: str = "benchmarks/results/cpu"
 
 
 def profile(args: Args, physics: str) -> dict:
-    config = common.train_config(env=args.env, num_envs=args.num_envs)
+    sizes = {
+        "num_minibatches": args.num_minibatches,
+        "num_updates_per_batch": args.num_updates_per_batch,
+        "num_timesteps": args.num_timesteps,
+        "num_evals": args.num_evals,
+    }
+    sizes = {k: v for k, v in sizes.items() if v}
+    config = common.train_config(env=args.env, num_envs=args.num_envs, eval_episodes=args.eval_episodes, **sizes)
     env = common.residual_env(config, physics)
     task = env.env
     ppo = PPO(config, env)
@@ -77,10 +96,16 @@ def profile(args: Args, physics: str) -> dict:
         "env": env_only,
         "env_no_physics": env_no_physics,
         "policy": policy_only,
+        "evaluate": lambda s: ppo.evaluate(s),
     }
     compiled = {name: jax.jit(fn).lower(state).compile() for name, fn in programs.items()}
-    t = common.interleaved({name: (lambda c=c: c(state)) for name, c in compiled.items()}, args.rounds)
-    s = {name: min(t[name]["times_s"]) for name in programs}
+    calls = {name: (lambda c=c: c(state)) for name, c in compiled.items()}
+    checkpoints = Checkpointer(Path(tempfile.mkdtemp(prefix="profile-checkpoints-")))
+    saved = iter(range(1 << 30))
+    calls["checkpoint"] = lambda: checkpoints.save(next(saved), state)
+    t = common.interleaved(calls, args.rounds)
+    checkpoints.close()
+    s = {name: min(t[name]["times_s"]) for name in calls}
     parts = {
         "physics": s["env"] - s["env_no_physics"],
         "policy inference": s["policy"],
@@ -91,12 +116,21 @@ def profile(args: Args, physics: str) -> dict:
     return {
         "physics_backend": physics,
         "num_envs": args.num_envs,
+        "num_minibatches": config.num_minibatches,
+        "num_updates_per_batch": config.num_updates_per_batch,
+        "eval_episodes": config.eval_episodes,
         "unroll_length": T,
         "n_substeps": n_sub,
         "seconds": s,
         "timings": t,
         "parts_s": parts,
         "parts_fraction": {k: v / s["update"] for k, v in parts.items()},
+        # One chunk of train.py: its updates, one evaluation and one checkpoint.
+        "chunk_s": {
+            "updates": s["update"] * config.updates_per_checkpoint * config.checkpoints_per_eval,
+            "evaluate": s["evaluate"],
+            "checkpoint": s["checkpoint"],
+        },
         "iteration_physics_steps_per_s": args.num_envs * T * n_sub / s["update"],
     }
 

@@ -1,5 +1,6 @@
 """Orbax checkpoints of the whole TrainState between compiled chunks (atomic: orbax writes to a
-temporary directory and renames it when complete)."""
+temporary directory and renames it when complete). A save returns once the state is copied off the
+device; orbax writes it in a background thread while the next chunk trains."""
 
 from __future__ import annotations
 
@@ -50,7 +51,14 @@ def _reason(e: Exception) -> str:
 
 
 class Checkpointer:
-    """Keeps the last `max_to_keep` chunks of a run under `directory`."""
+    """Keeps the last `max_to_keep` chunks of a run under `directory`.
+
+    `save` is asynchronous: the write of one checkpoint overlaps the next chunk (a synchronous save of a
+    2048-env MJX state took ~0.3 s per chunk, docs/performance.md §5.3). The next save, every query of the
+    directory (`latest_step`, `all_steps`, `restore`) and `close` wait for the write in flight, so what
+    they see is finished; a process killed mid-write leaves the previous checkpoint, and orbax's
+    temporary directory, which no step lists.
+    """
 
     def __init__(self, directory: str | pathlib.Path, max_to_keep: int = 2):
         self.directory = pathlib.Path(directory).absolute()
@@ -63,14 +71,19 @@ class Checkpointer:
         args = {"state": ocp.args.StandardSave(_nonempty_leaves(state))}
         if metadata is not None:
             args["metadata"] = ocp.args.JsonSave(metadata)
-        self._manager.save(step, args=ocp.args.Composite(**args))
+        self._manager.save(step, args=ocp.args.Composite(**args))  # waits for the previous one first
+
+    def wait(self) -> None:
+        """Blocks until the checkpoint being written (if any) is complete on disk."""
         self._manager.wait_until_finished()
 
     def latest_step(self) -> int | None:
+        self.wait()
         return self._manager.latest_step()
 
     def restore(self, like: Any, step: int | None = None) -> tuple[Any, dict | None]:
         """The state saved at `step` (default: latest), shaped like `like` (an abstract or real state)."""
+        self.wait()
         step = self.latest_step() if step is None else step
         if step is None:
             raise FileNotFoundError(f"no checkpoint in {self.directory}")
@@ -95,6 +108,7 @@ class Checkpointer:
         raise FileNotFoundError(f"no readable checkpoint metadata in {self.directory}")
 
     def all_steps(self) -> list[int]:
+        self.wait()
         return sorted(self._manager.all_steps())
 
     def restore_latest_good(self, like: Any) -> tuple[Any, dict, int]:
@@ -116,4 +130,4 @@ class Checkpointer:
         raise FileNotFoundError(f"no readable checkpoint in {self.directory} (tried steps {steps})")
 
     def close(self) -> None:
-        self._manager.close()
+        self._manager.close()  # waits for the write in flight
