@@ -12,8 +12,11 @@ full-pose residual run; empty: trained first into OUT/source as `python train.py
 robustness table, the source beside any `--policies NAME=RUN`. `--table all` runs 4.1, 4.5, 4.7 and the
 robustness table one after another into OUT/table_4_1, OUT/table_4_5, OUT/table_4_7 and OUT/robustness.
 
-Table 4.1's rows, on an easy and a hard variant of peg_insertion (`VARIANTS`: the camera-like estimate of
-the hole is off by up to 4 mm or 10 mm in the plane; the peg's clearance is 0.5 mm a side either way):
+Table 4.1's rows, on an easy and a hard variant of peg_insertion (`VARIANTS`): the camera-like estimate
+of the hole is off by a calibration offset, the same every episode (1.4 mm or 2.3 mm along the hole's x),
+plus a random error of up to 1 mm or 2 mm in the plane, and up to 1 degree of yaw (within the peg's yaw
+play, so a translation can seat it); the peg's clearance is 0.5 mm a side either way. `easy_random` and
+`hard_random` have no offset and a random error of up to 4 mm or 10 mm (and the task's 3 degrees of yaw).
 
 - none: the DMP prior alone (fit to one expert demonstration, as `--base dmp` builds it);
 - enac: episodic natural actor-critic on a phase-modulated coupling term of the DMP (rlfd.policy_search);
@@ -50,6 +53,7 @@ from __future__ import annotations
 import dataclasses
 import functools
 import json
+import math
 import time
 from pathlib import Path
 from typing import Literal
@@ -64,9 +68,16 @@ from rlfd import hand_designed as hd
 from rlfd import policy_search as ps
 from rlfd.config import TrainConfig, resolve, validate
 
-# The estimate error (m, radius) that makes each variant; measured DMP-alone success on 256 episodes
-# (2-core CPU, C physics): 24.2% at 4 mm, 8.2% at 10 mm (the seed's 24.0% / 8.0%); 42.6% at the default 2.5 mm.
-VARIANTS = {"easy": {"estimate_xy_error": 0.004}, "hard": {"estimate_xy_error": 0.010}}
+# The estimate's error that makes each variant. The DMP alone on 512 episodes (2-core CPU, C physics): easy
+# 25.0%, hard 7.6% (the seed's 24.0% / 8.0%); with the offset taken out, 100% and 60.5%: what a residual
+# that learns the offset can reach. The random variants (256 episodes): 24.2% at 4 mm, 8.2% at 10 mm.
+ONE_DEGREE = math.radians(1.0)
+VARIANTS = {
+    "easy": {"estimate_bias_xy": (0.0014, 0.0), "estimate_xy_error": 0.001, "estimate_yaw_error": ONE_DEGREE},
+    "hard": {"estimate_bias_xy": (0.0023, 0.0), "estimate_xy_error": 0.002, "estimate_yaw_error": ONE_DEGREE},
+    "easy_random": {"estimate_xy_error": 0.004},
+    "hard_random": {"estimate_xy_error": 0.010},
+}
 # Exploration and step sizes per method (forcing-weight units, tau^2 m/s^2; the fitted weights' std is ~300).
 # PoWER at sigma 10 explored so wildly that its rollouts succeeded 4% of the time on easy (the prior 24%).
 DEFAULTS = {
@@ -182,6 +193,11 @@ RESIDUAL_SAC = {
 }
 
 
+def _env_value(value) -> str:
+    """An env override's value as `--env-config` reads it: a tuple as comma-separated items."""
+    return ",".join(f"{x:g}" for x in value) if isinstance(value, tuple) else f"{value:g}"
+
+
 def residual_config(args: Args, variant: str, out: Path) -> TrainConfig:
     """The residual row's train.py run on `variant`: the translation residual on the DMP, sparse reward."""
     return TrainConfig(
@@ -189,7 +205,7 @@ def residual_config(args: Args, variant: str, out: Path) -> TrainConfig:
         algo="sac",
         base="dmp",
         corrections="translation",
-        env_config=tuple(f"{k}={v}" for k, v in VARIANTS[variant].items()),
+        env_config=tuple(f"{k}={_env_value(v)}" for k, v in VARIANTS[variant].items()),
         seeds=args.seeds,
         num_timesteps=args.residual_timesteps or 35000,
         eval_episodes=args.eval_episodes,
@@ -201,7 +217,7 @@ def residual_config(args: Args, variant: str, out: Path) -> TrainConfig:
 def residual_command(args: Args, variant: str, out: Path) -> str:
     """`residual_config` as the train.py command line that runs it."""
     c = residual_config(args, variant, out)
-    overrides = " ".join(f"--env-config {item}" for item in c.env_config)
+    overrides = "--env-config " + " ".join(c.env_config) if c.env_config else ""
     sac = " ".join(f"--{k.replace('_', '-')} {v}" for k, v in RESIDUAL_SAC.items())
     return (
         f"python train.py --env {c.env} --algo {c.algo} --base {c.base} --corrections {c.corrections} {overrides} "
@@ -289,8 +305,20 @@ def _read_json(out: Path) -> dict:
     return json.loads((out / "results.json").read_text())
 
 
+def describe_variant(name: str) -> str:
+    """`easy` -> "estimate offset 1.4 mm, random error up to 1 mm, yaw up to 1 deg"."""
+    v = VARIANTS[name]
+    parts = []
+    if any(v.get("estimate_bias_xy", (0.0, 0.0))):
+        parts.append(f"estimate offset {math.hypot(*v['estimate_bias_xy']) * 1e3:g} mm")
+    parts.append(f"random error up to {v['estimate_xy_error'] * 1e3:g} mm")
+    if "estimate_yaw_error" in v:
+        parts.append(f"yaw up to {math.degrees(v['estimate_yaw_error']):.3g} deg")
+    return ", ".join(parts)
+
+
 def write_table(args: Args, out: Path, rows: list[dict], machine: dict) -> str:
-    variants = ", ".join(f"{v} (estimate error {VARIANTS[v]['estimate_xy_error'] * 1e3:g} mm)" for v in VARIANTS)
+    variants = ", ".join(f"{v} ({describe_variant(v)})" for v in args.variants)
     common.write_json(out, "table", {"table": args.table, "machine": machine, "variants": VARIANTS, "rows": rows})
     lines = [
         f"# Table {args.table}: adapting the DMP itself on peg_insertion",

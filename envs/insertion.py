@@ -105,6 +105,9 @@ class InsertionConfig(TaskConfig):
     # The camera-like estimate of the hole: off by up to these, never exact.
     estimate_xy_error: float = 0.0025  # m, radius
     estimate_yaw_error: float = math.radians(3.0)  # +- rad
+    # A systematic part of the estimate's error (m, x and y in the hole's frame), the same in every episode
+    # (a camera's calibration offset), added to the random part above.
+    estimate_bias_xy: tuple[float, float] = (0.0, 0.0)
     # The goal a prior is given lies this far below the estimated inserted pose: a target at the seat
     # pushes with no force, so tasks that must be pressed home aim lower (press force ~ stiffness_pos x this).
     press_depth: float = 0.0  # m
@@ -150,6 +153,7 @@ class InsertionConfig(TaskConfig):
         positive(self, "force_scale")  # it divides the observed wrench
         non_negative(self, "damping_ratio", "hole_xy_range", "start_xy_range", "estimate_xy_error")
         non_negative(self, "press_depth", "distance_reward_scale")
+        within(self, "estimate_bias_xy", -0.05, 0.05, "a calibration offset of the hole's estimate (m)")
         for name in ("hole_yaw_range", "start_yaw_range", "estimate_yaw_error"):
             within(self, name, 0.0, math.pi, "a +- yaw range (pi: any yaw)")
         reach = f"the part reaches {self.part_depth:g} m below its origin and must start clear of the rim"
@@ -298,7 +302,8 @@ class InsertionEnv(MjxEnv):
             err_yaw = jnp.where(err_yaw < 0, -c.estimate_yaw_error, c.estimate_yaw_error)
         if domain is not None:
             err_r, err_yaw = err_r * domain["estimate_error"], err_yaw * domain["estimate_error"]
-        est_pos = hole_pos + jnp.array([err_r * jnp.cos(err_a), err_r * jnp.sin(err_a), 0.0])
+        bias = hole_rot.apply(jnp.array([*c.estimate_bias_xy, 0.0]))
+        est_pos = hole_pos + bias + jnp.array([err_r * jnp.cos(err_a), err_r * jnp.sin(err_a), 0.0])
         est_yaw = hole_yaw + err_yaw
 
         start_xy = jax.random.uniform(k[5], (2,), minval=-c.start_xy_range, maxval=c.start_xy_range)

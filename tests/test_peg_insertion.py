@@ -36,6 +36,28 @@ def test_hidden_hole(env):
     np.testing.assert_allclose(states.info["goal_pos"][:, 2], GOAL_HEIGHT, atol=1e-7)
 
 
+def test_estimate_bias_is_the_same_offset_in_every_episodes_hole_frame():
+    """A calibration offset moves every episode's estimate by the offset turned into that episode's hole
+    frame, and nothing else of the episode (the same key draws the same hole, start and random error)."""
+    keys = jax.random.split(jax.random.PRNGKey(3), 64)
+    bias = (0.0014, -0.0005)
+    plain = jax.vmap(envs.make("peg_insertion").reset)(keys)
+    biased = jax.vmap(envs.make("peg_insertion", estimate_bias_xy=bias).reset)(keys)
+    frame_yaw = 2 * np.arctan2(*np.asarray(plain.info["frame_quat"])[:, [3, 0]].T)  # the estimated frame's
+    shift = np.asarray(biased.info["goal_estimate_pos"] - plain.info["goal_estimate_pos"])
+    np.testing.assert_allclose(np.linalg.norm(shift[:, :2], axis=-1), np.hypot(*bias), atol=1e-6)
+    np.testing.assert_allclose(shift[:, 2], 0.0, atol=1e-7)
+    # The estimated frame is the hole's turned by the random yaw error (up to 3 degrees): the offset,
+    # seen in it, points the bias's way within that error, in every episode (the holes turn +-45 degrees).
+    seen = np.angle(np.exp(1j * (np.arctan2(shift[:, 1], shift[:, 0]) - frame_yaw - np.arctan2(bias[1], bias[0]))))
+    assert np.abs(seen).max() <= envs.make("peg_insertion").config.estimate_yaw_error + 1e-4
+    assert np.ptp(frame_yaw) > 1.0
+    np.testing.assert_array_equal(biased.info["goal_pos"], plain.info["goal_pos"])
+    np.testing.assert_array_equal(biased.obs.shape, plain.obs.shape)
+    with pytest.raises(ValueError, match="estimate_bias_xy"):
+        envs.make("peg_insertion", estimate_bias_xy=(0.2, 0.0))
+
+
 def test_expert_seats_the_peg(batch):
     b = batch["expert"]
     assert np.abs(b["dz"][:, -1]).max() < 5e-4
