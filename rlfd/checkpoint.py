@@ -53,8 +53,8 @@ def _reason(e: Exception) -> str:
 class Checkpointer:
     """Keeps the last `max_to_keep` chunks of a run under `directory`.
 
-    `save` is asynchronous: the write of one checkpoint overlaps the next chunk (a synchronous save of a
-    2048-env MJX state took ~0.3 s per chunk, docs/performance.md §5.3). The next save, every query of the
+    `save` is asynchronous: the write of one checkpoint overlaps the next chunk (waited for, a save of a
+    2048-env MJX state took 0.19 s of each chunk on an H200, docs/performance.md §2.2). The next save, every query of the
     directory (`latest_step`, `all_steps`, `restore`) and `close` wait for the write in flight, so what
     they see is finished; a process killed mid-write leaves the previous checkpoint, and orbax's
     temporary directory, which no step lists.
