@@ -54,10 +54,10 @@ class Checkpointer:
     """Keeps the last `max_to_keep` chunks of a run under `directory`.
 
     `save` is asynchronous: the write of one checkpoint overlaps the next chunk (waited for, a save of a
-    2048-env MJX state took 0.19 s of each chunk on an H200, docs/performance.md §2.2). The next save, every query of the
-    directory (`latest_step`, `all_steps`, `restore`) and `close` wait for the write in flight, so what
-    they see is finished; a process killed mid-write leaves the previous checkpoint, and orbax's
-    temporary directory, which no step lists.
+    2048-env MJX state took 0.19 s of each chunk on an H200, docs/performance.md §2.2). The next save,
+    every query of the directory (`latest_step`, `all_steps`, `restore`) and `close` wait for the write
+    in flight, so what they see is finished; a process killed mid-write leaves the previous checkpoint,
+    and orbax's temporary directory, which no step lists.
     """
 
     def __init__(self, directory: str | pathlib.Path, max_to_keep: int = 2):
