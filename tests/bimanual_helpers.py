@@ -15,12 +15,10 @@ import functools
 import jax
 import jax.numpy as jnp
 import numpy as np
-from xla_options import batch_options
+from mode_batch import run_mode_episodes
 
 import envs
-from envs.base import scan_rows
 from envs.bimanual_insertion import DEPTH
-from rlfd import compile_cache
 
 NAME = "bimanual_insertion"
 EXPERT, RANDOM, ZERO, MISALIGNED, OFFSET, FAULT = range(6)
@@ -80,14 +78,7 @@ def batch() -> dict:
         s = env.step(s, action)
         return (s, mode), (s.obs, s.reward, s.done, s.metrics, env.achieved_goal(s), s.info["positions"], s.info["yaw"])
 
-    def episodes(keys, modes):
-        first = jax.vmap(start)(keys, modes)
-        step_keys = jax.vmap(lambda k: jax.random.split(jax.random.fold_in(k, 1), STEPS))(keys)
-        (last, _), trace = scan_rows(body, (first, modes), step_keys)
-        return first, last, trace
-
-    run = compile_cache.jit_for(env, episodes, options=batch_options(NAME))
-    first, last, trace = jax.device_get(run(jnp.asarray(keys), jnp.asarray(MODES)))
+    first, last, trace = run_mode_episodes(env, NAME, start, body, STEPS, keys, MODES)
     obs, reward, done, metrics, achieved, positions, yaw = trace
     return {
         "first": first,

@@ -14,11 +14,9 @@ import functools
 import jax
 import jax.numpy as jnp
 import numpy as np
-from xla_options import batch_options
+from mode_batch import run_mode_episodes
 
 import envs
-from envs.base import scan_rows
-from rlfd import compile_cache
 
 TASKS = ("bring_near", "bring_near_orient")
 EXPERT, RANDOM, STILL, FAULT = 0, 1, 2, 3
@@ -51,14 +49,7 @@ def batch(name: str) -> dict:
         extra = (s.info["hand"], s.info["hand_yaw"], fingers, s.info["object"])
         return (s, mode), (s.obs, s.reward, s.done, s.metrics, env.achieved_goal(s), *extra)
 
-    def episodes(keys, modes):
-        first = jax.vmap(start)(keys, modes)
-        step_keys = jax.vmap(lambda k: jax.random.split(jax.random.fold_in(k, 1), env.horizon))(keys)
-        (last, _), trace = scan_rows(body, (first, modes), step_keys)
-        return first, last, trace
-
-    run = compile_cache.jit_for(env, episodes, options=batch_options(name))
-    first, last, trace = jax.device_get(run(jnp.asarray(keys), jnp.asarray(MODES)))
+    first, last, trace = run_mode_episodes(env, name, start, body, env.horizon, keys, MODES)
     obs, reward, done, metrics, achieved, hand, yaw, fingers, obj = trace
     return {
         "first": first,

@@ -13,11 +13,9 @@ import functools
 import jax
 import jax.numpy as jnp
 import numpy as np
-from xla_options import batch_options
+from mode_batch import run_mode_episodes
 
 import envs
-from envs.base import scan_rows
-from rlfd import compile_cache
 
 NAME = "reach_waypoints"
 EXPERT, RANDOM, DIRECT, FAULT = 0, 1, 2, 3
@@ -47,14 +45,7 @@ def batch() -> dict:
         s = env.step(s, action)
         return (s, mode), (s.obs, s.reward, s.done, s.metrics, env.achieved_goal(s))
 
-    def episodes(keys, modes):
-        first = jax.vmap(start)(keys, modes)
-        step_keys = jax.vmap(lambda k: jax.random.split(jax.random.fold_in(k, 1), env.horizon))(keys)
-        (last, _), trace = scan_rows(body, (first, modes), step_keys)
-        return first, last, trace
-
-    run = compile_cache.jit_for(env, episodes, options=batch_options(NAME))
-    first, last, trace = jax.device_get(run(jnp.asarray(keys), jnp.asarray(MODES)))
+    first, last, trace = run_mode_episodes(env, NAME, start, body, env.horizon, keys, MODES)
     obs, reward, done, metrics, achieved = trace
     return {
         "first": first,

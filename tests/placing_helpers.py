@@ -14,11 +14,9 @@ import functools
 import jax
 import jax.numpy as jnp
 import numpy as np
-from xla_options import batch_options
+from mode_batch import run_mode_episodes
 
 import envs
-from envs.base import scan_rows
-from rlfd import compile_cache
 
 NAME = "placing"
 EXPERT, RANDOM, FAULT, START0, START1 = 0, 1, 2, 3, 4
@@ -55,14 +53,7 @@ def batch() -> dict:
         s = e.step(s, action)
         return (s, mode), (s.obs, s.reward, s.done, s.metrics, e.keypoints(s), s.data.qpos, action)
 
-    def episodes(keys, modes):
-        first = jax.vmap(start)(keys, modes)
-        step_keys = jax.vmap(lambda k: jax.random.split(jax.random.fold_in(k, 1), e.horizon))(keys)
-        (last, _), trace = scan_rows(body, (first, modes), step_keys)
-        return first, last, trace
-
-    run = compile_cache.jit_for(e, episodes, options=batch_options(NAME))
-    first, last, trace = jax.device_get(run(jnp.asarray(keys), jnp.asarray(MODES)))
+    first, last, trace = run_mode_episodes(e, NAME, start, body, e.horizon, keys, MODES)
     obs, reward, done, metrics, keypoints, pose, action = trace
     return {
         "first": first,
