@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import copy
 import dataclasses
+import itertools
 import json
 import tempfile
 from pathlib import Path
@@ -101,7 +102,7 @@ def profile(args: Args, physics: str) -> dict:
     compiled = {name: jax.jit(fn).lower(state).compile() for name, fn in programs.items()}
     calls = {name: (lambda c=c: c(state)) for name, c in compiled.items()}
     checkpoints = Checkpointer(Path(tempfile.mkdtemp(prefix="profile-checkpoints-")))
-    saved = iter(range(1 << 30))
+    saved = itertools.count()
     calls["checkpoint"] = lambda: checkpoints.save(next(saved), state)
     t = common.interleaved(calls, args.rounds)
     checkpoints.close()

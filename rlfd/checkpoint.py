@@ -84,7 +84,7 @@ class Checkpointer:
     def restore(self, like: Any, step: int | None = None) -> tuple[Any, dict | None]:
         """The state saved at `step` (default: latest), shaped like `like` (an abstract or real state)."""
         self.wait()
-        step = self.latest_step() if step is None else step
+        step = self._manager.latest_step() if step is None else step
         if step is None:
             raise FileNotFoundError(f"no checkpoint in {self.directory}")
         abstract = jax.tree.map(ocp.utils.to_shape_dtype_struct, _nonempty_leaves(like))
