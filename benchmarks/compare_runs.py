@@ -66,7 +66,8 @@ def load_run(path: Path) -> dict:
         from rlfd.checkpoint import Checkpointer
 
         try:
-            config = Checkpointer(path / "checkpoints").latest_metadata()["config"]
+            with Checkpointer(path / "checkpoints") as checkpointer:
+                config = checkpointer.latest_metadata()["config"]
         except FileNotFoundError:
             raise SystemExit(f"{path}: no results.json, config.json or readable checkpoint") from None
         device, base = "?", None

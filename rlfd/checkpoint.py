@@ -131,3 +131,9 @@ class Checkpointer:
 
     def close(self) -> None:
         self._manager.close()  # waits for the write in flight
+
+    def __enter__(self) -> Checkpointer:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()

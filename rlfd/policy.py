@@ -243,11 +243,8 @@ def restore_sweep(run: pathlib.Path, saved: TrainConfig, step: int | None = None
 
     trainer = Trainer(resolve(dataclasses.replace(saved, resume="", init_from="", out=str(run))))
     like = jax.eval_shape(over_seeds(trainer.learner.init, saved.seeds, sharding.SEED_AXIS), trainer.keys)
-    checkpointer = Checkpointer(pathlib.Path(run) / "checkpoints")
-    try:
+    with Checkpointer(pathlib.Path(run) / "checkpoints") as checkpointer:
         state, _ = checkpointer.restore(like, checkpointer.all_steps()[-1] if step is None else step)
-    finally:
-        checkpointer.close()
     return trainer, state
 
 
@@ -286,15 +283,13 @@ def load_checkpoint_policy(
     seed = seeds[0] if seed is None else seed
     if seed not in seeds:
         raise PolicyError(f"--run-seed {seed}: {run} trained seeds {seeds}")
-    checkpointer = Checkpointer(run / "checkpoints")
-    steps = checkpointer.all_steps()  # numbered by the chunks' parts trained before them
+    with Checkpointer(run / "checkpoints") as checkpointer:
+        steps = checkpointer.all_steps()  # numbered by the chunks' parts trained before them
     parts = saved.checkpoints_per_eval
     chunks = [s // parts for s in steps if s % parts == 0]
     step = steps[-1] if chunk == -1 else chunk * parts
     if step not in steps:
-        checkpointer.close()
         raise PolicyError(f"--chunk {chunk}: {run} keeps the checkpoints after chunks {chunks} (-1: the newest)")
-    checkpointer.close()
     trainer, state = restore_sweep(run, saved, step)
     j = seeds.index(seed)
     normalizer, policy_params = jax.device_get(jax.tree.map(lambda x: x[j], (state.normalizer, state.params.policy)))

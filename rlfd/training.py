@@ -560,7 +560,8 @@ def resumed_config(directory: str) -> TrainConfig:
             f"--resume {directory}: no checkpoints/ with a saved chunk in it; start a run with --out {directory} first"
         )
     try:
-        meta = Checkpointer(ckpt).latest_metadata()
+        with Checkpointer(ckpt) as checkpointer:
+            meta = checkpointer.latest_metadata()
     except FileNotFoundError as e:
         raise ConfigError(f"--resume {directory}: {e}") from None
     fields = {f.name for f in dataclasses.fields(TrainConfig)}

@@ -241,3 +241,16 @@ def test_metrics_log_cut_mid_line_by_a_kill_still_reads(tmp_path):
 
     with pytest.raises(ValueError, match="line 2 is not JSON"):
         read_jsonl(path)
+
+
+def test_a_checkpointer_closed_by_its_with_block_has_finished_its_write(tmp_path):
+    from rlfd.checkpoint import Checkpointer
+
+    state = {"w": jnp.arange(4.0), "empty": jnp.zeros((0, 3))}
+    with Checkpointer(tmp_path / "checkpoints") as checkpointer:
+        checkpointer.save(3, state, {"config": {"seed": 7}})  # asynchronous: the block's exit waits for it
+    with Checkpointer(tmp_path / "checkpoints") as reader:
+        assert reader.all_steps() == [3]
+        assert reader.latest_metadata() == {"config": {"seed": 7}}
+        restored, _ = reader.restore(state)
+    assert restored["w"].tolist() == [0.0, 1.0, 2.0, 3.0] and restored["empty"].shape == (0, 3)
