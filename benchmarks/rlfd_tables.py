@@ -104,7 +104,8 @@ class Args:
     methods: tuple[str, ...] = ("none", "enac", "fdg", "power", "residual")
     """Rows to run: none, enac, fdg, power, residual."""
     variants: tuple[str, ...] = ("easy", "hard")
-    """Variants of peg: easy (4 mm estimate error), hard (10 mm)."""
+    """Variants of peg (VARIANTS): easy and hard (a calibration offset of 1.4 / 2.3 mm plus a random error up to
+    1 / 2 mm and 1° of yaw), easy_random and hard_random (a random error up to 4 / 10 mm)."""
     episodes: int = 8192
     """Episodes per seed of each policy search."""
     rollouts: int = 64
@@ -120,7 +121,7 @@ class Args:
     residual_timesteps: int = 0
     """Env steps per seed of the residual row (700 episodes of 50 steps: 35000); 0 leaves it out."""
     physics: Literal["c", "mjx"] = "c"
-    """Physics of the searches' episodes."""
+    """Physics of every row's episodes: the searches' and the residual's training and evaluation."""
     power_memory: bool = True
     """PoWER keeps its best rollouts from every iteration (False: of the current batch alone)."""
     tasks: tuple[str, ...] = ("peg_insertion", "gear_insertion", "rj45_insertion")
@@ -199,13 +200,15 @@ def _env_value(value) -> str:
 
 
 def residual_config(args: Args, variant: str, out: Path) -> TrainConfig:
-    """The residual row's train.py run on `variant`: the translation residual on the DMP, sparse reward."""
+    """The residual row's train.py run on `variant`: the translation residual on the DMP, sparse reward, on
+    the searches' physics (named, so the printed command runs what the table ran)."""
+    variant_items = tuple(f"{k}={_env_value(v)}" for k, v in VARIANTS[variant].items())
     return TrainConfig(
         env="peg_insertion",
         algo="sac",
         base="dmp",
         corrections="translation",
-        env_config=tuple(f"{k}={_env_value(v)}" for k, v in VARIANTS[variant].items()),
+        env_config=(*variant_items, f"physics={args.physics}"),
         seeds=args.seeds,
         num_timesteps=args.residual_timesteps or 35000,
         eval_episodes=args.eval_episodes,

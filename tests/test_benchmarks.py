@@ -601,6 +601,7 @@ def test_table_4_1_residual_row_is_a_run_train_py_accepts_and_its_command_is_tha
         config = rlfd_tables.residual_config(args, variant, tmp_path / variant)
         validate(resolve(config))
         assert config.num_timesteps == 35000 and config.corrections == "translation" and config.algo == "sac"
+        assert config.env_config[-1] == f"physics={args.physics}"  # the searches' physics, not a default
         argv = shlex.split(rlfd_tables.residual_command(args, variant, tmp_path / variant))[2:]
         assert parse_train_config(argv) == config
 
