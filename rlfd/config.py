@@ -158,6 +158,9 @@ class TrainConfig:
     """SGD epochs over each update's batch."""
     learning_rate: float = 5e-4
     """Adam's learning rate for the policy and value networks."""
+    actor_learning_rate: float | None = None
+    """SAC / DPGfD: Adam's learning rate for the actor alone (None: --learning-rate). Below the critics' it
+    lets the critics settle before the residual follows them (TD3's slower actor, in step size)."""
     entropy_cost: float | None = None
     """Weight of the entropy bonus in PPO's loss (None: the task's own, 0.01 for lrot, 1e-3 otherwise)."""
     discounting: float = 0.97
@@ -485,6 +488,14 @@ def validate(c: TrainConfig) -> None:
     temperature += [f"--target-entropy {c.target_entropy}"] if c.target_entropy is not None else []
     if temperature and c.algo != "sac":
         raise ConfigError(f"{temperature[0]}: only SAC has an entropy temperature; use --algo sac, or drop it")
+    if c.actor_learning_rate is not None:
+        if not (math.isfinite(c.actor_learning_rate) and 0.0 < c.actor_learning_rate <= 1.0):
+            raise ConfigError(f"--actor-learning-rate {c.actor_learning_rate} must be in (0, 1]")
+        if c.algo not in ("sac", "dpgfd"):
+            raise ConfigError(
+                f"--actor-learning-rate {c.actor_learning_rate}: {c.algo.upper()} has no separate actor "
+                f"optimiser; use --algo sac or dpgfd, or --learning-rate"
+            )
     if c.burn_in_steps < 0:
         raise ConfigError(f"--burn-in-steps {c.burn_in_steps} must be >= 0 (0: the actor learns from the start)")
     if c.burn_in_steps > 0 and c.algo not in ("sac", "dpgfd"):

@@ -126,14 +126,16 @@ def _changed(a, b) -> bool:
 @pytest.mark.parametrize("algo", ["sac", "dpgfd"])
 def test_a_burn_in_holds_the_actor_while_the_critics_learn(algo):
     """--burn-in-steps 640 (one update of 64 envs x 10 steps): the first update changes the critics only, the
-    second the actor too; SAC's temperature starts at --init-alpha, is held with the actor, then falls
-    towards a target entropy far below the policy's."""
+    second the actor too, at --actor-learning-rate; SAC's temperature starts at --init-alpha, is held with
+    the actor, then falls towards a target entropy far below the policy's."""
     from rlfd.agents.dpgfd import DPGfD
 
+    actor_rate = 1e-4  # the critics' is 1e-3
     if algo == "sac":
-        learner = SAC(_config(2, burn_in_steps=640, init_alpha=0.01, target_entropy=-20.0), PointReach())
+        config = _config(2, burn_in_steps=640, init_alpha=0.01, target_entropy=-20.0, actor_learning_rate=actor_rate)
+        learner = SAC(config, PointReach())
     else:
-        learner = DPGfD(_config(2, algo=algo, burn_in_steps=640), PointReach())
+        learner = DPGfD(_config(2, algo=algo, burn_in_steps=640, actor_learning_rate=actor_rate), PointReach())
     update = jit_off_policy(learner.update)
     start = learner.init(jax.random.PRNGKey(0))
     first, _ = update(start)
@@ -141,6 +143,18 @@ def test_a_burn_in_holds_the_actor_while_the_critics_learn(algo):
     assert _changed(start.params.q, first.params.q)
     assert not _changed(start.params.policy, first.params.policy)
     assert _changed(first.params.policy, second.params.policy)
+    # Adam moves a parameter about one step size per gradient step: 80 steps (8 per env step) bound the
+    # actor's move at the actor's rate, and the critics, at ten times it, move past that bound.
+    steps = learner.config.grad_updates_per_step * learner.config.unroll_length
+    bound = 1.5 * steps * actor_rate
+
+    def moved(a, b):
+        return max(
+            float(np.max(np.abs(np.asarray(x) - np.asarray(y)))) for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b))
+        )
+
+    assert moved(first.params.policy, second.params.policy) < bound
+    assert moved(first.params.q, second.params.q) > bound
     if algo == "sac":
         alphas = [float(jnp.exp(s.params.log_alpha)) for s in (start, first, second)]
         np.testing.assert_allclose(alphas[:2], 0.01, rtol=1e-6)
@@ -164,6 +178,8 @@ def test_temperature_and_burn_in_flags_are_checked():
         (dict(algo="dpgfd", target_entropy=-3.0), "--target-entropy -3.0: only SAC"),
         (dict(algo="sac", burn_in_steps=-1), "--burn-in-steps -1 must be >= 0"),
         (dict(algo="ppo", burn_in_steps=100), "--burn-in-steps 100: a burn-in holds an actor"),
+        (dict(algo="sac", actor_learning_rate=0.0), "--actor-learning-rate 0.0 must be in"),
+        (dict(algo="ppo", actor_learning_rate=1e-4), "--actor-learning-rate 0.0001: PPO has no separate actor"),
     ]:
         with pytest.raises(ConfigError, match=match):
             validate(TrainConfig(**bad))

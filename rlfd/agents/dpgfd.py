@@ -115,8 +115,9 @@ class DPGfD(OffPolicy):
         c = self.config
         self._explore = make_inference_fn(self.networks, c.action_noise)
         self.optimizer = optax.adam(c.learning_rate)
+        self.actor_optimizer = optax.adam(c.learning_rate if c.actor_learning_rate is None else c.actor_learning_rate)
         self._critic_update = gradients.gradient_update_fn(self._critic_loss, self.optimizer, pmap_axis_name=None)
-        self._actor_update = gradients.gradient_update_fn(self._actor_loss, self.optimizer, pmap_axis_name=None)
+        self._actor_update = gradients.gradient_update_fn(self._actor_loss, self.actor_optimizer, pmap_axis_name=None)
 
     def _act(self, normalizer, actor_params, obs):
         return jnp.tanh(self.networks.policy_network.apply(normalizer, actor_params, obs))
@@ -151,7 +152,7 @@ class DPGfD(OffPolicy):
         policy, q = self.networks.policy_network.init(k_policy), self.networks.q_network.init(k_q)
         return DPGfDState(
             params=DPGfDParams(policy=policy, q=q, target_policy=policy, target_q=q),
-            policy_opt=self.optimizer.init(policy),
+            policy_opt=self.actor_optimizer.init(policy),
             q_opt=self.optimizer.init(q),
             **self.start_fields(k_env, k_eval, key),
         )

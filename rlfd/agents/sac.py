@@ -70,10 +70,11 @@ class SAC(OffPolicy):
             self.networks, reward_scaling=c.reward_scaling, discounting=c.discounting, action_size=size
         )
         self.optimizer = optax.adam(c.learning_rate)
+        self.actor_optimizer = optax.adam(c.learning_rate if c.actor_learning_rate is None else c.actor_learning_rate)
         self._alpha_update = gradients.gradient_update_fn(alpha_loss, self.optimizer, pmap_axis_name=None)
         self._critic_update = gradients.gradient_update_fn(critic_loss, self.optimizer, pmap_axis_name=None)
         self._actor_update = gradients.gradient_update_fn(
-            self._with_cloning(actor_loss), self.optimizer, pmap_axis_name=None
+            self._with_cloning(actor_loss), self.actor_optimizer, pmap_axis_name=None
         )
 
     def _with_cloning(self, actor_loss):
@@ -107,7 +108,7 @@ class SAC(OffPolicy):
         )
         return SACState(
             params=params,
-            policy_opt=self.optimizer.init(params.policy),
+            policy_opt=self.actor_optimizer.init(params.policy),
             q_opt=self.optimizer.init(params.q),
             alpha_opt=self.optimizer.init(params.log_alpha),
             **self.start_fields(k_env, k_eval, key),
