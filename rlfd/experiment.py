@@ -11,6 +11,7 @@ By the kind of action the task takes (envs.action_kind):
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 from typing import Any
 
@@ -25,6 +26,19 @@ from rlfd.priors.demos import load_demo
 from rlfd.residual import PoseComposer, ResidualEnv, VelocityComposer
 
 DEMO_KEY = 12345  # every seed's residual sits on the same base, from the same demonstrations
+# An MSVF base's fit runs on the host CPU when the run's device is an accelerator: its minibatches of 100
+# are too small to fill a GPU, and compiling the fit's second-order program for one is the longer part
+# (LRot on an H200: 27.3 s on the host's 16 cores against 36.4 s on the card, docs/performance.md §2.6). The
+# demonstrations stay on the device, where MJX steps their 15 envs faster than the host (23.1 s against
+# 26.3 s there). The fitted field is then a constant of the programs compiled for the device.
+FIT_ON_HOST = True
+
+
+def fitting_device():
+    """The context an MSVF base's fit runs in (FIT_ON_HOST)."""
+    if not FIT_ON_HOST or jax.default_backend() == "cpu":
+        return contextlib.nullcontext()
+    return jax.default_device(jax.devices("cpu")[0])
 
 
 @dataclasses.dataclass(frozen=True)
@@ -141,41 +155,8 @@ def _build_velocity(config: ResolvedConfig, env, msvf_policy: Any = None) -> Exp
         base = bases.MSVFBase(msvf_policy, limit, goal_rotation, msvf.msvf_velocity)
         record["bc"] = "loaded"
     elif config.base in ("msvf", "mlp"):
-        from rlfd.priors import bc
-
-        expert = envs.make_expert(config.env, env)
-        demos = bc.collect_demonstrations(
-            env, expert, jax.random.PRNGKey(DEMO_KEY), config.num_demos, config.episode_length
-        )
-        record.update(
-            num_demos=config.num_demos, demo_successes=int(demos["success"].sum()), bc_epochs=config.bc_epochs
-        )
-        k_fit = jax.random.PRNGKey(DEMO_KEY + 1)
-        if config.base == "msvf":
-            policy, report = bc.fit_msvf(env, demos, k_fit, epochs=config.bc_epochs, action_limit=np.asarray(limit))
-            # The same field as jacfwd + solve (tests/test_msvf.py), 4.6x cheaper per step on CPU: one
-            # forward-mode pass through the closed-form inverse, no 6x6 Jacobian to build and solve.
-            policy = policy.replace(pullback="inverse_jvp")
-            base = bases.MSVFBase(policy, limit, goal_rotation, msvf.msvf_velocity)
-        else:
-            # The refined policy sees what PPO's policy sees: the task's observation and the clock.
-            clock = 1.0 - np.minimum(np.arange(demos["obs"].shape[1]) / config.episode_length, 1.0)
-            clock = np.broadcast_to(clock[None, :, None], demos["obs"].shape[:2] + (1,))
-            demos = {**demos, "obs": np.concatenate([demos["obs"], clock], axis=-1).astype(np.float32)}
-            from rlfd.agents.networks import make_networks
-
-            networks = make_networks(config, demos["obs"].shape[-1], 6)
-            normalizer, params, report = bc.fit_mlp(
-                env,
-                demos,
-                k_fit,
-                epochs=config.bc_epochs,
-                hidden=config.bc_hidden,
-                networks=networks,
-                action_limit=np.asarray(limit),
-            )
-            initial_policy = (normalizer, params)
-        record["bc"] = {k: v for k, v in report.items() if not isinstance(v, (list, dict)) or k.endswith("loss")}
+        base, initial_policy, cloned = _clone(config, env, limit, goal_rotation)
+        record.update(cloned)
     has_base = base is not None
     composer = VelocityComposer(limit, config.strategy, config.residual_scale)
     residual_env = ResidualEnv(env, base if has_base else bases.ZeroBase(), composer, config.episode_length)
@@ -183,6 +164,49 @@ def _build_velocity(config: ResolvedConfig, env, msvf_policy: Any = None) -> Exp
     return Experiment(
         residual_env, record, demo, initial_policy=initial_policy, has_base=has_base, base_params=base_params
     )
+
+
+def _clone(config: ResolvedConfig, env, limit, goal_rotation) -> tuple[Any, Any, dict]:
+    """An msvf or mlp base behaviour-cloned from expert demonstrations: (the base or None, the cloned MLP's
+    (normaliser, params) for refined RL or None, the record of the demonstrations and the fit)."""
+    from rlfd.priors import bc, msvf
+
+    expert = envs.make_expert(config.env, env)
+    demos = bc.collect_demonstrations(
+        env, expert, jax.random.PRNGKey(DEMO_KEY), config.num_demos, config.episode_length
+    )
+    record: dict[str, Any] = dict(
+        num_demos=config.num_demos, demo_successes=int(demos["success"].sum()), bc_epochs=config.bc_epochs
+    )
+    k_fit = jax.random.PRNGKey(DEMO_KEY + 1)
+    base, initial_policy = None, None
+    if config.base == "msvf":
+        with fitting_device():
+            policy, report = bc.fit_msvf(env, demos, k_fit, epochs=config.bc_epochs, action_limit=np.asarray(limit))
+        # The same field as jacfwd + solve (tests/test_msvf.py), 4.6x cheaper per step on CPU: one
+        # forward-mode pass through the closed-form inverse, no 6x6 Jacobian to build and solve.
+        policy = policy.replace(pullback="inverse_jvp")
+        base = bases.MSVFBase(policy, limit, goal_rotation, msvf.msvf_velocity)
+    else:
+        # The refined policy sees what PPO's policy sees: the task's observation and the clock.
+        clock = 1.0 - np.minimum(np.arange(demos["obs"].shape[1]) / config.episode_length, 1.0)
+        clock = np.broadcast_to(clock[None, :, None], demos["obs"].shape[:2] + (1,))
+        demos = {**demos, "obs": np.concatenate([demos["obs"], clock], axis=-1).astype(np.float32)}
+        from rlfd.agents.networks import make_networks
+
+        networks = make_networks(config, demos["obs"].shape[-1], 6)
+        normalizer, params, report = bc.fit_mlp(
+            env,
+            demos,
+            k_fit,
+            epochs=config.bc_epochs,
+            hidden=config.bc_hidden,
+            networks=networks,
+            action_limit=np.asarray(limit),
+        )
+        initial_policy = (normalizer, params)
+    record["bc"] = {k: v for k, v in report.items() if not isinstance(v, (list, dict)) or k.endswith("loss")}
+    return base, initial_policy, record
 
 
 def build_env(config: ResolvedConfig) -> tuple[Any, dict]:
