@@ -22,7 +22,6 @@ from typing import Any
 import flax.struct
 import jax
 import jax.numpy as jnp
-import optax
 from brax.training import gradients
 from brax.training import networks as brax_networks
 from brax.training.acme import running_statistics
@@ -114,8 +113,6 @@ class DPGfD(OffPolicy):
             raise ValueError("DPGfD starts from its own actor: refined RL's cloned policy is PPO's")
         c = self.config
         self._explore = make_inference_fn(self.networks, c.action_noise)
-        self.optimizer = optax.adam(c.learning_rate)
-        self.actor_optimizer = optax.adam(c.learning_rate if c.actor_learning_rate is None else c.actor_learning_rate)
         self._critic_update = gradients.gradient_update_fn(self._critic_loss, self.optimizer, pmap_axis_name=None)
         self._actor_update = gradients.gradient_update_fn(self._actor_loss, self.actor_optimizer, pmap_axis_name=None)
 

@@ -121,8 +121,6 @@ class DQN(OffPolicy):
             raise ValueError(f"DQN needs a task of discrete actions (a config with discrete=True); got {task!r:.80}")
         if self.initial_policy is not None:
             raise ValueError("DQN starts from its own Q-network: refined RL's cloned policy is PPO's")
-        c = self.config
-        self.optimizer = optax.adam(c.learning_rate)
         self._q_update = gradients.gradient_update_fn(self._loss, self.optimizer, pmap_axis_name=None)
 
     def _loss(self, q_params, target_params, normalizer, transitions):

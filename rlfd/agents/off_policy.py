@@ -14,6 +14,7 @@ from typing import Any, ClassVar
 
 import jax
 import jax.numpy as jnp
+import optax
 from brax.training import acting
 from brax.training.acme import running_statistics
 from brax.training.types import Transition
@@ -78,6 +79,9 @@ class OffPolicy(Learner):
     def __init__(self, *args, **kwargs):  # Learner's
         super().__init__(*args, **kwargs)
         c, env, demonstrations = self.config, self.env, self.demonstrations
+        # Adam for the critics (and SAC's temperature) and for the actor, at --actor-learning-rate where given.
+        self.optimizer = optax.adam(c.learning_rate)
+        self.actor_optimizer = optax.adam(c.learning_rate if c.actor_learning_rate is None else c.actor_learning_rate)
         task = getattr(env, "unwrapped", env)
         self.goal_task = is_goal_task(env)
         stored = {"truncation": jnp.zeros(())}

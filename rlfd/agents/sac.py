@@ -17,7 +17,6 @@ from typing import Any
 import flax.struct
 import jax
 import jax.numpy as jnp
-import optax
 from brax.training import gradients
 from brax.training.acme import running_statistics
 from brax.training.agents.sac import losses as sac_losses
@@ -69,8 +68,6 @@ class SAC(OffPolicy):
         alpha_loss, critic_loss, actor_loss = sac_losses.make_losses(
             self.networks, reward_scaling=c.reward_scaling, discounting=c.discounting, action_size=size
         )
-        self.optimizer = optax.adam(c.learning_rate)
-        self.actor_optimizer = optax.adam(c.learning_rate if c.actor_learning_rate is None else c.actor_learning_rate)
         self._alpha_update = gradients.gradient_update_fn(alpha_loss, self.optimizer, pmap_axis_name=None)
         self._critic_update = gradients.gradient_update_fn(critic_loss, self.optimizer, pmap_axis_name=None)
         self._actor_update = gradients.gradient_update_fn(
